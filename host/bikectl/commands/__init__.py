@@ -1,0 +1,1 @@
+"""One module per `bikectl` subcommand; each defines `register(subparsers)`."""
