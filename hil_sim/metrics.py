@@ -1,0 +1,106 @@
+"""Step-response and tracking metrics, defined once for the whole project.
+
+Every command that prints metrics (`bikectl sim`, `bikectl hil`, `bikectl report`) calls `compute_metrics`, so a
+figure means the same thing everywhere. All angles are in degrees, times in seconds.
+
+Definitions (e(t) = phi_ref(t) - phi(t), e0 = e(0)):
+- overshoot_deg: how far the roll goes past the reference, on the side opposite to the initial error:
+  max(0, max_t(-sign(e0) * e(t))). With phi0 = -15 deg and phi_ref = 0 it is the largest positive roll.
+  Zero when e0 == 0 (pure tracking runs have no overshoot to speak of).
+- settling_time_s: the earliest time after which |e(t)| stays inside the band for the rest of the run.
+  Band: `band_deg` if given (a scenario may state it), else 2 % of |e0|. None when the run ends outside the band
+  (it did not settle), 0.0 when it never leaves the band.
+- rise_time_s: time from |e| first falling to 90 % of |e0| until it first falls to 10 % of |e0| (None if it never
+  does, or e0 == 0).
+- rms_error_deg: root mean square of e(t) over the whole run (uniform samples).
+- control_effort_Nm2s: integral of torque^2 dt (rectangle rule on the samples), peak_torque_Nm: max |torque|.
+- max_abs_roll_deg and balanced: balanced is False when |phi| ever exceeded the fall limit.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Optional
+
+import numpy as np
+
+DEFAULT_BAND_FRACTION = 0.02
+"""Settling band as a fraction of the initial error, unless a scenario states its own band."""
+
+FALL_LIMIT_DEG = 45.0
+"""Beyond this roll the bike is considered fallen (the linear model is meaningless there anyway)."""
+
+
+@dataclass
+class Metrics:
+    overshoot_deg: float
+    settling_time_s: Optional[float]
+    settling_band_deg: float
+    rise_time_s: Optional[float]
+    rms_error_deg: float
+    control_effort_Nm2s: float
+    peak_torque_Nm: float
+    max_abs_roll_deg: float
+    balanced: bool
+
+    def as_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, band: float) -> Optional[float]:
+    """Earliest time after which |err| stays within band; None if the last sample is outside."""
+    outside = np.flatnonzero(np.abs(err) > band)
+    if outside.size == 0:
+        return 0.0
+    last = outside[-1]
+    if last == len(t) - 1:
+        return None
+    return float(t[last + 1])
+
+
+def rise_time(t: np.ndarray, err: np.ndarray, e0: float) -> Optional[float]:
+    if e0 == 0.0:
+        return None
+    a = np.abs(err)
+    i90 = np.flatnonzero(a <= 0.9 * abs(e0))
+    i10 = np.flatnonzero(a <= 0.1 * abs(e0))
+    if i90.size == 0 or i10.size == 0:
+        return None
+    return float(t[i10[0]] - t[i90[0]])
+
+
+def compute_metrics(t_s, phi_deg, phi_ref_deg, torque_Nm=None, band_deg: Optional[float] = None,
+                    fall_limit_deg: float = FALL_LIMIT_DEG) -> Metrics:
+    t = np.asarray(t_s, dtype=float)
+    phi = np.asarray(phi_deg, dtype=float)
+    ref = np.asarray(phi_ref_deg, dtype=float)
+    if t.ndim != 1 or t.size < 2 or phi.shape != t.shape or ref.shape != t.shape:
+        raise ValueError("metrics need equal-length 1-D arrays of at least 2 samples (t, phi, phi_ref)")
+    err = ref - phi
+    e0 = float(err[0])
+    if band_deg is None:
+        if e0 == 0.0:
+            raise ValueError("the initial error is zero: state a settling band (settling_band_deg)")
+        band_deg = DEFAULT_BAND_FRACTION * abs(e0)
+    if not (band_deg > 0):
+        raise ValueError(f"settling band must be > 0 deg, got {band_deg}")
+    overshoot = 0.0 if e0 == 0.0 else max(0.0, float(np.max(-math.copysign(1.0, e0) * err)))
+    if torque_Nm is None:
+        effort, peak = 0.0, 0.0
+    else:
+        tau = np.asarray(torque_Nm, dtype=float)
+        dt = np.diff(t, append=t[-1] + (t[-1] - t[-2]))
+        effort = float(np.sum(tau ** 2 * dt))
+        peak = float(np.max(np.abs(tau)))
+    max_roll = float(np.max(np.abs(phi)))
+    return Metrics(
+        overshoot_deg=overshoot,
+        settling_time_s=settling_time(t, err, band_deg),
+        settling_band_deg=float(band_deg),
+        rise_time_s=rise_time(t, err, e0),
+        rms_error_deg=float(np.sqrt(np.mean(err ** 2))),
+        control_effort_Nm2s=effort,
+        peak_torque_Nm=peak,
+        max_abs_roll_deg=max_roll,
+        balanced=bool(max_roll <= fall_limit_deg),
+    )

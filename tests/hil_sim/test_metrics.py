@@ -1,0 +1,67 @@
+"""Metrics on signals whose answers are known by hand."""
+import math
+
+import numpy as np
+import pytest
+
+from hil_sim.metrics import compute_metrics, rise_time, settling_time
+
+
+def test_first_order_decay_has_no_overshoot_and_known_settling():
+    tau = 0.5
+    t = np.arange(0, 5, 1e-4)
+    phi = -15.0 * np.exp(-t / tau)
+    m = compute_metrics(t, phi, np.zeros_like(t))
+    assert m.overshoot_deg == 0.0
+    # |e| = 15 exp(-t/tau) <= 0.3  <=>  t >= tau ln 50
+    assert m.settling_time_s == pytest.approx(tau * math.log(50), abs=2e-4)
+    assert m.settling_band_deg == pytest.approx(0.3)
+    # 90 % -> 10 %: tau ln 9
+    assert m.rise_time_s == pytest.approx(tau * math.log(9), abs=2e-4)
+    assert m.rms_error_deg == pytest.approx(math.sqrt(np.mean(phi ** 2)))
+    assert m.balanced
+
+
+def test_overshoot_is_the_excursion_past_the_reference_opposite_the_initial_error():
+    t = np.linspace(0, 1, 11)
+    phi = np.array([-15, -8, -2, 1.5, 3.0, 1.0, 0.2, 0.0, 0.0, 0.0, 0.0])
+    m = compute_metrics(t, phi, np.zeros_like(t))
+    assert m.overshoot_deg == pytest.approx(3.0)
+    assert m.settling_time_s == pytest.approx(0.6)  # last sample outside 0.3 deg is t = 0.5
+    # mirrored: initial error negative
+    m2 = compute_metrics(t, -phi, np.zeros_like(t))
+    assert m2.overshoot_deg == pytest.approx(3.0)
+
+
+def test_not_settled_is_none_and_band_from_scenario():
+    t = np.linspace(0, 1, 101)
+    phi = np.sin(10 * t)
+    ref = np.zeros_like(t)
+    m = compute_metrics(t, phi, ref, band_deg=0.5)
+    assert m.settling_time_s is None
+    assert m.as_dict()["settling_time_s"] is None
+    assert settling_time(t, np.zeros_like(t), 0.1) == 0.0
+
+
+def test_effort_peak_torque_and_fall():
+    t = np.linspace(0, 1, 1001)
+    tau = np.full_like(t, 2.0)
+    phi = np.linspace(-10, 60, t.size)
+    m = compute_metrics(t, phi, np.zeros_like(t), tau)
+    assert m.peak_torque_Nm == 2.0
+    assert m.control_effort_Nm2s == pytest.approx(4.0 * 1.001, rel=1e-9)
+    assert not m.balanced and m.max_abs_roll_deg == 60
+
+
+def test_zero_initial_error_needs_a_band():
+    t = np.linspace(0, 1, 5)
+    with pytest.raises(ValueError, match="settling band"):
+        compute_metrics(t, np.zeros(5), np.zeros(5))
+    assert rise_time(t, np.zeros(5), 0.0) is None
+
+
+def test_bad_shapes_are_rejected():
+    with pytest.raises(ValueError):
+        compute_metrics([0.0], [1.0], [0.0])
+    with pytest.raises(ValueError):
+        compute_metrics([0, 1, 2], [1, 2], [0, 0, 0])
