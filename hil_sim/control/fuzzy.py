@@ -1,0 +1,353 @@
+"""The paper's 9-rule TSK fuzzy balance controller: fixed (the "Fuzzy FIS" baseline) and critic-tuned.
+
+Inputs per outer tick k: the roll error ``e = phi_ref - phi`` (rad) and its difference
+``de = e(k) - e(k-1)`` (rad per outer tick; 0 on the first tick after a reset). Output: the steering
+angle reference ``delta_ref`` (rad) for the inner PID. The full contract (shared with the fixed-point
+C++ core) and the reasons behind every choice are in ``docs/controllers.md``.
+
+Rule j = 3*i_e + i_de with i in (N=0, Z=1, P=2); product t-norm (eq 8, 10); normalized weights
+(eq 9, layer 3 of Fig 2); consequents c_j = a0j + a1j e + a2j de (eq 11); u = sum wn_j c_j (eq 19).
+The critic (eq 15) r = k1 e + k2 de tunes all 27 consequents by eq 20-24, with the plant-gradient
+sign ``PLANT_GRADIENT_SIGN`` (eq 17) that the paper leaves at +1 but is -1 for this plant.
+"""
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hil_sim.control import ParameterError, _finite, _non_negative, _positive
+
+N, Z, P = 0, 1, 2
+LABELS = ("N", "Z", "P")
+RULE_NAMES = tuple(f"e={LABELS[i]},de={LABELS[k]}" for i in range(3) for k in range(3))
+
+# Sign of the long-term plant gradient d(phi)/d(delta_ref) in eq 17. With Meijaard's convention
+# (roll and steer positive to the right) steering right makes the upright bike fall left, so the
+# gradient is negative. Derived from the paper's K1 + v^2 K2 in docs/controllers.md, section "Sign".
+PLANT_GRADIENT_SIGN = -1
+
+# Below this total firing strength the normalization w/sum(w) is meaningless (0/0 in the limit, and
+# in fixed point a division by ~0): every rule then gets the same weight 1/9 instead. With Table I's
+# memberships the sum never gets near it (its minimum is about 0.1); only much narrower, user-set
+# membership functions can reach it.
+WEIGHT_SUM_EPS = 1e-9
+
+# The outer-loop period the default consequents' de gains were designed for. de is "per tick", so the
+# a2 column is a derivative gain divided by the period: for another period T scale column 2 by
+# DESIGN_OUTER_PERIOD_S / T (see docs/controllers.md, "Default consequents").
+DESIGN_OUTER_PERIOD_S = 0.01
+
+# Default steering-reference limit (rad): 0.6 rad = 34 deg, inside a bicycle's fork stops and far
+# above what balancing from -15 deg needs.
+DEFAULT_DELTA_MAX_RAD = 0.6
+
+
+@dataclass(frozen=True)
+class MembershipParams:
+    """Table I's three membership functions of one input.
+
+    N(x) = 1 / (1 + exp(slope (x + centre)))      falling sigmoid at -centre
+    Z(x) = exp(-x^2 / (2 sigma^2))                 Gaussian at 0
+    P(x) = 1 / (1 + exp(-slope (x - centre)))     rising sigmoid at +centre
+    """
+
+    slope: float
+    centre: float
+    sigma: float
+
+    def __post_init__(self):
+        # Validate here so that no object with a bad width can exist (the firmware's setters reject
+        # the same values with an error code and never store them).
+        object.__setattr__(self, "slope", _positive("membership slope", self.slope))
+        object.__setattr__(self, "centre", _positive("membership centre", self.centre))
+        object.__setattr__(self, "sigma", _positive("membership sigma", self.sigma))
+
+
+DEFAULT_E_MEMBERSHIP = MembershipParams(slope=35.0, centre=0.2, sigma=0.05)    # Table I, e (rad)
+DEFAULT_DE_MEMBERSHIP = MembershipParams(slope=35.0, centre=0.35, sigma=0.15)  # Table I, de (rad/tick)
+
+
+def _sigmoid(z):
+    # Written so that exp never overflows: 1/(1+exp(-z)) for z >= 0, exp(z)/(1+exp(z)) otherwise.
+    if z >= 0.0:
+        return 1.0 / (1.0 + math.exp(-z))
+    ez = math.exp(z)
+    return ez / (1.0 + ez)
+
+
+def memberships(x, params):
+    """(mu_N, mu_Z, mu_P) of ``x`` under ``params`` (a :class:`MembershipParams`)."""
+    x = _finite("membership input", x)
+    mu_n = _sigmoid(-params.slope * (x + params.centre))
+    mu_z = math.exp(-x * x / (2.0 * params.sigma * params.sigma))
+    mu_p = _sigmoid(params.slope * (x - params.centre))
+    return np.array([mu_n, mu_z, mu_p])
+
+
+def rule_weights(e, de, e_params=DEFAULT_E_MEMBERSHIP, de_params=DEFAULT_DE_MEMBERSHIP):
+    """Firing strengths w_j = mu_e[j // 3] * mu_de[j % 3] (product t-norm, eq 10), shape (9,)."""
+    return np.outer(memberships(e, e_params), memberships(de, de_params)).reshape(9)
+
+
+def normalize(w):
+    """wn = w / sum(w); uniform 1/9 when sum(w) < WEIGHT_SUM_EPS (see WEIGHT_SUM_EPS)."""
+    s = float(np.sum(w))
+    if s < WEIGHT_SUM_EPS:
+        return np.full(9, 1.0 / 9.0)
+    return np.asarray(w, dtype=float) / s
+
+
+def infer(e, de, consequents, e_params=DEFAULT_E_MEMBERSHIP, de_params=DEFAULT_DE_MEMBERSHIP):
+    """TSK output (eq 19) before any clamp: returns ``(u, wn)``."""
+    wn = normalize(rule_weights(e, de, e_params, de_params))
+    a = np.asarray(consequents, dtype=float)
+    c = a[:, 0] + a[:, 1] * e + a[:, 2] * de
+    return float(wn @ c), wn
+
+
+# Default (initial) consequents (a0j, a1j, a2j), rule j = 3*i_e + i_de, i in (N, Z, P).
+# A PD-like "steer into the lean" law delta_ref = -(kp e + kd de): e = phi_ref - phi, so a left lean
+# (phi < 0, e > 0) asks for a left steer (delta_ref < 0). Units: a0 rad, a1 rad/rad, a2 rad/(rad/tick)
+# at DESIGN_OUTER_PERIOD_S. The proportional gain is larger where |e| is large (rules with e = N or
+# P), and the derivative gain larger where |de| is large; a0 = 0 keeps the law odd-symmetric
+# (u(-e, -de) = -u(e, de)). How the numbers were chosen: docs/controllers.md, "Default consequents".
+_KP_SMALL, _KP_LARGE = 3.0, 4.5       # rad of steer per rad of roll error
+_KD_SMALL, _KD_LARGE = 120.0, 150.0    # rad of steer per (rad per tick); x 0.01 s = 1.2 s / 1.5 s
+DEFAULT_CONSEQUENTS = (
+    # (a0,   a1,          a2)              e    de
+    (0.0, -_KP_LARGE, -_KD_LARGE),       # N    N
+    (0.0, -_KP_LARGE, -_KD_SMALL),       # N    Z
+    (0.0, -_KP_LARGE, -_KD_LARGE),       # N    P
+    (0.0, -_KP_SMALL, -_KD_LARGE),       # Z    N
+    (0.0, -_KP_SMALL, -_KD_SMALL),       # Z    Z
+    (0.0, -_KP_SMALL, -_KD_LARGE),       # Z    P
+    (0.0, -_KP_LARGE, -_KD_LARGE),       # P    N
+    (0.0, -_KP_LARGE, -_KD_SMALL),       # P    Z
+    (0.0, -_KP_LARGE, -_KD_LARGE),       # P    P
+)
+
+
+def _check_consequents(consequents):
+    try:
+        a = np.array(consequents, dtype=float)
+    except (TypeError, ValueError):
+        raise ParameterError("consequents must be a 9x3 table of numbers") from None
+    if a.shape != (9, 3):
+        raise ParameterError(f"consequents must be a 9x3 table (a0j, a1j, a2j), got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ParameterError("consequents must be finite")
+    return a
+
+
+def _check_membership(name, params):
+    if not isinstance(params, MembershipParams):
+        raise ParameterError(f"{name} must be a MembershipParams(slope, centre, sigma)")
+    return params
+
+
+class FixedFIS:
+    """The paper's baseline "Fuzzy FIS": the 9-rule TSK controller with fixed consequents."""
+
+    def __init__(self, consequents=DEFAULT_CONSEQUENTS, e_membership=DEFAULT_E_MEMBERSHIP,
+                 de_membership=DEFAULT_DE_MEMBERSHIP, delta_max_rad=DEFAULT_DELTA_MAX_RAD):
+        self._initial = _check_consequents(consequents)
+        self._e_params = _check_membership("e_membership", e_membership)
+        self._de_params = _check_membership("de_membership", de_membership)
+        self._delta_max = _positive("delta_max_rad", delta_max_rad)
+        self.reset()
+
+    # --- state --------------------------------------------------------------------------------
+    def reset(self):
+        """Back to the initial consequents and a fresh error history (no reboot needed)."""
+        self._a = self._initial.copy()
+        self._k = 0
+        self._e = 0.0
+        self._de = 0.0
+        self._r = 0.0
+        self._u = 0.0
+        self._delta_ref = 0.0
+        self._wn = np.full(9, 1.0 / 9.0)
+
+    @property
+    def consequents(self):
+        """Current (a0j, a1j, a2j) table, shape (9, 3); a read-only view."""
+        v = self._a.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def initial_consequents(self):
+        v = self._initial.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def e(self):
+        """Roll error of the last tick (rad)."""
+        return self._e
+
+    @property
+    def de(self):
+        """Roll error difference of the last tick (rad per outer tick)."""
+        return self._de
+
+    @property
+    def wn(self):
+        """Normalized rule weights of the last tick, shape (9,); a read-only view."""
+        v = self._wn.view()
+        v.flags.writeable = False
+        return v
+
+    @property
+    def r(self):
+        """Critic signal k1 e + k2 de of the last tick (0 for the fixed FIS, which has no critic)."""
+        return self._r
+
+    @property
+    def u(self):
+        """TSK output of the last tick before the +-delta_max clamp (rad)."""
+        return self._u
+
+    @property
+    def delta_ref_rad(self):
+        return self._delta_ref
+
+    @property
+    def ticks(self):
+        """Outer ticks since the last reset."""
+        return self._k
+
+    # --- parameters (validated before anything is stored) ------------------------------------
+    @property
+    def delta_max_rad(self):
+        return self._delta_max
+
+    @delta_max_rad.setter
+    def delta_max_rad(self, value):
+        self._delta_max = _positive("delta_max_rad", value)
+
+    @property
+    def e_membership(self):
+        return self._e_params
+
+    @e_membership.setter
+    def e_membership(self, params):
+        self._e_params = _check_membership("e_membership", params)
+
+    @property
+    def de_membership(self):
+        return self._de_params
+
+    @de_membership.setter
+    def de_membership(self, params):
+        self._de_params = _check_membership("de_membership", params)
+
+    # --- one outer tick -----------------------------------------------------------------------
+    def _errors(self, phi_ref_rad, phi_rad):
+        phi_ref = _finite("phi_ref_rad", phi_ref_rad)
+        phi = _finite("phi_rad", phi_rad)
+        e = phi_ref - phi
+        de = e - self._e if self._k > 0 else 0.0
+        return e, de
+
+    def _adapt(self, e, de):
+        """Hook for the critic; the fixed FIS does not learn."""
+
+    def step(self, phi_ref_rad, phi_rad):
+        """One outer tick: returns delta_ref (rad), clamped to +-delta_max_rad."""
+        e, de = self._errors(phi_ref_rad, phi_rad)
+        self._adapt(e, de)
+        u, wn = infer(e, de, self._a, self._e_params, self._de_params)
+        self._e, self._de, self._wn, self._u = e, de, wn, u
+        self._delta_ref = min(max(u, -self._delta_max), self._delta_max)
+        self._k += 1
+        return self._delta_ref
+
+
+class CriticNeuroFuzzy(FixedFIS):
+    """The paper's adaptive critic-based neuro-fuzzy controller (eq 15, 20-24).
+
+    Per outer tick k (after computing e and de):
+
+        r = k1 e + k2 de                                                   (eq 15)
+        if k > 0:  a[j] += s * eta * r * (1, e_prev, de_prev) * wn_prev[j]  (eq 20-24)
+
+    then wn and u are computed with the updated a. The critic judges the *last* action: r at tick k
+    is the plant's answer to u(k-1), which was taken in the previous state (e_prev, de_prev) with the
+    weights wn_prev, so the gradient du/da is evaluated there. ``s`` is the plant-gradient sign of
+    eq 17 (``PLANT_GRADIENT_SIGN``). ``a_max`` optionally clamps every consequent to +-a_max after
+    each update (None: no clamp, as in the paper).
+    """
+
+    # The paper's two parameter sets (section 5 and section 6.B).
+    SIMULATION_PARAMS = {"k1": 0.05, "k2": 0.01, "eta": 0.5}
+    BENCH_PARAMS = {"k1": 0.4, "k2": 0.3, "eta": 1.0}
+
+    def __init__(self, consequents=DEFAULT_CONSEQUENTS, k1=0.05, k2=0.01, eta=0.5, a_max=None,
+                 e_membership=DEFAULT_E_MEMBERSHIP, de_membership=DEFAULT_DE_MEMBERSHIP,
+                 delta_max_rad=DEFAULT_DELTA_MAX_RAD, plant_gradient_sign=PLANT_GRADIENT_SIGN):
+        # Validate everything before FixedFIS.__init__ stores anything.
+        self._k1 = _non_negative("k1", k1)
+        self._k2 = _non_negative("k2", k2)
+        self._eta = _non_negative("learning rate eta", eta)
+        self._a_max = None if a_max is None else _positive("a_max", a_max)
+        if plant_gradient_sign not in (-1, 1):
+            raise ParameterError(f"plant_gradient_sign must be -1 or +1, got {plant_gradient_sign!r}")
+        self._s = int(plant_gradient_sign)
+        super().__init__(consequents, e_membership, de_membership, delta_max_rad)
+        if self._a_max is not None and np.any(np.abs(self._initial) > self._a_max):
+            raise ParameterError("a_max is smaller than an initial consequent's magnitude")
+
+    @property
+    def k1(self):
+        return self._k1
+
+    @k1.setter
+    def k1(self, value):
+        self._k1 = _non_negative("k1", value)
+
+    @property
+    def k2(self):
+        return self._k2
+
+    @k2.setter
+    def k2(self, value):
+        self._k2 = _non_negative("k2", value)
+
+    @property
+    def eta(self):
+        """Learning rate (eq 20-24)."""
+        return self._eta
+
+    @eta.setter
+    def eta(self, value):
+        self._eta = _non_negative("learning rate eta", value)
+
+    @property
+    def a_max(self):
+        return self._a_max
+
+    @a_max.setter
+    def a_max(self, value):
+        self._a_max = None if value is None else _positive("a_max", value)
+
+    @property
+    def plant_gradient_sign(self):
+        return self._s
+
+    def _adapt(self, e, de):
+        r = self._k1 * e + self._k2 * de
+        self._r = r
+        if self._k == 0:
+            return  # no previous action to judge yet
+        x_prev = np.array([1.0, self._e, self._de])
+        self._a += (self._s * self._eta * r) * np.outer(self._wn, x_prev)
+        if self._a_max is not None:
+            np.clip(self._a, -self._a_max, self._a_max, out=self._a)
+
+
+__all__ = [
+    "PLANT_GRADIENT_SIGN", "WEIGHT_SUM_EPS", "DESIGN_OUTER_PERIOD_S", "DEFAULT_DELTA_MAX_RAD",
+    "DEFAULT_CONSEQUENTS", "DEFAULT_E_MEMBERSHIP", "DEFAULT_DE_MEMBERSHIP", "MembershipParams",
+    "memberships", "rule_weights", "normalize", "infer", "FixedFIS", "CriticNeuroFuzzy", "RULE_NAMES",
+]
