@@ -1,0 +1,121 @@
+#include <string.h>
+#include "sim_io.h"
+#include "profiler.h"
+
+#define GPIOR0_DATA 0x3E
+
+static void gpior0_write(struct avr_t *avr, avr_io_addr_t addr, uint8_t v, void *param)
+{
+	profiler_t *p = (profiler_t *)param;
+	avr->data[addr] = v;
+	/* During an I/O write simavr's avr->cycle still holds the cycle at which the `out` began (the
+	 * instruction's own cycle is added after it executes); so close - open - 1 is exactly the cycles of
+	 * the code between the two marker writes. */
+	uint64_t now = *p->cycle_base + avr->cycle;
+	unsigned id = v & 0x7f;
+	if (id == 0)
+		return;
+	prof_region_t *r = &p->r[id];
+	if (v & 0x80) {
+		r->open_at = now;
+		r->is_open = 1;
+		if (!r->seen) {
+			r->seen = 1;
+			r->first_open = now;
+		}
+		return;
+	}
+	if (!r->is_open) {
+		p->unmatched_closes++;
+		return;
+	}
+	uint64_t d = now - r->open_at - 1;
+	r->is_open = 0;
+	if (!r->count || d < r->min)
+		r->min = d;
+	if (d > r->max)
+		r->max = d;
+	r->sum += d;
+	r->count++;
+}
+
+void profiler_init(profiler_t *p, avr_t *avr, const uint64_t *cycle_base)
+{
+	memset(p, 0, sizeof(*p));
+	p->avr = avr;
+	p->cycle_base = cycle_base;
+	avr_register_io_write(avr, GPIOR0_DATA, gpior0_write, p);
+}
+
+void profiler_paint(profiler_t *p, uint16_t from)
+{
+	if (from < 0x100)
+		from = 0x100;
+	p->paint_from = from;
+	for (unsigned a = from; a <= p->avr->ramend; a++)
+		p->avr->data[a] = PROF_PAINT;
+}
+
+void profiler_reset_open(profiler_t *p)
+{
+	for (int i = 0; i < PROF_REGIONS; i++)
+		p->r[i].is_open = 0;
+}
+
+void profiler_stack(const profiler_t *p, unsigned *used, unsigned *low, int *free_known, int *free_bytes)
+{
+	const uint8_t *d = p->avr->data;
+	unsigned top = p->avr->ramend, a = top, run = 0;
+	unsigned lowest = top + 1;
+	/* Walk down from RAMEND; the stack ends where 8 paint bytes in a row begin (a pushed byte may equal
+	 * the paint by chance, 8 in a row practically never). */
+	for (a = top; a >= p->paint_from && a > 0; a--) {
+		if (d[a] == PROF_PAINT) {
+			if (++run == 8)
+				break;
+		} else {
+			run = 0;
+			lowest = a;
+		}
+	}
+	if (run < 8) /* no untouched run: everything painted was used */
+		lowest = p->paint_from;
+	*low = lowest;
+	*used = top + 1 - lowest;
+	*free_known = p->bss_known;
+	*free_bytes = p->bss_known ? (int)lowest - (int)p->paint_from : -1;
+}
+
+void profiler_json(const profiler_t *p, FILE *f, uint64_t now)
+{
+	unsigned used, low;
+	int fk, fb;
+	profiler_stack(p, &used, &low, &fk, &fb);
+	fprintf(f, "{\"cycles\": %llu, \"frequency\": %u, \"regions\": {", (unsigned long long)now, p->avr->frequency);
+	int first = 1;
+	for (int i = 1; i < PROF_REGIONS; i++) {
+		const prof_region_t *r = &p->r[i];
+		if (!r->seen)
+			continue;
+		fprintf(f, "%s\"%d\": {\"count\": %llu, \"min\": %llu, \"mean\": %.3f, \"max\": %llu, \"total\": %llu, \"open\": %s}",
+				first ? "" : ", ", i, (unsigned long long)r->count, (unsigned long long)r->min,
+				r->count ? (double)r->sum / (double)r->count : 0.0, (unsigned long long)r->max,
+				(unsigned long long)r->sum, r->is_open ? "true" : "false");
+		first = 0;
+	}
+	fprintf(f, "}, ");
+	/* CPU load of the control loop: cycles inside region 1 (the control step) over the cycles since
+	 * region 1 first opened. */
+	const prof_region_t *c = &p->r[1];
+	if (c->seen && now > c->first_open)
+		fprintf(f, "\"cpu_load\": %.6f, ", (double)c->sum / (double)(now - c->first_open));
+	else
+		fprintf(f, "\"cpu_load\": null, ");
+	fprintf(f, "\"unmatched_closes\": %llu, \"stack\": {\"used\": %u, \"lowest_sp\": %u, \"ramend\": %u, \"painted_from\": %u, \"free\": ",
+			(unsigned long long)p->unmatched_closes, used, low, p->avr->ramend, p->paint_from);
+	if (fk)
+		fprintf(f, "%d", fb);
+	else
+		fprintf(f, "null");
+	fprintf(f, "}}");
+}

@@ -1,0 +1,200 @@
+#define _GNU_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <poll.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <termios.h>
+#include <unistd.h>
+#include "avr_uart.h"
+#include "pty_bridge.h"
+
+/* ATmega328P UART0 data addresses. */
+#define UCSR0A 0xC0
+#define UCSR0B 0xC1
+#define UBRR0L 0xC4
+#define UBRR0H 0xC5
+
+long pty_bridge_firmware_baud(avr_t *avr)
+{
+	if (!(avr->data[UCSR0B] & (1 << 4))) /* RXEN0: TXEN is set at reset in simavr 1.6, RXEN is not */
+		return 0;
+	unsigned ubrr = avr->data[UBRR0L] | ((avr->data[UBRR0H] & 0x0f) << 8);
+	unsigned div = (avr->data[UCSR0A] & (1 << 1)) ? 8 : 16; /* U2X0 */
+	return (long)(avr->frequency / (div * (ubrr + 1UL)));
+}
+
+static long speed_to_baud(speed_t s)
+{
+	static const struct { speed_t s; long b; } map[] = {
+		{B50, 50}, {B75, 75}, {B110, 110}, {B134, 134}, {B150, 150}, {B200, 200}, {B300, 300},
+		{B600, 600}, {B1200, 1200}, {B1800, 1800}, {B2400, 2400}, {B4800, 4800}, {B9600, 9600},
+		{B19200, 19200}, {B38400, 38400}, {B57600, 57600}, {B115200, 115200}, {B230400, 230400},
+		{B460800, 460800}, {B500000, 500000}, {B576000, 576000}, {B921600, 921600},
+		{B1000000, 1000000}, {B1152000, 1152000}, {B1500000, 1500000}, {B2000000, 2000000},
+	};
+	for (size_t i = 0; i < sizeof(map) / sizeof(map[0]); i++)
+		if (map[i].s == s)
+			return map[i].b;
+	return 0;
+}
+
+static void uart_out_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq;
+	pty_bridge_t *b = (pty_bridge_t *)param;
+	/* A real UNO's USB bridge drops what the AVR sends while no program has the port open; so do we,
+	 * so that the next client never reads stale output. */
+	if (!b->connected || b->out_len >= sizeof(b->out)) {
+		b->bytes_dropped++;
+		return;
+	}
+	b->out[b->out_len++] = (uint8_t)value;
+}
+
+static void uart_xon_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq; (void)value;
+	((pty_bridge_t *)param)->rx_ready = 1;
+}
+
+static void uart_xoff_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq; (void)value;
+	((pty_bridge_t *)param)->rx_ready = 0;
+}
+
+int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path)
+{
+	memset(b, 0, sizeof(*b));
+	b->avr = avr;
+	b->rx_ready = 1;
+	b->master = posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK);
+	if (b->master < 0 || grantpt(b->master) || unlockpt(b->master)) {
+		perror("vuno: posix_openpt");
+		return -1;
+	}
+	const char *name = ptsname(b->master);
+	if (!name) {
+		perror("vuno: ptsname");
+		return -1;
+	}
+	snprintf(b->slave_path, sizeof(b->slave_path), "%s", name);
+	/* Raw mode from the start (the line discipline's settings are shared by both sides): a cooked
+	 * pty would echo the firmware's output back into its own input before a client sets raw mode. */
+	struct termios t;
+	if (tcgetattr(b->master, &t) == 0) {
+		cfmakeraw(&t);
+		cfsetispeed(&t, B115200);
+		cfsetospeed(&t, B115200);
+		tcsetattr(b->master, TCSANOW, &t);
+	}
+	if (link_path && *link_path) {
+		struct stat st;
+		if (lstat(link_path, &st) == 0) {
+			if (!S_ISLNK(st.st_mode)) {
+				fprintf(stderr, "vuno: --pty %s exists and is not a symlink; refusing to replace it\n", link_path);
+				return -1;
+			}
+			unlink(link_path);
+		}
+		if (symlink(b->slave_path, link_path)) {
+			fprintf(stderr, "vuno: cannot create symlink %s: %s\n", link_path, strerror(errno));
+			return -1;
+		}
+		snprintf(b->link_path, sizeof(b->link_path), "%s", link_path);
+	}
+	uint32_t f = 0;
+	avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &f);
+	f &= ~(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP); /* no console echo, no usleep on polling */
+	avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &f);
+	b->uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out_hook, b);
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), uart_xon_hook, b);
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_hook, b);
+	return 0;
+}
+
+static void check_baud(pty_bridge_t *b)
+{
+	struct termios t;
+	if (tcgetattr(b->master, &t))
+		return;
+	long client = speed_to_baud(cfgetospeed(&t));
+	long fw = pty_bridge_firmware_baud(b->avr);
+	if (!client || !fw)
+		return;
+	double rel = (double)(client > fw ? client - fw : fw - client) / (double)fw;
+	if (rel <= 0.05) { /* the UNO's own 115200 is 2.1 % off and works */
+		b->mismatch_checks = 0;
+		return;
+	}
+	/* Require the mismatch to persist across two checks: a client sets its speed just after open(). */
+	if (client != b->last_client_baud || fw != b->last_fw_baud) {
+		b->last_client_baud = client;
+		b->last_fw_baud = fw;
+		b->mismatch_checks = 0;
+	}
+	if (++b->mismatch_checks < 3)
+		return;
+	if (client != b->warned_client_baud || fw != b->warned_fw_baud) {
+		fprintf(stderr, "vuno: warning: client opened %s at %ld baud but the firmware runs UART0 at %ld baud\n",
+				b->slave_path, client, fw);
+		b->warned_client_baud = client;
+		b->warned_fw_baud = fw;
+	}
+}
+
+void pty_bridge_service(pty_bridge_t *b)
+{
+	struct pollfd p = { .fd = b->master, .events = POLLIN | (b->out_len ? POLLOUT : 0) };
+	if (poll(&p, 1, 0) < 0)
+		return;
+	/* POLLHUP on the master means no process holds the slave open. */
+	int open_now = !(p.revents & POLLHUP);
+	if (open_now != b->connected) {
+		b->connected = open_now;
+		b->out_len = 0;
+		b->in_len = b->in_head = 0;
+		b->mismatch_checks = 0;
+		tcflush(b->master, TCIOFLUSH); /* nothing from an earlier client survives */
+		if (open_now)
+			b->connect_events++;
+		return;
+	}
+	if (!b->connected)
+		return;
+	if (p.revents & POLLIN) {
+		if (b->in_head == b->in_len)
+			b->in_head = b->in_len = 0;
+		if (b->in_len < sizeof(b->in)) {
+			ssize_t n = read(b->master, b->in + b->in_len, sizeof(b->in) - b->in_len);
+			if (n > 0) {
+				b->in_len += (size_t)n;
+				b->bytes_from_client += (uint64_t)n;
+			}
+		}
+	}
+	while (b->in_head < b->in_len && b->rx_ready)
+		avr_raise_irq(b->uart_in, b->in[b->in_head++]);
+	if (b->out_len) {
+		ssize_t n = write(b->master, b->out, b->out_len);
+		if (n > 0) {
+			memmove(b->out, b->out + n, b->out_len - (size_t)n);
+			b->out_len -= (size_t)n;
+			b->bytes_to_client += (uint64_t)n;
+		}
+	}
+	check_baud(b);
+}
+
+void pty_bridge_close(pty_bridge_t *b)
+{
+	if (b->link_path[0])
+		unlink(b->link_path);
+	if (b->master >= 0)
+		close(b->master);
+	b->master = -1;
+}

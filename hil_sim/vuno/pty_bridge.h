@@ -1,0 +1,29 @@
+/* UART0 <-> pseudo-terminal bridge of our own (posix_openpt): a fresh path per run, client open/close
+ * detection (for the UNO's auto-reset), output dropped while nobody listens, baud mismatch warning. */
+#ifndef VUNO_PTY_BRIDGE_H
+#define VUNO_PTY_BRIDGE_H
+#include <stddef.h>
+#include <stdint.h>
+#include "sim_avr.h"
+
+typedef struct pty_bridge_t {
+	avr_t *avr;
+	int master;
+	char slave_path[128];
+	char link_path[1024];     /* symlink made for --pty, removed at exit */
+	int connected;
+	int connect_events;       /* client opens seen; the caller resets the AVR on each */
+	int rx_ready;             /* simavr's UART RX FIFO has room (XON/XOFF IRQs) */
+	avr_irq_t *uart_in;       /* raise to deliver a byte to the AVR */
+	uint8_t out[65536]; size_t out_len;
+	uint8_t in[4096]; size_t in_head, in_len;
+	uint64_t bytes_to_client, bytes_from_client, bytes_dropped;
+	long last_client_baud, last_fw_baud, warned_client_baud, warned_fw_baud;
+	int mismatch_checks;
+} pty_bridge_t;
+
+int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path); /* 0 or -1 with errno message printed */
+void pty_bridge_service(pty_bridge_t *b);  /* poll the pty: connection state, I/O; call from the main loop */
+void pty_bridge_close(pty_bridge_t *b);
+long pty_bridge_firmware_baud(avr_t *avr); /* from UBRR0 and U2X0; 0 when the receiver is off */
+#endif

@@ -1,0 +1,753 @@
+/* vuno: the virtual UNO. Runs a real AVR program (ELF or Intel HEX) on simavr's ATmega328P at 16 MHz,
+ * with UART0 on a pseudo-terminal, an MPU6050 on TWI, a quadrature encoder on PD2/PD3, the motor
+ * outputs (OC1A duty, DIR on PB0) readable, GPIOR0 profiling markers, optiboot, and persistent flash and
+ * EEPROM. Usage and exit codes: docs/vuno.md (and `vuno --help`). */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <getopt.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "sim_avr.h"
+#include "sim_elf.h"
+#include "sim_hex.h"
+#include "avr_ioport.h"
+#include "avr_eeprom.h"
+#include "mpu6050.h"
+#include "profiler.h"
+#include "pty_bridge.h"
+
+enum {
+	EXIT_OK = 0,          /* firmware stopped (sleep with interrupts off), `quit`, SIGINT/SIGTERM, stdin EOF */
+	EXIT_USAGE = 1,       /* bad arguments, unreadable firmware, pty failure */
+	EXIT_SIM_LIMIT = 3,   /* --max-cycles / --max-seconds reached */
+	EXIT_WALL_LIMIT = 4,  /* --wall-timeout reached */
+	EXIT_CRASH = 5,       /* simavr crashed the core (cpu_Crashed) */
+	EXIT_BAD_ACCESS = 6,  /* invalid memory access: write/read outside RAM or to the register file */
+};
+
+#define F_CPU 16000000UL
+#define BOOT_START 0x7E00
+#define MCUSR_DATA 0x54
+#define EXTRF 1
+/* Timer1 and port B data addresses (ATmega328P). */
+#define PINB 0x23
+#define DDRB 0x24
+#define PORTB 0x25
+#define TCCR1A 0x80
+#define TCCR1B 0x81
+#define ICR1L 0x86
+#define OCR1AL 0x88
+
+static avr_t *avr;
+static pty_bridge_t pty;
+static mpu6050_t mpu;
+static profiler_t prof;
+static uint64_t cycle_base;       /* cycles before the last reset: simavr zeroes avr->cycle on reset */
+static volatile sig_atomic_t stop_signal;
+static int bad_access, bad_opcodes;
+static char bad_msg[512];
+
+/* options */
+static const char *opt_firmware, *opt_bootloader, *opt_pty, *opt_flash_file, *opt_eeprom_file, *opt_profile_json;
+static int opt_lockstep, opt_control, opt_realtime, opt_quiet, opt_verbose;
+static uint64_t opt_max_cycles;
+static double opt_wall_timeout;
+static uint8_t opt_who = 0x68;
+
+/* persistence */
+static uint8_t saved_flash[32768], saved_eeprom[1024];
+
+/* encoder */
+static int64_t enc_pos, enc_target;
+static uint64_t enc_interval;     /* cycles between edges of the current spread */
+static int enc_timer_armed;
+static avr_irq_t *enc_irq_a, *enc_irq_b;
+
+static inline uint64_t total_cycles(void) { return cycle_base + avr->cycle; }
+
+static double wall_now(void)
+{
+	struct timespec ts;
+	clock_gettime(CLOCK_MONOTONIC, &ts);
+	return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+/* ---- logging: simavr reports bad accesses through its logger; we turn them into an exit code ---- */
+static void vuno_logger(avr_t *a, const int level, const char *fmt, va_list ap)
+{
+	(void)a;
+	char raw[512], buf[512];
+	vsnprintf(raw, sizeof(raw), fmt, ap);
+	/* drop simavr's terminal colour escapes */
+	size_t j = 0;
+	for (size_t i = 0; raw[i] && j + 1 < sizeof(buf); i++) {
+		if (raw[i] == 0x1b) {
+			while (raw[i] && raw[i] != 'm') i++;
+			if (!raw[i]) break;
+			continue;
+		}
+		buf[j++] = raw[i];
+	}
+	buf[j] = 0;
+	if (strstr(fmt, "Invalid write address") || strstr(fmt, "Invalid read address")) {
+		if (!bad_access) {
+			bad_access = 1;
+			snprintf(bad_msg, sizeof(bad_msg), "%s", buf);
+		}
+		return;
+	}
+	if (strstr(fmt, "Invalid Opcode")) {
+		/* Erased flash (0xFFFF) runs like this on a real chip, into the bootloader: warn a few times. */
+		if (bad_opcodes++ < 3)
+			fprintf(stderr, "vuno: warning: %s", buf);
+		return;
+	}
+	if (strstr(fmt, "avr_sadly_crashed") || strstr(fmt, "%s\n") == fmt)
+		return; /* the crash itself is reported by the exit path */
+	if (level <= (opt_verbose ? LOG_WARNING : LOG_ERROR))
+		fprintf(stderr, "vuno: simavr: %s", buf);
+}
+
+/* ---- encoder: quadrature edges on PD2 (A) and PD3 (B), spread evenly over a window ---- */
+static void enc_output(void)
+{
+	/* Gray sequence 00 -> 10 -> 11 -> 01 (A leads B when counting up). */
+	static const uint8_t a[4] = {0, 1, 1, 0}, b[4] = {0, 0, 1, 1};
+	unsigned s = (unsigned)(enc_pos & 3);
+	avr_raise_irq(enc_irq_a, a[s]);
+	avr_raise_irq(enc_irq_b, b[s]);
+}
+
+static avr_cycle_count_t enc_timer(avr_t *a, avr_cycle_count_t when, void *param)
+{
+	(void)a; (void)param;
+	if (enc_pos == enc_target) {
+		enc_timer_armed = 0;
+		return 0;
+	}
+	enc_pos += enc_target > enc_pos ? 1 : -1;
+	enc_output();
+	if (enc_pos == enc_target) {
+		enc_timer_armed = 0;
+		return 0;
+	}
+	return when + enc_interval;
+}
+
+/* Spread the remaining edges over `window` cycles starting now. */
+static void enc_schedule(uint64_t window)
+{
+	avr_cycle_timer_cancel(avr, enc_timer, NULL);
+	enc_timer_armed = 0;
+	uint64_t n = (uint64_t)llabs(enc_target - enc_pos);
+	if (!n)
+		return;
+	enc_interval = window / (n + 1);
+	if (enc_interval < 1)
+		enc_interval = 1;
+	avr_cycle_timer_register(avr, enc_interval, enc_timer, NULL);
+	enc_timer_armed = 1;
+}
+
+/* ---- motor: OC1A duty and DIR (PB0) ---- */
+static void motor_read(double *duty, int *dir)
+{
+	uint8_t a = avr->data[TCCR1A], b = avr->data[TCCR1B];
+	unsigned wgm = ((b >> 3) & 3) << 2 | (a & 3), com = a >> 6, top = 0;
+	unsigned ocr = avr->data[OCR1AL] | avr->data[OCR1AL + 1] << 8;
+	unsigned icr = avr->data[ICR1L] | avr->data[ICR1L + 1] << 8;
+	switch (wgm) {
+	case 1: case 5: top = 0xff; break;
+	case 2: case 6: top = 0x1ff; break;
+	case 3: case 7: top = 0x3ff; break;
+	case 8: case 10: case 14: top = icr; break;
+	default: top = 0; break;
+	}
+	int pin_out = (avr->data[DDRB] >> 1) & 1;
+	if (top && (com == 2 || com == 3) && pin_out && (b & 7)) {
+		double d = (double)ocr / (double)top;
+		if (d > 1.0) d = 1.0;
+		*duty = com == 3 ? 1.0 - d : d;
+	} else {
+		/* OC1A not driven by the timer: PB1 is a plain pin (or an input): its level is the duty. */
+		*duty = pin_out ? (double)((avr->data[PORTB] >> 1) & 1) : 0.0;
+	}
+	*dir = (avr->data[DDRB] & 1) ? (avr->data[PORTB] & 1) : 0;
+}
+
+/* ---- reset, as the UNO's DTR line does when a client opens the port ---- */
+static void do_reset(void)
+{
+	uint64_t before = avr->cycle;
+	avr_reset(avr);
+	if (avr->cycle < before)
+		cycle_base += before - avr->cycle;
+	if (opt_bootloader)
+		avr->data[MCUSR_DATA] |= 1 << EXTRF;
+	profiler_reset_open(&prof);
+	enc_timer_armed = 0;   /* avr_reset cancelled the cycle timers */
+	enc_output();          /* the encoder keeps its position across the AVR's reset */
+	if (enc_pos != enc_target)
+		enc_schedule(16000);
+}
+
+/* ---- persistence ---- */
+static int load_file(const char *path, uint8_t *buf, size_t size)
+{
+	FILE *f = fopen(path, "rb");
+	if (!f)
+		return errno == ENOENT ? 0 : -1;
+	size_t n = fread(buf, 1, size, f);
+	fclose(f);
+	if (n != size) {
+		fprintf(stderr, "vuno: %s holds %zu bytes, expected %zu\n", path, n, size);
+		return -1;
+	}
+	return 1;
+}
+
+static void save_file(const char *path, const uint8_t *buf, size_t size)
+{
+	char tmp[1100];
+	snprintf(tmp, sizeof(tmp), "%s.tmp", path);
+	FILE *f = fopen(tmp, "wb");
+	if (!f || fwrite(buf, 1, size, f) != size || fclose(f)) {
+		fprintf(stderr, "vuno: cannot write %s: %s\n", path, strerror(errno));
+		return;
+	}
+	rename(tmp, path); /* atomic: a kill mid-save never leaves half a flash image */
+}
+
+static void eeprom_get(uint8_t *buf)
+{
+	avr_eeprom_desc_t d = { .ee = buf, .offset = 0, .size = 1024 };
+	avr_ioctl(avr, AVR_IOCTL_EEPROM_GET, &d);
+	if (d.ee != buf) /* simavr 1.6 hands back a pointer into its own buffer */
+		memcpy(buf, d.ee, 1024);
+}
+
+static void persist(int force)
+{
+	if (opt_flash_file && (force || memcmp(saved_flash, avr->flash, sizeof(saved_flash)))) {
+		memcpy(saved_flash, avr->flash, sizeof(saved_flash));
+		save_file(opt_flash_file, saved_flash, sizeof(saved_flash));
+	}
+	if (opt_eeprom_file) {
+		uint8_t cur[1024];
+		eeprom_get(cur);
+		if (force || memcmp(saved_eeprom, cur, sizeof(cur))) {
+			memcpy(saved_eeprom, cur, sizeof(cur));
+			save_file(opt_eeprom_file, saved_eeprom, sizeof(saved_eeprom));
+		}
+	}
+}
+
+/* ---- firmware loading ---- */
+static int ends_with(const char *s, const char *suf)
+{
+	size_t a = strlen(s), b = strlen(suf);
+	return a >= b && !strcasecmp(s + a - b, suf);
+}
+
+static int load_hex(const char *path, int is_boot)
+{
+	ihex_chunk_p chunks = NULL;
+	int n = read_ihex_chunks(path, &chunks);
+	if (n <= 0) {
+		fprintf(stderr, "vuno: cannot read Intel HEX %s\n", path);
+		return -1;
+	}
+	for (int i = 0; i < n; i++) {
+		uint32_t base = chunks[i].baseaddr, size = chunks[i].size;
+		if (base >= 0x810000) /* EEPROM segment of an avr-objcopy'd HEX */
+			continue;
+		if (base + size > avr->flashend + 1) {
+			fprintf(stderr, "vuno: %s: data at 0x%05x..0x%05x runs past the end of flash (0x%05x)\n", path, base,
+					base + size, avr->flashend + 1);
+			free_ihex_chunks(chunks);
+			return -1;
+		}
+		memcpy(avr->flash + base, chunks[i].data, size);
+		if (!is_boot && base + size > avr->codeend)
+			avr->codeend = base + size;
+	}
+	free_ihex_chunks(chunks);
+	return 0;
+}
+
+static elf_firmware_t elf;
+
+static int load_firmware(const char *path, uint16_t *bss_end, int *bss_known)
+{
+	*bss_known = 0;
+	if (ends_with(path, ".hex") || ends_with(path, ".ihex"))
+		return load_hex(path, 0);
+	memset(&elf, 0, sizeof(elf));
+	if (elf_read_firmware(path, &elf)) {
+		fprintf(stderr, "vuno: cannot read ELF %s\n", path);
+		return -1;
+	}
+	if (elf.mmcu[0] && strcmp(elf.mmcu, "atmega328p"))
+		fprintf(stderr, "vuno: warning: %s declares mmcu %s; running it on an atmega328p\n", path, elf.mmcu);
+	if (elf.flashbase + elf.flashsize > avr->flashend + 1) {
+		fprintf(stderr, "vuno: %s is %u bytes: too big for the 32 KiB flash\n", path, elf.flashsize);
+		return -1;
+	}
+	memcpy(avr->flash + elf.flashbase, elf.flash, elf.flashsize);
+	avr->codeend = elf.flashbase + elf.flashsize;
+	if (elf.eeprom && elf.eesize) {
+		avr_eeprom_desc_t d = { .ee = elf.eeprom, .offset = 0, .size = elf.eesize };
+		avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &d);
+	}
+#if ELF_SYMBOLS
+	for (uint32_t i = 0; i < elf.symbolcount; i++) {
+		const avr_symbol_t *s = elf.symbol[i];
+		/* Data symbols carry the 0x800000 offset of avr-ld's data segment. */
+		if (!strcmp(s->symbol, "__heap_start") || (!*bss_known && !strcmp(s->symbol, "__bss_end"))) {
+			*bss_end = (uint16_t)(s->addr & 0xffff);
+			*bss_known = 1;
+		}
+	}
+#endif
+	if (!*bss_known) {
+		*bss_end = (uint16_t)(0x100 + elf.datasize + elf.bsssize);
+		*bss_known = 1;
+	}
+	return 0;
+}
+
+/* ---- the main loop ---- */
+static double wall_start, pace_wall0;
+static uint64_t pace_cycle0;
+static int pacing;
+static double last_persist;
+static int exit_code = -1;
+static const char *exit_reason = "";
+static int stdin_eof;
+
+static void set_exit(int code, const char *why)
+{
+	if (exit_code < 0) {
+		exit_code = code;
+		exit_reason = why;
+	}
+}
+
+static void service(void)
+{
+	pty_bridge_service(&pty);
+	static int seen_connects;
+	if (pty.connect_events != seen_connects) {
+		seen_connects = pty.connect_events;
+		do_reset(); /* from the main loop only: avr_reset in a callback corrupts simavr's state */
+	}
+	/* Wall-clock pacing while the bootloader runs (avrdude's timeouts assume a real chip) or always
+	 * with --realtime. */
+	int want = opt_realtime || (opt_bootloader && avr->pc >= BOOT_START);
+	double now = wall_now();
+	if (want && !pacing) {
+		pace_wall0 = now;
+		pace_cycle0 = total_cycles();
+	}
+	pacing = want;
+	if (pacing) {
+		double ahead = (double)(total_cycles() - pace_cycle0) / avr->frequency - (now - pace_wall0);
+		if (ahead > 0.0005) {
+			struct timespec ts = { 0, (long)(ahead * 1e9) };
+			nanosleep(&ts, NULL);
+		} else if (ahead < -0.25) { /* fell far behind (host busy): do not race to catch up */
+			pace_wall0 = now;
+			pace_cycle0 = total_cycles();
+		}
+	}
+	if (now - last_persist > 0.5) {
+		last_persist = now;
+		persist(0);
+	}
+	if (opt_wall_timeout > 0 && now - wall_start > opt_wall_timeout)
+		set_exit(EXIT_WALL_LIMIT, "wall-clock timeout");
+	if (stop_signal)
+		set_exit(EXIT_OK, "signal");
+}
+
+/* Run until total cycle `target` (or an exit condition). Services the pty every `chunk` cycles. */
+static void run_until(uint64_t target)
+{
+	const uint64_t chunk = 16000; /* 1 ms of AVR time */
+	while (exit_code < 0 && total_cycles() < target) {
+		uint64_t end = total_cycles() + chunk;
+		if (end > target)
+			end = target;
+		if (opt_max_cycles && end > opt_max_cycles)
+			end = opt_max_cycles;
+		while (total_cycles() < end) {
+			uint64_t before = avr->cycle;
+			int st = avr_run(avr);
+			if (avr->cycle < before) /* the watchdog reset the core (and its cycle counter) */
+				cycle_base += before;
+			if (st == cpu_Done) {
+				set_exit(EXIT_OK, "firmware stopped (sleep with interrupts disabled)");
+				break;
+			}
+			if (bad_access) {
+				set_exit(EXIT_BAD_ACCESS, "invalid memory access");
+				break;
+			}
+			if (st == cpu_Crashed) {
+				set_exit(EXIT_CRASH, "AVR crashed");
+				break;
+			}
+		}
+		if (opt_max_cycles && total_cycles() >= opt_max_cycles)
+			set_exit(EXIT_SIM_LIMIT, "simulated-time limit");
+		service();
+	}
+}
+
+/* ---- the command channel (stdin lines, one reply line each on stdout) ---- */
+static void reply(const char *fmt, ...)
+{
+	va_list ap;
+	va_start(ap, fmt);
+	vfprintf(stdout, fmt, ap);
+	va_end(ap);
+	fputc('\n', stdout);
+	fflush(stdout);
+}
+
+static void command(char *line)
+{
+	char *save = NULL, *cmd = strtok_r(line, " \t\r\n", &save);
+	if (!cmd)
+		return;
+	if (!strcmp(cmd, "run")) {
+		char *a = strtok_r(NULL, " \t\r\n", &save);
+		char *endp = NULL;
+		unsigned long long n = a ? strtoull(a, &endp, 10) : 0;
+		if (!a || *endp || !n) {
+			reply("err run needs a positive cycle count");
+			return;
+		}
+		if (!opt_lockstep) {
+			reply("err run is a lockstep command (start with --lockstep)");
+			return;
+		}
+		if (enc_pos != enc_target && !enc_timer_armed)
+			enc_schedule(n);
+		run_until(total_cycles() + n);
+		double duty;
+		int dir;
+		motor_read(&duty, &dir);
+		reply("ok %llu %.6f %d %lld %d", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
+				exit_code < 0 ? -1 : exit_code);
+	} else if (!strcmp(cmd, "imu")) {
+		int16_t v[7];
+		for (int i = 0; i < 7; i++) {
+			char *a = strtok_r(NULL, " \t\r\n", &save), *endp = NULL;
+			long x = a ? strtol(a, &endp, 10) : 0;
+			if (!a || *endp || x < -32768 || x > 32767) {
+				reply("err imu needs 7 int16 values: ax ay az temp gx gy gz");
+				return;
+			}
+			v[i] = (int16_t)x;
+		}
+		mpu6050_set_sample(&mpu, v);
+		reply("ok");
+	} else if (!strcmp(cmd, "enc")) {
+		char *a = strtok_r(NULL, " \t\r\n", &save), *w = strtok_r(NULL, " \t\r\n", &save), *endp = NULL;
+		long long c = a ? strtoll(a, &endp, 10) : 0;
+		if (!a || *endp) {
+			reply("err enc needs a count");
+			return;
+		}
+		enc_target = c;
+		unsigned long long window = w ? strtoull(w, NULL, 10) : 0;
+		/* In lockstep the edges spread over the next `run`; otherwise over `window` (default 1 ms). */
+		if (window || !opt_lockstep)
+			enc_schedule(window ? window : 16000);
+		else {
+			avr_cycle_timer_cancel(avr, enc_timer, NULL);
+			enc_timer_armed = 0;
+		}
+		reply("ok");
+	} else if (!strcmp(cmd, "motor")) {
+		double duty;
+		int dir;
+		motor_read(&duty, &dir);
+		reply("ok %.6f %d %u %u %u %u", duty, dir, avr->data[OCR1AL] | avr->data[OCR1AL + 1] << 8,
+				avr->data[ICR1L] | avr->data[ICR1L + 1] << 8, avr->data[TCCR1A], avr->data[TCCR1B]);
+	} else if (!strcmp(cmd, "cycles")) {
+		reply("ok %llu", (unsigned long long)total_cycles());
+	} else if (!strcmp(cmd, "profile")) {
+		fputs("ok ", stdout);
+		profiler_json(&prof, stdout, total_cycles());
+		reply("");
+	} else if (!strcmp(cmd, "mpu")) {
+		char *what = strtok_r(NULL, " \t\r\n", &save), *val = strtok_r(NULL, " \t\r\n", &save);
+		if (what && val && !strcmp(what, "who")) {
+			mpu.who_am_i = (uint8_t)strtoul(val, NULL, 0);
+			reply("ok");
+		} else if (what && val && !strcmp(what, "fault")) {
+			if (!strcmp(val, "none")) mpu.fault = MPU_FAULT_NONE;
+			else if (!strcmp(val, "absent")) mpu.fault = MPU_FAULT_ABSENT;
+			else if (!strcmp(val, "frozen")) mpu.fault = MPU_FAULT_FROZEN;
+			else { reply("err mpu fault is none, absent or frozen"); return; }
+			reply("ok");
+		} else if (what && !strcmp(what, "regs")) {
+			reply("ok %u %u %u %u %u %lu %lu", mpu.regs[MPU_REG_PWR_MGMT_1], mpu.regs[MPU_REG_CONFIG],
+					mpu.regs[MPU_REG_GYRO_CONFIG], mpu.regs[MPU_REG_ACCEL_CONFIG], mpu.regs[MPU_REG_SMPLRT_DIV],
+					(unsigned long)mpu.transactions, (unsigned long)mpu.bursts);
+		} else
+			reply("err mpu who VALUE | mpu fault none|absent|frozen | mpu regs");
+	} else if (!strcmp(cmd, "uart")) {
+		reply("ok %d %lu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
+				(unsigned long long)pty.bytes_to_client, (unsigned long long)pty.bytes_from_client,
+				(unsigned long long)pty.bytes_dropped);
+	} else if (!strcmp(cmd, "peek")) {
+		/* peek ADDR N: N bytes of data memory (RAM or I/O) as hex, for tests and debugging */
+		char *a = strtok_r(NULL, " \t\r\n", &save), *b = strtok_r(NULL, " \t\r\n", &save);
+		unsigned long addr = a ? strtoul(a, NULL, 0) : 0, n = b ? strtoul(b, NULL, 0) : 1;
+		if (!a || n == 0 || n > 256 || addr + n > (unsigned long)avr->ramend + 1) {
+			reply("err peek ADDR N: N in 1..256 within data memory");
+			return;
+		}
+		char out[600];
+		for (unsigned long i = 0; i < n; i++)
+			sprintf(out + 2 * i, "%02x", avr->data[addr + i]);
+		reply("ok %s", out);
+	} else if (!strcmp(cmd, "reset")) {
+		do_reset();
+		reply("ok");
+	} else if (!strcmp(cmd, "quit")) {
+		reply("ok");
+		set_exit(EXIT_OK, "quit command");
+	} else
+		reply("err unknown command %s", cmd);
+}
+
+static char cmdbuf[4096];
+static size_t cmdlen;
+
+/* Read what stdin has and run complete lines. Blocking in lockstep mode. */
+static void read_commands(int block)
+{
+	struct pollfd p = { .fd = 0, .events = POLLIN };
+	if (!block && poll(&p, 1, 0) <= 0)
+		return;
+	ssize_t n = read(0, cmdbuf + cmdlen, sizeof(cmdbuf) - 1 - cmdlen);
+	if (n <= 0) {
+		if (n == 0 || (errno != EINTR && errno != EAGAIN))
+			stdin_eof = 1;
+		return;
+	}
+	cmdlen += (size_t)n;
+	char *nl;
+	while (exit_code < 0 && (nl = memchr(cmdbuf, '\n', cmdlen))) {
+		*nl = 0;
+		size_t used = (size_t)(nl - cmdbuf) + 1;
+		char line[4096];
+		memcpy(line, cmdbuf, used);
+		memmove(cmdbuf, cmdbuf + used, cmdlen - used);
+		cmdlen -= used;
+		command(line);
+	}
+	if (cmdlen == sizeof(cmdbuf) - 1) {
+		reply("err command line too long");
+		cmdlen = 0;
+	}
+}
+
+static void on_signal(int s) { (void)s; stop_signal = 1; }
+static void no_sleep(avr_t *a, avr_cycle_count_t howlong) { (void)a; (void)howlong; }
+
+static void usage(FILE *f)
+{
+	fprintf(f,
+		"usage: vuno [options] [FIRMWARE.elf|FIRMWARE.hex]\n"
+		"  Runs FIRMWARE on a simulated ATmega328P at 16 MHz; UART0 on a new pseudo-terminal whose path is\n"
+		"  printed as the first line on stdout. A client opening it resets the AVR (the UNO's DTR reset).\n"
+		"  --bootloader HEX     load HEX (optiboot) at 0x7E00 and boot into it with MCUSR=EXTRF\n"
+		"  --pty PATH           also make PATH a symlink to the pty (removed at exit)\n"
+		"  --flash-file F       load flash from F at start (if it exists), save it at exit and on change\n"
+		"  --eeprom-file F      the same for the 1 KiB EEPROM\n"
+		"  --lockstep           time advances only by `run N` commands on stdin (see docs/vuno.md)\n"
+		"  --control            free-running, but stdin commands (imu, enc, motor, profile...) are served\n"
+		"  --realtime           pace simulated time to the wall clock (always on while in the bootloader)\n"
+		"  --max-cycles N, --max-seconds S   simulated-time limit (exit 3)\n"
+		"  --wall-timeout S     wall-clock limit (exit 4)\n"
+		"  --profile-json F     write the region profile and stack high-water mark to F at exit\n"
+		"  --who-am-i V         the MPU6050's WHO_AM_I (default 0x68; clones 0x98, 0x70)\n"
+		"  --quiet              no summary line at exit\n"
+		"  --verbose            also show simavr's warnings (not only its errors)\n"
+		"exit codes: 0 stopped/quit/signal, 1 usage or load error, 3 simulated-time limit, 4 wall timeout,\n"
+		"            5 AVR crash, 6 invalid memory access\n");
+}
+
+int main(int argc, char **argv)
+{
+	static const struct option longopts[] = {
+		{"firmware", required_argument, 0, 'f'}, {"bootloader", required_argument, 0, 'b'},
+		{"pty", required_argument, 0, 'p'}, {"flash-file", required_argument, 0, 'F'},
+		{"eeprom-file", required_argument, 0, 'E'}, {"lockstep", no_argument, 0, 'l'},
+		{"control", no_argument, 0, 'c'}, {"realtime", no_argument, 0, 'r'},
+		{"max-cycles", required_argument, 0, 'm'}, {"max-seconds", required_argument, 0, 's'},
+		{"wall-timeout", required_argument, 0, 'w'}, {"profile-json", required_argument, 0, 'j'},
+		{"who-am-i", required_argument, 0, 'W'}, {"quiet", no_argument, 0, 'q'}, {"verbose", no_argument, 0, 'v'},
+		{"help", no_argument, 0, 'h'}, {0, 0, 0, 0},
+	};
+	int c;
+	char *endp;
+	while ((c = getopt_long(argc, argv, "h", longopts, NULL)) != -1) {
+		switch (c) {
+		case 'f': opt_firmware = optarg; break;
+		case 'b': opt_bootloader = optarg; break;
+		case 'p': opt_pty = optarg; break;
+		case 'F': opt_flash_file = optarg; break;
+		case 'E': opt_eeprom_file = optarg; break;
+		case 'l': opt_lockstep = 1; break;
+		case 'c': opt_control = 1; break;
+		case 'r': opt_realtime = 1; break;
+		case 'q': opt_quiet = 1; break;
+		case 'v': opt_verbose = 1; break;
+		case 'm':
+			opt_max_cycles = strtoull(optarg, &endp, 10);
+			if (*endp || !opt_max_cycles) { fprintf(stderr, "vuno: --max-cycles needs a positive integer\n"); return EXIT_USAGE; }
+			break;
+		case 's': {
+			double s = strtod(optarg, &endp);
+			if (*endp || !(s > 0)) { fprintf(stderr, "vuno: --max-seconds needs a positive number\n"); return EXIT_USAGE; }
+			opt_max_cycles = (uint64_t)(s * F_CPU + 0.5);
+			break;
+		}
+		case 'w':
+			opt_wall_timeout = strtod(optarg, &endp);
+			if (*endp || !(opt_wall_timeout > 0)) { fprintf(stderr, "vuno: --wall-timeout needs a positive number\n"); return EXIT_USAGE; }
+			break;
+		case 'j': opt_profile_json = optarg; break;
+		case 'W': opt_who = (uint8_t)strtoul(optarg, NULL, 0); break;
+		case 'h': usage(stdout); return EXIT_OK;
+		default: usage(stderr); return EXIT_USAGE;
+		}
+	}
+	if (optind < argc) {
+		if (opt_firmware || optind + 1 < argc) { usage(stderr); return EXIT_USAGE; }
+		opt_firmware = argv[optind];
+	}
+	if (!opt_firmware && !opt_bootloader && !opt_flash_file) {
+		fprintf(stderr, "vuno: nothing to run: give a firmware, --bootloader or --flash-file\n");
+		return EXIT_USAGE;
+	}
+	if (opt_firmware && access(opt_firmware, R_OK)) {
+		fprintf(stderr, "vuno: cannot read firmware %s: %s\n", opt_firmware, strerror(errno));
+		return EXIT_USAGE;
+	}
+	if (opt_bootloader && access(opt_bootloader, R_OK)) {
+		fprintf(stderr, "vuno: cannot read bootloader %s: %s\n", opt_bootloader, strerror(errno));
+		return EXIT_USAGE;
+	}
+
+	avr_global_logger_set(vuno_logger);
+	avr = avr_make_mcu_by_name("atmega328p");
+	if (!avr) { fprintf(stderr, "vuno: simavr has no atmega328p core\n"); return EXIT_USAGE; }
+	avr_init(avr);
+	avr->frequency = F_CPU;
+	avr->log = LOG_WARNING;
+	avr->gdb_port = 0;        /* a crash must end the run, not wait for gdb */
+	avr->sleep = no_sleep;    /* simavr's raw sleep usleeps; we pace ourselves (or not at all) */
+	memset(avr->flash, 0xff, avr->flashend + 1);
+	avr->codeend = 0;
+
+	/* Flash: the persisted image first, then a given firmware programmed over it (like an ISP). */
+	if (opt_flash_file) {
+		int r = load_file(opt_flash_file, avr->flash, avr->flashend + 1);
+		if (r < 0) return EXIT_USAGE;
+		if (r > 0) avr->codeend = avr->flashend;
+	}
+	uint16_t bss_end = 0x100;
+	int bss_known = 0;
+	if (opt_firmware && load_firmware(opt_firmware, &bss_end, &bss_known))
+		return EXIT_USAGE;
+	if (opt_bootloader) {
+		if (load_hex(opt_bootloader, 1)) return EXIT_USAGE;
+		avr->codeend = avr->flashend; /* the bootloader writes the whole application section */
+		avr->reset_pc = BOOT_START;   /* simavr ignores the BOOTRST fuse */
+		avr->pc = BOOT_START;
+		avr->data[MCUSR_DATA] = 1 << EXTRF; /* optiboot stays only after an external reset */
+	}
+	if (opt_eeprom_file) {
+		uint8_t ee[1024];
+		int r = load_file(opt_eeprom_file, ee, sizeof(ee));
+		if (r < 0) return EXIT_USAGE;
+		if (r > 0) {
+			avr_eeprom_desc_t d = { .ee = ee, .offset = 0, .size = sizeof(ee) };
+			avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &d);
+		}
+	}
+	memcpy(saved_flash, avr->flash, sizeof(saved_flash));
+	eeprom_get(saved_eeprom);
+
+	mpu6050_init(avr, &mpu, 0x68);
+	mpu.who_am_i = opt_who;
+	mpu6050_attach(avr, &mpu);
+	profiler_init(&prof, avr, &cycle_base);
+	prof.bss_known = bss_known;
+	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data
+	 * and .bss, the stack scan stops at the first untouched run anyway). */
+	profiler_paint(&prof, bss_known ? bss_end : 0x100);
+	enc_irq_a = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2);
+	enc_irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 3);
+	enc_output();
+
+	if (pty_bridge_open(&pty, avr, opt_pty))
+		return EXIT_USAGE;
+	printf("%s\n", pty.slave_path);
+	fflush(stdout);
+
+	signal(SIGINT, on_signal);
+	signal(SIGTERM, on_signal);
+	signal(SIGPIPE, SIG_IGN);
+	wall_start = last_persist = wall_now();
+
+	if (opt_lockstep) {
+		while (exit_code < 0 && !stdin_eof) {
+			read_commands(1);
+			service();
+		}
+		if (exit_code < 0)
+			set_exit(stop_signal ? EXIT_OK : EXIT_OK, stop_signal ? "signal" : "end of commands");
+	} else {
+		while (exit_code < 0) {
+			run_until(total_cycles() + 16000);
+			if (opt_control && !stdin_eof)
+				read_commands(0);
+		}
+	}
+
+	persist(0);
+	if (exit_code == EXIT_BAD_ACCESS)
+		fprintf(stderr, "vuno: invalid memory access by the AVR at cycle %llu: %s", (unsigned long long)total_cycles(), bad_msg);
+	if (exit_code == EXIT_CRASH)
+		fprintf(stderr, "vuno: the AVR crashed at cycle %llu, PC=0x%04x\n", (unsigned long long)total_cycles(), avr->pc);
+	if (opt_profile_json) {
+		FILE *f = fopen(opt_profile_json, "w");
+		if (f) {
+			profiler_json(&prof, f, total_cycles());
+			fputc('\n', f);
+			fclose(f);
+		} else
+			fprintf(stderr, "vuno: cannot write %s: %s\n", opt_profile_json, strerror(errno));
+	}
+	double wall = wall_now() - wall_start, sim = (double)total_cycles() / avr->frequency;
+	if (!opt_quiet)
+		fprintf(stderr, "vuno: exit %d (%s): %llu cycles = %.3f s simulated in %.3f s wall (%.2fx real time)\n",
+				exit_code, exit_reason, (unsigned long long)total_cycles(), sim, wall, wall > 0 ? sim / wall : 0.0);
+	pty_bridge_close(&pty);
+	return exit_code;
+}
