@@ -1,0 +1,43 @@
+// One whole control step: accelerometer roll + Kalman -> outer fuzzy (every `decimation` steps) -> PID.
+// Inputs are the raw sensor words (MPU6050 counts, encoder counts) and the time step in microseconds,
+// so the drivers only read registers; nothing here reads a clock.
+#ifndef FX_CONTROL_STEP_H
+#define FX_CONTROL_STEP_H
+#include "fixed.h"
+#include "kalman_q.h"
+#include "fuzzy_q.h"
+#include "pid_q.h"
+
+class ControlStep {
+public:
+    ControlStep();
+    void reset();                              // filter, controller state, consequents, PID
+    int8_t set_decimation(uint8_t n);          // outer ticks every n steps, 1..100
+    int8_t set_phi_ref(double phi_ref_rad);    // |phi_ref| <= 1.5 rad
+    int8_t set_gyro_scale(double lsb_per_dps); // MPU6050: 131 at +-250 deg/s; (1, 1000]
+    int8_t set_counts_per_rev(double counts);  // steering encoder counts per revolution (x4 decoding)
+
+    // ay, az: accelerometer Y (left), Z (up); gx: gyro X (forward) = roll rate; enc: steering counts;
+    // dt_us: time since the previous step (1..65535 us). Returns the PID output (FXQ_OUT).
+    int32_t step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us);
+
+    KalmanQ kalman;
+    FuzzyQ fuzzy;
+    PidQ pid;
+    int32_t phi_ref;        // FXQ_RAD
+    int32_t phi_acc;        // FXQ_DEG: accelerometer roll of the last step
+    int32_t phi;            // FXQ_RAD: filtered roll of the last step
+    int32_t delta;          // FXQ_RAD: steering angle of the last step
+    int32_t delta_ref;      // FXQ_RAD: held between outer ticks
+    int32_t out;            // FXQ_OUT
+    uint8_t decimation, phase;
+    bool outer_tick;        // whether the last step ran the outer loop
+    bool seeded;            // first step seeds the filter with the accelerometer roll (TKJ practice)
+    int32_t dt_q;           // FXQ_DT for dt_us_cached
+private:
+    uint16_t dt_us_cached;
+    int32_t gyro_k;         // deg/s per LSB in Q30 (FXQ_DEG + 8 bits)
+    int32_t enc_k;          // rad per count in Q36 (FXQ_RAD + 8 bits)
+};
+
+#endif

@@ -1,0 +1,153 @@
+// Fixed-point primitives of the core: saturating int32 arithmetic, round-to-nearest products.
+//
+// Rules every core file follows:
+// - each quantity has one named Q format (the FXQ_* constants below; docs/fixed_point.md says why);
+// - add/sub/mul saturate to [INT32_MIN, INT32_MAX]: no result ever wraps;
+// - rounding is to nearest, ties toward +infinity ((x + half) >> n on two's complement; gcc defines
+//   >> of a negative value as arithmetic, which every target we build for uses);
+// - widths are written explicitly (int32_t, int16_t): int is 16 bits on the AVR.
+#ifndef FX_FIXED_H
+#define FX_FIXED_H
+#include <stdint.h>
+
+#ifdef __AVR__
+#include <avr/pgmspace.h>
+#define FX_PROGMEM PROGMEM
+#define FX_READ_U16(p) pgm_read_word(p)
+#else
+#define FX_PROGMEM
+#define FX_READ_U16(p) (*(p))
+#endif
+
+// Q formats (number of fraction bits) per quantity.
+#define FXQ_DEG 22     // Kalman angle (deg), rate and bias (deg/s): int32, +-512, LSB 2.4e-7
+#define FXQ_P 30       // Kalman covariance and gains: int32, +-2, LSB 9.3e-10
+#define FXQ_DT 31      // time step (s): int32 in [0, 1), LSB 4.7e-10 s
+#define FXQ_RAD 28     // roll, steer, e, de, u, delta_ref, centres, sigmas (rad): +-8, LSB 3.7e-9
+#define FXQ_A 22       // consequents a0j,a1j,a2j: +-512 (default a2 reaches -150), LSB 2.4e-7
+#define FXQ_K 24       // critic gains k1, k2 and learning rate eta: +-128, LSB 6.0e-8
+#define FXQ_Z 16       // normalized membership argument z = slope*(x-c), t=(x-c)/sigma; slopes, 1/sigma
+#define FXQ_W 16       // memberships, firing strengths, normalized weights: uint16, 1.0 -> 65535
+#define FXQ_G 20       // PID gains: +-2048, LSB 9.5e-7
+#define FXQ_OUT 16     // PID output and integral (torque N m or PWM steps): +-32768, LSB 1.5e-5
+#define FXQ_DRATE 20   // PID derivative of the measurement (rad/s): +-2048, LSB 9.5e-7
+
+// Status codes of every setter (never stores a rejected value).
+#define FX_OK 0
+#define FX_ERR_NONFINITE (-1)
+#define FX_ERR_RANGE (-2)
+#define FX_ERR_INDEX (-3)
+
+namespace fx {
+
+static inline int32_t sat64(int64_t v) {
+    if (v > (int64_t)INT32_MAX) return INT32_MAX;
+    if (v < (int64_t)INT32_MIN) return INT32_MIN;
+    return (int32_t)v;
+}
+
+static inline int32_t add(int32_t a, int32_t b) {
+    int32_t r;
+    if (__builtin_add_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
+    return r;
+}
+
+static inline int32_t sub(int32_t a, int32_t b) {
+    int32_t r;
+    if (__builtin_sub_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
+    return r;
+}
+
+static inline int32_t neg(int32_t a) { return a == INT32_MIN ? INT32_MAX : -a; }
+
+static inline int32_t clamp(int32_t v, int32_t lo, int32_t hi) {
+    return v < lo ? lo : (v > hi ? hi : v);
+}
+
+// round(a * b / 2^shift), saturated; 1 <= shift <= 62.
+static inline int32_t mul(int32_t a, int32_t b, uint8_t shift) {
+    int64_t p = (int64_t)a * (int64_t)b;
+    p += (int64_t)1 << (shift - 1);
+    return sat64(p >> shift);
+}
+
+// round(a * w / 2^16) for a weight w in [0, 1): two 16x16->32 products, exact, never overflows
+// (|result| <= |a|). This is the inner-loop product of the fuzzy inference.
+static inline int32_t mulw(int32_t a, uint16_t w) {
+    int16_t ah = (int16_t)(a >> 16);
+    uint16_t al = (uint16_t)a;
+    int32_t hi = (int32_t)ah * (int32_t)w;
+    uint32_t lo = ((uint32_t)al * (uint32_t)w + 0x8000UL) >> 16;
+    return hi + (int32_t)lo;
+}
+
+// round(w1 * w2 / 2^16) for two weights.
+static inline uint16_t mulww(uint16_t a, uint16_t b) {
+    return (uint16_t)(((uint32_t)a * (uint32_t)b + 0x8000UL) >> 16);
+}
+
+// round(a >> n) with saturation-free arithmetic (n >= 1).
+static inline int32_t rshift_round(int32_t a, uint8_t n) {
+    return (int32_t)(((int64_t)a + ((int64_t)1 << (n - 1))) >> n);
+}
+
+// a << n saturated.
+static inline int32_t lshift_sat(int32_t a, uint8_t n) {
+    return sat64((int64_t)a << n);
+}
+
+// round(num * 2^frac / den) for 0 <= num, 0 < den <= 2^31 - 1, result saturated to INT32_MAX.
+// Restoring long division, one bit per iteration: cheaper on the AVR than a 64-bit division.
+static inline int32_t udiv_frac(uint32_t num, uint32_t den, uint8_t frac) {
+    uint32_t q = 0;
+    // integer part by repeated subtraction: callers use ratios below a few units
+    while (num >= den) {
+        num -= den;
+        if (++q > 0xFFFFu) return INT32_MAX;
+    }
+    for (uint8_t i = 0; i < frac; ++i) {
+        num <<= 1;  // num < den <= 2^31 - 1, so no bit is lost
+        q <<= 1;
+        if (q & 0x80000000UL) return INT32_MAX;
+        if (num >= den) {
+            num -= den;
+            q |= 1;
+        }
+    }
+    if ((num << 1) >= den) ++q;  // round to nearest
+    if (q > (uint32_t)INT32_MAX) return INT32_MAX;
+    return (int32_t)q;
+}
+
+// Signed version: sign(num) * round(|num| * 2^frac / den), den > 0.
+static inline int32_t div_frac(int32_t num, int32_t den, uint8_t frac) {
+    if (num >= 0) return udiv_frac((uint32_t)num, (uint32_t)den, frac);
+    uint32_t m = (uint32_t)0 - (uint32_t)num;
+    return -udiv_frac(m, (uint32_t)den, frac);
+}
+
+// Linear interpolation in a Q16 table at a Q16.16 argument x >= 0 (index = x >> shift). Beyond the
+// last entry reads the last entry. Same arithmetic as gen_tables.py's interp().
+static inline uint16_t lut(const uint16_t* tab, uint16_t n, int32_t x, uint8_t shift) {
+    uint32_t idx = (uint32_t)x >> shift;
+    if (idx >= (uint32_t)(n - 1)) return FX_READ_U16(&tab[n - 1]);
+    uint16_t frac = (uint16_t)((uint32_t)x & ((1UL << shift) - 1));
+    int32_t v0 = FX_READ_U16(&tab[idx]);
+    int32_t v1 = FX_READ_U16(&tab[idx + 1]);
+    return (uint16_t)(v0 + (((v1 - v0) * (int32_t)frac + (1L << (shift - 1))) >> shift));
+}
+
+// Conversion used by setters only (parameters arrive as floating point): round to nearest,
+// saturate. Returns false for a non-finite value.
+bool from_real(double v, uint8_t q, int32_t* out);
+
+// sigmoid(z) and exp(-t^2/2) for Q16.16 arguments; Q16 results (1.0 saturates to 65535).
+uint16_t sigmoid(int32_t z);
+uint16_t gauss(int32_t t);
+
+// atan2(y, x) in degrees (FXQ_DEG) for integer inputs (accelerometer counts); 0 for (0, 0).
+int32_t atan2_deg(int32_t y, int32_t x);
+
+}  // namespace fx
+
+#endif

@@ -1,0 +1,182 @@
+#include "fuzzy_q.h"
+#include <math.h>
+
+// Defaults (hil_sim/control/fuzzy.py): Table I memberships, PD-like consequents, delta_max 0.6 rad.
+// Integer literals (not double expressions) so that the AVR build, whose double is a 32-bit float,
+// starts from exactly the same bits as the host build.
+static const int32_t KP_SMALL = 12582912L, KP_LARGE = 18874368L;    // 3.0, 4.5 in FXQ_A
+static const int32_t KD_SMALL = 503316480L, KD_LARGE = 629145600L;  // 120, 150 in FXQ_A
+static const int32_t DEFAULT_A[9][3] = {
+    {0, -KP_LARGE, -KD_LARGE}, {0, -KP_LARGE, -KD_SMALL}, {0, -KP_LARGE, -KD_LARGE},
+    {0, -KP_SMALL, -KD_LARGE}, {0, -KP_SMALL, -KD_SMALL}, {0, -KP_SMALL, -KD_LARGE},
+    {0, -KP_LARGE, -KD_LARGE}, {0, -KP_LARGE, -KD_SMALL}, {0, -KP_LARGE, -KD_LARGE},
+};
+static const uint16_t UNIFORM_W = 7282;  // round(65536 / 9)
+
+FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
+    for (uint8_t j = 0; j < 9; ++j)
+        for (uint8_t m = 0; m < 3; ++m) a_init[j][m] = DEFAULT_A[j][m];
+    mf[FX_INPUT_E].slope = 2293760L;      // 35
+    mf[FX_INPUT_E].centre = 53687091L;    // 0.2 rad
+    mf[FX_INPUT_E].inv_sigma = 1310720L;  // 1/0.05
+    mf[FX_INPUT_DE].slope = 2293760L;     // 35
+    mf[FX_INPUT_DE].centre = 93952410L;   // 0.35 rad/tick
+    mf[FX_INPUT_DE].inv_sigma = 436907L;  // 1/0.15
+    k1 = 838861L;    // 0.05 (paper, simulation)
+    k2 = 167772L;    // 0.01
+    eta = 8388608L;  // 0.5
+    delta_max = 161061274L;  // 0.6 rad
+    a_max = 0;
+    s = -1;
+    reset();
+}
+
+void FuzzyQ::reset() {
+    for (uint8_t j = 0; j < 9; ++j) {
+        for (uint8_t m = 0; m < 3; ++m) a[j][m] = a_init[j][m];
+        wn[j] = UNIFORM_W;
+    }
+    e = de = e_prev = de_prev = r = u = delta_ref = 0;
+    ticks = 0;
+}
+
+static bool finite_in(double v, double lo, double hi, int8_t* err) {
+    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
+    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
+    return true;
+}
+
+int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double sigma) {
+    int8_t err = FX_OK;
+    if (input > FX_INPUT_DE) return FX_ERR_INDEX;
+    // slope*(x-c) and x/sigma must reach the tables' ends (|z| = 16, t = 8) well inside Q16.16
+    if (!finite_in(slope, 0.5, 1000.0, &err) || !finite_in(centre, 1e-4, 4.0, &err) ||
+        !finite_in(sigma, 1e-3, 4.0, &err))
+        return err;
+    MembershipQ m;
+    fx::from_real(slope, FXQ_Z, &m.slope);
+    fx::from_real(centre, FXQ_RAD, &m.centre);
+    fx::from_real(1.0 / sigma, FXQ_Z, &m.inv_sigma);
+    mf[input] = m;
+    return FX_OK;
+}
+
+int8_t FuzzyQ::set_critic(double nk1, double nk2, double neta) {
+    int8_t err = FX_OK;
+    if (!finite_in(nk1, 0.0, 100.0, &err) || !finite_in(nk2, 0.0, 100.0, &err) ||
+        !finite_in(neta, 0.0, 100.0, &err))
+        return err;
+    fx::from_real(nk1, FXQ_K, &k1);
+    fx::from_real(nk2, FXQ_K, &k2);
+    fx::from_real(neta, FXQ_K, &eta);
+    return FX_OK;
+}
+
+int8_t FuzzyQ::set_delta_max(double v) {
+    int8_t err = FX_OK;
+    if (!finite_in(v, 1e-6, 4.0, &err)) return err;
+    if (v <= 0.0) return FX_ERR_RANGE;
+    fx::from_real(v, FXQ_RAD, &delta_max);
+    return FX_OK;
+}
+
+int8_t FuzzyQ::set_a_max(double v) {
+    int8_t err = FX_OK;
+    if (!finite_in(v, 0.0, 500.0, &err)) return err;
+    fx::from_real(v, FXQ_A, &a_max);
+    return FX_OK;
+}
+
+int8_t FuzzyQ::set_consequent(uint8_t j, uint8_t m, double v) {
+    int8_t err = FX_OK;
+    if (j > 8 || m > 2) return FX_ERR_INDEX;
+    if (!finite_in(v, -500.0, 500.0, &err)) return err;
+    fx::from_real(v, FXQ_A, &a_init[j][m]);
+    a[j][m] = a_init[j][m];
+    return FX_OK;
+}
+
+void FuzzyQ::errors(int32_t phi_ref, int32_t phi) {
+    e = fx::sub(phi_ref, phi);
+    de = ticks ? fx::sub(e, e_prev) : 0;
+}
+
+void FuzzyQ::adapt() {
+    using namespace fx;
+    if (!critic) { r = 0; return; }  // the fixed FIS has no critic (as the reference: r = 0)
+    // r = k1 e + k2 de (eq 15), FXQ_RAD
+    r = add(mul(k1, e, FXQ_K), mul(k2, de, FXQ_K));
+    if (ticks == 0) return;  // no previous action to judge yet
+    // g = s * eta * r, then a[j][m] += g * x_prev[m] * wn_prev[j] with x_prev = (1, e_prev, de_prev)
+    int32_t g = mul(eta, r, FXQ_K);
+    if (s < 0) g = neg(g);
+    // g_m in FXQ_RAD (rad of delta per unit of coefficient); the consequents are FXQ_A, 6 bits coarser:
+    // keep the products in FXQ_RAD and round once when adding
+    int32_t gm[3];
+    gm[0] = g;
+    gm[1] = mul(g, e_prev, FXQ_RAD);
+    gm[2] = mul(g, de_prev, FXQ_RAD);
+    for (uint8_t j = 0; j < 9; ++j) {
+        uint16_t w = wn[j];
+        for (uint8_t m = 0; m < 3; ++m) {
+            int32_t d = rshift_round(mulw(gm[m], w), FXQ_RAD - FXQ_A);
+            int32_t v = add(a[j][m], d);
+            if (a_max) v = clamp(v, -a_max, a_max);
+            a[j][m] = v;
+        }
+    }
+}
+
+static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
+    using namespace fx;
+    // N(x) = sigmoid(-slope (x + c)), Z(x) = exp(-(x/sigma)^2 / 2), P(x) = sigmoid(slope (x - c))
+    mu[0] = sigmoid(neg(mul(p.slope, add(x, p.centre), FXQ_RAD)));
+    mu[1] = gauss(mul(p.inv_sigma, x, FXQ_RAD));
+    mu[2] = sigmoid(mul(p.slope, sub(x, p.centre), FXQ_RAD));
+}
+
+int32_t FuzzyQ::infer() {
+    using namespace fx;
+    uint16_t me[3], md[3], w[9];
+    memberships(e, mf[FX_INPUT_E], me);
+    memberships(de, mf[FX_INPUT_DE], md);
+    uint32_t sum = 0;
+    for (uint8_t i = 0; i < 3; ++i)
+        for (uint8_t k = 0; k < 3; ++k) {
+            uint16_t v = mulww(me[i], md[k]);
+            w[3 * i + k] = v;
+            sum += v;
+        }
+    if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
+        for (uint8_t j = 0; j < 9; ++j) wn[j] = UNIFORM_W;
+    } else {
+        // one division per tick: inv = 2^32 / sum, so wn = w * inv / 2^16 (Q16)
+        uint32_t inv = 0xFFFFFFFFUL / sum;
+        uint16_t ih = (uint16_t)(inv >> 16), il = (uint16_t)inv;
+        for (uint8_t j = 0; j < 9; ++j) {
+            uint32_t v = (uint32_t)w[j] * ih + (((uint32_t)w[j] * il + 0x8000UL) >> 16);
+            wn[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
+        }
+    }
+    // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de with A_m = sum_j wn_j a_mj
+    int32_t A[3] = {0, 0, 0};
+    for (uint8_t j = 0; j < 9; ++j)
+        for (uint8_t m = 0; m < 3; ++m) A[m] = add(A[m], mulw(a[j][m], wn[j]));
+    u = add(add(lshift_sat(A[0], FXQ_RAD - FXQ_A), mul(A[1], e, FXQ_A)), mul(A[2], de, FXQ_A));
+    delta_ref = clamp(u, neg(delta_max), delta_max);
+    return delta_ref;
+}
+
+void FuzzyQ::finish() {
+    e_prev = e;
+    de_prev = de;
+    if (ticks != 0xFFFFu) ++ticks;
+}
+
+int32_t FuzzyQ::step(int32_t phi_ref, int32_t phi) {
+    errors(phi_ref, phi);
+    adapt();
+    infer();
+    finish();
+    return delta_ref;
+}

@@ -1,0 +1,50 @@
+// The paper's 9-rule TSK fuzzy controller in fixed point: fixed consequents ("Fuzzy FIS") or tuned
+// online by the critic (eq 15, 20-24). Contract: hil_sim/control/fuzzy.py (the double reference).
+#ifndef FX_FUZZY_Q_H
+#define FX_FUZZY_Q_H
+#include "fixed.h"
+
+#define FX_INPUT_E 0
+#define FX_INPUT_DE 1
+
+struct MembershipQ {
+    int32_t slope;      // FXQ_Z (1/rad)
+    int32_t centre;     // FXQ_RAD
+    int32_t inv_sigma;  // FXQ_Z (1/rad)
+};
+
+class FuzzyQ {
+public:
+    explicit FuzzyQ(bool critic = true);
+    void reset();  // initial consequents back, error history cleared; parameters kept
+
+    // Setters validate (finite, range) before storing anything; they return FX_OK or FX_ERR_*.
+    int8_t set_membership(uint8_t input, double slope, double centre, double sigma);
+    int8_t set_critic(double k1, double k2, double eta);  // each finite, in [0, 100]
+    int8_t set_delta_max(double delta_max_rad);           // (0, 4]
+    int8_t set_a_max(double a_max);                       // (0, 500], or 0 for no clamp
+    // Initial consequent (also applied to the current table): rule j 0..8, coefficient m 0..2
+    int8_t set_consequent(uint8_t j, uint8_t m, double value);  // |value| <= 500
+    void set_critic_enabled(bool on) { critic = on; }
+
+    // One outer tick: phi_ref, phi in FXQ_RAD; returns delta_ref (FXQ_RAD), clamped.
+    int32_t step(int32_t phi_ref, int32_t phi);
+    // The stages of step(), callable one by one (the cycle benchmark times them):
+    void errors(int32_t phi_ref, int32_t phi);  // e, de
+    void adapt();                               // critic update (needs errors())
+    int32_t infer();                            // memberships, weights, u, delta_ref
+    void finish();                              // keep e, de, wn for the next tick
+
+    int32_t a[9][3], a_init[9][3];  // FXQ_A
+    MembershipQ mf[2];
+    int32_t k1, k2, eta;            // FXQ_K
+    int32_t delta_max, a_max;       // FXQ_RAD, FXQ_A (0: no clamp)
+    int8_t s;                       // plant-gradient sign (-1 for Meijaard's convention)
+    bool critic;
+    // state of the last tick
+    int32_t e, de, e_prev, de_prev, r, u, delta_ref;  // FXQ_RAD
+    uint16_t wn[9];                 // FXQ_W
+    uint16_t ticks;                 // saturates at 65535 (only "first tick or not" matters)
+};
+
+#endif

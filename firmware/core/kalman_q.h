@@ -1,0 +1,24 @@
+// Two-state roll / gyro-bias Kalman filter (paper eq 25-36, TKJ scalar form) in fixed point.
+// Units as the reference hil_sim/control/kalman.py: deg, deg/s, s. Time is passed in.
+#ifndef FX_KALMAN_Q_H
+#define FX_KALMAN_Q_H
+#include "fixed.h"
+
+class KalmanQ {
+public:
+    KalmanQ();
+    void reset();                                 // angle, bias, P to zero; parameters kept
+    void set_angle(int32_t angle_deg_q);          // FXQ_DEG; bias and P kept
+    // q_angle, q_bias per second, r in deg^2; each finite and in (0, 1]
+    int8_t set_params(double q_angle, double q_bias, double r_measure);
+    // one predict + update. new_angle, new_rate in FXQ_DEG, dt in FXQ_DT (s). Returns the angle.
+    int32_t update(int32_t new_angle_deg_q, int32_t new_rate_dps_q, int32_t dt_q);
+
+    int32_t angle, bias, rate;   // FXQ_DEG
+    int32_t P[2][2];             // FXQ_P
+    int32_t q_angle, q_bias, r;  // FXQ_P
+private:
+    int32_t dt_cached, qb_dt;    // q_bias*dt and q_angle for the cached dt
+};
+
+#endif

@@ -1,0 +1,26 @@
+// Steering PID with the Arduino PID library's behaviour, time passed in. Contract:
+// hil_sim/control/pid.py. Setpoint and measurement in FXQ_RAD, output in FXQ_OUT, dt in FXQ_DT.
+#ifndef FX_PID_Q_H
+#define FX_PID_Q_H
+#include "fixed.h"
+
+class PidQ {
+public:
+    PidQ();
+    int8_t set_gains(double kp, double ki, double kd);      // each finite, in [0, 2000]
+    int8_t set_limits(double out_min, double out_max);      // finite, |.| <= 30000, min < max
+    void reset();
+    void set_manual(int32_t output);                        // FXQ_OUT, clamped
+    void set_auto();                                        // bumpless
+    int32_t update(int32_t sp, int32_t meas, int32_t dt);
+
+    int32_t kp, ki, kd;           // FXQ_G
+    int32_t out_min, out_max;     // FXQ_OUT
+    int32_t integral, output;     // FXQ_OUT
+    int32_t prev_meas;            // FXQ_RAD
+    bool have_prev, manual;
+private:
+    int32_t dt_cached, inv_dt;    // 1/dt in FXQ_Z for the cached dt
+};
+
+#endif
