@@ -228,3 +228,28 @@ def test_project_firmware_builds_from_repo_root_with_pio_env(env_name, tmp_path)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     assert (tmp_path / env_name / "firmware.elf").is_file()
     assert "Flash:" in proc.stdout and "from 32256 bytes" in proc.stdout
+
+
+def test_project_ini_mechanism_on_stand_in_sources(tmp_path):
+    """The repository's platformio.ini, unchanged, on a stand-in firmware tree: firmware/src is the
+    Arduino entry point, firmware/core/*.cpp are compiled in and on the include path, and uno_hil adds
+    BIKE_HIL=1 (checked by the preprocessor)."""
+    shutil.copy(REPO / "platformio.ini", tmp_path / "platformio.ini")
+    (tmp_path / "firmware" / "src").mkdir(parents=True)
+    (tmp_path / "firmware" / "core").mkdir(parents=True)
+    (tmp_path / "firmware" / "core" / "stand_in.h").write_text("int stand_in_twice(int x);\n")
+    (tmp_path / "firmware" / "core" / "stand_in.cpp").write_text(
+        '#include "stand_in.h"\nint stand_in_twice(int x) { return 2 * x; }\n'
+    )
+    (tmp_path / "firmware" / "src" / "main.cpp").write_text(
+        "#include <Arduino.h>\n#include <Wire.h>\n#include \"stand_in.h\"\n"
+        "#ifndef BIKE_HIL\n#define BIKE_HIL 0\n#endif\n"
+        "void setup() { Serial.begin(250000); Wire.begin(); Serial.println(stand_in_twice(BIKE_HIL)); }\n"
+        "void loop() {}\n"
+    )
+    uno = bbuild.build("uno", tmp_path)
+    assert any(c.endswith("core/stand_in.cpp.o") for c in uno.compiled)
+    assert uno.elf == tmp_path / ".pio" / "build" / "uno" / "firmware.elf"
+    hil = bbuild.build("uno_hil", tmp_path, verbose=True)
+    assert "-DBIKE_HIL=1" in hil.output
+    assert hil.hex is not None and hil.hex.is_file()
