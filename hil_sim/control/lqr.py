@@ -145,7 +145,7 @@ class LQRBalance:
         if not np.all(np.isfinite(x)):
             raise ParameterError("x_hat must be finite")
         x_ss, u_ss = self.feedforward(phi_ref_rad)
-        u = u_ss - float(self.K @ (x - x_ss))
+        u = u_ss - float((self.K @ (x - x_ss))[0])
         if self.torque_limit_Nm is not None:
             u = min(max(u, -self.torque_limit_Nm), self.torque_limit_Nm)
         return u
