@@ -109,3 +109,16 @@ def test_bad_inputs():
         ctrl.step([0.0, np.nan, 0.0, 0.0])
     with pytest.raises(ParameterError, match="phi_ref_rad"):
         ctrl.step([0.0] * 4, np.inf)
+
+
+@pytest.mark.parametrize("name", ["paper", "benchmark"])
+def test_for_bike_uses_the_project_plant(name):
+    from hil_sim.bikes import get_bike
+    from hil_sim.plant import state_space as plant_state_space
+
+    ctrl = LQRBalance.for_bike(get_bike(name), 10 / 3.6, 0.01)
+    assert np.max(np.abs(ctrl.closed_loop_eigenvalues())) < 1.0
+    if name == "paper":  # the project's plant is eq 1 with the paper's matrices: same design as here
+        A, B = state_space(V_10KMH)
+        np.testing.assert_allclose(plant_state_space(get_bike(name), V_10KMH)[0], A, rtol=1e-12)
+        np.testing.assert_allclose(ctrl.K, LQRBalance(A, B[:, 1], 0.01).K, rtol=1e-9)
