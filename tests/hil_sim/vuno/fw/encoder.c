@@ -14,7 +14,7 @@ static void step(void)
 	last = now;
 }
 ISR(INT0_vect) { step(); }
-ISR(INT1_vect) { step(); }
+ISR(INT1_vect, ISR_ALIASOF(INT0_vect)); /* one body: identical ISRs merged by gcc would nest via reti */
 int main(void)
 {
 	DDRD &= ~(_BV(2) | _BV(3));
