@@ -3,8 +3,8 @@
 // Rules every core file follows:
 // - each quantity has one named Q format (the FXQ_* constants below; docs/fixed_point.md says why);
 // - add/sub/mul saturate to [INT32_MIN, INT32_MAX]: no result ever wraps;
-// - rounding is to nearest, ties toward +infinity ((x + half) >> n on two's complement; gcc defines
-//   >> of a negative value as arithmetic, which every target we build for uses);
+// - rounding is to nearest: products (mul) round ties away from zero, shifts (rshift_round, lut)
+//   ties toward +infinity; gcc defines >> of a negative value as arithmetic on every target we use;
 // - widths are written explicitly (int32_t, int16_t): int is 16 bits on the AVR.
 #ifndef FX_FIXED_H
 #define FX_FIXED_H
@@ -38,6 +38,8 @@
 #define FX_ERR_RANGE (-2)
 #define FX_ERR_INDEX (-3)
 
+#define FX_INLINE inline __attribute__((always_inline))
+
 namespace fx {
 
 static inline int32_t sat64(int64_t v) {
@@ -64,16 +66,14 @@ static inline int32_t clamp(int32_t v, int32_t lo, int32_t hi) {
     return v < lo ? lo : (v > hi ? hi : v);
 }
 
-// round(a * b / 2^shift), saturated; 1 <= shift <= 62.
-static inline int32_t mul(int32_t a, int32_t b, uint8_t shift) {
-    int64_t p = (int64_t)a * (int64_t)b;
-    p += (int64_t)1 << (shift - 1);
-    return sat64(p >> shift);
-}
+// round(a * b / 2^shift), saturated; 1 <= shift <= 62; ties away from zero. Out of line (fixed.cpp):
+// the 64-bit product is assembled from four 16x16->32 products and shifted bytewise, because
+// avr-gcc's int64 multiply and shifts cost ~10x more (measured: 41,654 cycles per control step).
+int32_t mul(int32_t a, int32_t b, uint8_t shift);
 
 // round(a * w / 2^16) for a weight w in [0, 1): two 16x16->32 products, exact, never overflows
 // (|result| <= |a|). This is the inner-loop product of the fuzzy inference.
-static inline int32_t mulw(int32_t a, uint16_t w) {
+static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
     int16_t ah = (int16_t)(a >> 16);
     uint16_t al = (uint16_t)a;
     int32_t hi = (int32_t)ah * (int32_t)w;
@@ -86,14 +86,18 @@ static inline uint16_t mulww(uint16_t a, uint16_t b) {
     return (uint16_t)(((uint32_t)a * (uint32_t)b + 0x8000UL) >> 16);
 }
 
-// round(a >> n) with saturation-free arithmetic (n >= 1).
-static inline int32_t rshift_round(int32_t a, uint8_t n) {
-    return (int32_t)(((int64_t)a + ((int64_t)1 << (n - 1))) >> n);
+// round(a / 2^n), ties toward +infinity, in 32-bit arithmetic (n >= 1):
+// floor((a + 2^(n-1)) / 2^n) = floor((floor(a / 2^(n-1)) + 1) / 2), which cannot overflow.
+static FX_INLINE int32_t rshift_round(int32_t a, uint8_t n) {
+    return ((a >> (n - 1)) + 1) >> 1;
 }
 
-// a << n saturated.
-static inline int32_t lshift_sat(int32_t a, uint8_t n) {
-    return sat64((int64_t)a << n);
+// a << n saturated (0 <= n <= 30).
+static FX_INLINE int32_t lshift_sat(int32_t a, uint8_t n) {
+    int32_t lim = INT32_MAX >> n;
+    if (a > lim) return INT32_MAX;
+    if (a < -lim - 1) return INT32_MIN;
+    return (int32_t)((uint32_t)a << n);
 }
 
 // round(num * 2^frac / den) for 0 <= num, 0 < den <= 2^31 - 1, result saturated to INT32_MAX.

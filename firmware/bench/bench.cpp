@@ -1,0 +1,119 @@
+// Cycle benchmark of the core on the ATmega328P (run on simavr): each stage and one whole control
+// step, fixed point and float, timed with Timer1 at prescaler 1 (one count per CPU cycle) minus the
+// cost of an empty measurement. Prints "cycles <stage> <fixed> <float>" lines (worst case over a
+// realistic run), then "done". Stages are timed on their own objects fed with the same signals.
+#include <math.h>
+#include "avr_io.h"
+#include "float_twin.h"
+#include "../core/control_step.h"
+
+#ifdef __AVR__
+#define T_START() (TCNT1 = 0)
+#define T_READ() (TCNT1)
+static void timer_init() { TCCR1A = 0; TCCR1B = (1 << CS10); }
+#else
+#define T_START() ((void)0)
+#define T_READ() (0)
+static void timer_init() {}
+#endif
+
+static ControlStep cs;
+static ControlStepF csf;
+static KalmanQ kq;
+static KalmanF kf;
+static FuzzyQ fq;
+static FuzzyF ff;
+static PidQ pq;
+static PidF pf;
+
+enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_N };
+static const char* const NAMES[ST_N] = {"accel_roll", "kalman", "membership_inference", "critic_update", "pid",
+                                        "control_step", "control_step_inner"};
+static uint16_t worst[ST_N][2];
+static uint16_t overhead;
+
+#define MEASURE(stage, which, code)                       \
+    do {                                                  \
+        T_START();                                        \
+        code;                                             \
+        uint16_t t_ = (uint16_t)(T_READ() - overhead);    \
+        if (t_ > worst[stage][which]) worst[stage][which] = t_; \
+    } while (0)
+
+// a tilted bike falling back: deterministic synthetic sensor words around phi0 = -15 deg
+static volatile int16_t in_ay, in_az, in_gx;
+static volatile int32_t in_enc;
+
+int main() {
+    io_init();
+    timer_init();
+    {
+        T_START();
+        uint16_t t = T_READ();
+        overhead = t;
+    }
+    csf.init(); kf.init(); ff.init(); pf.init();
+    uint32_t lcg = 12345;
+    int32_t phase_q = 0;
+    float delta_ref_f = 0;
+    int32_t delta_ref_q = 0;
+    for (uint16_t i = 0; i < 400; ++i) {
+        lcg = lcg * 1103515245UL + 12345UL;
+        int16_t noise = (int16_t)((lcg >> 16) & 0x1FF) - 256;
+        // roll sweeps between -15 and +5 deg: ay = g sin(phi), az = g cos(phi) in 16384 LSB/g
+        int32_t phi_centi = -1500 + (int32_t)(i % 200) * 10;
+        float ph = phi_centi * 0.01f * 0.0174533f;
+        in_ay = (int16_t)(16384.0f * sinf(ph)) + noise;
+        in_az = (int16_t)(16384.0f * cosf(ph)) - noise / 2;
+        in_gx = (int16_t)(1310 + noise);
+        in_enc = (int32_t)(i % 50) - 25;
+        int16_t ay = in_ay, az = in_az, gx = in_gx;
+        int32_t enc = in_enc;
+        bool outer = (phase_q == 0);
+
+        MEASURE(outer ? ST_STEP : ST_STEP_INNER, 0, cs.step(ay, az, gx, enc, 1000));
+        MEASURE(outer ? ST_STEP : ST_STEP_INNER, 1, csf.step(ay, az, gx, enc, 1000));
+
+        int32_t acc_q = 0;
+        float acc_f = 0;
+        MEASURE(ST_ATAN, 0, acc_q = fx::atan2_deg(ay, az));
+        MEASURE(ST_ATAN, 1, acc_f = atan2f((float)ay, (float)az) * 57.29578f);
+        int32_t rate_q = fx::mul(gx, 8196502L, 8);
+        float rate_f = gx * (1.0f / 131.0f);
+        if (i == 0) { kq.set_angle(acc_q); kf.angle = acc_f; }
+        MEASURE(ST_KALMAN, 0, kq.update(acc_q, rate_q, 2147484L));
+        MEASURE(ST_KALMAN, 1, kf.update(acc_f, rate_f, 0.001f));
+        if (outer) {
+            int32_t phi_q = fx::mul(kq.angle, 1199381129L, 30);
+            float phi_f = kf.angle * 0.017453292f;
+            fq.errors(0, phi_q);
+            ff.errors(0.0f, phi_f);
+            MEASURE(ST_CRITIC, 0, fq.adapt());
+            MEASURE(ST_CRITIC, 1, ff.adapt());
+            MEASURE(ST_INFER, 0, delta_ref_q = fq.infer());
+            MEASURE(ST_INFER, 1, delta_ref_f = ff.infer());
+            fq.finish();
+            ff.finish();
+        }
+        int32_t delta_q = fx::mul(enc, 539721508L, 8);
+        float delta_f = enc * (6.2831853f / 800.0f);
+        MEASURE(ST_PID, 0, pq.update(delta_ref_q, delta_q, 2147484L));
+        MEASURE(ST_PID, 1, pf.update(delta_ref_f, delta_f, 0.001f));
+        if (++phase_q >= 10) phase_q = 0;
+    }
+    io_puts("overhead ");
+    io_putl(overhead);
+    io_putc('\n');
+    for (uint8_t s = 0; s < ST_N; ++s) {
+        io_puts("cycles ");
+        io_puts(NAMES[s]);
+        io_putc(' ');
+        io_putl(worst[s][0]);
+        io_putc(' ');
+        io_putl(worst[s][1]);
+        io_putc('\n');
+    }
+    io_puts("done\n");
+    io_end();
+    return 0;
+}
