@@ -1,0 +1,257 @@
+"""The closed loop in double precision: plant + actuator + sensors + the controller stack.
+
+Two actuator modes (the scenario says which):
+- "ideal" (the paper's simulations): the outer controller sees the roll at every outer tick and its steering
+  reference is held until the next one; the inner loop is the paper's CONTINUOUS PID (300/100/200) on an ideal
+  torque actuator. PID and plant together are linear, so `Bicycle.step_pid` integrates them exactly (ZOH) over a
+  whole outer tick, however stiff Kd = 200 makes them.
+- "motor" (the paper's bench and our firmware): everything runs at the firmware's loop rate (`loop_period_s`,
+  500 Hz): the sensors give raw counts, the Kalman filter estimates roll, the outer controller runs every
+  `outer_period_s`, the discrete PID turns the encoder angle error into a PWM duty and direction, the H-bridge and
+  the DC motor turn that into steering torque. `FirmwareTwin` is exactly what the firmware's control step does, in
+  double precision, so the fixed-point core and the real firmware can be swapped in for it.
+
+The outer period (10 ms) is ours: the paper gives no sample time, and de = e(k) - e(k-1) depends on it. See
+docs/controllers.md for why 10 ms.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Optional
+
+import numpy as np
+
+from .bikes import get_bike, scale_mass
+from .control.fuzzy import DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
+from .control.kalman import KalmanRoll, roll_from_accel
+from .control.lqr import LQRBalance
+from .control.pid import PID
+from .metrics import Metrics, compute_metrics
+from .plant import Bicycle
+from .scenario import Scenario
+from .sensors import MPU6050Model, QuadratureEncoder, gyro_counts_to_dps
+
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Every tunable of the controller stack; a scenario's [controller_params] overrides any of them.
+
+    None means "the default for this actuator mode" (the paper's simulation or bench values)."""
+    outer_period_s: float = 0.01      # outer (fuzzy / LQR) period; de is per this period
+    loop_period_s: float = 0.002      # firmware loop (sensors, Kalman, PID) in "motor" mode: 500 Hz
+    k1: Optional[float] = None        # critic r = k1 e + k2 de (eq 15); paper: 0.05 (sim), 0.4 (bench)
+    k2: Optional[float] = None        # paper: 0.01 (sim), 0.3 (bench)
+    eta: Optional[float] = None       # learning rate; paper: 0.5 (sim), 1.0 (bench)
+    delta_max_rad: float = 0.6        # steering reference limit (about 34 deg)
+    pid_kp: Optional[float] = None    # inner PID; paper: 300/100/200 (sim, N m per rad), 40/0.001/1 (bench)
+    pid_ki: Optional[float] = None
+    pid_kd: Optional[float] = None
+    consequents: Optional[list] = None  # 9x3 initial consequents; default: DEFAULT_CONSEQUENTS
+    # Ideal mode only: where the continuous PID takes its derivative. "error" (Simulink's PID block, which
+    # the paper's MATLAB simulation most likely used) follows the reference closely; "measurement" (no kick,
+    # the firmware's choice) lags it by about Kp/Kd = 0.67 s with the paper's gains. See docs/controllers.md.
+    pid_derivative: str = "error"
+    supply_V: float = 24.0            # bench motor supply
+
+    def resolved(self, actuator: str) -> "ControllerConfig":
+        sim = actuator == "ideal"
+        defaults = dict(k1=0.05 if sim else 0.4, k2=0.01 if sim else 0.3, eta=0.5 if sim else 1.0,
+                        pid_kp=300.0 if sim else 40.0, pid_ki=100.0 if sim else 0.001,
+                        pid_kd=200.0 if sim else 1.0)
+        return replace(self, **{k: (getattr(self, k) if getattr(self, k) is not None else v)
+                                for k, v in defaults.items()})
+
+
+@dataclass
+class Trajectory:
+    """One run, sampled at the outer period (ideal) or the loop period (motor). Columns carry their units."""
+    columns: dict = field(default_factory=dict)
+
+    CSV_COLUMNS = ("t_s", "phi_deg", "phi_ref_deg", "delta_deg", "delta_ref_deg", "torque_Nm",
+                   "phi_est_deg", "critic_r", "duty", "psi_deg", "x_m", "y_m", "roll_torque_Nm", "speed_kmh")
+
+    def __getitem__(self, key) -> np.ndarray:
+        return self.columns[key]
+
+    def write_csv(self, path) -> None:
+        data = np.column_stack([self.columns[c] for c in self.CSV_COLUMNS])
+        np.savetxt(path, data, delimiter=",", header=",".join(self.CSV_COLUMNS), comments="", fmt="%.9g")
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    config: ControllerConfig
+    trajectory: Trajectory
+    metrics: Metrics
+    final_consequents: Optional[np.ndarray] = None
+
+
+def make_outer_controller(name: str, cfg: ControllerConfig):
+    cons = np.array(cfg.consequents if cfg.consequents is not None else DEFAULT_CONSEQUENTS, dtype=float)
+    if name == "critic":
+        return CriticNeuroFuzzy(consequents=cons, k1=cfg.k1, k2=cfg.k2, eta=cfg.eta, delta_max_rad=cfg.delta_max_rad)
+    if name == "fis":
+        return FixedFIS(consequents=cons, delta_max_rad=cfg.delta_max_rad)
+    raise ValueError(f"not a fuzzy controller: {name}")
+
+
+def run_scenario(sc: Scenario, controller: Optional[str] = None, cfg: Optional[ControllerConfig] = None,
+                 outer_factory=None) -> RunResult:
+    """Run one scenario; `outer_factory(cfg)` may supply another outer controller with the same step()
+    interface (the fixed-point core, for example)."""
+    if controller is not None:
+        sc = sc.with_controller(controller)
+    base = cfg or ControllerConfig()
+    base = replace(base, **sc.controller_params) if sc.controller_params else base
+    cfg = base.resolved(sc.actuator)
+    bike = scale_mass(get_bike(sc.bike), sc.mass_scale)
+    plant = Bicycle(bike, sc.speed_mps, phi_rad=sc.phi0_deg * DEG)
+    rng = np.random.default_rng(sc.seed)
+    if sc.actuator == "ideal":
+        traj, outer = _run_ideal(sc, cfg, bike, plant, rng, outer_factory)
+    else:
+        traj, outer = _run_motor(sc, cfg, bike, plant, rng, outer_factory)
+    m = compute_metrics(traj["t_s"], traj["phi_deg"], traj["phi_ref_deg"], traj["torque_Nm"],
+                        band_deg=sc.settling_band_deg)
+    cons = np.array(outer.consequents, dtype=float) if hasattr(outer, "consequents") else None
+    return RunResult(sc, cfg, traj, m, cons)
+
+
+class _Log:
+    def __init__(self):
+        self.rows = {c: [] for c in Trajectory.CSV_COLUMNS}
+
+    def add(self, **kw):
+        for c in Trajectory.CSV_COLUMNS:
+            self.rows[c].append(kw.get(c, 0.0))
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory({c: np.asarray(v, dtype=float) for c, v in self.rows.items()})
+
+
+def _steps(duration_s: float, dt: float) -> int:
+    return int(round(duration_s / dt))
+
+
+def _lqr_for(bike, speed_mps, dt):
+    return LQRBalance.for_bike(bike, speed_mps, dt)
+
+
+def _run_ideal(sc, cfg, bike, plant, rng, outer_factory):
+    T = cfg.outer_period_s
+    outer = None
+    if sc.controller == "lqr":
+        lqr = _lqr_for(bike, sc.speed_mps, T)
+        lqr_speed = sc.speed_mps
+    else:
+        outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg)
+    log = _Log()
+    delta_ref = 0.0
+    torque = 0.0
+    r = 0.0
+    if cfg.pid_derivative not in ("error", "measurement"):
+        raise ValueError(f"pid_derivative must be 'error' or 'measurement', got {cfg.pid_derivative!r}")
+    m_inv = np.linalg.inv(bike.M)
+    for k in range(_steps(sc.duration_s, T) + 1):
+        t = k * T
+        v_kmh = sc.speed_kmh_at(t)
+        if abs(v_kmh / 3.6 - plant.speed_mps) > 1e-12:
+            plant.set_speed(v_kmh / 3.6)
+        phi_ref = sc.reference.at(t) * DEG
+        tau_d = sc.roll_torque_at(t)
+        if sc.controller == "lqr":
+            if abs(plant.speed_mps - lqr_speed) > 1e-12:
+                lqr, lqr_speed = _lqr_for(bike, plant.speed_mps, T), plant.speed_mps
+            state = np.array([plant.phi_rad, plant.delta_rad, plant.phi_dot_rad_s, plant.delta_dot_rad_s])
+            torque_cmd = lqr.step(state, phi_ref)
+        else:
+            new_ref = outer.step(phi_ref, plant.phi_rad)
+            r = getattr(outer, "r", 0.0)
+            if cfg.pid_derivative == "error" and new_ref != delta_ref:
+                # Derivative on the error of a reference held between ticks: each jump of delta_ref is an
+                # impulse Kd * jump (N m s) on the steering, which changes the velocities by M^-1 [0, impulse].
+                # Exact, and the rest of the PID stays linear (derivative on measurement) inside step_pid.
+                dq = m_inv @ np.array([0.0, cfg.pid_kd * (new_ref - delta_ref)])
+                plant.set_state(phi_dot_rad_s=plant.phi_dot_rad_s + dq[0],
+                                delta_dot_rad_s=plant.delta_dot_rad_s + dq[1])
+            delta_ref = new_ref
+        pre = _plant_row(plant)
+        if sc.controller == "lqr":
+            torque = plant.step(T, steer_torque_Nm=torque_cmd, roll_torque_Nm=tau_d).mean_Nm
+        else:
+            torque = plant.step_pid(T, delta_ref, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, roll_torque_Nm=tau_d).mean_Nm
+        log.add(t_s=t, phi_ref_deg=phi_ref / DEG, delta_ref_deg=delta_ref / DEG, torque_Nm=torque,
+                phi_est_deg=pre["phi_deg"], critic_r=r, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **pre)
+    return log.trajectory(), outer
+
+
+def _plant_row(plant) -> dict:
+    return dict(phi_deg=plant.phi_rad / DEG, delta_deg=plant.delta_rad / DEG, psi_deg=plant.psi_rad / DEG,
+                x_m=plant.x_m, y_m=plant.y_m)
+
+
+class FirmwareTwin:
+    """The firmware's control step in double precision: raw sensor counts in, PWM duty and direction out.
+
+    Kalman roll filter -> outer controller every `decimation` ticks -> steering PID on the encoder angle.
+    The fixed-point core (firmware/core) and the firmware in HIL mode do exactly this, tick for tick."""
+
+    def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float):
+        self.cfg = cfg
+        self.outer = outer
+        self.dt = cfg.loop_period_s
+        self.decimation = max(1, int(round(cfg.outer_period_s / cfg.loop_period_s)))
+        self.kalman = KalmanRoll()
+        self.pid = PID(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, -1.0, 1.0)
+        self.counts_per_rad = counts_per_rad
+        self.tick = 0
+        self.delta_ref = 0.0
+        self.phi_est_rad = 0.0
+
+    def step(self, counts, encoder_count: int, phi_ref_rad: float):
+        ax, ay, az, _temp, gx, _gy, _gz = counts
+        acc_roll_deg = math.degrees(roll_from_accel(ay, az))
+        rate_dps = float(gyro_counts_to_dps(gx))
+        if self.tick == 0:
+            self.kalman.set_angle(acc_roll_deg)
+        phi_deg = self.kalman.step(acc_roll_deg, rate_dps, self.dt)
+        self.phi_est_rad = phi_deg * DEG
+        delta = encoder_count / self.counts_per_rad
+        if self.tick % self.decimation == 0:
+            self.delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad)
+        self.tick += 1
+        u = self.pid.update(self.delta_ref, delta, self.dt)
+        return abs(u), (1 if u >= 0 else 0)
+
+
+def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
+    from .motor import DCMotor
+    if sc.controller == "lqr":
+        raise ValueError("the LQR yardstick runs with the ideal actuator only (actuator = \"ideal\")")
+    dt = cfg.loop_period_s
+    motor = DCMotor(supply_V=cfg.supply_V)
+    imu = MPU6050Model(rng=rng, noise_scale=sc.sensor_noise_scale)
+    enc = QuadratureEncoder()
+    outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg)
+    twin = FirmwareTwin(cfg, outer, enc.counts_per_rad)
+    log = _Log()
+    for k in range(_steps(sc.duration_s, dt) + 1):
+        t = k * dt
+        v_kmh = sc.speed_kmh_at(t)
+        if abs(v_kmh / 3.6 - plant.speed_mps) > 1e-12:
+            plant.set_speed(v_kmh / 3.6)
+        phi_ref = sc.reference.at(t) * DEG
+        tau_d = sc.roll_torque_at(t)
+        counts = imu.sample_bicycle(plant, dt)
+        duty, direction = twin.step(counts, enc.count(plant.delta_rad), phi_ref)
+        volts = motor.voltage(duty, direction)
+        pre = _plant_row(plant)
+        torque = plant.step_motor(dt, volts, motor, roll_torque_Nm=tau_d).mean_Nm
+        log.add(t_s=t, phi_ref_deg=phi_ref / DEG, delta_ref_deg=twin.delta_ref / DEG, torque_Nm=torque,
+                phi_est_deg=twin.phi_est_rad / DEG, critic_r=getattr(outer, "r", 0.0),
+                duty=duty if direction else -duty, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **pre)
+    return log.trajectory(), outer
