@@ -189,6 +189,8 @@ def scale_mass(bike: BikeParams, factor: float, keep_wheel_spin: bool = True) ->
     """
     if not (isinstance(factor, (int, float)) and math.isfinite(factor) and factor > 0):
         raise ValueError(f"mass scale factor must be a positive number, got {factor!r}")
+    if factor == 1:
+        return bike
     C1s, K2s = spin_terms(bike) if keep_wheel_spin else (np.zeros((2, 2)), np.zeros((2, 2)))
     return replace(
         bike,
