@@ -1,0 +1,87 @@
+"""Cycle counts of the firmware core on the simulated ATmega328P (Debian's simavr), fixed vs float.
+
+Builds firmware/bench/bench.cpp with the core and the float twin (avr-g++ -Os), runs it on
+``simavr -m atmega328p -f 16000000`` and parses its "cycles <stage> <fixed> <float>" lines. The
+counts come from Timer1 at prescaler 1 minus the cost of an empty measurement, worst case over a
+400-step run; they are deterministic.
+"""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from .errors import BikectlError
+
+REPO = Path(__file__).resolve().parents[2]
+FIRMWARE = REPO / "firmware"
+BUDGET_CYCLES = 4000
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _need(tool: str) -> str:
+    path = shutil.which(tool)
+    if path is None:
+        raise BikectlError(f"{tool} not found: install Debian's gcc-avr/avr-libc and simavr (scripts/setup.sh)")
+    return path
+
+
+def build_avr(program: str, out_dir: Path, extra_sources: list[Path] | None = None) -> Path:
+    """Compile firmware/bench/<program>.cpp with every core file for the ATmega328P; returns the ELF."""
+    gxx = _need("avr-g++")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    elf = out_dir / f"{program}.elf"
+    srcs = sorted((FIRMWARE / "core").glob("*.cpp")) + [FIRMWARE / "bench" / f"{program}.cpp"]
+    srcs += extra_sources or []
+    cmd = [gxx, "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-I", str(FIRMWARE / "core"),
+           *map(str, srcs), "-o", str(elf), "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise BikectlError(f"avr-g++ failed for {program}:\n{res.stderr}")
+    return elf
+
+
+def run_simavr(elf: Path, timeout: float = 300.0) -> list[str]:
+    """Run an ELF that prints on UART0 and ends by sleeping with interrupts off; returns its lines."""
+    simavr = _need("simavr")
+    try:
+        res = subprocess.run([simavr, "-m", "atmega328p", "-f", "16000000", str(elf)],
+                             capture_output=True, text=True, timeout=timeout, errors="replace")
+    except subprocess.TimeoutExpired as exc:
+        raise BikectlError(f"simavr did not finish {elf.name} within {timeout} s") from exc
+    lines = []
+    for raw in (res.stdout + "\n" + res.stderr).splitlines():
+        s = _ANSI.sub("", raw).strip()
+        if s.endswith("."):  # simavr's UART console terminates each line with '.'
+            s = s[:-1]
+        lines.append(s)
+    if "done" not in lines:
+        raise BikectlError(f"{elf.name} did not report 'done' on simavr:\n" + "\n".join(lines[-20:]))
+    return lines
+
+
+def measure_cycles(work_dir: str | Path | None = None) -> dict:
+    """{stage: {"fixed": cycles, "float": cycles}} including "control_step" (an outer-loop tick)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        elf = build_avr("bench", Path(work_dir or tmp), [FIRMWARE / "bench" / "float_twin.cpp"])
+        lines = run_simavr(elf)
+    out = {}
+    for s in lines:
+        parts = s.split()
+        if len(parts) == 4 and parts[0] == "cycles":
+            out[parts[1]] = {"fixed": int(parts[2]), "float": int(parts[3])}
+    if "control_step" not in out:
+        raise BikectlError("the benchmark printed no control_step figure")
+    return out
+
+
+def format_table(res: dict) -> str:
+    rows = [f"{'stage':<22}{'fixed':>10}{'float':>10}   (cycles at 16 MHz, worst of a 400-step run)"]
+    for k, v in res.items():
+        rows.append(f"{k:<22}{v['fixed']:>10}{v['float']:>10}")
+    fx = res["control_step"]["fixed"]
+    rows.append(f"budget for control_step (fixed): {BUDGET_CYCLES} -> {'OK' if fx <= BUDGET_CYCLES else 'OVER'} "
+                f"({fx / 16:.0f} us)")
+    return "\n".join(rows)
