@@ -68,7 +68,7 @@ static inline int32_t clamp(int32_t v, int32_t lo, int32_t hi) {
 
 // round(a * b / 2^shift), saturated; 1 <= shift <= 62; ties away from zero. Out of line (fixed.cpp):
 // the 64-bit product is assembled from four 16x16->32 products and shifted bytewise, because
-// avr-gcc's int64 multiply and shifts cost ~10x more (measured: 41,654 cycles per control step).
+// avr-gcc's int64 multiply and shifts are slow. Still ~1,000 cycles per call: see docs/fixed_point.md.
 int32_t mul(int32_t a, int32_t b, uint8_t shift);
 
 // round(a * w / 2^16) for a weight w in [0, 1): two 16x16->32 products, exact, never overflows
