@@ -82,6 +82,11 @@ int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path)
 		return -1;
 	}
 	snprintf(b->slave_path, sizeof(b->slave_path), "%s", name);
+	/* The master reports POLLHUP only once a slave has been opened and closed again: do that once here,
+	 * so that "no POLLHUP" means "a client has the port open" from the start. */
+	int sfd = open(b->slave_path, O_RDWR | O_NOCTTY);
+	if (sfd >= 0)
+		close(sfd);
 	/* Raw mode from the start (the line discipline's settings are shared by both sides): a cooked
 	 * pty would echo the firmware's output back into its own input before a client sets raw mode. */
 	struct termios t;

@@ -69,6 +69,7 @@ static int64_t enc_pos, enc_target;
 static uint64_t enc_interval;     /* cycles between edges of the current spread */
 static int enc_timer_armed;
 static avr_irq_t *enc_irq_a, *enc_irq_b;
+static int last_a, last_b;  /* levels last raised on PD2 / PD3 */
 
 static inline uint64_t total_cycles(void) { return cycle_base + avr->cycle; }
 
@@ -120,9 +121,15 @@ static void enc_output(void)
 {
 	/* Gray sequence 00 -> 10 -> 11 -> 01 (A leads B when counting up). */
 	static const uint8_t a[4] = {0, 1, 1, 0}, b[4] = {0, 0, 1, 1};
+	/* Raise only the channel that changes: simavr's any-change INTx fires on every raise, and a low level
+	 * raised while EICRA still selects low-level mode (the reset default) starts simavr 1.6's level
+	 * poll, which keeps firing INTx (and costs a timer call per cycle) until the pin goes high. The pins
+	 * read 0 after reset, so 0 needs no raise. */
 	unsigned s = (unsigned)(enc_pos & 3);
-	avr_raise_irq(enc_irq_a, a[s]);
-	avr_raise_irq(enc_irq_b, b[s]);
+	if (a[s] != last_a)
+		avr_raise_irq(enc_irq_a, last_a = a[s]);
+	if (b[s] != last_b)
+		avr_raise_irq(enc_irq_b, last_b = b[s]);
 }
 
 static avr_cycle_count_t enc_timer(avr_t *a, avr_cycle_count_t when, void *param)
@@ -193,6 +200,7 @@ static void do_reset(void)
 		avr->data[MCUSR_DATA] |= 1 << EXTRF;
 	profiler_reset_open(&prof);
 	enc_timer_armed = 0;   /* avr_reset cancelled the cycle timers */
+	last_a = last_b = 0;   /* the reset cleared PIND */
 	enc_output();          /* the encoder keeps its position across the AVR's reset */
 	if (enc_pos != enc_target)
 		enc_schedule(16000);
@@ -331,6 +339,7 @@ static double last_persist;
 static int exit_code = -1;
 static const char *exit_reason = "";
 static int stdin_eof;
+static double hold_until; /* free-running: the AVR is held in reset until this wall time */
 
 static void set_exit(int code, const char *why)
 {
@@ -347,6 +356,11 @@ static void service(void)
 	if (pty.connect_events != seen_connects) {
 		seen_connects = pty.connect_events;
 		do_reset(); /* from the main loop only: avr_reset in a callback corrupts simavr's state */
+		/* Free-running, hold the AVR in reset for 50 ms of wall time, as the UNO's DTR pulse and
+		 * start-up delay do: the client finishes opening (pyserial flushes its input at the end of
+		 * open()) before the firmware's first byte. In lockstep, time only moves on `run`. */
+		if (!opt_lockstep)
+			hold_until = wall_now() + 0.05;
 	}
 	/* Wall-clock pacing while the bootloader runs (avrdude's timeouts assume a real chip) or always
 	 * with --realtime. */
@@ -724,6 +738,15 @@ int main(int argc, char **argv)
 			set_exit(stop_signal ? EXIT_OK : EXIT_OK, stop_signal ? "signal" : "end of commands");
 	} else {
 		while (exit_code < 0) {
+			if (wall_now() < hold_until) {
+				struct timespec ts = { 0, 1000000 };
+				nanosleep(&ts, NULL);
+				service();
+				pty.in_len = pty.in_head = 0; /* a chip in reset receives nothing */
+				if (opt_control && !stdin_eof)
+					read_commands(0);
+				continue;
+			}
 			run_until(total_cycles() + 16000);
 			if (opt_control && !stdin_eof)
 				read_commands(0);

@@ -1,0 +1,131 @@
+"""MPU6050 on TWI, quadrature encoder edges on INT0/INT1, motor PWM/DIR readout (lockstep channel)."""
+import time
+
+import pytest
+import serial
+
+from hil_sim.vuno import VirtualUno, VunoError, symbol_address
+
+pytestmark = pytest.mark.vuno
+
+
+def lines_from(uno, s, n, step=50_000, limit=200):
+    buf = b""
+    for _ in range(limit):
+        uno.run_cycles(step)
+        buf += s.read(s.in_waiting)
+        if buf.count(b"\n") >= n:
+            break
+    return buf.decode().splitlines()
+
+
+def open_and_boot(uno):
+    s = serial.Serial(uno.port, 115200, timeout=0)
+    uno.run_cycles(1000)  # the open is seen: the AVR resets and starts over with a listener
+    return s
+
+
+def test_mpu6050_who_am_i_config_and_burst(firmware):
+    with VirtualUno(firmware("twi")) as uno:
+        sample = (1000, -2000, 16384, -1234, 131, -262, 32767)
+        uno.set_imu(*sample)
+        with open_and_boot(uno) as s:
+            who, pwr, cfg = lines_from(uno, s, 3)
+            assert who == "who 40 68"          # TW_MR_SLA_ACK, WHO_AM_I = 0x68
+            assert pwr == "pwr 40"             # asleep after power-on
+            assert cfg == "cfg 030810"         # CONFIG, GYRO_CONFIG, ACCEL_CONFIG written and read back
+            s.write(b"?")
+            (burst,) = lines_from(uno, s, 1)
+            raw = bytes.fromhex(burst.split()[2])
+            got = tuple(int.from_bytes(raw[i:i + 2], "big", signed=True) for i in range(0, 14, 2))
+            assert got == sample
+            regs = uno.mpu_registers()
+            assert regs["pwr_mgmt_1"] == 0x01 and regs["bursts"] == 1
+            uno.mpu_fault("frozen")
+            uno.set_imu(0, 0, 0, 0, 0, 0, 0)
+            s.write(b"?")
+            (burst,) = lines_from(uno, s, 1)
+            assert bytes.fromhex(burst.split()[2]) == raw  # values held
+            uno.mpu_fault("absent")
+            s.write(b"?")
+            (burst,) = lines_from(uno, s, 1)
+            assert burst.split()[1] in ("20", "30")  # SLA+W not acknowledged (0x30 in simavr 1.6)
+
+
+@pytest.mark.parametrize("who,expect", [(0x98, "who 40 98"), (None, "who 38 00")])
+def test_mpu6050_clone_and_absent(firmware, who, expect):
+    with VirtualUno(firmware("twi"), who_am_i=who or 0x68) as uno:
+        if who is None:
+            uno.mpu_fault("absent")
+        with open_and_boot(uno) as s:
+            first = lines_from(uno, s, 1)[0]
+    # simavr 1.6 reports an unanswered SLA+W as 0x30 (not 0x20, see DESIGN.md): the test firmware prints
+    # the SLA+W status as the first number when the address phase fails.
+    if who is None:
+        assert first.split()[1] in ("20", "30")
+    else:
+        assert first == expect
+
+
+def test_encoder_edges_counted(firmware):
+    fw = firmware("encoder")
+    count_addr = symbol_address(fw, "enc_count")
+    edges_addr = symbol_address(fw, "enc_edges")
+    with VirtualUno(fw) as uno:
+        uno.run_cycles(2000)
+        made = 0
+        pos = 0
+        for target in (5, 60, 59, 0, -1, -50, 10):  # at most 60 edges (266 cycles apart) per step: the ISR takes ~100
+            uno.set_encoder(target)
+            step = uno.run_cycles(16_000)
+            assert step.encoder == target
+            made += abs(target - pos)
+            pos = target
+            counted = int.from_bytes(uno.peek(count_addr, 4), "little", signed=True)
+            assert counted == target
+        assert int.from_bytes(uno.peek(edges_addr, 4), "little") == made
+
+
+def test_encoder_edges_spread_over_the_step(firmware):
+    fw = firmware("encoder")
+    addr = symbol_address(fw, "enc_count")
+    with VirtualUno(fw) as uno:
+        uno.run_cycles(2000)
+        uno.set_encoder(40)
+        uno.run_cycles(8_000)  # half the window of the next enc spread? no: lockstep spreads over this run
+        assert int.from_bytes(uno.peek(addr, 4), "little", signed=True) == 40
+        uno.set_encoder(80, window_cycles=16_000)
+        uno.run_cycles(8_000)  # half of the window: about half of the edges
+        mid = int.from_bytes(uno.peek(addr, 4), "little", signed=True)
+        assert 58 <= mid <= 62
+        uno.run_cycles(8_000)
+        assert int.from_bytes(uno.peek(addr, 4), "little", signed=True) == 80
+
+
+def test_motor_duty_and_direction(firmware):
+    with VirtualUno(firmware("motor")) as uno:
+        assert uno.motor() == (0.0, 0)           # before the firmware configured Timer1
+        step = uno.run_cycles(20_000)
+        assert step.duty == pytest.approx(200 / 799, abs=1e-6) and step.direction == 1
+        with open_and_boot(uno) as s:
+            lines_from(uno, s, 1)                 # "pwm"
+            s.write(bytes([150, 0]))
+            for _ in range(20):
+                uno.run_cycles(20_000)
+                if s.read(1) == b"k":
+                    break
+            duty, direction = uno.motor()
+            assert duty == pytest.approx(600 / 799, abs=1e-6) and direction == 0
+
+
+def test_bad_commands_are_refused(firmware):
+    with VirtualUno(firmware("echo")) as uno:
+        with pytest.raises(VunoError, match="int16"):
+            uno.set_imu(40000, 0, 0, 0, 0, 0, 0)
+        with pytest.raises(VunoError, match="positive"):
+            uno.run_cycles(0)
+        with pytest.raises(VunoError, match="unknown command"):
+            uno.command("frobnicate")
+        with pytest.raises(VunoError, match="none, absent or frozen"):
+            uno.mpu_fault("broken")
+        assert uno.cycles() == 0
