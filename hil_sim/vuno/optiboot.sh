@@ -19,7 +19,10 @@ fi
 echo "optiboot: building $OUT/optiboot_atmega328.hex from $SRC"
 $CMD 2>"$OUT/optiboot.warnings" || { cat "$OUT/optiboot.warnings" >&2; exit 1; }
 avr-objcopy -j .text -j .data -j .version --set-section-flags .version=alloc,load -O ihex \
-  "$OUT/optiboot_atmega328.elf" "$OUT/optiboot_atmega328.hex"
+  "$OUT/optiboot_atmega328.elf" "$OUT/optiboot_atmega328.hex.tmp"
+# drop the start-address record (type 03): simavr's HEX reader does not know it and says so
+grep -v '^:04000003' "$OUT/optiboot_atmega328.hex.tmp" > "$OUT/optiboot_atmega328.hex"
+rm -f "$OUT/optiboot_atmega328.hex.tmp"
 size=$(avr-size -A "$OUT/optiboot_atmega328.elf" | awk '$1==".text"{print $2}')
 echo "optiboot: .text is $size bytes"
 if [ "$size" -gt 512 ]; then echo "optiboot: $size bytes do not fit the 512-byte boot section" >&2; exit 1; fi
