@@ -60,4 +60,5 @@ def test_eeprom_survives_restart(firmware, tmp_path):
             uno.run_cycles(16_000_000 // 20)  # 50 ms: boot, EEPROM write (3.4 ms), banner
         assert uno.returncode == EXIT_OK
         data = ee.read_bytes()
-        assert len(data) == 1024 and data[0] == (0xFF + n) & 0xFF and  # erased EEPROM reads 0xFF; data[1:] == b"\xff" * 1023
+        # erased EEPROM reads 0xFF, so the first boot stores 0x00
+        assert len(data) == 1024 and data[0] == (0xFF + n) & 0xFF and data[1:] == b"\xff" * 1023
