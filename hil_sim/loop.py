@@ -27,7 +27,7 @@ from .control.fuzzy import DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
 from .control.kalman import KalmanRoll, roll_from_accel
 from .control.lqr import LQRBalance
 from .control.pid import PID
-from .metrics import Metrics, compute_metrics
+from .metrics import FALL_LIMIT_DEG, Metrics, compute_metrics
 from .plant import Bicycle
 from .scenario import Scenario
 from .sensors import MPU6050Model, QuadratureEncoder, gyro_counts_to_dps
@@ -186,7 +186,18 @@ def _run_ideal(sc, cfg, bike, plant, rng, outer_factory):
             torque = plant.step_pid(T, delta_ref, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, roll_torque_Nm=tau_d).mean_Nm
         log.add(t_s=t, phi_ref_deg=phi_ref / DEG, delta_ref_deg=delta_ref / DEG, torque_Nm=torque,
                 phi_est_deg=pre["phi_deg"], critic_r=r, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **pre)
+        if _fallen(plant):
+            log.add(t_s=t + T, phi_ref_deg=phi_ref / DEG, delta_ref_deg=delta_ref / DEG, torque_Nm=torque,
+                    critic_r=r, roll_torque_Nm=tau_d, speed_kmh=v_kmh, phi_est_deg=plant.phi_rad / DEG,
+                    **_plant_row(plant))
+            break
     return log.trajectory(), outer
+
+
+def _fallen(plant) -> bool:
+    """The run ends once the bike is down: past FALL_LIMIT_DEG the linear model means nothing, and an
+    uncontrolled linear bike grows without bound (one more sample past the limit is logged)."""
+    return abs(plant.phi_rad) > FALL_LIMIT_DEG * DEG
 
 
 def _plant_row(plant) -> dict:
@@ -254,4 +265,8 @@ def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
         log.add(t_s=t, phi_ref_deg=phi_ref / DEG, delta_ref_deg=twin.delta_ref / DEG, torque_Nm=torque,
                 phi_est_deg=twin.phi_est_rad / DEG, critic_r=getattr(outer, "r", 0.0),
                 duty=duty if direction else -duty, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **pre)
+        if _fallen(plant):
+            log.add(t_s=t + dt, phi_ref_deg=phi_ref / DEG, delta_ref_deg=twin.delta_ref / DEG, torque_Nm=torque,
+                    phi_est_deg=twin.phi_est_rad / DEG, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **_plant_row(plant))
+            break
     return log.trajectory(), outer

@@ -27,3 +27,10 @@ def bench_sim(n_batch: int = 1000, jobs: int = 0) -> dict:
     out[f"batch_{n_batch}_random"] = {"runs": n_batch, "jobs": jobs, "simulated_s": sim, "wall_s": wall,
                                       "sim_s_per_wall_s": sim / wall}
     return out
+
+
+def format_table(res: dict) -> str:
+    lines = [f"{'run':24s} {'simulated s':>12s} {'wall s':>8s} {'sim s / wall s':>15s}"]
+    for name, r in res.items():
+        lines.append(f"{name:24s} {r['simulated_s']:12.1f} {r['wall_s']:8.2f} {r['sim_s_per_wall_s']:15.1f}")
+    return "\n".join(lines)

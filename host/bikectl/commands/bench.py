@@ -9,15 +9,30 @@ def _cycles(args):
     return 0
 
 
-# name -> (help, add_arguments(parser), run(args)); add `sim` etc. here
+def _sim(args):
+    from bikectl.bench_sim import bench_sim, format_table
+    res = bench_sim(n_batch=args.runs, jobs=args.jobs)
+    print(json.dumps(res, indent=2) if args.json else format_table(res))
+    return 0
+
+
+def _sim_args(p):
+    p.add_argument("--runs", type=int, default=1000, help="randomized scenarios in the batch (default 1000)")
+    p.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
+# name -> (help, add_arguments(parser), run(args))
 SUBBENCHES = {
     "cycles": ("cycles per stage of the control step on the simulated ATmega328P, fixed point vs float",
                lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _cycles),
+    "sim": ("simulated seconds per wall second of the reference simulator: case 1, bench 1, a random batch on all cores",
+            _sim_args, _sim),
 }
 
 
 def register(subparsers):
-    p = subparsers.add_parser("bench", help="benchmarks: AVR cycle counts of the control core, ...")
+    p = subparsers.add_parser("bench", help="benchmarks that print figures: AVR cycles of the control core, simulator speed")
     sub = p.add_subparsers(dest="bench", metavar="BENCH")
     sub.required = True
     for name, (helptext, add_args, run) in SUBBENCHES.items():
