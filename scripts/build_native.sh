@@ -5,3 +5,4 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 .venv/bin/python scripts/pio_offline/prepare.py      # offline PlatformIO core (.pio-core): docs/build.md
+hil_sim/vuno/build.sh                                # virtual UNO (build/vuno/vuno) + optiboot: docs/vuno.md
