@@ -1,0 +1,171 @@
+// Portable link code: see link.h. Byte-at-a-time COBS decoding keeps RAM to one frame buffer.
+#include "link.h"
+
+uint16_t proto_crc_accumulate(uint8_t byte, uint16_t crc) {
+    // MAVLink's crc_accumulate: the table-free form (no 512-byte table on a 2 KB-RAM chip)
+    uint8_t tmp = byte ^ (uint8_t)(crc & 0xFF);
+    tmp ^= (uint8_t)(tmp << 4);
+    return (uint16_t)((crc >> 8) ^ ((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
+}
+
+uint16_t proto_crc16(const uint8_t* data, uint8_t len, uint16_t crc) {
+    for (uint8_t i = 0; i < len; i++) crc = proto_crc_accumulate(data[i], crc);
+    return crc;
+}
+
+ProtoReceiver::ProtoReceiver(ProtoHandler handler, void* ctx) : handler_(handler), ctx_(ctx) {
+    memset(&c_, 0, sizeof c_);
+    have_seq_ = false;
+    last_seq_ = 0;
+    restart();
+}
+
+void ProtoReceiver::set_handler(ProtoHandler handler, void* ctx) {
+    handler_ = handler;
+    ctx_ = ctx;
+}
+
+void ProtoReceiver::reset_seq() { have_seq_ = false; }
+
+uint16_t ProtoReceiver::rejected() const {
+    return (uint16_t)(c_.cobs_errors + c_.crc_errors + c_.bad_length + c_.unknown_id + c_.oversized);
+}
+
+void ProtoReceiver::restart() {
+    len_ = 0;
+    enc_len_ = 0;
+    remaining_ = 0;
+    code_ = 0;
+    discard_ = false;
+}
+
+void ProtoReceiver::feed(const uint8_t* data, uint16_t n) {
+    for (uint16_t i = 0; i < n; i++) feed(data[i]);
+}
+
+void ProtoReceiver::feed(uint8_t b) {
+    if (b == 0) {  // delimiter: the frame so far is complete
+        if (discard_) c_.oversized++;
+        else if (code_ == 0) { /* empty frame (0x00 0x00): a resync, not an error */ }
+        else if (remaining_ != 0) c_.cobs_errors++;
+        else finish();
+        restart();
+        return;
+    }
+    if (discard_) return;
+    // Same limit as the host decoder: encoded length. Decoded length < encoded, so buf_ never overflows.
+    if (++enc_len_ > PROTO_RX_MAX_ENCODED) {
+        discard_ = true;
+        return;
+    }
+    if (remaining_ == 0) {  // a code byte: a block that was not full (code < 0xFF) implied a zero
+        if (code_ != 0 && code_ != 0xFF) buf_[len_++] = 0;
+        code_ = b;
+        remaining_ = (uint8_t)(b - 1);
+    } else {
+        buf_[len_++] = b;
+        remaining_--;
+    }
+}
+
+void ProtoReceiver::finish() {
+    if (len_ < PROTO_HEADER_SIZE + PROTO_CRC_SIZE) {
+        c_.bad_length++;
+        return;
+    }
+    uint8_t plen, extra;
+    if (!proto_rx_info(buf_[0], &plen, &extra)) {
+        c_.unknown_id++;
+        return;
+    }
+    if (len_ != PROTO_HEADER_SIZE + plen + PROTO_CRC_SIZE) {
+        c_.bad_length++;
+        return;
+    }
+    uint16_t crc = proto_crc16(buf_, (uint8_t)(len_ - PROTO_CRC_SIZE), PROTO_CRC_INIT);
+    crc = proto_crc_accumulate(extra, crc);
+    if (crc != (uint16_t)(buf_[len_ - 2] | ((uint16_t)buf_[len_ - 1] << 8))) {
+        c_.crc_errors++;
+        return;
+    }
+    ProtoMsg m;
+    m.id = buf_[0];
+    m.seq = buf_[1];
+    if (!proto_rx_unpack(&m, buf_ + PROTO_HEADER_SIZE)) {  // cannot happen after rx_info; kept as a guard
+        c_.unknown_id++;
+        return;
+    }
+    if (have_seq_) c_.seq_gaps = (uint16_t)(c_.seq_gaps + (uint8_t)(m.seq - last_seq_ - 1));
+    have_seq_ = true;
+    last_seq_ = m.seq;
+    c_.frames_ok++;
+    if (handler_) handler_(&m, ctx_);
+}
+
+uint8_t proto_encode_frame(uint8_t id, uint8_t seq, const void* msg, uint8_t* out, uint8_t cap) {
+    uint8_t plen, extra;
+    if (!proto_tx_info(id, &plen, &extra)) return 0;
+    uint8_t raw[PROTO_TX_MAX_DECODED];
+    uint8_t n = (uint8_t)(PROTO_HEADER_SIZE + plen + PROTO_CRC_SIZE);
+    // worst-case COBS size of n bytes (n < 254): n + 1, plus the delimiter
+    if ((uint16_t)n + 2 > cap) return 0;
+    raw[0] = id;
+    raw[1] = seq;
+    proto_tx_pack(id, msg, raw + PROTO_HEADER_SIZE);
+    uint16_t crc = proto_crc16(raw, (uint8_t)(n - PROTO_CRC_SIZE), PROTO_CRC_INIT);
+    crc = proto_crc_accumulate(extra, crc);
+    raw[n - 2] = (uint8_t)crc;
+    raw[n - 1] = (uint8_t)(crc >> 8);
+    // COBS: out[code_at] gets the distance to the next zero (frames < 254 bytes: no full blocks)
+    uint8_t o = 1, code_at = 0, code = 1;
+    for (uint8_t i = 0; i < n; i++) {
+        if (raw[i] == 0) {
+            out[code_at] = code;
+            code_at = o++;
+            code = 1;
+        } else {
+            out[o++] = raw[i];
+            code++;
+        }
+    }
+    out[code_at] = code;
+    out[o++] = 0;
+    return o;
+}
+
+uint8_t ProtoSender::encode(uint8_t id, const void* msg, uint8_t* out, uint8_t cap) {
+    uint8_t n = proto_encode_frame(id, seq_, msg, out, cap);
+    if (n) seq_++;
+    return n;
+}
+
+bool proto_param_info(uint8_t id, ProtoParamInfo* out) {
+    if (id >= PROTO_PARAM_COUNT) return false;
+    PROTO_READ_TABLE(out, &proto_param_table[id], sizeof *out);
+    return true;
+}
+
+float proto_param_default(uint8_t id) {
+    ProtoParamInfo p;
+    return proto_param_info(id, &p) ? p.def : 0.0f;
+}
+
+uint8_t proto_param_check(uint8_t id, float value, bool armed) {
+    ProtoParamInfo p;
+    if (!proto_param_info(id, &p)) return PROTO_ERROR_UNKNOWN_PARAM;
+    if (!(value == value) || value > 3.4e38f || value < -3.4e38f) return PROTO_ERROR_NOT_FINITE;
+    // range before the integer test: the cast below is defined only for values inside int32's range
+    if (value < p.min || value > p.max) return PROTO_ERROR_OUT_OF_RANGE;
+    if ((p.flags & PROTO_PARAM_FLAG_INT) && value != (float)(int32_t)value) return PROTO_ERROR_NOT_INTEGER;
+    if (p.flags & PROTO_PARAM_FLAG_ALLOWED) {
+        bool found = false;
+        for (uint8_t i = 0; i < PROTO_PARAM_ALLOWED_COUNT; i++) {
+            ProtoParamAllowed a;
+            PROTO_READ_TABLE(&a, &proto_param_allowed[i], sizeof a);
+            if (a.id == id && a.value == value) found = true;
+        }
+        if (!found) return PROTO_ERROR_OUT_OF_RANGE;
+    }
+    if (armed && !(p.flags & PROTO_PARAM_FLAG_LIVE)) return PROTO_ERROR_BAD_STATE;
+    return 0;
+}
