@@ -318,3 +318,21 @@ def parse_schema(doc: dict) -> Schema:
     s.by_id = {m.id: m for m in messages}
     s.param_by_name = {p.name: p for p in params}
     return s
+
+
+def example_fields(md: MessageDef, rng, extreme: bool = False) -> dict:
+    """Random values for every field of `md` (tests, benchmarks) that survive the wire exactly:
+    integers in range, scaled fields on their grid, float32s."""
+    out = {}
+    for f in md.fields:
+        vals = []
+        for _ in range(f.count):
+            if f.type == "f32":
+                x = rng.choice([0.0, -1.5, 3.4e38, -1e-30]) if extreme else rng.uniform(-1e3, 1e3)
+                vals.append(struct.unpack("<f", struct.pack("<f", x))[0])
+            else:
+                lo, hi = f.raw_range
+                raw = rng.choice([lo, hi]) if extreme else rng.randint(lo, hi)
+                vals.append(raw * f.scale if f.scale is not None else raw)
+        out[f.name] = vals if f.count > 1 else vals[0]
+    return out
