@@ -106,24 +106,30 @@ def infer(e, de, consequents, e_params=DEFAULT_E_MEMBERSHIP, de_params=DEFAULT_D
 
 
 # Default (initial) consequents (a0j, a1j, a2j), rule j = 3*i_e + i_de, i in (N, Z, P).
-# A PD-like "steer into the lean" law delta_ref = -(kp e + kd de): e = phi_ref - phi, so a left lean
-# (phi < 0, e > 0) asks for a left steer (delta_ref < 0). Units: a0 rad, a1 rad/rad, a2 rad/(rad/tick)
-# at DESIGN_OUTER_PERIOD_S. The proportional gain is larger where |e| is large (rules with e = N or
-# P), and the derivative gain larger where |de| is large; a0 = 0 keeps the law odd-symmetric
-# (u(-e, -de) = -u(e, de)). How the numbers were chosen: docs/controllers.md, "Default consequents".
-_KP_SMALL, _KP_LARGE = 3.0, 4.5       # rad of steer per rad of roll error
-_KD_SMALL, _KD_LARGE = 120.0, 150.0    # rad of steer per (rad per tick); x 0.01 s = 1.2 s / 1.5 s
+# A proportional-dominant "steer into the lean" law delta_ref = -(kp e + kd de / T): e = phi_ref - phi,
+# so a left lean (phi < 0, e > 0) asks for a left steer (delta_ref < 0). Units: a0 rad, a1 rad/rad,
+# a2 rad/(rad/tick) at DESIGN_OUTER_PERIOD_S. a0 = 0 keeps the law odd-symmetric (u(-e, -de) = -u(e, de)).
+# Chosen by a closed-loop search on case 1 (subject to case 3 balancing with the same table) with the
+# paper's inner PID 300/100/200, derivative on the error, 10 ms tick: docs/controllers.md, "Tuning in
+# closed loop". Why kd is small and NEGATIVE (a2 > 0): with the error-derivative PID the steer reaches
+# each new reference within a millisecond, and that steer jump throws the roll the other way at once
+# (Delta phi = -(M01/M00) Delta delta, 0.13 rad/rad); a conventional de gain feeds that reaction back
+# and a 50 Hz limit cycle sets in for kd >= +0.01 s at kp = 5 (measured, see the doc).
+_KP_SMALL, _KP_LARGE = 10.0, 13.5     # rad of steer per rad of roll error (e = Z / e = N or P)
+_KD_SMALL = _KD_LARGE = -0.03          # derivative time (s); a2 = -kd / DESIGN_OUTER_PERIOD_S = +3.0
+_A2_SMALL = -_KD_SMALL / DESIGN_OUTER_PERIOD_S
+_A2_LARGE = -_KD_LARGE / DESIGN_OUTER_PERIOD_S
 DEFAULT_CONSEQUENTS = (
-    # (a0,   a1,          a2)              e    de
-    (0.0, -_KP_LARGE, -_KD_LARGE),       # N    N
-    (0.0, -_KP_LARGE, -_KD_SMALL),       # N    Z
-    (0.0, -_KP_LARGE, -_KD_LARGE),       # N    P
-    (0.0, -_KP_SMALL, -_KD_LARGE),       # Z    N
-    (0.0, -_KP_SMALL, -_KD_SMALL),       # Z    Z
-    (0.0, -_KP_SMALL, -_KD_LARGE),       # Z    P
-    (0.0, -_KP_LARGE, -_KD_LARGE),       # P    N
-    (0.0, -_KP_LARGE, -_KD_SMALL),       # P    Z
-    (0.0, -_KP_LARGE, -_KD_LARGE),       # P    P
+    # (a0,   a1,          a2)             e    de
+    (0.0, -_KP_LARGE, _A2_LARGE),       # N    N
+    (0.0, -_KP_LARGE, _A2_SMALL),       # N    Z
+    (0.0, -_KP_LARGE, _A2_LARGE),       # N    P
+    (0.0, -_KP_SMALL, _A2_LARGE),       # Z    N
+    (0.0, -_KP_SMALL, _A2_SMALL),       # Z    Z
+    (0.0, -_KP_SMALL, _A2_LARGE),       # Z    P
+    (0.0, -_KP_LARGE, _A2_LARGE),       # P    N
+    (0.0, -_KP_LARGE, _A2_SMALL),       # P    Z
+    (0.0, -_KP_LARGE, _A2_LARGE),       # P    P
 )
 
 
