@@ -6,38 +6,32 @@
 namespace fx {
 
 int32_t mul(int32_t a, int32_t b, uint8_t shift) {
-    bool negative = (a < 0) != (b < 0);
+    bool negative = (a ^ b) < 0;
     uint32_t ua = a < 0 ? (uint32_t)0 - (uint32_t)a : (uint32_t)a;
     uint32_t ub = b < 0 ? (uint32_t)0 - (uint32_t)b : (uint32_t)b;
-    uint16_t a1 = (uint16_t)(ua >> 16), a0 = (uint16_t)ua, b1 = (uint16_t)(ub >> 16), b0 = (uint16_t)ub;
-    uint32_t ll = (uint32_t)a0 * b0, hh = (uint32_t)a1 * b1;
-    uint32_t m1 = (uint32_t)a0 * b1, m2 = (uint32_t)a1 * b0;
-    uint32_t mid = m1 + m2;
-    uint32_t w[3];  // the magnitude as little-endian 32-bit words, w[2] = 0 guard
-    w[1] = hh + (mid >> 16) + (mid < m1 ? 0x10000UL : 0);
-    w[0] = ll + (mid << 16);
-    if (w[0] < ll) ++w[1];
-    w[2] = 0;
-    // add 2^(shift-1): round the magnitude to nearest, ties away from zero
-    uint8_t h = (uint8_t)(shift - 1);
-    if (h < 32) {
-        uint32_t add = 1UL << h, lo = w[0] + add;
-        if (lo < w[0]) ++w[1];
-        w[0] = lo;
-    } else {
-        w[1] += 1UL << (h - 32);
+    // the magnitude as little-endian bytes, zero padded so that any 5-byte window is in bounds
+    union { uint32_t w[4]; uint8_t b[16]; } p;
+    umul32x32(ua, ub, &p.w[1], &p.w[0]);
+    p.w[2] = p.w[3] = 0;
+    uint8_t s1 = (uint8_t)(shift - 1), k = s1 >> 3, bits = s1 & 7;
+    // W = floor(|ab| / 2^(shift-1)) as 40 bits (w, g); result = (W + 1) / 2: round to nearest, ties away
+    uint32_t w = (uint32_t)p.b[k] | ((uint32_t)p.b[k + 1] << 8) | ((uint32_t)p.b[k + 2] << 16) |
+                 ((uint32_t)p.b[k + 3] << 24);
+    uint8_t g = p.b[k + 4], above = 0;
+    for (uint8_t i = (uint8_t)(k + 5); i < 8; ++i) above |= p.b[i];
+#ifdef __AVR__
+    for (uint8_t i = 0; i < bits; ++i)
+        __asm__("lsr %[g]\n\tror %D[w]\n\tror %C[w]\n\tror %B[w]\n\tror %A[w]" : [w] "+r"(w), [g] "+r"(g));
+#else
+    if (bits) {
+        w = (w >> bits) | ((uint32_t)g << (32 - bits));
+        g = (uint8_t)(g >> bits);
     }
-    // bytewise shift right by shift: take bytes [shift/8, shift/8 + 5) then shift by shift%8 bits
-    const uint8_t* by = (const uint8_t*)w;  // little-endian words (AVR and x86 alike)
-    uint8_t k = shift >> 3, bits = shift & 7;
-    uint32_t r = 0;
-    for (int8_t i = 3; i >= 0; --i) r = (r << 8) | by[k + i];
-    uint8_t g = by[k + 4];
-    if (bits) r = (r >> bits) | ((uint32_t)g << (32 - bits));
-    // saturate when the magnitude needs more than 32 bits
-    uint8_t over = (uint8_t)(g >> bits);
-    for (uint8_t i = k + 5; i < 8; ++i) over |= by[i];
-    if (over) return negative ? INT32_MIN : INT32_MAX;
+#endif
+    if (g > 1 || above) return negative ? INT32_MIN : INT32_MAX;  // W >= 2^33: |result| >= 2^32
+    if (++w == 0) ++g;  // W + 1
+    if (g > 1) return negative ? INT32_MIN : INT32_MAX;
+    uint32_t r = (w >> 1) | ((uint32_t)g << 31);
     if (negative) return r > 0x80000000UL ? INT32_MIN : (int32_t)((uint32_t)0 - r);
     return r > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)r;
 }

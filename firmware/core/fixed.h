@@ -48,6 +48,54 @@ static inline int32_t sat64(int64_t v) {
     return (int32_t)v;
 }
 
+// Full 64-bit product of two unsigned 32-bit values, as (hi, lo) words.
+static inline __attribute__((always_inline)) void umul32x32(uint32_t a, uint32_t b, uint32_t* hi, uint32_t* lo) {
+#ifdef __AVR__
+    uint32_t l, h;
+    uint8_t z;
+    // Column-wise schoolbook product: 16 MULs; column k adds into bytes k, k+1, k+2. Byte k+2 is
+    // still zero when column k starts and gathers at most 4 carries, so no carry leaves it.
+    __asm__(
+        "clr %[z]\n\t"
+        "clr %C[l]\n\t" "clr %D[l]\n\t" "clr %A[h]\n\t" "clr %B[h]\n\t" "clr %C[h]\n\t" "clr %D[h]\n\t"
+        // column 0
+        "mul %A[a], %A[b]\n\t" "movw %A[l], r0\n\t"
+        // column 1
+        "mul %A[a], %B[b]\n\t" "add %B[l], r0\n\t" "adc %C[l], r1\n\t" "adc %D[l], %[z]\n\t"
+        "mul %B[a], %A[b]\n\t" "add %B[l], r0\n\t" "adc %C[l], r1\n\t" "adc %D[l], %[z]\n\t"
+        // column 2
+        "mul %A[a], %C[b]\n\t" "add %C[l], r0\n\t" "adc %D[l], r1\n\t" "adc %A[h], %[z]\n\t"
+        "mul %B[a], %B[b]\n\t" "add %C[l], r0\n\t" "adc %D[l], r1\n\t" "adc %A[h], %[z]\n\t"
+        "mul %C[a], %A[b]\n\t" "add %C[l], r0\n\t" "adc %D[l], r1\n\t" "adc %A[h], %[z]\n\t"
+        // column 3
+        "mul %A[a], %D[b]\n\t" "add %D[l], r0\n\t" "adc %A[h], r1\n\t" "adc %B[h], %[z]\n\t"
+        "mul %B[a], %C[b]\n\t" "add %D[l], r0\n\t" "adc %A[h], r1\n\t" "adc %B[h], %[z]\n\t"
+        "mul %C[a], %B[b]\n\t" "add %D[l], r0\n\t" "adc %A[h], r1\n\t" "adc %B[h], %[z]\n\t"
+        "mul %D[a], %A[b]\n\t" "add %D[l], r0\n\t" "adc %A[h], r1\n\t" "adc %B[h], %[z]\n\t"
+        // column 4
+        "mul %B[a], %D[b]\n\t" "add %A[h], r0\n\t" "adc %B[h], r1\n\t" "adc %C[h], %[z]\n\t"
+        "mul %C[a], %C[b]\n\t" "add %A[h], r0\n\t" "adc %B[h], r1\n\t" "adc %C[h], %[z]\n\t"
+        "mul %D[a], %B[b]\n\t" "add %A[h], r0\n\t" "adc %B[h], r1\n\t" "adc %C[h], %[z]\n\t"
+        // column 5
+        "mul %C[a], %D[b]\n\t" "add %B[h], r0\n\t" "adc %C[h], r1\n\t" "adc %D[h], %[z]\n\t"
+        "mul %D[a], %C[b]\n\t" "add %B[h], r0\n\t" "adc %C[h], r1\n\t" "adc %D[h], %[z]\n\t"
+        // column 6
+        "mul %D[a], %D[b]\n\t" "add %C[h], r0\n\t" "adc %D[h], r1\n\t"
+        "clr r1\n\t"
+        : [l] "=&r"(l), [h] "=&r"(h), [z] "=&r"(z)
+        : [a] "r"(a), [b] "r"(b)
+        : "r0");
+    *hi = h;
+    *lo = l;
+#else
+    uint64_t p = (uint64_t)a * b;
+    *hi = (uint32_t)(p >> 32);
+    *lo = (uint32_t)p;
+#endif
+}
+
+
+
 static inline int32_t add(int32_t a, int32_t b) {
     int32_t r;
     if (__builtin_add_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
@@ -67,8 +115,9 @@ static inline int32_t clamp(int32_t v, int32_t lo, int32_t hi) {
 }
 
 // round(a * b / 2^shift), saturated; 1 <= shift <= 62; ties away from zero. Out of line (fixed.cpp):
-// the 64-bit product is assembled from four 16x16->32 products and shifted bytewise, because
-// avr-gcc's int64 multiply and shifts are slow. Still ~1,000 cycles per call: see docs/fixed_point.md.
+// the 64-bit magnitude product comes from umul32x32 (16 hardware MULs on the AVR), then a 5-byte
+// window at bit shift-1 is shifted by (shift-1)%8 bits, incremented and halved (the rounding), so the
+// runtime shift costs at most 8 single-bit steps instead of a 64-bit shift. About 200 cycles on the AVR.
 int32_t mul(int32_t a, int32_t b, uint8_t shift);
 
 // round(a * w / 2^16) for a weight w in [0, 1): two 16x16->32 products, exact, never overflows

@@ -4,12 +4,13 @@
 // Defaults (hil_sim/control/fuzzy.py): Table I memberships, PD-like consequents, delta_max 0.6 rad.
 // Integer literals (not double expressions) so that the AVR build, whose double is a 32-bit float,
 // starts from exactly the same bits as the host build.
-static const int32_t KP_SMALL = 12582912L, KP_LARGE = 18874368L;    // 3.0, 4.5 in FXQ_A
-static const int32_t KD_SMALL = 503316480L, KD_LARGE = 629145600L;  // 120, 150 in FXQ_A
+// Retuned reference table (hil_sim/control/fuzzy.py): kp 10 / 13.5, a2 = +3.0 (kd = -0.03 s at 10 ms).
+static const int32_t KP_SMALL = 41943040L, KP_LARGE = 56623104L;  // 10.0, 13.5 in FXQ_A
+static const int32_t A2 = 12582912L;                                // +3.0 in FXQ_A
 static const int32_t DEFAULT_A[9][3] = {
-    {0, -KP_LARGE, -KD_LARGE}, {0, -KP_LARGE, -KD_SMALL}, {0, -KP_LARGE, -KD_LARGE},
-    {0, -KP_SMALL, -KD_LARGE}, {0, -KP_SMALL, -KD_SMALL}, {0, -KP_SMALL, -KD_LARGE},
-    {0, -KP_LARGE, -KD_LARGE}, {0, -KP_LARGE, -KD_SMALL}, {0, -KP_LARGE, -KD_LARGE},
+    {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
+    {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2},
+    {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
 };
 static const uint16_t UNIFORM_W = 7282;  // round(65536 / 9)
 
