@@ -210,7 +210,9 @@ class FrameDecoder:
         self.schema = schema
         names = set(accept) if accept is not None else None
         self._dec = {m.id: _Decoder(m) for m in schema.messages if names is None or m.name in names}
-        self.max_encoded = max(m.encoded_size for m in schema.messages) - 1   # without the delimiter
+        # longer than the longest accepted frame (without its delimiter) = oversized; link.cpp uses the same
+        # limit (PROTO_RX_MAX_ENCODED), so the two decoders count every stream identically
+        self.max_encoded = max(self._dec[i].md.encoded_size for i in self._dec) - 1 if self._dec else 0
         self.counters = Counters()
         self._buf = bytearray()
         self._discarding = False

@@ -112,13 +112,18 @@ class ParamDef:
             return "NOT_FINITE", f"{self.name}: {value!r} is not finite"
         # the wire is float32: check what the firmware will actually see; same order as link.cpp
         v32 = struct.unpack("<f", struct.pack("<f", v))[0] if abs(v) < 3.4e38 else v
-        if v32 < self.min or v32 > self.max:
+        # the firmware's table holds float32 bounds: compare against those (0.0001 is below 1e-4 in float32)
+        if v32 < _f32(self.min) or v32 > _f32(self.max):
             return "OUT_OF_RANGE", f"{self.name} = {value!r} is outside [{_num(self.min)}, {_num(self.max)}] {self.unit}"
         if self.type == "int" and v32 != math.floor(v32):
             return "NOT_INTEGER", f"{self.name} is an integer parameter, got {value!r}"
-        if self.allowed and v32 not in self.allowed:
+        if self.allowed and v32 not in [_f32(x) for x in self.allowed]:
             return "OUT_OF_RANGE", f"{self.name} = {value!r} is not one of {', '.join(_num(a) for a in self.allowed)}"
         return None
+
+
+def _f32(v: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", v))[0]
 
 
 def _num(v: float) -> str:
