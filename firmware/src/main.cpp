@@ -1,15 +1,6 @@
-// Arduino entry point: instantiates the fixed-point core. The "Bike firmware" issue fills in the
-// drivers (MPU6050 over I2C, encoder interrupts, H-bridge PWM, Timer2 control tick, serial link).
+// Arduino entry point of the bike firmware: everything is in app.cpp (docs/firmware.md).
 #include <Arduino.h>
-#include "../core/control_step.h"
+#include "app.h"
 
-static ControlStep controller;
-
-void setup() {
-    controller.reset();
-}
-
-void loop() {
-    // Placeholder until the drivers land: the control step is called from the control tick with the
-    // raw sensor words, e.g. controller.step(ay, az, gx, encoder_counts, dt_us).
-}
+void setup() { app::setup(); }
+void loop() { app::loop(); }

@@ -1,0 +1,67 @@
+// The thin hardware layer: register bus (TWI with bounded waits), motor PWM + DIR, quadrature encoder,
+// control tick, watchdog and reset cause, EEPROM. One implementation per target: hal_avr.cpp (ATmega328P).
+// Drivers (mpu6050.cpp) and the application (app.cpp) reach the chip only through this interface.
+#ifndef BIKE_HAL_H
+#define BIKE_HAL_H
+#include <stdint.h>
+
+namespace hal {
+
+// ---- TWI (I2C) master, polled. Every wait is bounded: no call ever hangs on a stuck bus.
+enum : int8_t {
+    TWI_OK = 0,
+    TWI_TIMEOUT = -1,     // TWINT (or STOP) did not come within TWI_SPIN_LIMIT polls: bus reset
+    TWI_NACK_ADDR = -2,   // no device answered its address
+    TWI_NACK_DATA = -3,   // the device refused a data byte
+    TWI_BUS_ERROR = -4,   // START not taken, arbitration lost or an illegal bus state
+};
+void twi_init(uint32_t scl_hz);
+int8_t twi_write_reg(uint8_t addr7, uint8_t reg, uint8_t value);
+// Register-pointer write, repeated START, n bytes read (the MPU6050 burst).
+int8_t twi_read_regs(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n);
+uint16_t twi_timeouts();          // bus resets after a timeout since boot (wraps)
+
+// ---- Motor: PWM duty 0..MOTOR_PWM_TOP on OC1A at 20 kHz, DIR pin. duty 0 disconnects OC1A and drives the
+// pin low (fast PWM at OCR1A = 0 would still give one-clock pulses).
+void motor_init();
+void motor_write(uint16_t duty, uint8_t dir);
+inline void motor_off() { motor_write(0, 0); }
+
+// ---- Quadrature encoder, x4 decoding in INT0/INT1 (any change). Count read atomically.
+void encoder_init();
+int32_t encoder_count();
+uint16_t encoder_errors();        // impossible transitions (both channels changed): lost edges (wraps)
+
+// ---- Control tick: Timer2 CTC at 250, 500 or 1000 Hz (exact at 16 MHz: 250 timer counts per period).
+bool tick_init(uint16_t rate_hz); // false for any other rate (nothing changed)
+uint16_t tick_rate();
+uint16_t tick_period_us();
+uint32_t tick_count();            // ticks since tick_init
+// Time since the last tick in timer counts (0..249) plus 250 per tick, as one monotonic 32-bit stamp.
+uint32_t tick_stamp();
+uint16_t tick_counts_per_period(); // 250
+uint16_t tick_cycles_per_count();  // CPU cycles per timer count (prescaler)
+
+// ---- Watchdog and reset cause.
+void watchdog_on();               // 120 ms
+void watchdog_feed();
+// MCUSR as saved before anything else ran (.init3), with optiboot's r2 hand-over (see hal_avr.cpp).
+uint8_t reset_cause();            // bits: 1 power-on, 2 external, 4 brown-out, 8 watchdog
+
+// ---- EEPROM (1 KiB). write feeds the watchdog between bytes (3.4 ms each) and verifies; false on mismatch.
+void eeprom_read(uint16_t addr, void* out, uint16_t n);
+bool eeprom_write(uint16_t addr, const void* data, uint16_t n);
+
+}  // namespace hal
+
+#endif
+
+namespace hal {
+// ---- Serial link (UART0) and wall time. The AVR implementation uses the Arduino core's HardwareSerial
+// (64-byte buffers) and millis() (Timer0).
+void serial_begin(uint32_t baud);
+int16_t serial_read();                          // -1 when nothing is waiting
+uint8_t serial_room();                          // bytes that can be written without blocking
+void serial_write(const uint8_t* data, uint8_t n);  // blocks at most one TX buffer drain (1.3 ms at 500 kbaud)
+uint32_t millis_now();
+}  // namespace hal

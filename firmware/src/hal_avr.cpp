@@ -1,0 +1,286 @@
+// hal.h on the ATmega328P (Arduino UNO, 16 MHz). Register-level: no Arduino library but the core's
+// Timer0 (millis) is left alone.
+#include "hal.h"
+#include "pins.h"
+#include <avr/eeprom.h>
+#include <avr/interrupt.h>
+#include <avr/io.h>
+#include <avr/wdt.h>
+#include <util/atomic.h>
+
+namespace hal {
+
+// ============================================================ reset cause
+// MCUSR must be read (and cleared, and the watchdog stopped: after a watchdog reset it stays on with a
+// 16 ms timeout) before the C runtime's init and constructors, so this runs in .init3. Optiboot clears
+// MCUSR before it starts the sketch; versions 6.2 and later hand the value over in r2. Debian's optiboot
+// (4.4) does not, so with it a watchdog or brown-out reset reads as "unknown" (0) unless the sketch was
+// started without the bootloader (ISP, or the virtual UNO loading the ELF). r2 is only trusted when
+// MCUSR reads 0 and r2 holds nothing but the four cause bits.
+static uint8_t saved_mcusr __attribute__((section(".noinit")));
+
+extern "C" void bike_save_mcusr(void) __attribute__((naked, used, section(".init3")));
+extern "C" void bike_save_mcusr(void) {
+    uint8_t r2v;
+    asm volatile("mov %0, r2" : "=r"(r2v));
+    uint8_t m = MCUSR;
+    if (m == 0 && r2v != 0 && (r2v & 0xF0) == 0) m = r2v;
+    saved_mcusr = m & 0x0F;
+    MCUSR = 0;
+    wdt_disable();
+}
+
+uint8_t reset_cause() { return saved_mcusr; }
+
+void watchdog_on() { wdt_enable(WDTO_120MS); }
+void watchdog_feed() { wdt_reset(); }
+
+// ============================================================ TWI
+// Each poll of TWINT is about 6 cycles; a byte at 400 kHz takes 9 SCL periods = 360 cycles. 2000 polls
+// (about 750 us) is twice the slowest legal byte at 100 kHz: a timeout means a stuck bus, never a slow one.
+static const uint16_t TWI_SPIN_LIMIT = 2000;
+static uint16_t twi_timeout_count;
+
+static uint8_t twi_scl_twbr = 12;
+
+void twi_init(uint32_t scl_hz) {
+    uint32_t twbr = (F_CPU / scl_hz - 16) / 2;  // prescaler 1: SCL = F_CPU / (16 + 2 TWBR)
+    if (twbr > 255) twbr = 255;
+    twi_scl_twbr = (uint8_t)twbr;
+    PIN_TWI_PORT |= _BV(PIN_TWI_SDA_BIT) | _BV(PIN_TWI_SCL_BIT);  // internal pull-ups (the GY-521 has its own)
+    TWSR = 0;
+    TWBR = twi_scl_twbr;
+    TWCR = _BV(TWEN);
+}
+
+uint16_t twi_timeouts() { return twi_timeout_count; }
+
+// Gives the bus back after a timeout: disabling the TWI releases SDA/SCL, then it starts afresh.
+static int8_t twi_recover() {
+    twi_timeout_count++;
+    TWCR = 0;
+    TWBR = twi_scl_twbr;
+    TWCR = _BV(TWEN);
+    return TWI_TIMEOUT;
+}
+
+static bool twi_wait() {
+    uint16_t n = TWI_SPIN_LIMIT;
+    while (!(TWCR & _BV(TWINT))) {
+        if (--n == 0) return false;
+    }
+    return true;
+}
+
+static void twi_stop() {
+    TWCR = _BV(TWINT) | _BV(TWEN) | _BV(TWSTO);
+    uint16_t n = TWI_SPIN_LIMIT;
+    while ((TWCR & _BV(TWSTO)) && --n) {
+    }
+}
+
+// START (or repeated START) and SLA+R/W; returns TWI_OK or an error (after a STOP where one is due).
+static int8_t twi_start(uint8_t sla, uint8_t ack_status) {
+    TWCR = _BV(TWINT) | _BV(TWSTA) | _BV(TWEN);
+    if (!twi_wait()) return twi_recover();
+    uint8_t st = TWSR & 0xF8;
+    if (st != 0x08 && st != 0x10) { twi_stop(); return TWI_BUS_ERROR; }
+    TWDR = sla;
+    TWCR = _BV(TWINT) | _BV(TWEN);
+    if (!twi_wait()) return twi_recover();
+    st = TWSR & 0xF8;
+    // A NACK is 0x20 / 0x48 on the chip; simavr 1.6 reports an absent device as 0x30: both are "nobody".
+    if (st != ack_status) { twi_stop(); return TWI_NACK_ADDR; }
+    return TWI_OK;
+}
+
+static int8_t twi_send(uint8_t b) {
+    TWDR = b;
+    TWCR = _BV(TWINT) | _BV(TWEN);
+    if (!twi_wait()) return twi_recover();
+    if ((TWSR & 0xF8) != 0x28) { twi_stop(); return TWI_NACK_DATA; }
+    return TWI_OK;
+}
+
+int8_t twi_write_reg(uint8_t addr7, uint8_t reg, uint8_t value) {
+    int8_t r = twi_start((uint8_t)(addr7 << 1), 0x18);
+    if (r) return r;
+    if ((r = twi_send(reg))) return r;
+    if ((r = twi_send(value))) return r;
+    twi_stop();
+    return TWI_OK;
+}
+
+int8_t twi_read_regs(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n) {
+    int8_t r = twi_start((uint8_t)(addr7 << 1), 0x18);
+    if (r) return r;
+    if ((r = twi_send(reg))) return r;
+    if ((r = twi_start((uint8_t)((addr7 << 1) | 1), 0x40))) return r;
+    for (uint8_t i = 0; i < n; i++) {
+        bool last = (i + 1 == n);
+        TWCR = last ? (uint8_t)(_BV(TWINT) | _BV(TWEN)) : (uint8_t)(_BV(TWINT) | _BV(TWEN) | _BV(TWEA));
+        if (!twi_wait()) return twi_recover();
+        uint8_t st = TWSR & 0xF8;
+        if (st != (last ? 0x58 : 0x50)) { twi_stop(); return TWI_BUS_ERROR; }
+        out[i] = TWDR;
+    }
+    twi_stop();
+    return TWI_OK;
+}
+
+// ============================================================ motor
+void motor_init() {
+    PIN_MOTOR_PORT &= (uint8_t)~(_BV(PIN_MOTOR_PWM_BIT) | _BV(PIN_MOTOR_DIR_BIT));
+    PIN_MOTOR_DDR |= _BV(PIN_MOTOR_PWM_BIT) | _BV(PIN_MOTOR_DIR_BIT);
+    // Timer1 mode 14 (fast PWM, TOP = ICR1), no prescaler: 16 MHz / 800 = 20 kHz. OC1A connected on demand.
+    TCCR1A = _BV(WGM11);
+    TCCR1B = _BV(WGM13) | _BV(WGM12) | _BV(CS10);
+    ICR1 = MOTOR_PWM_TOP;
+    OCR1A = 0;
+}
+
+void motor_write(uint16_t duty, uint8_t dir) {
+    if (duty > MOTOR_PWM_TOP) duty = MOTOR_PWM_TOP;
+    if (duty == 0) {
+        TCCR1A &= (uint8_t)~(_BV(COM1A1) | _BV(COM1A0));  // pin back to PORTB: low
+        OCR1A = 0;
+    } else {
+        OCR1A = duty;
+        TCCR1A |= _BV(COM1A1);
+    }
+    if (dir) PIN_MOTOR_PORT |= _BV(PIN_MOTOR_DIR_BIT);
+    else PIN_MOTOR_PORT &= (uint8_t)~_BV(PIN_MOTOR_DIR_BIT);
+}
+
+// ============================================================ encoder
+// State s = A | B << 1 read from PD2/PD3. Counting up the channels go 00 -> A -> AB -> B -> 00 (A leads B),
+// i.e. s = 0 -> 1 -> 3 -> 2 -> 0. Index (old << 2) | new: +1 / -1 for a legal step, 0 for no change, and the
+// four double changes (0<->3, 1<->2) are impossible at one edge per interrupt: counted as errors.
+static const int8_t ENC_STEP[16] = {
+    0, +1, -1, 2,   // from 0: to 0, 1, 2, 3(error)
+    -1, 0, 2, +1,   // from 1
+    +1, 2, 0, -1,   // from 2
+    2, -1, +1, 0,   // from 3
+};
+static volatile int32_t enc_count;
+static volatile uint16_t enc_err;
+static volatile uint8_t enc_state;
+
+ISR(INT0_vect) {
+    uint8_t s = (uint8_t)((PIN_ENC_PIN >> PIN_ENC_A_BIT) & 3);  // A = bit 0, B = bit 1 (PD2, PD3 adjacent)
+    int8_t d = ENC_STEP[(uint8_t)(enc_state << 2) | s];
+    enc_state = s;
+    if (d == 2) enc_err++;
+    else enc_count += d;
+}
+ISR(INT1_vect, ISR_ALIASOF(INT0_vect));
+
+void encoder_init() {
+    PIN_ENC_DDR &= (uint8_t)~(_BV(PIN_ENC_A_BIT) | _BV(PIN_ENC_B_BIT));
+    PIN_ENC_PORT |= _BV(PIN_ENC_A_BIT) | _BV(PIN_ENC_B_BIT);  // pull-ups for open-collector encoders
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        enc_state = (uint8_t)((PIN_ENC_PIN >> PIN_ENC_A_BIT) & 3);
+        enc_count = 0;
+        EICRA = _BV(ISC00) | _BV(ISC10);  // any logical change on INT0 and INT1
+        EIFR = _BV(INTF0) | _BV(INTF1);
+        EIMSK = _BV(INT0) | _BV(INT1);
+    }
+}
+
+int32_t encoder_count() {
+    int32_t c;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { c = enc_count; }
+    return c;
+}
+
+uint16_t encoder_errors() {
+    uint16_t e;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { e = enc_err; }
+    return e;
+}
+
+// ============================================================ control tick
+static const uint8_t TICK_COUNTS = 250;  // OCR2A + 1
+static volatile uint32_t ticks;
+static uint16_t rate_hz, period_us, cycles_per_count;
+
+ISR(TIMER2_COMPA_vect) { ticks++; }
+
+bool tick_init(uint16_t hz) {
+    uint8_t cs;
+    switch (hz) {  // 16 MHz / prescaler / 250 counts
+    case 1000: cs = _BV(CS22); cycles_per_count = 64; break;               // /64
+    case 500: cs = _BV(CS22) | _BV(CS20); cycles_per_count = 128; break;   // /128
+    case 250: cs = _BV(CS22) | _BV(CS21); cycles_per_count = 256; break;   // /256
+    default: return false;
+    }
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        TCCR2B = 0;
+        TCCR2A = _BV(WGM21);  // CTC, TOP = OCR2A
+        TCNT2 = 0;
+        OCR2A = TICK_COUNTS - 1;
+        TIFR2 = _BV(OCF2A);
+        TIMSK2 = _BV(OCIE2A);
+        ticks = 0;
+        TCCR2B = cs;
+    }
+    rate_hz = hz;
+    period_us = (uint16_t)(1000000UL / hz);
+    return true;
+}
+
+uint16_t tick_rate() { return rate_hz; }
+uint16_t tick_period_us() { return period_us; }
+uint16_t tick_counts_per_period() { return TICK_COUNTS; }
+uint16_t tick_cycles_per_count() { return cycles_per_count; }
+
+uint32_t tick_count() {
+    uint32_t n;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { n = ticks; }
+    return n;
+}
+
+uint32_t tick_stamp() {
+    uint32_t n;
+    uint8_t t;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        n = ticks;
+        t = TCNT2;
+        if (TIFR2 & _BV(OCF2A)) {  // compare match pending (its interrupt held off by us): count it
+            n++;
+            t = TCNT2;
+        }
+    }
+    return n * TICK_COUNTS + t;
+}
+
+// ============================================================ EEPROM
+void eeprom_read(uint16_t addr, void* out, uint16_t n) {
+    eeprom_read_block(out, (const void*)addr, n);
+}
+
+bool eeprom_write(uint16_t addr, const void* data, uint16_t n) {
+    const uint8_t* p = (const uint8_t*)data;
+    for (uint16_t i = 0; i < n; i++) {
+        wdt_reset();
+        eeprom_update_byte((uint8_t*)(addr + i), p[i]);  // writes only bytes that differ (wear, time)
+    }
+    eeprom_busy_wait();
+    for (uint16_t i = 0; i < n; i++) {
+        if (eeprom_read_byte((const uint8_t*)(addr + i)) != p[i]) return false;
+    }
+    return true;
+}
+
+}  // namespace hal
+
+// ============================================================ serial, wall time (Arduino core)
+#include <Arduino.h>
+
+namespace hal {
+void serial_begin(uint32_t baud) { Serial.begin(baud); }  // 500000: U2X, UBRR 3, exact at 16 MHz
+int16_t serial_read() { return (int16_t)Serial.read(); }
+uint8_t serial_room() { return (uint8_t)Serial.availableForWrite(); }
+void serial_write(const uint8_t* data, uint8_t n) { Serial.write(data, n); }
+uint32_t millis_now() { return millis(); }
+}  // namespace hal

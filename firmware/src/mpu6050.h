@@ -1,0 +1,41 @@
+// MPU6050 driver over hal.h's TWI: presence (WHO_AM_I), wake, ranges, DLPF, one 14-byte burst per sample.
+// Every call returns in bounded time (hal's TWI waits are bounded).
+#ifndef BIKE_MPU6050_H
+#define BIKE_MPU6050_H
+#include <stdint.h>
+#include "mpu6050_registers.h"
+
+namespace mpu6050 {
+
+struct Sample {
+    int16_t accel[3];   // X, Y, Z counts
+    int16_t temp;
+    int16_t gyro[3];
+};
+
+enum : int8_t {
+    OK = 0,
+    ERR_BUS = -1,        // NACK, timeout or bus error (hal TWI code in last_bus_error())
+    ERR_WHO_AM_I = -2,   // a device answered with an unknown WHO_AM_I
+    ERR_VERIFY = -3,     // a configuration register did not read back
+};
+
+class Mpu6050 {
+public:
+    explicit Mpu6050(uint8_t addr7 = 0x68) : addr(addr7), who(0), clone(false), bus_err(0) {}
+    // Probe, wake (PLL clock), +-2 g, +-250 deg/s, DLPF_CFG dlpf (0..6), sample divider 0; read back.
+    int8_t begin(uint8_t dlpf);
+    int8_t read(Sample* s);            // one burst from ACCEL_XOUT_H
+    uint8_t who_am_i() const { return who; }
+    bool is_clone() const { return clone; }  // 0x98 / 0x70 accepted and noted
+    int8_t last_bus_error() const { return bus_err; }
+private:
+    int8_t write_verify(Reg r, uint8_t v);
+    uint8_t addr, who;
+    bool clone;
+    int8_t bus_err;
+};
+
+}  // namespace mpu6050
+
+#endif

@@ -1,0 +1,70 @@
+#include "params.h"
+#include "hal.h"
+#include "proto/link.h"
+
+namespace {
+struct Header {
+    uint16_t magic;
+    uint8_t layout;
+    uint8_t count;
+    uint32_t schema_hash;
+};
+const uint16_t IMAGE_VALUES = sizeof(Header);
+const uint16_t IMAGE_CRC = sizeof(Header) + 4 * PROTO_PARAM_COUNT;
+}  // namespace
+
+void Params::load_defaults() {
+    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = proto_param_default(i);
+}
+
+static uint16_t image_crc(const Header& h, const float* vals) {
+    uint16_t crc = proto_crc16((const uint8_t*)&h, sizeof h, PROTO_CRC_INIT);
+    return proto_crc16((const uint8_t*)vals, 4 * PROTO_PARAM_COUNT, crc);
+}
+
+bool Params::load_eeprom() {
+    Header h;
+    hal::eeprom_read(PARAMS_EEPROM_ADDR, &h, sizeof h);
+    load_defaults();
+    if (h.magic != PARAMS_MAGIC) {
+        // An erased EEPROM reads 0xFF everywhere; anything else without our magic is someone else's data.
+        source = (h.magic == 0xFFFFu && h.layout == 0xFF) ? PROTO_PARAM_SOURCE_DEFAULTS_BLANK
+                                                          : PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
+        return false;
+    }
+    if (h.layout != PARAMS_LAYOUT_VERSION || h.schema_hash != PROTO_SCHEMA_HASH || h.count != PROTO_PARAM_COUNT) {
+        source = PROTO_PARAM_SOURCE_DEFAULTS_OLD_VERSION;
+        return false;
+    }
+    float img[PROTO_PARAM_COUNT];
+    uint16_t crc;
+    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_VALUES, img, sizeof img);
+    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_CRC, &crc, sizeof crc);
+    if (crc != image_crc(h, img)) {
+        source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
+        return false;
+    }
+    // A good CRC over a value the schema refuses (written by a buggy build) is corrupt too: all or nothing.
+    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) {
+        if (proto_param_check(i, img[i], false)) {
+            source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
+            return false;
+        }
+    }
+    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = img[i];
+    source = PROTO_PARAM_SOURCE_EEPROM;
+    return true;
+}
+
+bool Params::save_eeprom() const {
+    Header h;
+    h.magic = PARAMS_MAGIC;
+    h.layout = PARAMS_LAYOUT_VERSION;
+    h.count = PROTO_PARAM_COUNT;
+    h.schema_hash = PROTO_SCHEMA_HASH;
+    uint16_t crc = image_crc(h, v);
+    // CRC last: a power cut mid-write leaves a CRC mismatch, never a half-new image taken as good.
+    return hal::eeprom_write(PARAMS_EEPROM_ADDR + IMAGE_VALUES, v, 4 * PROTO_PARAM_COUNT) &&
+           hal::eeprom_write(PARAMS_EEPROM_ADDR, &h, sizeof h) &&
+           hal::eeprom_write(PARAMS_EEPROM_ADDR + IMAGE_CRC, &crc, sizeof crc);
+}

@@ -1,0 +1,28 @@
+// The firmware's parameters (table, defaults and ranges: proto/protocol_gen.h, from schema.toml) and their
+// EEPROM image: a header (magic, layout version, schema hash, count), every value as float32, CRC-16.
+// A blank, corrupt or other-schema EEPROM falls back to defaults and says why (param_source).
+#ifndef BIKE_PARAMS_H
+#define BIKE_PARAMS_H
+#include <stdint.h>
+#include "proto/protocol_gen.h"
+
+#define PARAMS_EEPROM_ADDR 0
+#define PARAMS_MAGIC 0x4B42u       // "BK"
+#define PARAMS_LAYOUT_VERSION 1    // bump when the image layout (not the schema) changes
+
+class Params {
+public:
+    Params() : source(PROTO_PARAM_SOURCE_DEFAULTS_BLANK) { load_defaults(); }
+    void load_defaults();
+    // Reads the EEPROM image: true and source EEPROM if good; else defaults and source says why.
+    bool load_eeprom();
+    bool save_eeprom() const;      // write + verify
+    float get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }
+    int32_t get_int(uint8_t id) const { return (int32_t)get(id); }
+    void put(uint8_t id, float value) { if (id < PROTO_PARAM_COUNT) v[id] = value; }  // caller validated
+    uint8_t source;                // PROTO_PARAM_SOURCE_*
+private:
+    float v[PROTO_PARAM_COUNT];
+};
+
+#endif
