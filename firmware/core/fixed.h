@@ -120,14 +120,41 @@ static inline int32_t clamp(int32_t v, int32_t lo, int32_t hi) {
 // runtime shift costs at most 8 single-bit steps instead of a 64-bit shift. About 200 cycles on the AVR.
 int32_t mul(int32_t a, int32_t b, uint8_t shift);
 
-// round(a * w / 2^16) for a weight w in [0, 1): two 16x16->32 products, exact, never overflows
-// (|result| <= |a|). This is the inner-loop product of the fuzzy inference.
+// (a * w + c) >> 16 for unsigned a, w and a rounding constant c < 2^16 (the result fits 32 bits).
+static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
+#ifdef __AVR__
+    uint32_t r;
+    uint16_t lo = c;  // bytes 0, 1 of the 48-bit sum start as the rounding constant
+    uint8_t z;
+    // Column-wise: column k adds into bytes k, k+1, k+2 (byte k+2 gathers at most 2 carries).
+    __asm__(
+        "clr %[z]\n\t"
+        "clr %A[r]\n\t" "clr %B[r]\n\t" "clr %C[r]\n\t" "clr %D[r]\n\t"
+        "mul %A[a], %A[w]\n\t" "add %A[lo], r0\n\t" "adc %B[lo], r1\n\t" "adc %A[r], %[z]\n\t"
+        "mul %B[a], %A[w]\n\t" "add %B[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %A[a], %B[w]\n\t" "add %B[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %C[a], %A[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %B[a], %B[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %D[a], %A[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %C[a], %B[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %D[a], %B[w]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
+        "clr r1\n\t"
+        : [r] "=&r"(r), [lo] "+&r"(lo), [z] "=&r"(z)
+        : [a] "r"(a), [w] "r"(w)
+        : "r0");
+    return r;
+#else
+    return (uint32_t)(((uint64_t)a * w + c) >> 16);
+#endif
+}
+
+// round(a * w / 2^16) for a weight w in [0, 1), ties toward +infinity: floor((a w + 2^15) / 2^16).
+// Exact, never overflows (|result| <= |a|). The inner-loop product of the fuzzy inference and the
+// critic update: 8 hardware MULs on the AVR. For a < 0, floor((-m w + 2^15) / 2^16) =
+// -floor((m w + 2^15 - 1) / 2^16) with m = |a|.
 static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
-    int16_t ah = (int16_t)(a >> 16);
-    uint16_t al = (uint16_t)a;
-    int32_t hi = (int32_t)ah * (int32_t)w;
-    uint32_t lo = ((uint32_t)al * (uint32_t)w + 0x8000UL) >> 16;
-    return hi + (int32_t)lo;
+    if (a >= 0) return (int32_t)umul32x16_hi((uint32_t)a, w, 0x8000u);
+    return -(int32_t)umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0x7FFFu);
 }
 
 // round(w1 * w2 / 2^16) for two weights.
