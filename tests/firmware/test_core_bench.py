@@ -16,6 +16,6 @@ def test_every_stage_reported_for_fixed_and_float(cycles):
 
 
 @pytest.mark.vuno
-@pytest.mark.xfail(strict=True, reason="not met yet: the fixed step measures ~60,700 cycles (see docs/fixed_point.md)")
+@pytest.mark.xfail(strict=True, reason="not met yet: the fixed step measures ~32,600 cycles (see docs/fixed_point.md)")
 def test_control_step_within_budget(cycles):
     assert cycles["control_step"]["fixed"] <= bench_cycles.BUDGET_CYCLES
