@@ -50,8 +50,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=50000)
     a = ap.parse_args(argv)
     fps = bench_decode(a.frames)
-    print(f"host codec decode: {fps:,.0f} TELEMETRY frames/s (35 bytes each; required >= {REQUIRED_FPS:,}: "
-          f"{fps / REQUIRED_FPS:.1f}x)")
+    print(f"host codec decode: {fps:,.0f} TELEMETRY frames/s (35-byte frames, fed in 4 KiB reads) = "
+          f"{fps / 500:.0f}x the 500 Hz telemetry rate (required: 20x = {REQUIRED_FPS:,}/s)")
     print(f"host codec encode: {bench_encode():,.0f} TELEMETRY frames/s")
     return 0 if fps >= REQUIRED_FPS else 1
 

@@ -1,8 +1,8 @@
 """Generate firmware/src/proto/protocol_gen.h from schema.toml: constants, enums, typed message structs,
 little-endian pack/unpack, per-side message tables and the parameter table (ids, types, defaults, ranges).
 
-    python -m bikectl.protocol.gen_firmware            # rewrite the committed header
-    python -m bikectl.protocol.gen_firmware --check    # exit 1 if the committed header is stale
+    python -m bikectl.protocol.gen_firmware --docs     # rewrite the header and docs/protocol.md's tables
+    python -m bikectl.protocol.gen_firmware --check    # exit 1 if either is stale
 
 Side selection in the header: by default the firmware receives to_fw messages and sends from_fw ones
 (only those are compiled in: flash). Define PROTO_ALL_DIRECTIONS=1 before including it to get both.
@@ -259,22 +259,78 @@ def generate(schema: Schema) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="generate the firmware's protocol header from schema.toml")
-    ap.add_argument("--check", action="store_true", help="exit 1 if the committed header differs")
+    ap = argparse.ArgumentParser(description="generate the firmware's protocol header (and the docs' tables) "
+                                             "from schema.toml")
+    ap.add_argument("--check", action="store_true", help="exit 1 if the committed header or docs differ")
     ap.add_argument("--out", type=Path, default=HEADER_PATH)
+    ap.add_argument("--docs", action="store_true", help="also rewrite the tables in docs/protocol.md")
     a = ap.parse_args(argv)
-    text = generate(load_schema())
-    if a.check:
-        old = a.out.read_text() if a.out.exists() else ""
-        if old != text:
-            print(f"{a.out} is stale: run python -m bikectl.protocol.gen_firmware", file=sys.stderr)
-            return 1
-        print(f"{a.out} is up to date")
-        return 0
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(text)
-    print(f"wrote {a.out}")
-    return 0
+    schema = load_schema()
+    targets = [(a.out, generate(schema))]
+    if a.docs or (a.check and a.out == HEADER_PATH):
+        targets.append((DOC_PATH, update_doc(DOC_PATH.read_text(), schema)))
+    stale = 0
+    for path, text in targets:
+        if a.check:
+            old = path.read_text() if path.exists() else ""
+            if old != text:
+                print(f"{path} is stale: run python -m bikectl.protocol.gen_firmware --docs", file=sys.stderr)
+                stale = 1
+            else:
+                print(f"{path} is up to date")
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text)
+            print(f"wrote {path}")
+    return stale
+
+
+
+
+DOC_PATH = REPO / "docs" / "protocol.md"
+DOC_BEGIN = "<!-- BEGIN GENERATED TABLES (python -m bikectl.protocol.gen_firmware --docs) -->"
+DOC_END = "<!-- END GENERATED TABLES -->"
+
+
+def markdown_tables(schema: Schema) -> str:
+    """The messages, enums and parameters of the schema as Markdown (docs/protocol.md's reference part)."""
+    L = [DOC_BEGIN, "", f"Protocol version {schema.version}, schema hash `0x{schema.schema_hash:08X}`.", ""]
+    L += ["### Messages", "", "| id | name | direction | payload | on the wire | description |", "|---|---|---|---|---|---|"]
+    for m in schema.messages:
+        d = "host -> fw" if m.direction == "to_fw" else "fw -> host"
+        L.append(f"| {m.id} | `{m.name}` | {d} | {m.payload_size} B | {m.encoded_size} B | {m.description} |")
+    for m in schema.messages:
+        L += ["", f"#### {m.name} (id {m.id}, CRC extra {m.crc_extra})", ""]
+        if not m.fields:
+            L.append("Empty payload.")
+            continue
+        L += ["| offset | field | type | scale | unit | notes |", "|---|---|---|---|---|---|"]
+        off = 0
+        for f in m.fields:
+            t = f"{f.type}[{f.count}]" if f.count > 1 else f.type
+            notes = "; ".join(x for x in (f"enum `{f.enum}`" if f.enum else "",
+                                          f"default {f.default}" if f.default is not None else "", f.description) if x)
+            L.append(f"| {off} | `{f.name}` | {t} | {f.scale if f.scale is not None else ''} | {f.unit} | {notes} |")
+            off += f.size
+    L += ["", "### Enums and bit sets", ""]
+    for ename, table in schema.enums.items():
+        L.append(f"- `{ename}`: " + ", ".join(f"{k} = {v}" for k, v in table.items()))
+    L += ["", "### Parameters", "", "| id | name | type | unit | default | min | max | live | description |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for p in schema.params:
+        rng = ", ".join(f"{a:g}" for a in p.allowed)
+        L.append(f"| {p.id} | `{p.name}` | {p.type} | {p.unit} | {p.default:g} | {p.min:g} | {p.max:g} | "
+                 f"{'yes' if p.live else 'no'} | {p.description}{f' (one of {rng})' if rng else ''} |")
+    L += ["", DOC_END]
+    return "\n".join(L)
+
+
+def update_doc(text: str, schema: Schema) -> str:
+    if DOC_BEGIN not in text or DOC_END not in text:
+        raise SystemExit(f"{DOC_PATH} lacks the generated-tables markers")
+    head, rest = text.split(DOC_BEGIN, 1)
+    _, tail = rest.split(DOC_END, 1)
+    return head + markdown_tables(schema) + tail
 
 
 if __name__ == "__main__":

@@ -99,3 +99,12 @@ def test_crc_extra_matches_mavlink_construction():
     md = s.message("ACK")
     c = crc16(b"ACK u8 request_id u8 request_seq ")
     assert crc_extra("ACK", md.fields) == (c & 0xFF) ^ (c >> 8) == md.crc_extra
+
+
+def test_docs_tables_match_the_schema():
+    from bikectl.protocol.gen_firmware import DOC_PATH, update_doc
+    text = DOC_PATH.read_text()
+    assert text == update_doc(text, load_schema()), \
+        "docs/protocol.md's tables are stale: run python -m bikectl.protocol.gen_firmware --docs"
+    for m in load_schema().messages:
+        assert f"`{m.name}`" in text
