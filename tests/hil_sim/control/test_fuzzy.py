@@ -241,17 +241,26 @@ def test_steer_right_makes_the_bike_fall_left():
     assert phis[-1] == pytest.approx(-K[0, 1] / K[0, 0] * 0.01 * (1 - math.cosh(lam * 1.0)), rel=1e-9)
 
 
+# A table made for this crude loop (its PID takes the derivative on the measurement, so the steering lags by
+# Kp/Kd = 0.67 s and the outer law needs a large derivative gain); the project's DEFAULT_CONSEQUENTS are tuned
+# for the real loop (derivative on the error, docs/controllers.md section 7) and are not meant for this one.
+LAGGING_LOOP_TABLE = [[0.0, -(4.5 if ie != 1 else 3.0), -(150.0 if ide != 1 else 120.0)]
+                      for ie in range(3) for ide in range(3)]
+
+
 def test_wrong_sign_diverges_right_sign_balances():
     # Case-1-like crude loop: paper's bike at 10 km/h, continuous steer PID 300/100/200, 10 ms tick.
-    right = CriticNeuroFuzzy(**CriticNeuroFuzzy.SIMULATION_PARAMS)
+    right = CriticNeuroFuzzy(consequents=LAGGING_LOOP_TABLE, **CriticNeuroFuzzy.SIMULATION_PARAMS)
     t, phi, _ = run_fuzzy(right, phi0_deg=-15.0, t_end=10.0)
     assert t[-1] == pytest.approx(9.99) and abs(np.degrees(phi[-1])) < 0.1
     assert np.max(np.abs(np.degrees(phi))) < 15.1
-    wrong = CriticNeuroFuzzy(plant_gradient_sign=+1, **CriticNeuroFuzzy.SIMULATION_PARAMS)
+    wrong = CriticNeuroFuzzy(consequents=LAGGING_LOOP_TABLE, plant_gradient_sign=+1,
+                             **CriticNeuroFuzzy.SIMULATION_PARAMS)
     t, phi, _ = run_fuzzy(wrong, phi0_deg=-15.0, t_end=10.0)
     assert np.degrees(phi[-1]) < -60.0  # fell over (to the left, the side it started on)
     # With the bench's faster learning (k1 = 0.4, eta = 1) the wrong sign falls in a few hundred ms.
-    wrong = CriticNeuroFuzzy(plant_gradient_sign=+1, **CriticNeuroFuzzy.BENCH_PARAMS)
+    wrong = CriticNeuroFuzzy(consequents=LAGGING_LOOP_TABLE, plant_gradient_sign=+1,
+                             **CriticNeuroFuzzy.BENCH_PARAMS)
     t, phi, _ = run_fuzzy(wrong, phi0_deg=-15.0, t_end=10.0)
     assert t[np.argmax(np.abs(phi) > np.radians(30))] < 0.5
 

@@ -1,0 +1,41 @@
+"""The fixed-point outer controller in the loop: same plant, same scenario, same parameters as the double
+reference. Issue 3's bound: closed-loop roll within 0.1 deg RMS of the double-precision loop, and the adapted
+consequents tracking the double ones over the whole run."""
+import numpy as np
+import pytest
+
+from hil_sim import fixed_core
+from hil_sim.loop import run_scenario
+from hil_sim.scenario import BUILTIN
+
+
+def fixed_outer(lib, critic):
+    def make(cfg):
+        f = fixed_core.FixedFuzzy(critic=critic, lib=lib)
+        if critic:
+            f.set_critic(cfg.k1, cfg.k2, cfg.eta)
+        f.set_delta_max(cfg.delta_max_rad)
+        if cfg.consequents is not None:
+            f.set_consequents(cfg.consequents)
+        f.reset()
+        return f
+    return make
+
+
+@pytest.mark.parametrize("case", ["case1", "case2", "case3"])
+@pytest.mark.parametrize("controller", ["critic", "fis"])
+def test_fixed_point_loop_tracks_the_double_loop(fxlib, case, controller):
+    sc = BUILTIN[case]
+    ref = run_scenario(sc, controller)
+    fx = run_scenario(sc, controller, outer_factory=fixed_outer(fxlib, controller == "critic"))
+    n = min(len(ref.trajectory["t_s"]), len(fx.trajectory["t_s"]))
+    assert n == len(ref.trajectory["t_s"]), "the fixed-point loop ended early (fell?)"
+    d_phi = ref.trajectory["phi_deg"][:n] - fx.trajectory["phi_deg"][:n]
+    rms = float(np.sqrt(np.mean(d_phi ** 2)))
+    print(f"{case}/{controller}: roll RMS difference {rms:.2e} deg, max {np.max(np.abs(d_phi)):.2e} deg")
+    assert rms < 0.1
+    if controller == "critic":
+        a_ref = np.array(ref.final_consequents)
+        a_fx = np.array(fx.final_consequents)
+        # the 27 consequents after a whole run: within 0.1 % of the largest consequent
+        assert np.max(np.abs(a_ref - a_fx)) < 1e-3 * np.max(np.abs(a_ref))
