@@ -178,12 +178,15 @@ def _run_ideal(sc, cfg, bike, plant, rng, outer_factory):
                 dq = m_inv @ np.array([0.0, cfg.pid_kd * (new_ref - delta_ref)])
                 plant.set_state(phi_dot_rad_s=plant.phi_dot_rad_s + dq[0],
                                 delta_dot_rad_s=plant.delta_dot_rad_s + dq[1])
+            impulse_Nms = cfg.pid_kd * (new_ref - delta_ref) if cfg.pid_derivative == "error" else 0.0
             delta_ref = new_ref
         pre = _plant_row(plant)
         if sc.controller == "lqr":
             torque = plant.step(T, steer_torque_Nm=torque_cmd, roll_torque_Nm=tau_d).mean_Nm
         else:
-            torque = plant.step_pid(T, delta_ref, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, roll_torque_Nm=tau_d).mean_Nm
+            # mean PID torque over the tick, the derivative kick included (impulse / T)
+            torque = plant.step_pid(T, delta_ref, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd,
+                                    roll_torque_Nm=tau_d).mean_Nm + impulse_Nms / T
         log.add(t_s=t, phi_ref_deg=phi_ref / DEG, delta_ref_deg=delta_ref / DEG, torque_Nm=torque,
                 phi_est_deg=pre["phi_deg"], critic_r=r, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **pre)
         if _fallen(plant):

@@ -68,8 +68,8 @@ def main(argv=None) -> int:
         print(f"error: unknown scenario(s) {', '.join(unknown)}; built-in: {', '.join(BUILTIN)}", file=sys.stderr)
         return 2
     print(markdown(rows(names)))
-    print("\nPeak torque in ideal mode includes the derivative-on-error kick: Kd times the reference jump, "
-          "spread over one tick (the ideal actuator is an impulse).")
+    print("\nPeak torque is the largest mean PID torque over one 10 ms tick; in ideal mode it includes the "
+          "derivative-on-error kick (Kd times the reference jump, an impulse of the ideal actuator).")
     return 0
 
 
