@@ -22,12 +22,26 @@ def _sim_args(p):
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
+def _codec(args):
+    from bikectl.protocol.bench import bench_decode, bench_encode
+    res = {"decode_frames_per_s": bench_decode(), "encode_frames_per_s": bench_encode(),
+           "required_decode_frames_per_s": 20 * 500}
+    if args.json:
+        print(json.dumps(res, indent=2))
+    else:
+        print(f"host codec: decode {res['decode_frames_per_s']:,.0f} TELEMETRY frames/s, "
+              f"encode {res['encode_frames_per_s']:,.0f} frames/s (needed: 20 x 500 Hz = 10,000 frames/s)")
+    return 0
+
+
 # name -> (help, add_arguments(parser), run(args))
 SUBBENCHES = {
     "cycles": ("cycles per stage of the control step on the simulated ATmega328P, fixed point vs float",
                lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _cycles),
     "sim": ("simulated seconds per wall second of the reference simulator: case 1, bench 1, a random batch on all cores",
             _sim_args, _sim),
+    "codec": ("frames per second decoded and encoded by the host protocol codec",
+              lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _codec),
 }
 
 
