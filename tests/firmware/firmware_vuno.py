@@ -1,0 +1,147 @@
+"""Helpers of the bike-firmware tests on the virtual UNO: build the repository's firmware (a private copy
+of the tree, so parallel builds by others never race), and drive it in lockstep with a pyserial link on
+the vuno's pty, one control tick per round trip, with a live-looking MPU6050 (noise on every word)."""
+from __future__ import annotations
+
+import math
+import random
+import shutil
+import time
+from pathlib import Path
+
+import serial
+
+from bikectl.build import build
+from bikectl.protocol import SCHEMA, FrameDecoder, encode
+from hil_sim.vuno import VirtualUno
+
+REPO = Path(__file__).resolve().parents[2]
+F_CPU = 16_000_000
+TICK_CYCLES = F_CPU // 500      # the default 500 Hz loop
+LSB_G = 16384
+
+
+def build_firmware(env: str, dest: Path):
+    """Build `env` from a copy of platformio.ini + firmware/ under dest; returns the BuildResult."""
+    proj = dest / env
+    if proj.exists():
+        shutil.rmtree(proj)
+    proj.mkdir(parents=True)
+    shutil.copy(REPO / "platformio.ini", proj / "platformio.ini")
+    shutil.copytree(REPO / "firmware", proj / "firmware", ignore=shutil.ignore_patterns(".pio", "bench"))
+    return build(env, proj)
+
+
+def imu_counts(phi_deg: float, rng: random.Random, gx_bias: int = 20, frozen=None):
+    """Raw MPU6050 words of a bike leaning phi_deg, at rest: Y (left) and Z (up) share gravity."""
+    phi = math.radians(phi_deg)
+    ay = int(round(-LSB_G * math.sin(phi))) + rng.randint(-8, 8)
+    az = int(round(LSB_G * math.cos(phi))) + rng.randint(-8, 8)
+    return (rng.randint(-8, 8), ay, az, -1500 + rng.randint(-3, 3),
+            gx_bias + rng.randint(-3, 3), rng.randint(-3, 3), rng.randint(-3, 3))
+
+
+class Bike:
+    """The bike firmware on a virtual UNO, in lockstep, with the serial link open."""
+
+    def __init__(self, elf, eeprom_file=None, who_am_i=0x68, seed=1):
+        self.uno = VirtualUno(elf, eeprom_file=eeprom_file, who_am_i=who_am_i)
+        self.ser = serial.Serial(self.uno.port, 500000, timeout=0)
+        self.dec = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "from_fw"])
+        self.rng = random.Random(seed)
+        self.msgs = []
+        self.seq = 0
+        self.phi_deg = 0.0
+        self.encoder = 0
+        self.imu_frozen = None
+        self.last_step = None
+
+    def close(self):
+        try:
+            self.ser.close()
+        finally:
+            self.uno.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- time
+    def ticks(self, n: int, cycles: int = TICK_CYCLES):
+        """n control periods, a fresh IMU sample and the encoder target before each."""
+        for _ in range(n):
+            imu = self.imu_frozen or imu_counts(self.phi_deg, self.rng)
+            self.last_step = self.uno.step(cycles, imu=imu, encoder=self.encoder)
+            self._read()
+        return self.last_step
+
+    def seconds(self, s: float):
+        return self.ticks(int(round(s * 500)))
+
+    def _read(self):
+        n = self.ser.in_waiting
+        if n:
+            self.msgs += self.dec.feed(self.ser.read(n))
+
+    def drain(self, settle_s=0.02):
+        time.sleep(settle_s)
+        self._read()
+
+    # -- link
+    def send(self, name, **fields):
+        self.ser.write(encode(name, seq=self.seq, **fields))
+        self.ser.flush()
+        self.seq = (self.seq + 1) & 0xFF
+
+    def take(self, name=None):
+        """Messages received so far (of one name), removed from the inbox."""
+        got = [m for m in self.msgs if name is None or m.name == name]
+        self.msgs = [m for m in self.msgs if not (name is None or m.name == name)]
+        return got
+
+    def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), max_ticks=50, **fields):
+        """Send a request and run ticks until its reply comes; returns the reply message."""
+        self.take_replies()
+        self.send(name, **fields)
+        for _ in range(max_ticks):
+            self.ticks(1)
+            for m in self.msgs:
+                if m.name in reply:
+                    self.msgs.remove(m)
+                    return m
+        raise AssertionError(f"no reply to {name} within {max_ticks} ticks; inbox {self.msgs[-5:]}")
+
+    def take_replies(self):
+        self.msgs = [m for m in self.msgs if m.name not in ("ACK", "ERROR", "PARAM_VALUE")]
+
+    def telemetry(self):
+        return self.take("TELEMETRY")
+
+    def last_telemetry(self):
+        t = [m for m in self.msgs if m.name == "TELEMETRY"]
+        assert t, "no TELEMETRY received"
+        return t[-1]
+
+    def boot(self, settle_ticks=10):
+        """Run until the firmware has booted on the open port (the open resets it) and sent VERSION."""
+        for _ in range(200):
+            self.ticks(1)
+            if any(m.name == "VERSION" for m in self.msgs):
+                self.ticks(settle_ticks)
+                return [m for m in self.msgs if m.name == "VERSION"][0]
+        raise AssertionError(f"no VERSION after boot; stderr: {self.uno.stderr[-400:]}")
+
+    def calibrate(self):
+        """Boot, then hold still until CALIBRATED (256 samples at 500 Hz)."""
+        v = self.boot()
+        for _ in range(60):
+            self.ticks(10)
+            t = [m for m in self.msgs if m.name == "TELEMETRY"]
+            if t and t[-1].status & 16:
+                return v
+        raise AssertionError(f"never calibrated: {self.msgs[-3:]}")
+
+    def param_id(self, name):
+        return SCHEMA.param(name).id
