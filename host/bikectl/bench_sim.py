@@ -13,6 +13,7 @@ def bench_sim(n_batch: int = 1000, jobs: int = 0) -> dict:
     out = {}
     for name in ("case1", "bench1"):
         sc = BUILTIN[name]
+        run_scenario(sc, "critic")  # warm-up: imports and the first discretization are not the simulator's speed
         t0 = time.perf_counter()
         run_scenario(sc, "critic")
         wall = time.perf_counter() - t0
