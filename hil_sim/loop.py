@@ -158,11 +158,7 @@ def _run_ideal(sc, cfg, bike, plant, rng, outer_factory):
     m_inv = np.linalg.inv(bike.M)
     for k in range(_steps(sc.duration_s, T) + 1):
         t = k * T
-        v_kmh = sc.speed_kmh_at(t)
-        if abs(v_kmh / 3.6 - plant.speed_mps) > 1e-12:
-            plant.set_speed(v_kmh / 3.6)
-        phi_ref = sc.reference.at(t) * DEG
-        tau_d = sc.roll_torque_at(t)
+        v_kmh, phi_ref, tau_d = _scenario_inputs(sc, plant, t)
         if sc.controller == "lqr":
             if abs(plant.speed_mps - lqr_speed) > 1e-12:
                 lqr, lqr_speed = _lqr_for(bike, plant.speed_mps, T), plant.speed_mps
@@ -195,6 +191,15 @@ def _run_ideal(sc, cfg, bike, plant, rng, outer_factory):
                     **_plant_row(plant))
             break
     return log.trajectory(), outer
+
+
+def _scenario_inputs(sc, plant, t):
+    """What the scenario imposes at time t: the speed (applied to the plant), the roll reference (rad) and
+    the lateral disturbance (roll torque, N m)."""
+    v_kmh = sc.speed_kmh_at(t)
+    if abs(v_kmh / 3.6 - plant.speed_mps) > 1e-12:
+        plant.set_speed(v_kmh / 3.6)
+    return v_kmh, sc.reference.at(t) * DEG, sc.roll_torque_at(t)
 
 
 def _fallen(plant) -> bool:
@@ -255,11 +260,7 @@ def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
     log = _Log()
     for k in range(_steps(sc.duration_s, dt) + 1):
         t = k * dt
-        v_kmh = sc.speed_kmh_at(t)
-        if abs(v_kmh / 3.6 - plant.speed_mps) > 1e-12:
-            plant.set_speed(v_kmh / 3.6)
-        phi_ref = sc.reference.at(t) * DEG
-        tau_d = sc.roll_torque_at(t)
+        v_kmh, phi_ref, tau_d = _scenario_inputs(sc, plant, t)
         counts = imu.sample_bicycle(plant, dt)
         duty, direction = twin.step(counts, enc.count(plant.delta_rad), phi_ref)
         volts = motor.voltage(duty, direction)
