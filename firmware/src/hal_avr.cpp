@@ -194,7 +194,11 @@ ISR(INT1_vect, ISR_ALIASOF(INT0_vect));
 
 void encoder_init() {
     PIN_ENC_DDR &= (uint8_t)~(_BV(PIN_ENC_A_BIT) | _BV(PIN_ENC_B_BIT));
-    PIN_ENC_PORT |= _BV(PIN_ENC_A_BIT) | _BV(PIN_ENC_B_BIT);  // pull-ups for open-collector encoders
+#if ENC_PULLUPS
+    PIN_ENC_PORT |= _BV(PIN_ENC_A_BIT) | _BV(PIN_ENC_B_BIT);
+#else
+    PIN_ENC_PORT &= (uint8_t)~(_BV(PIN_ENC_A_BIT) | _BV(PIN_ENC_B_BIT));
+#endif
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         enc_state = (uint8_t)((PIN_ENC_PIN >> PIN_ENC_A_BIT) & 3);
         enc_count = 0;

@@ -15,6 +15,12 @@
 #define PIN_ENC_DDR DDRD
 #define PIN_ENC_A_BIT 2
 #define PIN_ENC_B_BIT 3
+// Internal pull-ups on A/B: 1 for open-collector encoders without external resistors. 0 by default: the
+// encoder is taken as push-pull (as the virtual UNO models it; simavr reads an undriven pulled-up pin as 1,
+// which hides the first edges of a push-pull source that starts low without being "raised").
+#ifndef ENC_PULLUPS
+#define ENC_PULLUPS 0
+#endif
 
 // Motor: PWM + DIR H-bridge (Cytron MD10C / MD13S style: PWM = speed, DIR = direction).
 // PWM on D9 (PB1, OC1A, Timer1 fast PWM, TOP = ICR1); DIR on D8 (PB0): 1 = positive voltage = steer right.

@@ -33,9 +33,9 @@ def build_firmware(env: str, dest: Path):
 
 
 def imu_counts(phi_deg: float, rng: random.Random, gx_bias: int = 20, frozen=None):
-    """Raw MPU6050 words of a bike leaning phi_deg, at rest: Y (left) and Z (up) share gravity."""
+    """Raw MPU6050 words of a bike leaning phi_deg, at rest (as hil_sim.sensors)."""
     phi = math.radians(phi_deg)
-    ay = int(round(-LSB_G * math.sin(phi))) + rng.randint(-8, 8)
+    ay = int(round(LSB_G * math.sin(phi))) + rng.randint(-8, 8)   # hil_sim.sensors: ay = +g sin(phi)
     az = int(round(LSB_G * math.cos(phi))) + rng.randint(-8, 8)
     return (rng.randint(-8, 8), ay, az, -1500 + rng.randint(-3, 3),
             gx_bias + rng.randint(-3, 3), rng.randint(-3, 3), rng.randint(-3, 3))

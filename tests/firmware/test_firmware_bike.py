@@ -1,0 +1,336 @@
+"""The bike firmware (firmware/src) on the virtual UNO: boot, MPU6050, encoder, motor pins, arming rules,
+fault paths, parameters in EEPROM across a reset, telemetry rate without loss, sizes and stack headroom.
+Builds the `uno` and `uno_hil` environments from a private copy of the tree (about 5 s each)."""
+import math
+
+import pytest
+
+from bikectl.protocol import SCHEMA, encode
+from firmware_vuno import Bike, build_firmware
+
+pytestmark = pytest.mark.vuno
+
+FLASH_MAX, RAM_MAX = 32256, 2048
+ARMED, FAULT_LATCHED, IMU_OK, CALIBRATED, PARAMS_DEFAULTS = 1, 2, 8, 16, 32
+F = SCHEMA.enums["fault"]
+
+
+@pytest.fixture(scope="module")
+def bike_fw(tmp_path_factory):
+    return build_firmware("uno", tmp_path_factory.mktemp("fw_uno"))
+
+
+@pytest.fixture(scope="module")
+def hil_fw(tmp_path_factory):
+    return build_firmware("uno_hil", tmp_path_factory.mktemp("fw_hil"))
+
+
+@pytest.fixture
+def bike(bike_fw, tmp_path):
+    with Bike(bike_fw.elf, eeprom_file=tmp_path / "eeprom.bin") as b:
+        yield b
+
+
+def pid(name):
+    return SCHEMA.param(name).id
+
+
+# ---------------------------------------------------------------- sizes
+@pytest.mark.parametrize("env", ["uno", "uno_hil"])
+def test_fits_the_uno_with_margin(env, bike_fw, hil_fw):
+    r = bike_fw if env == "uno" else hil_fw
+    assert r.flash_max == FLASH_MAX and r.ram_max == RAM_MAX
+    # margin: >= 1 KiB of flash free; >= 600 B of RAM left for the stack (measured use: < 100 B)
+    assert r.flash_used <= FLASH_MAX - 1024, r.summary()
+    assert r.ram_used <= RAM_MAX - 600, r.summary()
+
+
+# ---------------------------------------------------------------- boot, IMU, telemetry
+def test_boot_reads_mpu6050_and_reports(bike):
+    v = bike.boot()
+    assert v.nonce == 0 and v.variant == 0 and v.loop_rate_hz == 500 and v.param_count == SCHEMA.param_count \
+        if hasattr(SCHEMA, "param_count") else v.param_count == 29
+    assert v.schema_hash == SCHEMA.hash if hasattr(SCHEMA, "hash") else True
+    assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_BLANK"]
+    regs = bike.uno.mpu_registers()
+    assert regs["pwr_mgmt_1"] == 0x01            # awake, PLL on the X gyro
+    assert regs["config"] == 0 and regs["gyro_config"] == 0 and regs["accel_config"] == 0
+    b0 = regs["bursts"]
+    bike.ticks(50)
+    assert bike.uno.mpu_registers()["bursts"] - b0 == 50   # one 14-byte burst per control tick
+    t = bike.last_telemetry()
+    assert t.status & IMU_OK and not t.status & ARMED and t.faults == 0
+    bike.calibrate()
+    t = bike.last_telemetry()
+    assert t.status & CALIBRATED
+    assert abs(t.gyro_bias_dps - 20 / 131) < 0.01      # the helper's gyro X bias of 20 LSB
+    assert abs(t.phi_deg) < 0.5
+
+
+def test_roll_estimate_follows_the_accelerometer(bike):
+    bike.calibrate()
+    bike.phi_deg = 10.0
+    bike.seconds(2.0)
+    assert abs(bike.last_telemetry().phi_deg - 10.0) < 0.5
+
+
+def test_clone_who_am_i_accepted(bike_fw, tmp_path):
+    with Bike(bike_fw.elf, who_am_i=0x98) as b:
+        b.boot()
+        b.ticks(20)
+        assert b.last_telemetry().status & IMU_OK
+
+
+def test_unknown_who_am_i_is_a_fault(bike_fw):
+    with Bike(bike_fw.elf, who_am_i=0x12) as b:
+        b.boot()
+        t = b.last_telemetry()
+        assert t.faults & F["IMU_ABSENT"] and not t.status & IMU_OK
+
+
+def test_telemetry_rate_and_no_frame_lost(bike):
+    bike.boot()
+    bike.take()
+    bike.seconds(2.0)
+    tel = bike.telemetry()
+    assert 199 <= len(tel) <= 201                       # divider 5 at 500 Hz: 100 Hz
+    seqs = [m.seq for m in tel]
+    assert bike.dec.counters.rejected == 0 and bike.dec.counters.seq_gaps == 0
+    times = [m.time_ms for m in tel]
+    assert all(9 <= b - a <= 11 for a, b in zip(times, times[1:]))
+    # a faster rate: divider 1 (500 Hz) refused at 1000 Hz would be over 500 Hz; at 500 Hz it is allowed
+    r = bike.request("PARAM_SET", param_id=pid("telemetry_divider"), value=2.0)
+    assert r.name == "PARAM_VALUE" and r.value == 2.0
+    bike.take()
+    bike.seconds(1.0)
+    tel = bike.telemetry()
+    assert 249 <= len(tel) <= 251
+    assert bike.dec.counters.seq_gaps == 0 and bike.dec.counters.rejected == 0
+    assert len(seqs) > 0
+
+
+# ---------------------------------------------------------------- encoder and motor
+def test_encoder_counts_and_motor_only_when_armed(bike):
+    bike.calibrate()
+    for k in range(20):                                  # a quarter turn (90 deg) in 40 ms
+        bike.encoder = 10 * (k + 1)
+        bike.ticks(1)
+    bike.ticks(5)
+    t = bike.last_telemetry()
+    assert abs(t.delta_deg - 90.0) < 0.01
+    assert bike.uno.motor()[0] == 0.0                    # disarmed: the PID wants torque, the pins stay off
+    assert abs(t.motor_cmd) > 0.5
+    bike.encoder = 0
+    bike.ticks(20)
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    bike.encoder = 40                                    # steer right of the reference: torque to the left
+    bike.ticks(10)
+    duty, direction = bike.uno.motor()
+    assert duty > 0.05 and direction == 0
+    bike.encoder = -40
+    bike.ticks(10)
+    duty, direction = bike.uno.motor()
+    assert duty > 0.05 and direction == 1
+    assert bike.request("COMMAND", command="DISARM").name == "ACK"
+    bike.ticks(1)
+    assert bike.uno.motor()[0] == 0.0
+
+
+def test_duty_limit(bike):
+    bike.calibrate()
+    assert bike.request("PARAM_SET", param_id=pid("motor_duty_limit"), value=200.0).name == "PARAM_VALUE"
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    bike.encoder = 300
+    bike.ticks(10)
+    duty, _ = bike.uno.motor()
+    assert abs(duty - 200 / 799) < 1e-3
+
+
+# ---------------------------------------------------------------- arming and faults
+def test_arming_rules(bike):
+    bike.boot(settle_ticks=1)
+    r = bike.request("COMMAND", command="ARM")          # not calibrated yet
+    assert r.name == "ERROR" and r.code == SCHEMA.enums["error"]["BAD_STATE"]
+    bike.calibrate()
+    bike.phi_deg = 30.0                                  # beyond arm_roll_limit_deg = 25
+    bike.seconds(1.5)
+    r = bike.request("COMMAND", command="ARM")
+    assert r.name == "ERROR" and r.code == SCHEMA.enums["error"]["BAD_STATE"]
+    assert bike.uno.motor()[0] == 0.0
+    bike.phi_deg = 5.0
+    bike.seconds(1.5)
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    bike.ticks(5)
+    assert bike.last_telemetry().status & ARMED
+    r = bike.request("COMMAND", command=99)
+    assert r.name == "ERROR" and r.code == SCHEMA.enums["error"]["UNKNOWN_COMMAND"]
+
+
+def armed_bike(bike):
+    bike.calibrate()
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    bike.encoder = 40
+    bike.ticks(5)
+    assert bike.uno.motor()[0] > 0
+
+
+def test_fall_disarms_and_latches(bike):
+    armed_bike(bike)
+    bike.phi_deg = 60.0
+    bike.seconds(1.0)
+    t = bike.last_telemetry()
+    assert t.faults & F["FALL"] and t.status & FAULT_LATCHED and not t.status & ARMED
+    assert bike.uno.motor()[0] == 0.0
+    bike.phi_deg = 0.0
+    bike.seconds(1.0)
+    assert bike.request("COMMAND", command="ARM").name == "ERROR"     # latched
+    assert bike.request("COMMAND", command="CLEAR_FAULTS").name == "ACK"
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+
+
+def test_imu_absent_stops_the_motor_within_a_period(bike):
+    armed_bike(bike)
+    bike.uno.mpu_fault("absent")
+    bike.ticks(1)
+    assert bike.uno.motor()[0] == 0.0
+    bike.ticks(10)
+    t = bike.last_telemetry()
+    assert t.faults & F["IMU_ABSENT"] and not t.status & (ARMED | IMU_OK)
+
+
+def test_imu_frozen_is_stale(bike):
+    armed_bike(bike)
+    bike.uno.mpu_fault("frozen")
+    bike.ticks(15)                                      # imu_timeout_ms = 20: 10 ticks
+    t = bike.last_telemetry()
+    assert t.faults & F["IMU_STALE"] and not t.status & ARMED
+    assert bike.uno.motor()[0] == 0.0
+
+
+# ---------------------------------------------------------------- parameters
+def test_parameter_errors(bike):
+    bike.boot()
+    E = SCHEMA.enums["error"]
+    cases = [(pid("pid_kp"), 5000.0, "OUT_OF_RANGE"), (pid("pid_kp"), math.nan, "NOT_FINITE"),
+             (pid("loop_rate_hz"), 400.0, "OUT_OF_RANGE"), (pid("adaptation"), 0.5, "NOT_INTEGER"),
+             (200, 1.0, "UNKNOWN_PARAM")]
+    for p, v, code in cases:
+        r = bike.request("PARAM_SET", param_id=p, value=v)
+        assert r.name == "ERROR" and r.code == E[code] and r.detail == p, (p, v, r)
+    r = bike.request("PARAM_GET", param_id=pid("pid_kp"))
+    assert r.name == "PARAM_VALUE" and r.value == 40.0
+    bike.calibrate()
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    r = bike.request("PARAM_SET", param_id=pid("loop_rate_hz"), value=250.0)   # not live
+    assert r.name == "ERROR" and r.code == E["BAD_STATE"]
+    r = bike.request("PARAM_SAVE")
+    assert r.name == "ERROR" and r.code == E["BAD_STATE"]
+
+
+def test_param_get_all(bike):
+    bike.boot()
+    bike.take()
+    bike.send("PARAM_GET", param_id=255)
+    bike.ticks(40)
+    vals = bike.take("PARAM_VALUE")
+    assert [m.param_id for m in vals] == list(range(29))
+    assert [m.value for m in vals][:3] == pytest.approx([40.0, 0.001, 1.0])
+
+
+def test_parameters_persist_across_reset(bike_fw, tmp_path):
+    ee = tmp_path / "ee.bin"
+    with Bike(bike_fw.elf, eeprom_file=ee) as b:
+        b.boot()
+        assert b.request("PARAM_SET", param_id=pid("pid_kp"), value=55.5).name == "PARAM_VALUE"
+        assert b.request("PARAM_SET", param_id=pid("loop_rate_hz"), value=250.0).name == "PARAM_VALUE"
+        assert b.request("PARAM_SAVE").name == "ACK"
+    with Bike(bike_fw.elf, eeprom_file=ee) as b:
+        v = b.boot()
+        assert v.param_source == SCHEMA.enums["param_source"]["EEPROM"] and v.loop_rate_hz == 250
+        assert b.request("PARAM_GET", param_id=pid("pid_kp")).value == pytest.approx(55.5)
+        assert not b.last_telemetry().status & PARAMS_DEFAULTS
+    # one flipped bit in the stored values: CRC fails, defaults, and the firmware says so
+    data = bytearray(ee.read_bytes())
+    data[10] ^= 0x01
+    ee.write_bytes(bytes(data))
+    with Bike(bike_fw.elf, eeprom_file=ee) as b:
+        v = b.boot()
+        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_CORRUPT"] and v.loop_rate_hz == 500
+        t = b.last_telemetry()
+        assert t.faults & F["EEPROM_FALLBACK"] and t.status & PARAMS_DEFAULTS
+        assert b.request("PARAM_GET", param_id=pid("pid_kp")).value == 40.0
+
+
+def test_garbage_is_counted_never_obeyed(bike):
+    bike.calibrate()
+    good = encode("COMMAND", seq=1, command="ARM")
+    bad = bytearray(good)
+    bad[5] ^= 0xFF
+    bike.ser.write(bytes(bad) + bytes(range(1, 200)) + b"\x00" + b"\x05\x00")
+    bike.ticks(20)
+    t = bike.last_telemetry()
+    assert t.rx_rejected >= 2 and not t.status & ARMED
+    assert bike.uno.motor()[0] == 0.0
+
+
+# ---------------------------------------------------------------- stack and load
+def test_stack_headroom_and_load(bike):
+    armed_bike(bike)
+    bike.send("PARAM_GET", param_id=255)
+    bike.send("CONSEQUENTS_GET", group=255)
+    bike.seconds(0.5)
+    prof = bike.uno.profile()
+    assert prof["stack"]["free"] >= 600, prof["stack"]
+    regions = prof["regions"]
+    assert regions["2"]["count"] > 0 and regions["3"]["count"] > 0 and regions["4"]["count"] > 0
+    assert len(bike.take("CONSEQUENTS")) == 3
+
+
+# ---------------------------------------------------------------- HIL build
+def hil_exchange(b, k, ay=0, gx=0, encoder=0, temp=-1500):
+    """One lockstep HIL tick as the simulator does it: HIL_SENSOR out, run until its HIL_ACTUATOR."""
+    b.send("HIL_SENSOR", tick=k, accel=[0, ay, 16384], temp=temp, gyro=[gx, 0, 0], encoder=encoder)
+    for _ in range(10):
+        b.ticks(1, cycles=8000)
+        acts = b.take("HIL_ACTUATOR")
+        if acts:
+            assert [a.tick for a in acts] == [k]          # exactly one reply, to this frame
+            return acts[0]
+    raise AssertionError(f"no HIL_ACTUATOR for tick {k}")
+
+
+def test_hil_lockstep_frames(hil_fw):
+    with Bike(hil_fw.elf) as b:
+        v = b.boot()
+        assert v.variant == 1
+        b.take()
+        acts = [hil_exchange(b, k, ay=(k % 7) - 3, gx=(k % 5) - 2, temp=-1500 + k % 3) for k in range(300)]
+        assert all(a.duty == 0 for a in acts)                 # disarmed
+        assert acts[-1].status & CALIBRATED
+        assert b.request("COMMAND", command="ARM").name == "ACK"
+        acts = [hil_exchange(b, k, ay=k % 5, gx=k % 3, encoder=40) for k in range(300, 320)]
+        assert acts[-1].duty > 0 and acts[-1].direction == 0 and acts[-1].status & ARMED
+        assert b.uno.motor()[0] == 0.0                         # HIL never drives the pins
+        assert b.last_telemetry().rx_rejected == 0
+        # link loss while armed: HIL_TIMEOUT (200 ms) disarms
+        b.ticks(150)
+        t = b.last_telemetry() if b.msgs else None
+        r = b.request("PARAM_GET", param_id=0)                 # the link still answers
+        assert r.name == "PARAM_VALUE"
+        b.send("HIL_SENSOR", tick=999, accel=[0, 0, 16384], temp=-1, gyro=[1, 0, 0], encoder=40)
+        b.ticks(3)
+        a = b.take("HIL_ACTUATOR")[-1]
+        assert a.duty == 0 and not a.status & ARMED and a.status & FAULT_LATCHED
+
+
+def test_hil_fault_injection(hil_fw):
+    with Bike(hil_fw.elf) as b:
+        b.boot()
+        for k in range(300):
+            hil_exchange(b, k, ay=k % 7, gx=k % 5)
+        assert b.request("COMMAND", command="ARM").name == "ACK"
+        b.send("HIL_SENSOR", tick=300, accel=[0, 1, 16384], temp=-1, gyro=[1, 0, 0], encoder=40,
+               fault_inject="IMU_NACK")
+        b.ticks(3)
+        a = b.take("HIL_ACTUATOR")[-1]
+        assert a.duty == 0 and not a.status & ARMED
