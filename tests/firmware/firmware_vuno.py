@@ -113,6 +113,15 @@ class Bike:
                     return m
         raise AssertionError(f"no reply to {name} within {max_ticks} ticks; inbox {self.msgs[-5:]}")
 
+    def wait_for(self, name, max_ticks=20, cycles=TICK_CYCLES):
+        """Run ticks until a message `name` arrives (the pty delivers on wall time); returns the last one."""
+        for _ in range(max_ticks):
+            self.ticks(1, cycles=cycles)
+            got = self.take(name)
+            if got:
+                return got[-1]
+        raise AssertionError(f"no {name} within {max_ticks} ticks")
+
     def take_replies(self):
         self.msgs = [m for m in self.msgs if m.name not in ("ACK", "ERROR", "PARAM_VALUE")]
 

@@ -314,12 +314,10 @@ def test_hil_lockstep_frames(hil_fw):
         assert b.last_telemetry().rx_rejected == 0
         # link loss while armed: HIL_TIMEOUT (200 ms) disarms
         b.ticks(150)
-        t = b.last_telemetry() if b.msgs else None
         r = b.request("PARAM_GET", param_id=0)                 # the link still answers
         assert r.name == "PARAM_VALUE"
         b.send("HIL_SENSOR", tick=999, accel=[0, 0, 16384], temp=-1, gyro=[1, 0, 0], encoder=40)
-        b.ticks(3)
-        a = b.take("HIL_ACTUATOR")[-1]
+        a = b.wait_for("HIL_ACTUATOR")
         assert a.duty == 0 and not a.status & ARMED and a.status & FAULT_LATCHED
 
 
@@ -331,6 +329,5 @@ def test_hil_fault_injection(hil_fw):
         assert b.request("COMMAND", command="ARM").name == "ACK"
         b.send("HIL_SENSOR", tick=300, accel=[0, 1, 16384], temp=-1, gyro=[1, 0, 0], encoder=40,
                fault_inject="IMU_NACK")
-        b.ticks(3)
-        a = b.take("HIL_ACTUATOR")[-1]
+        a = b.wait_for("HIL_ACTUATOR")
         assert a.duty == 0 and not a.status & ARMED
