@@ -231,8 +231,12 @@ def test_param_get_all(bike):
     bike.boot()
     bike.take()
     bike.send("PARAM_GET", param_id=255)
-    bike.ticks(40)
-    vals = bike.take("PARAM_VALUE")
+    vals = []
+    for _ in range(200):                                 # the pty delivers on wall time: wait for all 29
+        bike.ticks(1)
+        vals += bike.take("PARAM_VALUE")
+        if len(vals) >= 29:
+            break
     assert [m.param_id for m in vals] == list(range(29))
     assert [m.value for m in vals][:3] == pytest.approx([40.0, 0.001, 1.0])
 
@@ -267,8 +271,11 @@ def test_garbage_is_counted_never_obeyed(bike):
     bad = bytearray(good)
     bad[5] ^= 0xFF
     bike.ser.write(bytes(bad) + bytes(range(1, 200)) + b"\x00" + b"\x05\x00")
-    bike.ticks(20)
-    t = bike.last_telemetry()
+    for _ in range(200):
+        bike.ticks(5)
+        t = bike.last_telemetry()
+        if t.rx_rejected >= 2:
+            break
     assert t.rx_rejected >= 2 and not t.status & ARMED
     assert bike.uno.motor()[0] == 0.0
 
