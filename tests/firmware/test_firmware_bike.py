@@ -48,9 +48,8 @@ def test_fits_the_uno_with_margin(env, bike_fw, hil_fw):
 # ---------------------------------------------------------------- boot, IMU, telemetry
 def test_boot_reads_mpu6050_and_reports(bike):
     v = bike.boot()
-    assert v.nonce == 0 and v.variant == 0 and v.loop_rate_hz == 500 and v.param_count == SCHEMA.param_count \
-        if hasattr(SCHEMA, "param_count") else v.param_count == 29
-    assert v.schema_hash == SCHEMA.hash if hasattr(SCHEMA, "hash") else True
+    assert v.nonce == 0 and v.variant == 0 and v.loop_rate_hz == 500 and v.param_count == len(SCHEMA.params)
+    assert v.schema_hash == SCHEMA.schema_hash and v.protocol_version == SCHEMA.version
     assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_BLANK"]
     regs = bike.uno.mpu_registers()
     assert regs["pwr_mgmt_1"] == 0x01            # awake, PLL on the X gyro
