@@ -337,3 +337,20 @@ def test_hil_fault_injection(hil_fw):
                fault_inject="IMU_NACK")
         a = b.wait_for("HIL_ACTUATOR")
         assert a.duty == 0 and not a.status & ARMED
+
+
+def test_repeated_overruns_disarm(bike):
+    """At 1000 Hz with the outer loop on every tick, each step (about 38k cycles) overruns its 16k-cycle
+    period: max_overruns (10) in a row while armed latch OVERRUNS and stop the motor."""
+    bike.calibrate()
+    for name, v in (("loop_rate_hz", 1000.0), ("outer_decimation", 1.0)):
+        assert bike.request("PARAM_SET", param_id=pid(name), value=v).name == "PARAM_VALUE"
+    bike.ticks(50)
+    t = bike.last_telemetry()
+    assert t.overruns > 20 and not t.faults & F["OVERRUNS"]       # disarmed: counted, not a fault
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    bike.encoder = 40
+    bike.ticks(30)
+    t = bike.last_telemetry()
+    assert t.faults & F["OVERRUNS"] and not t.status & ARMED
+    assert bike.uno.motor()[0] == 0.0
