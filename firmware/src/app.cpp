@@ -47,6 +47,7 @@ mpu6050::Sample last_sample;
 uint16_t same_ticks, stale_ticks, retry_ticks;
 
 uint32_t last_tick, tick_no;
+uint32_t tick_ms;           // millis() at the start of the current control step (TELEMETRY.time_ms)
 uint16_t overruns, telem_phase;
 uint8_t load_half_pct;
 int16_t duty_signed;        // last motor output, signed duty counts (slew limit)
@@ -140,7 +141,7 @@ uint8_t status_bits() {
 
 void send_telemetry() {
     ProtoTelemetry t;
-    t.time_ms = hal::millis_now();
+    t.time_ms = tick_ms;  // the tick's time, not the send's: the step before it varies in length
     t.phi_deg = scaled(ctl.kalman.angle, DEG_Q22_TO_CENTI);
     t.phi_ref_deg = scaled(ctl.phi_ref, RAD_Q28_TO_CENTIDEG);
     t.gyro_rate_dps = scaled(ctl.kalman.rate, DEG_Q22_TO_CENTI);
@@ -450,6 +451,7 @@ void drive(bool run, uint16_t* duty_out, uint8_t* dir_out) {
 void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us, uint32_t start,
              uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
     tick_no++;
+    tick_ms = hal::millis_now();
     if (!read_ok) {
         imu_ok = false;
         if (safety.raise(PROTO_FAULT_IMU_ABSENT)) motor_stop();

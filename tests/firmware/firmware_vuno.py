@@ -122,6 +122,19 @@ class Bike:
                 return got[-1]
         raise AssertionError(f"no {name} within {max_ticks} ticks")
 
+    def until(self, pred, max_ticks=500):
+        """Run ticks until the newest TELEMETRY satisfies pred (telemetry reaches the host on wall time, so
+        the newest one may lag the simulation by a few frames); returns it, or the last one seen."""
+        t = None
+        for _ in range(max_ticks):
+            self.ticks(1)
+            tel = [m for m in self.msgs if m.name == "TELEMETRY"]
+            if tel:
+                t = tel[-1]
+                if pred(t):
+                    return t
+        return t
+
     def take_replies(self):
         self.msgs = [m for m in self.msgs if m.name not in ("ACK", "ERROR", "PARAM_VALUE")]
 

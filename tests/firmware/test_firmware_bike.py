@@ -70,42 +70,55 @@ def test_roll_estimate_follows_the_accelerometer(bike):
     bike.calibrate()
     bike.phi_deg = 10.0
     bike.seconds(2.0)
-    assert abs(bike.last_telemetry().phi_deg - 10.0) < 0.5
+    assert abs(bike.until(lambda t: abs(t.phi_deg - 10.0) < 0.5).phi_deg - 10.0) < 0.5
 
 
 def test_clone_who_am_i_accepted(bike_fw, tmp_path):
     with Bike(bike_fw.elf, who_am_i=0x98) as b:
         b.boot()
-        b.ticks(20)
-        assert b.last_telemetry().status & IMU_OK
+        assert b.until(lambda t: t.status & IMU_OK).status & IMU_OK
 
 
 def test_unknown_who_am_i_is_a_fault(bike_fw):
     with Bike(bike_fw.elf, who_am_i=0x12) as b:
         b.boot()
-        t = b.last_telemetry()
+        t = b.until(lambda t: t.faults & F["IMU_ABSENT"])
         assert t.faults & F["IMU_ABSENT"] and not t.status & IMU_OK
+
+
+def window(tel, ms):
+    """The frames of the first `ms` milliseconds of firmware time in tel."""
+    t0 = tel[0].time_ms
+    return [m for m in tel if t0 <= m.time_ms < t0 + ms]
 
 
 def test_telemetry_rate_and_no_frame_lost(bike):
     bike.boot()
     bike.take()
-    bike.seconds(2.0)
-    tel = bike.telemetry()
-    assert 199 <= len(tel) <= 201                       # divider 5 at 500 Hz: 100 Hz
-    seqs = [m.seq for m in tel]
+    bike.seconds(2.2)
+    bike.drain(0.2)
+    tel = window(bike.telemetry(), 2000)
+    assert 199 <= len(tel) <= 201                        # divider 5 at 500 Hz: 100 Hz
+    assert all((b.seq - a.seq) % 256 == 1 for a, b in zip(tel, tel[1:]))   # every frame of the firmware's
+    assert all(9 <= b.time_ms - a.time_ms <= 11 for a, b in zip(tel, tel[1:]))   # millis() steps 1.024 ms
     assert bike.dec.counters.rejected == 0 and bike.dec.counters.seq_gaps == 0
-    times = [m.time_ms for m in tel]
-    assert all(9 <= b - a <= 11 for a, b in zip(times, times[1:]))
-    # a faster rate: divider 1 (500 Hz) refused at 1000 Hz would be over 500 Hz; at 500 Hz it is allowed
-    r = bike.request("PARAM_SET", param_id=pid("telemetry_divider"), value=2.0)
+    r = bike.request("PARAM_SET", param_id=pid("telemetry_divider"), value=2.0)     # 250 Hz
     assert r.name == "PARAM_VALUE" and r.value == 2.0
     bike.take()
-    bike.seconds(1.0)
-    tel = bike.telemetry()
-    assert 249 <= len(tel) <= 251
+    bike.seconds(1.2)
+    bike.drain(0.2)
+    tel = window(bike.telemetry(), 1000)
+    assert 249 <= len(tel) <= 251                        # millis() jitter at the window edges
+    assert all(3 <= b.time_ms - a.time_ms <= 5 for a, b in zip(tel, tel[1:]))
     assert bike.dec.counters.seq_gaps == 0 and bike.dec.counters.rejected == 0
-    assert len(seqs) > 0
+    r = bike.request("PARAM_SET", param_id=pid("telemetry_divider"), value=0.0)     # off
+    assert r.name == "PARAM_VALUE"
+    bike.ticks(20)
+    bike.drain(0.2)
+    bike.take()
+    bike.ticks(50)
+    bike.drain(0.2)
+    assert bike.telemetry() == []
 
 
 # ---------------------------------------------------------------- encoder and motor
@@ -114,9 +127,8 @@ def test_encoder_counts_and_motor_only_when_armed(bike):
     for k in range(20):                                  # a quarter turn (90 deg) in 40 ms
         bike.encoder = 10 * (k + 1)
         bike.ticks(1)
-    bike.ticks(5)
-    t = bike.last_telemetry()
-    assert abs(t.delta_deg - 90.0) < 0.01
+    t = bike.until(lambda t: abs(t.delta_deg - 90.0) < 0.01, 100)
+    assert abs(t.delta_deg - 90.0) < 0.01                # every edge counted
     assert bike.uno.motor()[0] == 0.0                    # disarmed: the PID wants torque, the pins stay off
     assert abs(t.motor_cmd) > 0.5
     bike.encoder = 0
@@ -159,8 +171,7 @@ def test_arming_rules(bike):
     bike.phi_deg = 5.0
     bike.seconds(1.5)
     assert bike.request("COMMAND", command="ARM").name == "ACK"
-    bike.ticks(5)
-    assert bike.last_telemetry().status & ARMED
+    assert bike.until(lambda t: t.status & ARMED).status & ARMED
     r = bike.request("COMMAND", command=99)
     assert r.name == "ERROR" and r.code == SCHEMA.enums["error"]["UNKNOWN_COMMAND"]
 
@@ -176,8 +187,7 @@ def armed_bike(bike):
 def test_fall_disarms_and_latches(bike):
     armed_bike(bike)
     bike.phi_deg = 60.0
-    bike.seconds(1.0)
-    t = bike.last_telemetry()
+    t = bike.until(lambda t: t.faults & F["FALL"])
     assert t.faults & F["FALL"] and t.status & FAULT_LATCHED and not t.status & ARMED
     assert bike.uno.motor()[0] == 0.0
     bike.phi_deg = 0.0
@@ -192,8 +202,7 @@ def test_imu_absent_stops_the_motor_within_a_period(bike):
     bike.uno.mpu_fault("absent")
     bike.ticks(1)
     assert bike.uno.motor()[0] == 0.0
-    bike.ticks(10)
-    t = bike.last_telemetry()
+    t = bike.until(lambda t: t.faults & F["IMU_ABSENT"])
     assert t.faults & F["IMU_ABSENT"] and not t.status & (ARMED | IMU_OK)
 
 
@@ -201,7 +210,8 @@ def test_imu_frozen_is_stale(bike):
     armed_bike(bike)
     bike.uno.mpu_fault("frozen")
     bike.ticks(15)                                      # imu_timeout_ms = 20: 10 ticks
-    t = bike.last_telemetry()
+    assert bike.uno.motor()[0] == 0.0
+    t = bike.until(lambda t: t.faults & F["IMU_STALE"])
     assert t.faults & F["IMU_STALE"] and not t.status & ARMED
     assert bike.uno.motor()[0] == 0.0
 
@@ -296,8 +306,8 @@ def test_stack_headroom_and_load(bike):
 def hil_exchange(b, k, ay=0, gx=0, encoder=0, temp=-1500):
     """One lockstep HIL tick as the simulator does it: HIL_SENSOR out, run until its HIL_ACTUATOR."""
     b.send("HIL_SENSOR", tick=k, accel=[0, ay, 16384], temp=temp, gyro=[gx, 0, 0], encoder=encoder)
-    for _ in range(10):
-        b.ticks(1, cycles=8000)
+    for _ in range(200):                                  # the pty delivers on wall time: a loaded host is late
+        b.ticks(1, cycles=4000)
         acts = b.take("HIL_ACTUATOR")
         if acts:
             assert [a.tick for a in acts] == [k]          # exactly one reply, to this frame
@@ -345,12 +355,11 @@ def test_repeated_overruns_disarm(bike):
     bike.calibrate()
     for name, v in (("loop_rate_hz", 1000.0), ("outer_decimation", 1.0)):
         assert bike.request("PARAM_SET", param_id=pid(name), value=v).name == "PARAM_VALUE"
-    bike.ticks(50)
-    t = bike.last_telemetry()
+    t = bike.until(lambda t: t.overruns > 20)
     assert t.overruns > 20 and not t.faults & F["OVERRUNS"]       # disarmed: counted, not a fault
     assert bike.request("COMMAND", command="ARM").name == "ACK"
     bike.encoder = 40
     bike.ticks(30)
-    t = bike.last_telemetry()
+    t = bike.until(lambda t: t.faults & F["OVERRUNS"])
     assert t.faults & F["OVERRUNS"] and not t.status & ARMED
     assert bike.uno.motor()[0] == 0.0
