@@ -31,12 +31,15 @@ void on_msg(const ProtoMsg* m, void* ctx);
 ProtoReceiver rx(on_msg, 0);
 
 uint8_t mode = PROTO_MODE_BALANCE;
+// The roll reference of TRACK, in integers on the tick: SET_MODE converts its floats once (prepare_reference).
 struct Reference {
     uint8_t shape;
-    float ref_deg, amp_deg, freq_hz, delay_s;
-    uint32_t t0_tick;
+    float freq_hz, delay_s;         // as commanded (kept to re-derive the tick values at another loop rate)
+    int32_t ref_q, amp_q;           // FXQ_RAD
+    uint32_t phase, phase_inc;      // sine phase, 2^32 = one turn; per tick
+    uint32_t delay_ticks, ticks;    // STEP: ticks from the command until ref_q applies; ticks since the command
 } ref;
-float manual_delta_rad;
+int32_t manual_delta_q;             // FXQ_RAD: MANUAL's steering angle
 
 bool imu_init_ok, imu_ok, calibrated;
 int16_t gyro_bias_lsb;
@@ -49,7 +52,8 @@ uint16_t same_ticks, stale_ticks, retry_ticks;
 uint32_t last_tick, tick_no;
 uint32_t tick_ms;           // millis() at the start of the current control step (TELEMETRY.time_ms)
 uint16_t overruns, telem_phase;
-uint8_t load_half_pct;
+uint8_t load_max_half_pct;  // the longest whole tick since the last TELEMETRY, 0.5 % of the period
+bool reboot_pending;        // REBOOT acknowledged: reset once the ACK has left the TX ring
 int16_t duty_signed;        // last motor output, signed duty counts (slew limit)
 int32_t fall_limit_q, arm_limit_q;  // FXQ_RAD
 
@@ -113,18 +117,27 @@ void send_consequents(uint8_t group) {
     send(PROTO_ID_CONSEQUENTS, &c);
 }
 
-// round(q * k) saturated to int16: telemetry's scaled fields
-int16_t scaled(int32_t q, float k) {
-    float x = (float)q * k;
-    if (x >= 32767.0f) return 32767;
-    if (x <= -32768.0f) return -32768;
-    return (int16_t)lroundf(x);
+// round(q * w / 2^31) saturated to int16: the scaled TELEMETRY fields from the core's fixed-point values
+// (the caller pre-shifts q, saturating, to bring each scale to w / 2^31 with w in [2^15, 2^16)). One
+// 32x16 hardware product and constant shifts, no float (the float form, (float)q * k and lroundf, took
+// about 1,300 cycles per field).
+int16_t scaled(int32_t q, uint16_t w) {
+    int32_t p = fx::mulw(q, w);                         // round(q w / 2^16): the core's 8-MUL product
+    uint32_t m = (uint32_t)(p < 0 ? -p : p);
+    m = ((m + 0x4000UL) << 1) >> 16;                    // round(m / 2^15): a 1-bit shift and a word move
+    if (p < 0) return m >= 32768UL ? (int16_t)-32768 : -(int16_t)m;
+    return m >= 32767UL ? (int16_t)32767 : (int16_t)m;
 }
 
-const float DEG_Q22_TO_CENTI = 100.0f / 4194304.0f;            // FXQ_DEG -> 0.01 deg
-const float RAD_Q28_TO_CENTIDEG = 5729.5779513f / 268435456.0f;  // FXQ_RAD -> 0.01 deg
-const float RAD_Q28_TO_E4 = 10000.0f / 268435456.0f;             // FXQ_RAD -> 1e-4 rad
-const float OUT_Q16_TO_E4 = 10000.0f / 65536.0f;                 // FXQ_OUT -> 1e-4
+// Scales as w / 2^31 after a left shift of q by n (saturating: the field saturates long before):
+//   FXQ_DEG (Q22) deg -> 0.01 deg:    100 / 2^22 = 51200 / 2^31             n = 0 (exact)
+//   FXQ_DEG (Q22) deg -> 0.001 deg:  1000 / 2^22 = 64000 / 2^31 after << 3  (exact)
+//   FXQ_RAD (Q28) rad -> 0.01 deg: (18000/pi) / 2^28 = 45836.6 / 2^31       n = 0 (rel. error 1e-5)
+//   FXQ_RAD (Q28) rad -> 1e-4:      10000 / 2^28 = 40000 / 2^31 after << 1  (exact)
+//   FXQ_OUT (Q16)     -> 1e-4:      10000 / 2^16 = 40000 / 2^31 after << 13 (exact)
+const uint16_t TEL_DEG_CENTI = 51200u, TEL_DEG_MILLI = 64000u, TEL_RAD_CENTIDEG = 45837u, TEL_E4 = 40000u;
+// The start-up gyro bias (MPU6050 LSB at 131 LSB/(deg/s)) in FXQ_DEG: round(2^22 / 131)
+const int32_t GYRO_LSB_TO_DEG_Q = 32018;
 
 uint8_t status_bits() {
     uint8_t s = 0;
@@ -139,26 +152,41 @@ uint8_t status_bits() {
     return s;
 }
 
-void send_telemetry() {
-    ProtoTelemetry t;
+// TELEMETRY of the tick just run; sent by telemetry_tick on a tick without an outer step.
+ProtoTelemetry tel;
+bool tel_ready;
+
+void build_telemetry() {
+    ProtoTelemetry& t = tel;
     t.time_ms = tick_ms;  // the tick's time, not the send's: the step before it varies in length
-    t.phi_deg = scaled(ctl.kalman.angle, DEG_Q22_TO_CENTI);
-    t.phi_ref_deg = scaled(ctl.phi_ref, RAD_Q28_TO_CENTIDEG);
-    t.gyro_rate_dps = scaled(ctl.kalman.rate, DEG_Q22_TO_CENTI);
+    t.phi_deg = scaled(ctl.kalman.angle, TEL_DEG_CENTI);
+    t.phi_ref_deg = scaled(ctl.phi_ref, TEL_RAD_CENTIDEG);
+    t.gyro_rate_dps = scaled(ctl.kalman.rate, TEL_DEG_CENTI);
     // total bias: the start-up calibration (removed before the core) plus the Kalman's residual estimate
-    float bias = (float)ctl.kalman.bias * (1000.0f / 4194304.0f) + (float)gyro_bias_lsb * (1000.0f / 131.0f);
-    t.gyro_bias_dps = bias > 32767.0f ? 32767 : (bias < -32768.0f ? -32768 : (int16_t)lroundf(bias));
-    t.delta_deg = scaled(ctl.delta, RAD_Q28_TO_CENTIDEG);
-    t.delta_ref_deg = scaled(ctl.delta_ref, RAD_Q28_TO_CENTIDEG);
-    t.motor_cmd = scaled(ctl.out, OUT_Q16_TO_E4);
-    t.critic_r = scaled(ctl.fuzzy.r, RAD_Q28_TO_E4);
-    t.loop_load_pct = load_half_pct;
+    int32_t bias = fx::add(ctl.kalman.bias, (int32_t)gyro_bias_lsb * GYRO_LSB_TO_DEG_Q);
+    t.gyro_bias_dps = scaled(fx::lshift_sat(bias, 3), TEL_DEG_MILLI);
+    t.delta_deg = scaled(ctl.delta, TEL_RAD_CENTIDEG);
+    t.delta_ref_deg = scaled(ctl.delta_ref, TEL_RAD_CENTIDEG);
+    t.motor_cmd = scaled(fx::lshift_sat(ctl.out, 13), TEL_E4);
+    t.critic_r = scaled(fx::lshift_sat(ctl.fuzzy.r, 1), TEL_E4);
+    t.loop_load_pct = load_max_half_pct;
+    load_max_half_pct = 0;
     t.status = status_bits();
     t.mode = mode;
     t.faults = safety.faults;
     t.rx_rejected = rx.rejected();
     t.overruns = overruns;
-    send(PROTO_ID_TELEMETRY, &t);
+    tel_ready = true;
+}
+
+void send_fault_counts() {
+    ProtoFaultCounts f;
+    for (uint8_t i = 0; i < SAFETY_FAULT_BITS; i++) f.counts[i] = safety.counts[i];
+    f.twi_timeouts = hal::twi_timeouts();
+    f.encoder_errors = hal::encoder_errors();
+    f.rx_overflows = hal::serial_rx_overflows();
+    safety.counts_changed = false;
+    send(PROTO_ID_FAULT_COUNTS, &f);
 }
 
 // ------------------------------------------------------------------ parameters -> core
@@ -166,6 +194,13 @@ int32_t deg_to_rad_q(float deg) {
     int32_t q;
     fx::from_real(deg * 0.017453292519943295, FXQ_RAD, &q);
     return q;
+}
+
+// TRACK's tick values from the commanded floats, at the current loop rate (SET_MODE, loop_rate_hz change).
+void prepare_reference() {
+    float rate = (float)hal::tick_rate();
+    ref.phase_inc = (uint32_t)(ref.freq_hz / rate * 4294967296.0f + 0.5f);  // freq <= 50 Hz: < 0.2 turn
+    ref.delay_ticks = (uint32_t)(ref.delay_s * rate + 0.5f);
 }
 
 void motor_stop() {
@@ -196,6 +231,7 @@ int8_t apply(uint8_t id) {
     case PROTO_PARAM_LOOP_RATE_HZ:
         if (!hal::tick_init((uint16_t)v)) return FX_ERR_RANGE;
         last_tick = hal::tick_count();
+        prepare_reference();
         // fall through: the stale limit is in ticks
     case PROTO_PARAM_IMU_TIMEOUT_MS: {
         uint32_t t = (uint32_t)params.get_int(PROTO_PARAM_IMU_TIMEOUT_MS) * hal::tick_rate() / 1000u;
@@ -253,6 +289,11 @@ void command(const ProtoMsg* m) {
         safety.disarm();
         motor_stop();
         break;
+    case PROTO_COMMAND_REBOOT:
+        if (safety.armed) { err = PROTO_ERROR_BAD_STATE; break; }
+        motor_stop();
+        reboot_pending = true;  // loop() resets once the ACK is out
+        break;
     case PROTO_COMMAND_SET_MODE:
         if (c.mode > PROTO_MODE_MANUAL) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 1; break; }
         if (c.shape > PROTO_REF_SHAPE_SINE) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 2; break; }
@@ -262,7 +303,7 @@ void command(const ProtoMsg* m) {
         if (c.mode == PROTO_MODE_MANUAL) {
             float lim = params.get(PROTO_PARAM_DELTA_MAX) * 57.29578f;
             if (c.ref_deg > lim || c.ref_deg < -lim) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 3; break; }
-            manual_delta_rad = c.ref_deg * 0.017453293f;
+            manual_delta_q = deg_to_rad_q(c.ref_deg);
         } else if (c.mode == PROTO_MODE_TRACK) {
             // the reference must stay within the arming limit: a target beyond it is a deliberate fall
             float lim = params.get(PROTO_PARAM_ARM_ROLL_LIMIT_DEG);
@@ -271,13 +312,18 @@ void command(const ProtoMsg* m) {
             if (c.freq_hz < 0.0f || c.freq_hz > 50.0f) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 5; break; }
             if (c.delay_s < 0.0f || c.delay_s > 3600.0f) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 6; break; }
         }
+        // Into or out of MANUAL (whose ticks run no outer step): the outer loop restarts its error history,
+        // so the first outer tick after it takes de = 0 and judges no action it did not take (consequents kept).
+        if ((mode == PROTO_MODE_MANUAL) != (c.mode == PROTO_MODE_MANUAL)) ctl.fuzzy.ticks = 0;
         mode = c.mode;
         ref.shape = c.shape;
-        ref.ref_deg = c.ref_deg;
-        ref.amp_deg = c.amplitude_deg;
+        ref.ref_q = deg_to_rad_q(c.ref_deg);
+        ref.amp_q = c.shape == PROTO_REF_SHAPE_SINE ? deg_to_rad_q(c.amplitude_deg) : 0;
         ref.freq_hz = c.freq_hz;
         ref.delay_s = c.delay_s;
-        ref.t0_tick = tick_no;
+        ref.phase = 0;
+        ref.ticks = 0;
+        prepare_reference();
         if (mode == PROTO_MODE_MOTOR_OFF) motor_stop();
         break;
     case PROTO_COMMAND_RESET_ADAPTATION:
@@ -354,6 +400,9 @@ void on_msg(const ProtoMsg* m, void*) {
     case PROTO_ID_COMMAND:
         command(m);
         break;
+    case PROTO_ID_FAULT_COUNTS_GET:
+        send_fault_counts();
+        break;
     case PROTO_ID_HIL_SENSOR:
 #if BIKE_HIL
         hil_in = m->u.hil_sensor;
@@ -377,6 +426,8 @@ void service_dumps() {
     } else if (dump_cons != 0xFF && hal::serial_room() >= 45) {
         send_consequents(dump_cons);
         if (++dump_cons >= dump_cons_end) dump_cons = 0xFF;
+    } else if (safety.counts_changed && hal::serial_room() >= 32) {
+        send_fault_counts();  // unasked, after each newly latched fault
     }
 }
 
@@ -403,22 +454,70 @@ void calibrate(int16_t gx) {
     }
 }
 
-void set_reference() {
-    if (mode == PROTO_MODE_TRACK) {
-        float t = (float)(tick_no - ref.t0_tick) / (float)hal::tick_rate();
-        float deg = ref.ref_deg;
-        if (ref.shape == PROTO_REF_SHAPE_STEP && t < ref.delay_s) deg = 0.0f;
-        else if (ref.shape == PROTO_REF_SHAPE_SINE) deg += ref.amp_deg * sinf(6.2831853f * ref.freq_hz * t);
-        ctl.set_phi_ref(deg * 0.017453293f);
-    } else {
-        ctl.set_phi_ref(0.0);
+// sin(2 pi phase / 2^32) in Q15: quarter-wave table, 32 segments, linear interpolation (error < 2e-4 of
+// the amplitude: 0.001 deg on a 5 deg sine). round(32767 sin(pi/2 i/32)), i = 0..32.
+const int16_t SIN_Q15[33] PROGMEM = {
+    0, 1608, 3212, 4808, 6393, 7962, 9512, 11039, 12539, 14010, 15446, 16846, 18204, 19519, 20787, 22005,
+    23170, 24279, 25329, 26319, 27245, 28105, 28898, 29621, 30273, 30852, 31356, 31785, 32137, 32412, 32609,
+    32728, 32767};
+
+int16_t sin_q15(uint32_t phase) {
+    uint16_t x = (uint16_t)(phase >> 16);             // 2^16 = one turn
+    bool negative = x & 0x8000u;
+    uint16_t q = x & 0x7FFFu;                          // [0, half turn)
+    if (q > 0x4000u) q = (uint16_t)(0x8000u - q);      // mirror the second quarter: [0, quarter]
+    uint8_t i = (uint8_t)(q >> 9);                     // 32 segments of 512
+    int16_t v0 = (int16_t)pgm_read_word(&SIN_Q15[i]);
+    int16_t v = v0;
+    if (i < 32) {
+        int16_t v1 = (int16_t)pgm_read_word(&SIN_Q15[i + 1]);
+        v = (int16_t)(v0 + (int16_t)(((int32_t)(v1 - v0) * (q & 511) + 256) >> 9));
     }
+    return negative ? (int16_t)-v : v;
+}
+
+// phi_ref (and MANUAL's steering angle) on the tick: integers only. Sets the core's public state directly
+// (its set_phi_ref takes a double: a float conversion every tick).
+void set_reference() {
+    int32_t phi_ref = 0;
+    if (mode == PROTO_MODE_TRACK) {
+        if (ref.ticks != 0xFFFFFFFFUL) ref.ticks++;
+        if (ref.shape == PROTO_REF_SHAPE_STEP) {
+            if (ref.ticks > ref.delay_ticks) phi_ref = ref.ref_q;
+        } else {
+            phi_ref = ref.ref_q;
+            if (ref.shape == PROTO_REF_SHAPE_SINE) {
+                int16_t sn = sin_q15(ref.phase);
+                ref.phase += ref.phase_inc;
+                int32_t m = ref.amp_q < 0 ? -ref.amp_q : ref.amp_q;     // |amp| <= 60 deg: < 2^28
+                uint16_t w = (uint16_t)(sn < 0 ? -sn : sn);
+                int32_t p = (int32_t)((((uint32_t)(uint16_t)(m >> 16) * w) << 1) +
+                                      ((((uint32_t)(uint16_t)m * w) >> 15)));  // m |sn| / 2^15
+                phi_ref += ((sn < 0) != (ref.amp_q < 0)) ? -p : p;
+            }
+        }
+    }
+    ctl.phi_ref = phi_ref;
     if (mode == PROTO_MODE_MANUAL) {
         // Outer loop bypassed through ControlStep's public state: no outer tick this step (phase != 0),
-        // the PID holds the commanded steering angle.
+        // the PID holds the commanded steering angle, the consequents are not touched.
         ctl.phase = 1;
-        fx::from_real(manual_delta_rad, FXQ_RAD, &ctl.delta_ref);
+        ctl.delta_ref = manual_delta_q;
     }
+}
+
+// A core value no valid run reaches: a roll estimate beyond +-180 deg or saturated, a negative or
+// saturated Kalman variance, a consequent at its fixed-point limit (the critic diverged; with a_max 0
+// nothing else bounds it). Fixed point cannot go NaN: this is its "non-finite".
+bool core_state_invalid() {
+    const int32_t DEG180_Q = 754974720L;  // 180 deg in FXQ_DEG
+    const KalmanQ& k = ctl.kalman;
+    if (k.angle > DEG180_Q || k.angle < -DEG180_Q) return true;
+    if (k.P[0][0] < 0 || k.P[1][1] < 0 || k.P[0][0] == INT32_MAX || k.P[1][1] == INT32_MAX) return true;
+    const int32_t* a = &ctl.fuzzy.a[0][0];
+    for (uint8_t i = 0; i < 27; i++)
+        if (a[i] == INT32_MAX || a[i] == INT32_MIN) return true;
+    return false;
 }
 
 // Motor duty from the PID output (FXQ_OUT, -1..1 of full duty): limit, slew, then the pins or HIL.
@@ -447,14 +546,14 @@ void drive(bool run, uint16_t* duty_out, uint8_t* dir_out) {
 #endif
 }
 
-// One control tick on sample s (read_ok false: the bus failed). start: tick_stamp() at the tick's start.
-void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us, uint32_t start,
-             uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
+// One control tick on sample s (read_ok false: the bus failed): sensors checks, core step, fall and state
+// checks, motor. Ends with the motor written: every fault found here has stopped it.
+void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us, uint16_t* duty, uint8_t* dir) {
     tick_no++;
     tick_ms = hal::millis_now();
     if (!read_ok) {
         imu_ok = false;
-        if (safety.raise(PROTO_FAULT_IMU_ABSENT)) motor_stop();
+        if (safety.raise(PROTO_FAULT_IMU_ABSENT)) motor_stop();  // off now, not after the core step
     } else if (imu_init_ok) {
         if (memcmp(&s, &last_sample, sizeof s) == 0) {
             // A live MPU6050 never gives two identical 14-byte bursts (noise on every axis and the
@@ -462,7 +561,7 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
             if (same_ticks < 0xFFFF) same_ticks++;
             if (same_ticks >= stale_ticks) {
                 imu_ok = false;
-                if (safety.raise(PROTO_FAULT_IMU_STALE)) motor_stop();
+                if (safety.raise(PROTO_FAULT_IMU_STALE)) motor_stop();  // off now, not after the core step
             }
         } else {
             same_ticks = 0;
@@ -484,13 +583,19 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
         int32_t a = ctl.phi < 0 ? -ctl.phi : ctl.phi;
         if (a > fall_limit_q) safety.raise(PROTO_FAULT_FALL);
     }
+    if (core_state_invalid()) safety.raise(PROTO_FAULT_NOT_FINITE);
+    // Every blocking fault above has disarmed: run is false and the motor is written off in this tick.
     bool run = safety.armed && imu_ok && mode != PROTO_MODE_MOTOR_OFF;
     drive(run, duty, dir);
+}
 
+// Load and overruns of the tick that began at `start` (tick_stamp()) and had to end by late_stamp.
+// Repeated overruns while armed latch OVERRUNS and stop the motor at once.
+void finish_tick(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
     uint32_t end = hal::tick_stamp();
-    uint32_t used = end - start;                      // timer counts
-    uint32_t l = used * 200u / hal::tick_counts_per_period();  // 0.5 % units
-    load_half_pct = l > 255 ? 255 : (uint8_t)l;
+    uint32_t l = (end - start) * 200u / hal::tick_counts_per_period();  // 0.5 % units
+    uint8_t load = l > 255 ? 255 : (uint8_t)l;
+    if (load > load_max_half_pct) load_max_half_pct = load;
     bool late = (int32_t)(end - late_stamp) >= 0;
     if (late) overruns++;
     if (late && safety.armed) {
@@ -501,14 +606,24 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
     }
 }
 
+// TELEMETRY every telemetry_divider ticks, built from the tick it is due on; the frame goes out on the
+// first tick that runs no outer step (the due one or the next), so the outer tick, the longest, never
+// carries it. With outer_decimation 1 every tick is an outer one: sent at once.
 void telemetry_tick() {
     uint16_t div = (uint16_t)params.get_int(PROTO_PARAM_TELEMETRY_DIVIDER);
-    if (!div) return;
-    if (++telem_phase >= div) {
+    bool hold = ctl.outer_tick && ctl.decimation > 1;
+    if (div && ++telem_phase >= div) {
         telem_phase = 0;
+        if (tel_ready) send(PROTO_ID_TELEMETRY, &tel);  // (divider 1: the one held over the outer tick)
         MARK_OPEN(REGION_TELEMETRY);
-        send_telemetry();
+        build_telemetry();
         MARK_CLOSE(REGION_TELEMETRY);
+    }
+    if (tel_ready && !hold) {
+        MARK_OPEN(REGION_TELEMETRY_SEND);
+        send(PROTO_ID_TELEMETRY, &tel);
+        MARK_CLOSE(REGION_TELEMETRY_SEND);
+        tel_ready = false;
     }
 }
 
@@ -543,8 +658,9 @@ void bike_tick() {
     uint32_t dt = (uint32_t)hal::tick_period_us() * (missed + 1);
     uint16_t duty;
     uint8_t dir;
-    control(s, ok, hal::encoder_count(), dt > 65535 ? 65535 : (uint16_t)dt, start, late_stamp, &duty, &dir);
+    control(s, ok, hal::encoder_count(), dt > 65535 ? 65535 : (uint16_t)dt, &duty, &dir);
     telemetry_tick();
+    finish_tick(start, late_stamp, &duty, &dir);  // the whole tick, telemetry included
     MARK_CLOSE(REGION_STEP);
 }
 #else
@@ -565,7 +681,9 @@ void hil_tick() {
     if (!ok) s = last_sample;
     uint16_t duty;
     uint8_t dir;
-    control(s, ok, hil_in.encoder, hal::tick_period_us(), start, start + hal::tick_counts_per_period(), &duty, &dir);
+    control(s, ok, hil_in.encoder, hal::tick_period_us(), &duty, &dir);
+    // before the reply: the actuator frame carries an OVERRUNS disarm of this very tick
+    finish_tick(start, start + hal::tick_counts_per_period(), &duty, &dir);
     ProtoHilActuator a = {hil_in.tick, duty, dir, status_bits()};
     send(PROTO_ID_HIL_ACTUATOR, &a);
     telemetry_tick();
@@ -582,7 +700,9 @@ void setup() {
     bool from_eeprom = params.load_eeprom();
     if (!from_eeprom && params.source != PROTO_PARAM_SOURCE_DEFAULTS_BLANK) safety.raise(PROTO_FAULT_EEPROM_FALLBACK);
     uint8_t cause = hal::reset_cause();
-    if (cause & PROTO_RESET_CAUSE_WATCHDOG) safety.raise(PROTO_FAULT_WATCHDOG_RESET);
+    // a REBOOT's watchdog reset was asked for: shown in VERSION.reset_cause, not a fault
+    if ((cause & PROTO_RESET_CAUSE_WATCHDOG) && !(cause & PROTO_RESET_CAUSE_REQUESTED))
+        safety.raise(PROTO_FAULT_WATCHDOG_RESET);
     if (cause & PROTO_RESET_CAUSE_BROWN_OUT) safety.raise(PROTO_FAULT_BROWNOUT_RESET);
     ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
     if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(500);
@@ -611,6 +731,7 @@ void loop() {
 #endif
     }
     service_dumps();
+    if (reboot_pending && hal::serial_room() == 127) hal::reboot();  // the ACK has left the TX ring
 #if BIKE_HIL
     if (safety.armed && hil_seen && hal::millis_now() - hil_last_ms > (uint32_t)params.get_int(PROTO_PARAM_HIL_TIMEOUT_MS)) {
         safety.raise(PROTO_FAULT_HIL_TIMEOUT);

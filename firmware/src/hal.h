@@ -43,10 +43,12 @@ uint16_t tick_counts_per_period(); // 250
 uint16_t tick_cycles_per_count();  // CPU cycles per timer count (prescaler)
 
 // ---- Watchdog and reset cause.
-void watchdog_on();               // 120 ms
+void watchdog_on();               // reset after 128 ms without a feed (interrupt at 64 ms marks the cause)
 void watchdog_feed();
-// MCUSR as saved before anything else ran (.init3), with optiboot's r2 hand-over (see hal_avr.cpp).
-uint8_t reset_cause();            // bits: 1 power-on, 2 external, 4 brown-out, 8 watchdog
+void reboot() __attribute__((noreturn));  // motor off, then a watchdog reset (cause: WATCHDOG | REQUESTED)
+// MCUSR as saved before anything else ran (.init3), with optiboot's r2 hand-over, plus the watchdog's own
+// marker (see hal_avr.cpp). Bits: 1 power-on, 2 external, 4 brown-out, 8 watchdog, 16 requested (REBOOT).
+uint8_t reset_cause();
 
 // ---- EEPROM (1 KiB). write feeds the watchdog between bytes (3.4 ms each) and verifies; false on mismatch.
 void eeprom_read(uint16_t addr, void* out, uint16_t n);
@@ -57,11 +59,12 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n);
 #endif
 
 namespace hal {
-// ---- Serial link (UART0) and wall time. The AVR implementation uses the Arduino core's HardwareSerial
-// (64-byte buffers) and millis() (Timer0).
+// ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (RX ring
+// 64 bytes, TX ring 128 bytes) and the Arduino core's millis() (Timer0).
 void serial_begin(uint32_t baud);
 int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking
-void serial_write(const uint8_t* data, uint8_t n);  // blocks at most one TX buffer drain (1.3 ms at 500 kbaud)
+void serial_write(const uint8_t* data, uint8_t n);  // blocks only while the TX ring is full (20 us per byte)
+uint16_t serial_rx_overflows();                 // bytes lost to a full RX ring (wraps)
 uint32_t millis_now();
 }  // namespace hal

@@ -10,14 +10,22 @@
 
 namespace hal {
 
-// ============================================================ reset cause
+// ============================================================ reset cause, watchdog
 // MCUSR must be read (and cleared, and the watchdog stopped: after a watchdog reset it stays on with a
 // 16 ms timeout) before the C runtime's init and constructors, so this runs in .init3. Optiboot clears
 // MCUSR before it starts the sketch; versions 6.2 and later hand the value over in r2. Debian's optiboot
-// (4.4) does not, so with it a watchdog or brown-out reset reads as "unknown" (0) unless the sketch was
-// started without the bootloader (ISP, or the virtual UNO loading the ELF). r2 is only trusted when
-// MCUSR reads 0 and r2 holds nothing but the four cause bits.
+// (4.4: `ch = MCUSR; MCUSR = 0; if (!(ch & _BV(EXTRF))) appStart();`) hands nothing over, so behind it
+// MCUSR reads 0. r2 is only trusted when MCUSR reads 0 and r2 holds nothing but the four cause bits.
+//
+// Our own watchdog resets are known even then: the watchdog runs in interrupt-and-reset mode, so its first
+// time-out runs WDT_vect, which leaves a 32-bit marker in .noinit RAM (kept across a reset, random after a
+// power-up: a false match is a 2^-32 chance); the second time-out resets. A REBOOT command leaves its own
+// marker before it lets the watchdog bite.
 static uint8_t saved_mcusr __attribute__((section(".noinit")));
+static volatile uint32_t wdt_marker __attribute__((section(".noinit")));
+static const uint32_t WDT_MARK_BITE = 0x57445442UL;      // "BTDW": the watchdog interrupt ran
+static const uint32_t WDT_MARK_REQUESTED = 0x52515342UL; // "BSQR": REBOOT asked for it
+static const uint8_t CAUSE_WATCHDOG = _BV(WDRF), CAUSE_REQUESTED = 0x10;
 
 extern "C" void bike_save_mcusr(void) __attribute__((naked, used, section(".init3")));
 extern "C" void bike_save_mcusr(void) {
@@ -25,15 +33,48 @@ extern "C" void bike_save_mcusr(void) {
     asm volatile("mov %0, r2" : "=r"(r2v));
     uint8_t m = MCUSR;
     if (m == 0 && r2v != 0 && (r2v & 0xF0) == 0) m = r2v;
-    saved_mcusr = m & 0x0F;
+    m &= 0x0F;
+    uint32_t mark = wdt_marker;
+    if (mark == WDT_MARK_BITE) m |= CAUSE_WATCHDOG;
+    else if (mark == WDT_MARK_REQUESTED) m |= CAUSE_WATCHDOG | CAUSE_REQUESTED;
+    wdt_marker = 0;
+    saved_mcusr = m;
     MCUSR = 0;
     wdt_disable();
 }
 
 uint8_t reset_cause() { return saved_mcusr; }
 
-void watchdog_on() { wdt_enable(WDTO_120MS); }
-void watchdog_feed() { wdt_reset(); }
+ISR(WDT_vect) {
+    // First time-out: the loop has not fed the watchdog for 64 ms. The hardware cleared WDIE; the next
+    // time-out resets (unless watchdog_feed re-arms in time).
+    if (wdt_marker != WDT_MARK_REQUESTED) wdt_marker = WDT_MARK_BITE;
+}
+
+void watchdog_on() {
+    // Interrupt and reset mode, 64 ms per time-out: interrupt after 64 ms without a feed, reset after 128.
+    uint8_t cfg = _BV(WDIE) | _BV(WDE) | _BV(WDP1);
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+        wdt_reset();
+        WDTCSR = _BV(WDCE) | _BV(WDE);  // timed sequence: the new value within 4 cycles
+        WDTCSR = cfg;
+    }
+}
+
+void watchdog_feed() {
+    wdt_reset();
+    if (!(WDTCSR & _BV(WDIE))) {  // the interrupt ran (a stall of 64 to 128 ms) and the loop came back:
+        wdt_marker = 0;           // no reset happened after all
+        WDTCSR |= _BV(WDIE);      // WDIE needs no timed sequence
+    }
+}
+
+void reboot() {
+    wdt_marker = WDT_MARK_REQUESTED;
+    motor_off();
+    for (;;) {  // no more feeding: the watchdog resets the chip within 128 ms (the UART ISRs still drain)
+    }
+}
 
 // ============================================================ TWI
 // Each poll of TWINT is about 6 cycles; a byte at 400 kHz takes 9 SCL periods = 360 cycles. 2000 polls
@@ -295,13 +336,76 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n) {
 
 }  // namespace hal
 
-// ============================================================ serial, wall time (Arduino core)
-#include <Arduino.h>
+// ============================================================ serial (UART0), wall time
+// Own interrupt-driven UART instead of the Arduino core's HardwareSerial: no virtual Print::write per
+// byte (a 35-byte TELEMETRY frame is queued in about 400 cycles instead of several thousand), no vtable,
+// and a 128-byte TX ring so one control tick's frames never wait for the line. RX ring: 64 bytes, one
+// longest frame (PROTO_MAX_ENCODED_FRAME = 60).
+#include <Arduino.h>  // millis() (Timer0, the core's)
 
 namespace hal {
-void serial_begin(uint32_t baud) { Serial.begin(baud); }  // 500000: U2X, UBRR 3, exact at 16 MHz
-int16_t serial_read() { return (int16_t)Serial.read(); }
-uint8_t serial_room() { return (uint8_t)Serial.availableForWrite(); }
-void serial_write(const uint8_t* data, uint8_t n) { Serial.write(data, n); }
+namespace {
+const uint8_t RX_SIZE = 64, TX_SIZE = 128;  // powers of two: the indices wrap with a mask
+uint8_t rx_buf[RX_SIZE], tx_buf[TX_SIZE];
+volatile uint8_t rx_head, rx_tail, tx_head, tx_tail;  // head: next write, tail: next read
+volatile uint16_t rx_overflows;
+}  // namespace
+
+void serial_begin(uint32_t baud) {
+    // U2X: UBRR = F_CPU / (8 baud) - 1; 500000 -> 3, exact at 16 MHz
+    uint16_t ubrr = (uint16_t)((F_CPU / 8 + baud / 2) / baud - 1);
+    UCSR0A = _BV(U2X0);
+    UBRR0H = (uint8_t)(ubrr >> 8);
+    UBRR0L = (uint8_t)ubrr;
+    UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);  // 8N1
+    UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
+}
+
+int16_t serial_read() {
+    uint8_t t = rx_tail;
+    if (t == rx_head) return -1;
+    uint8_t c = rx_buf[t];
+    rx_tail = (uint8_t)((t + 1) & (RX_SIZE - 1));
+    return c;
+}
+
+uint8_t serial_room() {
+    return (uint8_t)((tx_tail - tx_head - 1) & (TX_SIZE - 1));
+}
+
+void serial_write(const uint8_t* data, uint8_t n) {
+    for (uint8_t i = 0; i < n; i++) {
+        uint8_t h = tx_head, next = (uint8_t)((h + 1) & (TX_SIZE - 1));
+        while (next == tx_tail) {  // full: wait for the ISR to drain a byte (20 us at 500 kbaud)
+            if (!(SREG & _BV(SREG_I)) && (UCSR0A & _BV(UDRE0))) {  // called with interrupts off: drain by hand
+                UDR0 = tx_buf[tx_tail];
+                tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
+            }
+        }
+        tx_buf[h] = data[i];
+        tx_head = next;
+    }
+    UCSR0B |= _BV(UDRIE0);  // the data-register-empty interrupt sends what is queued
+}
+
+uint16_t serial_rx_overflows() { return rx_overflows; }
+
 uint32_t millis_now() { return millis(); }
 }  // namespace hal
+
+ISR(USART_RX_vect) {
+    using namespace hal;
+    uint8_t c = UDR0;
+    uint8_t h = rx_head, next = (uint8_t)((h + 1) & (RX_SIZE - 1));
+    if (next == rx_tail) { rx_overflows++; return; }  // full: the byte is lost (the frame's CRC will say so)
+    rx_buf[h] = c;
+    rx_head = next;
+}
+
+ISR(USART_UDRE_vect) {
+    using namespace hal;
+    uint8_t t = tx_tail;
+    if (t == tx_head) { UCSR0B &= (uint8_t)~_BV(UDRIE0); return; }
+    UDR0 = tx_buf[t];
+    tx_tail = (uint8_t)((t + 1) & (TX_SIZE - 1));
+}

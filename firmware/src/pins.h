@@ -36,6 +36,7 @@
 #define REGION_STEP 1            // the whole control step
 #define REGION_I2C 2             // the MPU6050 burst read
 #define REGION_CORE 3            // ControlStep::step
-#define REGION_TELEMETRY 4       // building and queueing TELEMETRY
+#define REGION_TELEMETRY 4       // building TELEMETRY (integer scaling of the core's state)
+#define REGION_TELEMETRY_SEND 5  // encoding (CRC, COBS) and queueing TELEMETRY on the UART
 
 #endif

@@ -2,7 +2,12 @@
 
 bool Safety::raise(uint16_t bits) {
     uint16_t fresh = (uint16_t)(bits & ~faults);
-    if (fresh) fault_events++;
+    if (fresh) {
+        fault_events++;
+        counts_changed = true;
+        for (uint8_t i = 0; i < SAFETY_FAULT_BITS; i++)
+            if (fresh & (1u << i)) counts[i]++;
+    }
     faults |= bits;
     if ((bits & SAFETY_BLOCKING_FAULTS) && armed) {
         armed = false;

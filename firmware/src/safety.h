@@ -11,9 +11,13 @@
     (PROTO_FAULT_FALL | PROTO_FAULT_IMU_ABSENT | PROTO_FAULT_IMU_STALE | PROTO_FAULT_IMU_CAL_FAILED |     \
      PROTO_FAULT_HIL_TIMEOUT | PROTO_FAULT_OVERRUNS | PROTO_FAULT_NOT_FINITE)
 
+#define SAFETY_FAULT_BITS 10  // FALL (bit 0) .. NOT_FINITE (bit 9): the schema's enum.fault
+
 class Safety {
 public:
-    Safety() : faults(0), armed(false), consecutive_overruns(0), fault_events(0) {}
+    Safety() : faults(0), armed(false), consecutive_overruns(0), fault_events(0), counts_changed(false) {
+        for (uint8_t i = 0; i < SAFETY_FAULT_BITS; i++) counts[i] = 0;
+    }
     // Latch fault bits; a blocking one disarms. Returns true if this newly disarmed the bike.
     bool raise(uint16_t bits);
     // 0 if armed now, else the PROTO_ERROR_* to answer (BAD_STATE: fault latched, IMU not ready, roll).
@@ -29,6 +33,10 @@ public:
     bool armed;
     uint16_t consecutive_overruns;
     uint16_t fault_events;   // every raise of a bit not already latched (wraps)
+    // Latches per fault bit (bit i of PROTO_FAULT_*): a fault counts once when it latches, not once per tick
+    // it persists; counted again after CLEAR_FAULTS. FAULT_COUNTS carries them (wrap at 65536).
+    uint16_t counts[SAFETY_FAULT_BITS];
+    bool counts_changed;     // a count moved since the application last reported them
 };
 
 #endif

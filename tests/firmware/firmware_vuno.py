@@ -105,8 +105,11 @@ class Bike:
         """Send a request and run ticks until its reply comes; returns the reply message."""
         self.take_replies()
         self.send(name, **fields)
-        for _ in range(max_ticks):
+        deadline = time.monotonic() + 3.0   # the pty delivers on wall time: a loaded host is late
+        n = 0
+        while n < max_ticks or time.monotonic() < deadline:
             self.ticks(1)
+            n += 1
             for m in self.msgs:
                 if m.name in reply:
                     self.msgs.remove(m)
@@ -148,8 +151,11 @@ class Bike:
 
     def boot(self, settle_ticks=10):
         """Run until the firmware has booted on the open port (the open resets it) and sent VERSION."""
-        for _ in range(200):
+        deadline = time.monotonic() + 5.0   # the pty delivers on wall time: a loaded host is late
+        n = 0
+        while n < 200 or time.monotonic() < deadline:
             self.ticks(1)
+            n += 1
             if any(m.name == "VERSION" for m in self.msgs):
                 self.ticks(settle_ticks)
                 return [m for m in self.msgs if m.name == "VERSION"][0]

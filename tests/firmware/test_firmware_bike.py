@@ -2,6 +2,7 @@
 fault paths, parameters in EEPROM across a reset, telemetry rate without loss, sizes and stack headroom.
 Builds the `uno` and `uno_hil` environments from a private copy of the tree (about 5 s each)."""
 import math
+import time
 
 import pytest
 
@@ -303,11 +304,16 @@ def test_stack_headroom_and_load(bike):
 
 
 # ---------------------------------------------------------------- HIL build
-def hil_exchange(b, k, ay=0, gx=0, encoder=0, temp=-1500):
+def hil_exchange(b, k, ay=0, gx=0, encoder=0, temp=-1500, **extra):
     """One lockstep HIL tick as the simulator does it: HIL_SENSOR out, run until its HIL_ACTUATOR."""
-    b.send("HIL_SENSOR", tick=k, accel=[0, ay, 16384], temp=temp, gyro=[gx, 0, 0], encoder=encoder)
-    for _ in range(200):                                  # the pty delivers on wall time: a loaded host is late
-        b.ticks(1, cycles=4000)
+    b.send("HIL_SENSOR", tick=k, accel=[0, ay, 16384], temp=temp, gyro=[gx, 0, 0], encoder=encoder, **extra)
+    deadline = time.monotonic() + 5.0
+    n = 0
+    while n < 200 or time.monotonic() < deadline:  # the pty delivers on wall time: a loaded host is late
+        # after 200 steps (50 ms simulated) only short ones: waiting for the pty must not run the
+        # firmware's clock into its HIL link timeout
+        b.ticks(1, cycles=4000 if n < 200 else 200)
+        n += 1
         acts = b.take("HIL_ACTUATOR")
         if acts:
             assert [a.tick for a in acts] == [k]          # exactly one reply, to this frame

@@ -1,11 +1,21 @@
 // Portable link code: see link.h. Byte-at-a-time COBS decoding keeps RAM to one frame buffer.
 #include "link.h"
 
+#ifdef __AVR__
+#include <util/crc16.h>
+#endif
+
 uint16_t proto_crc_accumulate(uint8_t byte, uint16_t crc) {
+#ifdef __AVR__
+    // avr-libc's _crc_ccitt_update is this very CRC (reflected 0x1021, the C form below in its manual)
+    // in 12 instructions: a TELEMETRY frame's CRC in about 600 cycles instead of 1,500
+    return _crc_ccitt_update(crc, byte);
+#else
     // MAVLink's crc_accumulate: the table-free form (no 512-byte table on a 2 KB-RAM chip)
     uint8_t tmp = byte ^ (uint8_t)(crc & 0xFF);
     tmp ^= (uint8_t)(tmp << 4);
     return (uint16_t)((crc >> 8) ^ ((uint16_t)tmp << 8) ^ ((uint16_t)tmp << 3) ^ (tmp >> 4));
+#endif
 }
 
 uint16_t proto_crc16(const uint8_t* data, uint8_t len, uint16_t crc) {

@@ -23,7 +23,7 @@
 typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0x135D2419UL
+#define PROTO_SCHEMA_HASH 0x57B0E783UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_HEADER_SIZE 2  // msg_id, seq
@@ -37,6 +37,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_RESET_CAUSE_EXTERNAL 2
 #define PROTO_RESET_CAUSE_BROWN_OUT 4
 #define PROTO_RESET_CAUSE_WATCHDOG 8
+#define PROTO_RESET_CAUSE_REQUESTED 16
 
 #define PROTO_PARAM_SOURCE_EEPROM 0
 #define PROTO_PARAM_SOURCE_DEFAULTS_BLANK 1
@@ -57,6 +58,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_COMMAND_SET_MODE 3
 #define PROTO_COMMAND_RESET_ADAPTATION 4
 #define PROTO_COMMAND_CLEAR_FAULTS 5
+#define PROTO_COMMAND_REBOOT 6
 
 #define PROTO_STATUS_ARMED 1
 #define PROTO_STATUS_FAULT_LATCHED 2
@@ -182,6 +184,18 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_TO_FW_HIL_ACTUATOR 0
 #define PROTO_RX_HIL_ACTUATOR (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_HIL_ACTUATOR)   // firmware decodes it
 #define PROTO_TX_HIL_ACTUATOR (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_HIL_ACTUATOR)  // firmware encodes it
+#define PROTO_ID_FAULT_COUNTS_GET 16
+#define PROTO_LEN_FAULT_COUNTS_GET 0
+#define PROTO_CRC_EXTRA_FAULT_COUNTS_GET 244
+#define PROTO_TO_FW_FAULT_COUNTS_GET 1
+#define PROTO_RX_FAULT_COUNTS_GET (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_FAULT_COUNTS_GET)   // firmware decodes it
+#define PROTO_TX_FAULT_COUNTS_GET (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_FAULT_COUNTS_GET)  // firmware encodes it
+#define PROTO_ID_FAULT_COUNTS 17
+#define PROTO_LEN_FAULT_COUNTS 26
+#define PROTO_CRC_EXTRA_FAULT_COUNTS 3
+#define PROTO_TO_FW_FAULT_COUNTS 0
+#define PROTO_RX_FAULT_COUNTS (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_FAULT_COUNTS)   // firmware decodes it
+#define PROTO_TX_FAULT_COUNTS (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_FAULT_COUNTS)  // firmware encodes it
 
 // ---- scaled fields: physical value = raw * SCALE (unit in the comment)
 #define PROTO_SCALE_TELEMETRY_PHI_DEG 0.01f  // deg per LSB
@@ -515,6 +529,37 @@ static inline void proto_unpack_hil_actuator(ProtoHilActuator* m, const uint8_t*
     m->status = (uint8_t)proto_get_u8(p + 7);
 }
 
+// FAULT_COUNTS_GET (to_fw, id 16, 0-byte payload): Asks for FAULT_COUNTS (also sent unasked after each newly latched fault).
+struct ProtoFaultCountsGet {
+    uint8_t unused_;  // empty payload
+};
+static inline void proto_pack_fault_counts_get(const ProtoFaultCountsGet* m, uint8_t* p) {
+    (void)m; (void)p;
+}
+static inline void proto_unpack_fault_counts_get(ProtoFaultCountsGet* m, const uint8_t* p) {
+    m->unused_ = 0; (void)p;
+}
+
+// FAULT_COUNTS (from_fw, id 17, 26-byte payload): How often each fault latched since boot (a fault counts once per latch, not per tick), and the low-level error counters.
+struct ProtoFaultCounts {
+    uint16_t counts[10];  // latches per fault bit, in bit order: FALL, IMU_ABSENT, ..., NOT_FINITE (wraps)
+    uint16_t twi_timeouts;  // I2C bus resets after a bounded wait ran out (wraps)
+    uint16_t encoder_errors;  // impossible quadrature transitions: lost encoder edges (wraps)
+    uint16_t rx_overflows;  // received bytes lost to a full UART buffer (wraps)
+};
+static inline void proto_pack_fault_counts(const ProtoFaultCounts* m, uint8_t* p) {
+    for (uint8_t i = 0; i < 10; i++) proto_put_u16(p + 0 + 2 * i, m->counts[i]);
+    proto_put_u16(p + 20, m->twi_timeouts);
+    proto_put_u16(p + 22, m->encoder_errors);
+    proto_put_u16(p + 24, m->rx_overflows);
+}
+static inline void proto_unpack_fault_counts(ProtoFaultCounts* m, const uint8_t* p) {
+    for (uint8_t i = 0; i < 10; i++) m->counts[i] = (uint16_t)proto_get_u16(p + 0 + 2 * i);
+    m->twi_timeouts = (uint16_t)proto_get_u16(p + 20);
+    m->encoder_errors = (uint16_t)proto_get_u16(p + 22);
+    m->rx_overflows = (uint16_t)proto_get_u16(p + 24);
+}
+
 // One decoded message: id, seq and the typed body (u.<lower-case name>).
 struct ProtoMsg {
     uint8_t id;
@@ -535,6 +580,8 @@ struct ProtoMsg {
         ProtoCommand command;
         ProtoHilSensor hil_sensor;
         ProtoHilActuator hil_actuator;
+        ProtoFaultCountsGet fault_counts_get;
+        ProtoFaultCounts fault_counts;
     } u;
 };
 
@@ -612,6 +659,12 @@ static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #if PROTO_RX_HIL_ACTUATOR
     case 15: *len = 8; *crc_extra = 225; return true;
 #endif
+#if PROTO_RX_FAULT_COUNTS_GET
+    case 16: *len = 0; *crc_extra = 244; return true;
+#endif
+#if PROTO_RX_FAULT_COUNTS
+    case 17: *len = 26; *crc_extra = 3; return true;
+#endif
     default: *len = 0; *crc_extra = 0; return false;
     }
 }
@@ -661,6 +714,12 @@ static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #endif
 #if PROTO_TX_HIL_ACTUATOR
     case 15: *len = 8; *crc_extra = 225; return true;
+#endif
+#if PROTO_TX_FAULT_COUNTS_GET
+    case 16: *len = 0; *crc_extra = 244; return true;
+#endif
+#if PROTO_TX_FAULT_COUNTS
+    case 17: *len = 26; *crc_extra = 3; return true;
 #endif
     default: *len = 0; *crc_extra = 0; return false;
     }
@@ -712,6 +771,12 @@ static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #if PROTO_RX_HIL_ACTUATOR
     case 15: proto_unpack_hil_actuator(&m->u.hil_actuator, payload); return true;
 #endif
+#if PROTO_RX_FAULT_COUNTS_GET
+    case 16: proto_unpack_fault_counts_get(&m->u.fault_counts_get, payload); return true;
+#endif
+#if PROTO_RX_FAULT_COUNTS
+    case 17: proto_unpack_fault_counts(&m->u.fault_counts, payload); return true;
+#endif
     default: return false;
     }
 }
@@ -761,6 +826,12 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #endif
 #if PROTO_TX_HIL_ACTUATOR
     case 15: proto_pack_hil_actuator((const ProtoHilActuator*)msg, payload); return true;
+#endif
+#if PROTO_TX_FAULT_COUNTS_GET
+    case 16: proto_pack_fault_counts_get((const ProtoFaultCountsGet*)msg, payload); return true;
+#endif
+#if PROTO_TX_FAULT_COUNTS
+    case 17: proto_pack_fault_counts((const ProtoFaultCounts*)msg, payload); return true;
 #endif
     default: (void)msg; (void)payload; return false;
     }
