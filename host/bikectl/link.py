@@ -28,9 +28,10 @@ class LinkError(BikectlError):
 
 class Link:
     def __init__(self, port: Union[str, "serial.SerialBase"], baudrate: int = DEFAULT_BAUD, accept=None,
-                 open_timeout: float = 0.0):
+                 open_timeout: float = 0.0, owns: Optional[bool] = None):
         """port: a URL or path for serial.serial_for_url, or an open pyserial object (not closed by us
-        unless we opened it). accept: message names to deliver (default all; others count as unknown_id)."""
+        unless we opened it, or owns=True: bikectl.connection opens the port itself to name open errors).
+        accept: message names to deliver (default all; others count as unknown_id)."""
         if isinstance(port, (str, os.PathLike)):
             try:
                 self.port = serial.serial_for_url(os.fspath(port), baudrate=baudrate, timeout=open_timeout)
@@ -39,7 +40,7 @@ class Link:
             self._owns = True
         else:
             self.port = port
-            self._owns = False
+            self._owns = bool(owns)
         self.decoder = FrameDecoder(accept=accept)
         self._queue = collections.deque()
         self._tx_seq = 0
