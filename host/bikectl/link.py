@@ -122,6 +122,10 @@ class Link:
                     self._queue.extend(self.decoder.feed(first))
                     self.poll()
 
+    def unread(self, messages) -> None:
+        """Put messages back at the front of the queue, in order (a reply matcher keeps what it skipped)."""
+        self._queue.extendleft(reversed(list(messages)))
+
     def _take(self, name, peek=False):
         if not self._queue:
             return None
