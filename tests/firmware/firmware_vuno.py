@@ -44,8 +44,8 @@ def imu_counts(phi_deg: float, rng: random.Random, gx_bias: int = 20, frozen=Non
 class Bike:
     """The bike firmware on a virtual UNO, in lockstep, with the serial link open."""
 
-    def __init__(self, elf, eeprom_file=None, who_am_i=0x68, seed=1):
-        self.uno = VirtualUno(elf, eeprom_file=eeprom_file, who_am_i=who_am_i)
+    def __init__(self, elf, eeprom_file=None, who_am_i=0x68, seed=1, bootloader=False):
+        self.uno = VirtualUno(elf, eeprom_file=eeprom_file, who_am_i=who_am_i, bootloader=bootloader)
         self.ser = serial.Serial(self.uno.port, 500000, timeout=0)
         self.dec = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "from_fw"])
         self.rng = random.Random(seed)
@@ -173,3 +173,59 @@ class Bike:
 
     def param_id(self, name):
         return SCHEMA.param(name).id
+
+
+def armed_profile(elf, seconds: float = 2.0) -> dict:
+    """The firmware armed in BALANCE at 500 Hz for `seconds`: per-region cycles (docs/architecture.md's
+    GPIOR0 markers) of that window only, overruns and the TELEMETRY loads seen in it, stack, CPU load."""
+    with Bike(elf) as b:
+        b.calibrate()
+        assert b.request("COMMAND", command="ARM").name == "ACK"
+        b.encoder = 40
+        t0 = b.until(lambda t: t.status & 1)
+        b.take()
+        p0 = b.uno.profile()
+        b.seconds(seconds)
+        b.drain(0.2)
+        tel = b.telemetry()
+        p = b.uno.profile()
+    regions = {}
+    for k, r in sorted(p["regions"].items(), key=lambda kv: int(kv[0])):
+        c0 = p0["regions"].get(k, {"count": 0, "total": 0})
+        n = r["count"] - c0["count"]
+        regions[int(k)] = {"count": n, "min": r["min"], "max": r["max"],
+                           "mean": (r["total"] - c0["total"]) / n if n else 0.0}
+    busy = sum(r["mean"] * r["count"] for k, r in regions.items() if k == 1)
+    return {"regions": regions, "overruns": tel[-1].overruns - t0.overruns, "armed": all(t.status & 1 for t in tel),
+            "load_pct": [t.loop_load_pct for t in tel], "cpu_load": busy / (seconds * F_CPU),
+            "stack": p["stack"]}
+
+
+REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: "TELEMETRY build",
+                5: "TELEMETRY encode + queue"}
+
+
+def main(argv=None):
+    """python tests/firmware/firmware_vuno.py [--seconds S]: build `uno`, run it armed, print the loop profile."""
+    import argparse
+    import tempfile
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--seconds", type=float, default=2.0)
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as d:
+        r = build_firmware("uno", Path(d))
+        print(r.summary())
+        prof = armed_profile(r.elf, a.seconds)
+    print(f"armed {a.seconds:g} s at 500 Hz ({TICK_CYCLES} cycles per period)")
+    print("| region | count | min | mean | max (cycles) |")
+    print("|---|---|---|---|---|")
+    for k, r in prof["regions"].items():
+        print(f"| {k} {REGION_NAMES.get(k, '')} | {r['count']} | {r['min']:,} | {r['mean']:,.0f} | {r['max']:,} |")
+    loads = prof["load_pct"]
+    print(f"CPU load {100 * prof['cpu_load']:.1f} %, overruns {prof['overruns']}, "
+          f"TELEMETRY loop_load_pct (peak tick per frame) {min(loads):g}..{max(loads):g} %, "
+          f"stack used {prof['stack']['used']} B, free {prof['stack']['free']} B")
+
+
+if __name__ == "__main__":
+    main()

@@ -12,8 +12,33 @@ from firmware_vuno import Bike, build_firmware
 pytestmark = pytest.mark.vuno
 
 FLASH_MAX, RAM_MAX = 32256, 2048
-ARMED, FAULT_LATCHED, IMU_OK, CALIBRATED, PARAMS_DEFAULTS = 1, 2, 8, 16, 32
+ARMED, FAULT_LATCHED, IMU_OK, CALIBRATED, PARAMS_DEFAULTS, ADAPTING = 1, 2, 8, 16, 32, 64
 F = SCHEMA.enums["fault"]
+RC = SCHEMA.enums["reset_cause"]
+
+
+def fault_index(name):
+    """FAULT_COUNTS.counts index of a fault: its bit number."""
+    return F[name].bit_length() - 1
+
+
+def fault_counts(bike):
+    """FAULT_COUNTS on request (unasked ones received before are dropped)."""
+    bike.take("FAULT_COUNTS")
+    return bike.request("FAULT_COUNTS_GET", reply=("FAULT_COUNTS",))
+
+
+def consequents(bike):
+    """The 27 current consequents, rule by rule (CONSEQUENTS_GET 255: three frames)."""
+    bike.take("CONSEQUENTS")
+    bike.send("CONSEQUENTS_GET", group=255)
+    got = []
+    deadline = time.monotonic() + 3.0
+    while len(got) < 3 and time.monotonic() < deadline:
+        bike.ticks(1)
+        got += bike.take("CONSEQUENTS")
+    assert [c.group for c in got] == [0, 1, 2]
+    return [a for c in got for a in c.a]
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +110,10 @@ def test_unknown_who_am_i_is_a_fault(bike_fw):
         b.boot()
         t = b.until(lambda t: t.faults & F["IMU_ABSENT"])
         assert t.faults & F["IMU_ABSENT"] and not t.status & IMU_OK
+        b.seconds(1.2)                                   # re-probed (and absent) every 250 ticks
+        fc = fault_counts(b)
+        assert fc.counts[fault_index("IMU_ABSENT")] == 1   # one latch, however often it is seen again
+        assert sum(fc.counts) == 1
 
 
 def window(tel, ms):
@@ -193,9 +222,16 @@ def test_fall_disarms_and_latches(bike):
     assert bike.uno.motor()[0] == 0.0
     bike.phi_deg = 0.0
     bike.seconds(1.0)
+    # the latch was reported unasked, and counted once
+    unasked = bike.take("FAULT_COUNTS")
+    assert unasked and unasked[-1].counts[fault_index("FALL")] == 1
     assert bike.request("COMMAND", command="ARM").name == "ERROR"     # latched
     assert bike.request("COMMAND", command="CLEAR_FAULTS").name == "ACK"
     assert bike.request("COMMAND", command="ARM").name == "ACK"
+    bike.phi_deg = 60.0                                               # a second fall: a second count
+    bike.until(lambda t: t.faults & F["FALL"])
+    assert bike.uno.motor()[0] == 0.0
+    assert fault_counts(bike).counts[fault_index("FALL")] == 2
 
 
 def test_imu_absent_stops_the_motor_within_a_period(bike):
@@ -215,6 +251,104 @@ def test_imu_frozen_is_stale(bike):
     t = bike.until(lambda t: t.faults & F["IMU_STALE"])
     assert t.faults & F["IMU_STALE"] and not t.status & ARMED
     assert bike.uno.motor()[0] == 0.0
+
+
+def test_diverging_critic_is_not_finite(bike):
+    """With the largest learning rate and k1 and a roll that never follows the reference (the bench holds
+    the bike upright), the consequents run into their fixed-point limit: NOT_FINITE disarms and latches."""
+    bike.calibrate()
+    for name in ("eta", "critic_k1"):
+        assert bike.request("PARAM_SET", param_id=pid(name), value=100.0).name == "PARAM_VALUE"
+    r = bike.request("COMMAND", command="SET_MODE", mode="TRACK", shape="CONSTANT", ref_deg=10.0)
+    assert r.name == "ACK"
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    bike.encoder = 40
+    t = bike.until(lambda t: t.faults & F["NOT_FINITE"], 1500)
+    assert t.faults & F["NOT_FINITE"] and t.status & FAULT_LATCHED and not t.status & ARMED
+    assert bike.uno.motor()[0] == 0.0
+    assert not t.faults & F["FALL"]
+    assert fault_counts(bike).counts[fault_index("NOT_FINITE")] == 1
+    assert max(abs(a) for a in consequents(bike)) > 511.0    # at the FXQ_A limit (+-512)
+    assert bike.request("COMMAND", command="ARM").name == "ERROR"
+
+
+def test_manual_mode_bypasses_the_outer_loop(bike):
+    bike.calibrate()
+    bike.phi_deg = 5.0                         # a roll error the outer loop would act on and adapt to
+    bike.seconds(1.0)
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    assert bike.request("COMMAND", command="SET_MODE", mode="MANUAL", ref_deg=10.0).name == "ACK"
+    before = consequents(bike)
+    bike.take()
+    bike.seconds(1.0)
+    bike.drain(0.2)
+    tel = [t for t in bike.telemetry() if t.mode == SCHEMA.enums["mode"]["MANUAL"]]
+    assert len(tel) > 80
+    assert all(t.delta_ref_deg == pytest.approx(10.0, abs=0.006) for t in tel)   # the PID holds 10 deg
+    assert all(t.status & ARMED and not t.status & ADAPTING for t in tel)
+    duty, direction = bike.uno.motor()
+    assert duty > 0 and direction == 1         # steering at 0, reference 10 deg right: torque to the right
+    assert consequents(bike) == before         # no critic adaptation meanwhile
+    # back to BALANCE: the outer loop takes over again (from a clean error history) and adapts
+    assert bike.request("COMMAND", command="SET_MODE", mode="BALANCE").name == "ACK"
+    t = bike.until(lambda t: t.mode == SCHEMA.enums["mode"]["BALANCE"] and abs(t.delta_ref_deg - 10.0) > 0.1)
+    assert t.status & ADAPTING and abs(t.delta_ref_deg - 10.0) > 0.1   # the outer loop's own reference
+    bike.seconds(0.5)
+    assert consequents(bike) != before
+
+
+def test_track_references(bike):
+    """TRACK's sine and step, computed on the tick in integers: checked against the formula."""
+    bike.calibrate()
+    r = bike.request("COMMAND", command="SET_MODE", mode="TRACK", shape="SINE", ref_deg=1.0,
+                     amplitude_deg=5.0, freq_hz=2.0)
+    assert r.name == "ACK"
+    bike.take()
+    bike.seconds(1.2)
+    bike.drain(0.2)
+    refs = [t.phi_ref_deg for t in bike.telemetry() if t.mode == SCHEMA.enums["mode"]["TRACK"]]
+    assert len(refs) > 100
+    # frame k is tick n0 + 5 k since the command (n0 unknown: the first frames may still be in flight)
+    def err(n0):
+        return max(abs(v - (1.0 + 5.0 * math.sin(2 * math.pi * 2.0 * (n0 + 5 * k) / 500))) for k, v in enumerate(refs))
+    assert min(err(n0) for n0 in range(500)) < 0.011        # one LSB (0.01 deg) and the table's 1e-3 deg
+    r = bike.request("COMMAND", command="SET_MODE", mode="TRACK", shape="STEP", ref_deg=8.0, delay_s=0.3)
+    assert r.name == "ACK"
+    bike.take()
+    bike.seconds(0.6)
+    bike.drain(0.2)
+    refs = [t.phi_ref_deg for t in bike.telemetry() if t.mode == SCHEMA.enums["mode"]["TRACK"]]
+    assert set(refs) == {0.0, 8.0}
+    first = refs.index(8.0)
+    assert all(v == 0.0 for v in refs[:first]) and all(v == 8.0 for v in refs[first:])
+    assert 25 <= first <= 31                                  # 0.3 s = 30 frames (some may be in flight)
+
+
+# ---------------------------------------------------------------- reset cause and watchdog
+def test_reboot_is_a_watchdog_reset_that_says_so(bike):
+    armed_bike(bike)
+    r = bike.request("COMMAND", command="REBOOT")
+    assert r.name == "ERROR" and r.code == SCHEMA.enums["error"]["BAD_STATE"]   # never while armed
+    assert bike.request("COMMAND", command="DISARM").name == "ACK"
+    bike.take()
+    assert bike.request("COMMAND", command="REBOOT").name == "ACK"
+    v = bike.wait_for("VERSION", max_ticks=300)             # the watchdog bites after 128 ms
+    assert v.reset_cause == RC["WATCHDOG"] | RC["REQUESTED"] and v.nonce == 0
+    t = bike.until(lambda t: t.status & IMU_OK)
+    assert not t.faults & F["WATCHDOG_RESET"]               # asked for: not a fault
+    assert not t.status & ARMED and bike.uno.motor()[0] == 0.0
+
+
+def test_watchdog_cause_known_behind_optiboot(bike_fw):
+    """Debian's optiboot 4.4 clears MCUSR and hands nothing over: the firmware's own watchdog marker
+    still tells a watchdog reset; other causes read 0 (unknown) behind it."""
+    with Bike(bike_fw.elf, bootloader=True) as b:
+        v = b.boot()                                         # optiboot waits for avrdude, then starts us
+        assert v.reset_cause == 0
+        b.take()
+        assert b.request("COMMAND", command="REBOOT").name == "ACK"
+        v = b.wait_for("VERSION", max_ticks=300)
+        assert v.reset_cause == RC["WATCHDOG"] | RC["REQUESTED"]
 
 
 # ---------------------------------------------------------------- parameters
@@ -353,6 +487,40 @@ def test_hil_fault_injection(hil_fw):
                fault_inject="IMU_NACK")
         a = b.wait_for("HIL_ACTUATOR")
         assert a.duty == 0 and not a.status & ARMED
+
+
+def test_hil_motor_off_in_the_tick_of_the_fault(hil_fw):
+    """Lockstep makes it exact: the HIL_ACTUATOR answering the sensor frame in which a fault is found
+    already has duty 0; every one before it drove the motor."""
+    def run_until_fault(b, k, **frame):
+        acts = []
+        while True:
+            a = hil_exchange(b, k, gx=k % 5, encoder=40, **frame)
+            k += 1
+            acts.append(a)
+            if a.status & FAULT_LATCHED:
+                return k, acts
+            assert len(acts) < 200
+
+    with Bike(hil_fw.elf) as b:
+        b.boot()
+        for k in range(300):
+            hil_exchange(b, k, ay=k % 7, gx=k % 5)
+        assert b.request("COMMAND", command="ARM").name == "ACK"
+        k, acts = run_until_fault(b, 300, ay=28377)          # 60 deg of roll (ay / az = tan 60 deg)
+        assert len(acts) > 1
+        assert acts[-1].duty == 0 and not acts[-1].status & ARMED
+        assert all(a.duty > 0 and a.status & ARMED for a in acts[:-1])
+        for k in range(k, k + 300):                          # back upright, still: clear and arm again
+            hil_exchange(b, k, ay=k % 7, gx=k % 5)
+        assert b.request("COMMAND", command="CLEAR_FAULTS").name == "ACK"
+        assert b.request("COMMAND", command="ARM").name == "ACK"
+        hil_exchange(b, k + 1, ay=3, encoder=40)
+        k, acts = run_until_fault(b, k + 2, ay=3, fault_inject="IMU_FROZEN")   # stale after 20 ms
+        assert 9 <= len(acts) <= 11
+        assert acts[-1].duty == 0 and all(a.duty > 0 for a in acts[:-1])
+        fc = fault_counts(b)
+        assert fc.counts[fault_index("FALL")] == 1 and fc.counts[fault_index("IMU_STALE")] == 1
 
 
 def test_repeated_overruns_disarm(bike):
