@@ -56,6 +56,8 @@ uint8_t load_max_half_pct;  // the longest whole tick since the last TELEMETRY, 
 bool reboot_pending;        // REBOOT acknowledged: reset once the ACK has left the TX ring
 int16_t duty_signed;        // last motor output, signed duty counts (slew limit)
 int32_t fall_limit_q, arm_limit_q;  // FXQ_RAD
+// Integer parameters the tick reads, converted once by apply() (not a float conversion per tick)
+uint16_t duty_limit, slew_limit, tel_divider, max_overruns, hil_timeout_ms;
 
 uint8_t dump_param = 0xFF;  // next PARAM_VALUE of a PARAM_GET 255, 0xFF: none
 uint8_t dump_cons = 0xFF, dump_cons_end;
@@ -117,22 +119,22 @@ void send_consequents(uint8_t group) {
     send(PROTO_ID_CONSEQUENTS, &c);
 }
 
-// round(q * w / 2^31) saturated to int16: the scaled TELEMETRY fields from the core's fixed-point values
-// (the caller pre-shifts q, saturating, to bring each scale to w / 2^31 with w in [2^15, 2^16)). One
-// 32x16 hardware product and constant shifts, no float (the float form, (float)q * k and lroundf, took
-// about 1,300 cycles per field).
-int16_t scaled(int32_t q, uint16_t w) {
-    int32_t p = fx::mulw(q, w);                         // round(q w / 2^16): the core's 8-MUL product
-    uint32_t m = (uint32_t)(p < 0 ? -p : p);
+// round((q << pre) * w / 2^31) saturated to int16: the scaled TELEMETRY fields from the core's fixed-point
+// values. pre (a saturating left shift) and w in [2^15, 2^16) bring each scale to w / 2^31. One 32x16
+// hardware product, no float (the float form, (float)q * k and lroundf, took about 1,300 cycles a field).
+int16_t scaled(int32_t q, uint16_t w, uint8_t pre = 0) {
+    uint32_t m = q < 0 ? (uint32_t)0 - (uint32_t)q : (uint32_t)q;
+    if (m > (0x7FFFFFFFUL >> pre)) return q < 0 ? (int16_t)-32768 : (int16_t)32767;  // far beyond the field
+    m = (uint32_t)fx::mulw((int32_t)(m << pre), w);     // round(m w / 2^16): the core's 8-MUL product
     m = ((m + 0x4000UL) << 1) >> 16;                    // round(m / 2^15): a 1-bit shift and a word move
-    if (p < 0) return m >= 32768UL ? (int16_t)-32768 : -(int16_t)m;
+    if (q < 0) return m >= 32768UL ? (int16_t)-32768 : -(int16_t)m;
     return m >= 32767UL ? (int16_t)32767 : (int16_t)m;
 }
 
-// Scales as w / 2^31 after a left shift of q by n (saturating: the field saturates long before):
-//   FXQ_DEG (Q22) deg -> 0.01 deg:    100 / 2^22 = 51200 / 2^31             n = 0 (exact)
+// Scales as w / 2^31 after q << pre:
+//   FXQ_DEG (Q22) deg -> 0.01 deg:    100 / 2^22 = 51200 / 2^31             pre 0 (exact)
 //   FXQ_DEG (Q22) deg -> 0.001 deg:  1000 / 2^22 = 64000 / 2^31 after << 3  (exact)
-//   FXQ_RAD (Q28) rad -> 0.01 deg: (18000/pi) / 2^28 = 45836.6 / 2^31       n = 0 (rel. error 1e-5)
+//   FXQ_RAD (Q28) rad -> 0.01 deg: (18000/pi) / 2^28 = 45836.6 / 2^31       pre 0 (rel. error 1e-5)
 //   FXQ_RAD (Q28) rad -> 1e-4:      10000 / 2^28 = 40000 / 2^31 after << 1  (exact)
 //   FXQ_OUT (Q16)     -> 1e-4:      10000 / 2^16 = 40000 / 2^31 after << 13 (exact)
 const uint16_t TEL_DEG_CENTI = 51200u, TEL_DEG_MILLI = 64000u, TEL_RAD_CENTIDEG = 45837u, TEL_E4 = 40000u;
@@ -164,11 +166,11 @@ void build_telemetry() {
     t.gyro_rate_dps = scaled(ctl.kalman.rate, TEL_DEG_CENTI);
     // total bias: the start-up calibration (removed before the core) plus the Kalman's residual estimate
     int32_t bias = fx::add(ctl.kalman.bias, (int32_t)gyro_bias_lsb * GYRO_LSB_TO_DEG_Q);
-    t.gyro_bias_dps = scaled(fx::lshift_sat(bias, 3), TEL_DEG_MILLI);
+    t.gyro_bias_dps = scaled(bias, TEL_DEG_MILLI, 3);
     t.delta_deg = scaled(ctl.delta, TEL_RAD_CENTIDEG);
     t.delta_ref_deg = scaled(ctl.delta_ref, TEL_RAD_CENTIDEG);
-    t.motor_cmd = scaled(fx::lshift_sat(ctl.out, 13), TEL_E4);
-    t.critic_r = scaled(fx::lshift_sat(ctl.fuzzy.r, 1), TEL_E4);
+    t.motor_cmd = scaled(ctl.out, TEL_E4, 13);
+    t.critic_r = scaled(ctl.fuzzy.r, TEL_E4, 1);
     t.loop_load_pct = load_max_half_pct;
     load_max_half_pct = 0;
     t.status = status_bits();
@@ -253,7 +255,12 @@ int8_t apply(uint8_t id) {
         return ctl.kalman.set_params(params.get(PROTO_PARAM_KALMAN_Q_ANGLE), params.get(PROTO_PARAM_KALMAN_Q_BIAS),
                                      params.get(PROTO_PARAM_KALMAN_R));
     case PROTO_PARAM_STEER_COUNTS_PER_REV: return ctl.set_counts_per_rev(v);
-    default: return FX_OK;  // read where used: telemetry divider, timeouts, overrun count, motor limits
+    case PROTO_PARAM_MOTOR_DUTY_LIMIT: duty_limit = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_MOTOR_SLEW_LIMIT: slew_limit = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_TELEMETRY_DIVIDER: tel_divider = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_MAX_OVERRUNS: max_overruns = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_HIL_TIMEOUT_MS: hil_timeout_ms = (uint16_t)v; return FX_OK;
+    default: return FX_OK;
     }
 }
 
@@ -489,11 +496,8 @@ void set_reference() {
             if (ref.shape == PROTO_REF_SHAPE_SINE) {
                 int16_t sn = sin_q15(ref.phase);
                 ref.phase += ref.phase_inc;
-                int32_t m = ref.amp_q < 0 ? -ref.amp_q : ref.amp_q;     // |amp| <= 60 deg: < 2^28
-                uint16_t w = (uint16_t)(sn < 0 ? -sn : sn);
-                int32_t p = (int32_t)((((uint32_t)(uint16_t)(m >> 16) * w) << 1) +
-                                      ((((uint32_t)(uint16_t)m * w) >> 15)));  // m |sn| / 2^15
-                phi_ref += ((sn < 0) != (ref.amp_q < 0)) ? -p : p;
+                int32_t p = fx::mulw(ref.amp_q, (uint16_t)(2 * (sn < 0 ? -sn : sn)));  // amp |sin|
+                phi_ref += sn < 0 ? -p : p;
             }
         }
     }
@@ -527,10 +531,9 @@ void drive(bool run, uint16_t* duty_out, uint8_t* dir_out) {
         int32_t o = ctl.out;
         uint32_t mag = (uint32_t)(o < 0 ? -o : o);
         uint32_t d = (mag * MOTOR_PWM_TOP + 32768UL) >> 16;
-        uint16_t lim = (uint16_t)params.get_int(PROTO_PARAM_MOTOR_DUTY_LIMIT);
-        if (d > lim) d = lim;
+        if (d > duty_limit) d = duty_limit;
         want = o < 0 ? -(int16_t)d : (int16_t)d;
-        uint16_t slew = (uint16_t)params.get_int(PROTO_PARAM_MOTOR_SLEW_LIMIT);
+        int16_t slew = (int16_t)slew_limit;
         if (slew) {
             int16_t step = want - duty_signed;
             if (step > (int16_t)slew) want = duty_signed + (int16_t)slew;
@@ -599,7 +602,7 @@ void finish_tick(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* d
     bool late = (int32_t)(end - late_stamp) >= 0;
     if (late) overruns++;
     if (late && safety.armed) {
-        safety.tick_overrun(true, (uint16_t)params.get_int(PROTO_PARAM_MAX_OVERRUNS));
+        safety.tick_overrun(true, max_overruns);
         if (!safety.armed) drive(false, duty, dir);
     } else {
         safety.tick_overrun(false, 0);
@@ -610,7 +613,7 @@ void finish_tick(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* d
 // first tick that runs no outer step (the due one or the next), so the outer tick, the longest, never
 // carries it. With outer_decimation 1 every tick is an outer one: sent at once.
 void telemetry_tick() {
-    uint16_t div = (uint16_t)params.get_int(PROTO_PARAM_TELEMETRY_DIVIDER);
+    uint16_t div = tel_divider;
     bool hold = ctl.outer_tick && ctl.decimation > 1;
     if (div && ++telem_phase >= div) {
         telem_phase = 0;
@@ -733,7 +736,7 @@ void loop() {
     service_dumps();
     if (reboot_pending && hal::serial_room() == 127) hal::reboot();  // the ACK has left the TX ring
 #if BIKE_HIL
-    if (safety.armed && hil_seen && hal::millis_now() - hil_last_ms > (uint32_t)params.get_int(PROTO_PARAM_HIL_TIMEOUT_MS)) {
+    if (safety.armed && hil_seen && hal::millis_now() - hil_last_ms > hil_timeout_ms) {
         safety.raise(PROTO_FAULT_HIL_TIMEOUT);
         motor_stop();
     }

@@ -22,6 +22,17 @@
 
 typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 
+// 1 where a message struct's bytes are its wire payload (little-endian, no padding: avr-gcc aligns
+// everything to 1 byte): packing is then one memcpy instead of a put per field (about 1.3 KB less
+// flash on the UNO). Checked per message below. Elsewhere the portable per-field code is used.
+#ifndef PROTO_WIRE_IS_STRUCT
+#ifdef __AVR__
+#define PROTO_WIRE_IS_STRUCT 1
+#else
+#define PROTO_WIRE_IS_STRUCT 0
+#endif
+#endif
+
 #define PROTO_VERSION 1
 #define PROTO_SCHEMA_HASH 0x57B0E783UL
 #define PROTO_BAUD 500000UL
@@ -227,6 +238,9 @@ static inline float proto_get_f32(const uint8_t* p) { uint32_t u = proto_get_u32
 struct ProtoHello {
     uint16_t nonce;  // echoed in VERSION to pair reply and request
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_hello_is_its_payload[sizeof(ProtoHello) == 2 ? 1 : -1];
+#endif
 static inline void proto_pack_hello(const ProtoHello* m, uint8_t* p) {
     proto_put_u16(p + 0, m->nonce);
 }
@@ -249,6 +263,9 @@ struct ProtoVersion {
     uint32_t uptime_ms;  // ms
     uint8_t param_count;
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_version_is_its_payload[sizeof(ProtoVersion) == 21 ? 1 : -1];
+#endif
 static inline void proto_pack_version(const ProtoVersion* m, uint8_t* p) {
     proto_put_u16(p + 0, m->nonce);
     proto_put_u16(p + 2, m->protocol_version);
@@ -296,6 +313,9 @@ struct ProtoTelemetry {
     uint16_t rx_rejected;  // frames rejected by the firmware's parser (wraps)
     uint16_t overruns;  // control loop overruns since boot (wraps)
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_telemetry_is_its_payload[sizeof(ProtoTelemetry) == 29 ? 1 : -1];
+#endif
 static inline void proto_pack_telemetry(const ProtoTelemetry* m, uint8_t* p) {
     proto_put_u32(p + 0, m->time_ms);
     proto_put_u16(p + 4, (uint16_t)m->phi_deg);
@@ -335,6 +355,9 @@ static inline void proto_unpack_telemetry(ProtoTelemetry* m, const uint8_t* p) {
 struct ProtoConsequentsGet {
     uint8_t group;  // 0..2, or 255 for all three
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_consequents_get_is_its_payload[sizeof(ProtoConsequentsGet) == 1 ? 1 : -1];
+#endif
 static inline void proto_pack_consequents_get(const ProtoConsequentsGet* m, uint8_t* p) {
     proto_put_u8(p + 0, m->group);
 }
@@ -347,6 +370,9 @@ struct ProtoConsequents {
     uint8_t group;
     float a[9];  // a0,a1,a2 of rule 3g, then 3g+1, then 3g+2
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_consequents_is_its_payload[sizeof(ProtoConsequents) == 37 ? 1 : -1];
+#endif
 static inline void proto_pack_consequents(const ProtoConsequents* m, uint8_t* p) {
     proto_put_u8(p + 0, m->group);
     for (uint8_t i = 0; i < 9; i++) proto_put_f32(p + 1 + 4 * i, m->a[i]);
@@ -360,6 +386,9 @@ static inline void proto_unpack_consequents(ProtoConsequents* m, const uint8_t* 
 struct ProtoParamGet {
     uint8_t param_id;  // or 255 for all
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_param_get_is_its_payload[sizeof(ProtoParamGet) == 1 ? 1 : -1];
+#endif
 static inline void proto_pack_param_get(const ProtoParamGet* m, uint8_t* p) {
     proto_put_u8(p + 0, m->param_id);
 }
@@ -372,6 +401,9 @@ struct ProtoParamSet {
     uint8_t param_id;
     float value;  // float32 for every parameter (ints exact below 2^24)
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_param_set_is_its_payload[sizeof(ProtoParamSet) == 5 ? 1 : -1];
+#endif
 static inline void proto_pack_param_set(const ProtoParamSet* m, uint8_t* p) {
     proto_put_u8(p + 0, m->param_id);
     proto_put_f32(p + 1, m->value);
@@ -409,6 +441,9 @@ struct ProtoParamValue {
     uint8_t param_count;
     float value;
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_param_value_is_its_payload[sizeof(ProtoParamValue) == 6 ? 1 : -1];
+#endif
 static inline void proto_pack_param_value(const ProtoParamValue* m, uint8_t* p) {
     proto_put_u8(p + 0, m->param_id);
     proto_put_u8(p + 1, m->param_count);
@@ -425,6 +460,9 @@ struct ProtoAck {
     uint8_t request_id;  // message id of the request
     uint8_t request_seq;  // seq of the request
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_ack_is_its_payload[sizeof(ProtoAck) == 2 ? 1 : -1];
+#endif
 static inline void proto_pack_ack(const ProtoAck* m, uint8_t* p) {
     proto_put_u8(p + 0, m->request_id);
     proto_put_u8(p + 1, m->request_seq);
@@ -441,6 +479,9 @@ struct ProtoError {
     uint8_t code;  // PROTO_ERROR_*
     uint8_t detail;  // param id, command, or field index concerned (0 if none)
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_error_is_its_payload[sizeof(ProtoError) == 4 ? 1 : -1];
+#endif
 static inline void proto_pack_error(const ProtoError* m, uint8_t* p) {
     proto_put_u8(p + 0, m->request_id);
     proto_put_u8(p + 1, m->request_seq);
@@ -464,6 +505,9 @@ struct ProtoCommand {
     float freq_hz;  // Hz; SINE frequency
     float delay_s;  // s; STEP delay
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_command_is_its_payload[sizeof(ProtoCommand) == 19 ? 1 : -1];
+#endif
 static inline void proto_pack_command(const ProtoCommand* m, uint8_t* p) {
     proto_put_u8(p + 0, m->command);
     proto_put_u8(p + 1, m->mode);
@@ -492,6 +536,9 @@ struct ProtoHilSensor {
     int32_t encoder;  // steering encoder count (x4)
     uint8_t fault_inject;  // PROTO_HIL_FAULT_*; bits
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_hil_sensor_is_its_payload[sizeof(ProtoHilSensor) == 23 ? 1 : -1];
+#endif
 static inline void proto_pack_hil_sensor(const ProtoHilSensor* m, uint8_t* p) {
     proto_put_u32(p + 0, m->tick);
     for (uint8_t i = 0; i < 3; i++) proto_put_u16(p + 4 + 2 * i, (uint16_t)m->accel[i]);
@@ -516,6 +563,9 @@ struct ProtoHilActuator {
     uint8_t direction;  // DIR pin: 1 = positive steering torque
     uint8_t status;  // PROTO_STATUS_*; bits
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_hil_actuator_is_its_payload[sizeof(ProtoHilActuator) == 8 ? 1 : -1];
+#endif
 static inline void proto_pack_hil_actuator(const ProtoHilActuator* m, uint8_t* p) {
     proto_put_u32(p + 0, m->tick);
     proto_put_u16(p + 4, m->duty);
@@ -547,6 +597,9 @@ struct ProtoFaultCounts {
     uint16_t encoder_errors;  // impossible quadrature transitions: lost encoder edges (wraps)
     uint16_t rx_overflows;  // received bytes lost to a full UART buffer (wraps)
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_fault_counts_is_its_payload[sizeof(ProtoFaultCounts) == 26 ? 1 : -1];
+#endif
 static inline void proto_pack_fault_counts(const ProtoFaultCounts* m, uint8_t* p) {
     for (uint8_t i = 0; i < 10; i++) proto_put_u16(p + 0 + 2 * i, m->counts[i]);
     proto_put_u16(p + 20, m->twi_timeouts);
@@ -725,6 +778,12 @@ static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
     }
 }
 static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
+#if PROTO_WIRE_IS_STRUCT
+    uint8_t len, extra;
+    if (!proto_rx_info(m->id, &len, &extra)) return false;
+    memcpy(&m->u, payload, len);
+    return true;
+#else
     switch (m->id) {
 #if PROTO_RX_HELLO
     case 1: proto_unpack_hello(&m->u.hello, payload); return true;
@@ -779,8 +838,15 @@ static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #endif
     default: return false;
     }
+#endif
 }
 static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) {
+#if PROTO_WIRE_IS_STRUCT
+    uint8_t len, extra;
+    if (!proto_tx_info(id, &len, &extra)) return false;
+    memcpy(payload, msg, len);
+    return true;
+#else
     switch (id) {
 #if PROTO_TX_HELLO
     case 1: proto_pack_hello((const ProtoHello*)msg, payload); return true;
@@ -835,6 +901,7 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #endif
     default: (void)msg; (void)payload; return false;
     }
+#endif
 }
 
 // ---- parameters: ids, and one table of type, default and range (the only place ranges live)
