@@ -725,7 +725,7 @@ void setup() {
 
 void loop() {
     hal::watchdog_feed();
-    for (uint8_t n = 0; n < 64; n++) {  // at most one RX buffer per pass
+    for (uint8_t n = 0; n < 128; n++) {  // at most one RX ring per pass
         int16_t c = hal::serial_read();
         if (c < 0) break;
         rx.feed((uint8_t)c);

@@ -59,8 +59,8 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n);
 #endif
 
 namespace hal {
-// ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (RX ring
-// 64 bytes, TX ring 128 bytes) and the Arduino core's millis() (Timer0).
+// ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (RX and TX
+// rings of 128 bytes) and the Arduino core's millis() (Timer0).
 void serial_begin(uint32_t baud);
 int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking

@@ -5,6 +5,7 @@
 #include <avr/eeprom.h>
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/pgmspace.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 
@@ -15,7 +16,9 @@ namespace hal {
 // 16 ms timeout) before the C runtime's init and constructors, so this runs in .init3. Optiboot clears
 // MCUSR before it starts the sketch; versions 6.2 and later hand the value over in r2. Debian's optiboot
 // (4.4: `ch = MCUSR; MCUSR = 0; if (!(ch & _BV(EXTRF))) appStart();`) hands nothing over, so behind it
-// MCUSR reads 0. r2 is only trusted when MCUSR reads 0 and r2 holds nothing but the four cause bits.
+// MCUSR reads 0. r2 is only trusted when MCUSR reads 0 and the bootloader says it is optiboot 6.2 or
+// later: its version word (minor, major) sits in the last flash word, 0x7FFE (Debian's: 4.4; erased flash,
+// no bootloader: 0xFFFF). Behind 4.4, r2 holds whatever optiboot left in it (seen: 1, a false POWER_ON).
 //
 // Our own watchdog resets are known even then: the watchdog runs in interrupt-and-reset mode, so its first
 // time-out runs WDT_vect, which leaves a 32-bit marker in .noinit RAM (kept across a reset, random after a
@@ -26,13 +29,17 @@ static volatile uint32_t wdt_marker __attribute__((section(".noinit")));
 static const uint32_t WDT_MARK_BITE = 0x57445442UL;      // "BTDW": the watchdog interrupt ran
 static const uint32_t WDT_MARK_REQUESTED = 0x52515342UL; // "BSQR": REBOOT asked for it
 static const uint8_t CAUSE_WATCHDOG = _BV(WDRF), CAUSE_REQUESTED = 0x10;
+#define OPTIBOOT_VERSION_ADDR 0x7FFE
 
 extern "C" void bike_save_mcusr(void) __attribute__((naked, used, section(".init3")));
 extern "C" void bike_save_mcusr(void) {
     uint8_t r2v;
     asm volatile("mov %0, r2" : "=r"(r2v));
     uint8_t m = MCUSR;
-    if (m == 0 && r2v != 0 && (r2v & 0xF0) == 0) m = r2v;
+    if (m == 0) {
+        uint16_t boot_version = pgm_read_word(OPTIBOOT_VERSION_ADDR);  // major << 8 | minor
+        if (boot_version != 0xFFFFu && boot_version >= 0x0602u) m = r2v;
+    }
     m &= 0x0F;
     uint32_t mark = wdt_marker;
     if (mark == WDT_MARK_BITE) m |= CAUSE_WATCHDOG;
@@ -338,14 +345,14 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n) {
 
 // ============================================================ serial (UART0), wall time
 // Own interrupt-driven UART instead of the Arduino core's HardwareSerial: no virtual Print::write per
-// byte (a 35-byte TELEMETRY frame is queued in about 400 cycles instead of several thousand), no vtable,
-// and a 128-byte TX ring so one control tick's frames never wait for the line. RX ring: 64 bytes, one
-// longest frame (PROTO_MAX_ENCODED_FRAME = 60).
+// byte, no vtable, 128-byte rings. TX: one tick's frames never wait for the line. RX: the loop reads
+// between ticks, and at 500 kbaud up to 115 bytes arrive during an outer tick (2.3 ms); HardwareSerial's
+// 64 bytes would drop a fast sender's bytes there.
 #include <Arduino.h>  // millis() (Timer0, the core's)
 
 namespace hal {
 namespace {
-const uint8_t RX_SIZE = 64, TX_SIZE = 128;  // powers of two: the indices wrap with a mask
+const uint8_t RX_SIZE = 128, TX_SIZE = 128;  // powers of two: the indices wrap with a mask
 uint8_t rx_buf[RX_SIZE], tx_buf[TX_SIZE];
 volatile uint8_t rx_head, rx_tail, tx_head, tx_tail;  // head: next write, tail: next read
 volatile uint16_t rx_overflows;

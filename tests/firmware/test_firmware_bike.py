@@ -407,6 +407,14 @@ def test_parameters_persist_across_reset(bike_fw, tmp_path):
         t = b.last_telemetry()
         assert t.faults & F["EEPROM_FALLBACK"] and t.status & PARAMS_DEFAULTS
         assert b.request("PARAM_GET", param_id=pid("pid_kp")).value == 40.0
+    # an image of another schema (its hash in the header differs): older version, defaults, said so
+    data[10] ^= 0x01
+    data[4] ^= 0x01                                      # header: magic(2) layout(1) count(1) hash(4)
+    ee.write_bytes(bytes(data))
+    with Bike(bike_fw.elf, eeprom_file=ee) as b:
+        v = b.boot()
+        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_OLD_VERSION"] and v.loop_rate_hz == 500
+        assert b.last_telemetry().faults & F["EEPROM_FALLBACK"]
 
 
 def test_garbage_is_counted_never_obeyed(bike):
