@@ -512,15 +512,27 @@ void set_reference() {
 
 // A core value no valid run reaches: a roll estimate beyond +-180 deg or saturated, a negative or
 // saturated Kalman variance, a consequent at its fixed-point limit (the critic diverged; with a_max 0
-// nothing else bounds it). Fixed point cannot go NaN: this is its "non-finite".
+// nothing else bounds it). Fixed point cannot go NaN: this is its "non-finite". The consequents change
+// only in an outer step; they are checked on the tick after it (the outer tick is the longest), or on
+// the same tick when every tick is an outer one.
+bool consequents_changed;
+
 bool core_state_invalid() {
     const int32_t DEG180_Q = 754974720L;  // 180 deg in FXQ_DEG
     const KalmanQ& k = ctl.kalman;
     if (k.angle > DEG180_Q || k.angle < -DEG180_Q) return true;
     if (k.P[0][0] < 0 || k.P[1][1] < 0 || k.P[0][0] == INT32_MAX || k.P[1][1] == INT32_MAX) return true;
+    if (ctl.outer_tick) {
+        consequents_changed = true;
+        if (ctl.decimation > 1) return false;
+    }
+    if (!consequents_changed) return false;
+    consequents_changed = false;
     const int32_t* a = &ctl.fuzzy.a[0][0];
-    for (uint8_t i = 0; i < 27; i++)
-        if (a[i] == INT32_MAX || a[i] == INT32_MIN) return true;
+    for (uint8_t i = 0; i < 27; i++) {
+        uint16_t hi = (uint16_t)((uint32_t)a[i] >> 16);  // INT32_MAX / INT32_MIN: 0x7FFF.... / 0x8000....
+        if ((hi == 0x7FFFu && a[i] == INT32_MAX) || (hi == 0x8000u && a[i] == INT32_MIN)) return true;
+    }
     return false;
 }
 
@@ -596,7 +608,10 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
 // Repeated overruns while armed latch OVERRUNS and stop the motor at once.
 void finish_tick(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
     uint32_t end = hal::tick_stamp();
-    uint32_t l = (end - start) * 200u / hal::tick_counts_per_period();  // 0.5 % units
+    // 0.5 % units: counts * 200 / 250 = counts * 4 / 5, as (counts * 819 + 512) >> 10 (0.02 % low): no
+    // 32-bit division (600 cycles) on every tick. Saturates at 255 long before the product overflows.
+    uint32_t used = end - start;
+    uint32_t l = used > 1000u ? 255u : (used * 819u + 512u) >> 10;
     uint8_t load = l > 255 ? 255 : (uint8_t)l;
     if (load > load_max_half_pct) load_max_half_pct = load;
     bool late = (int32_t)(end - late_stamp) >= 0;
