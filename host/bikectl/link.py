@@ -176,8 +176,10 @@ class Link:
                 m = self.recv(left, name="VERSION")
                 if m is None:
                     break
+                if m.nonce == 0:
+                    break      # the board announces a reset: it missed our HELLO, send it again now
                 if m.nonce != nonce:
-                    continue   # a VERSION sent after a reset, or a stale reply
+                    continue   # a stale reply
                 if m.protocol_version != SCHEMA.version or m.schema_hash != SCHEMA.schema_hash:
                     raise ProtocolError(
                         f"firmware speaks protocol {m.protocol_version} (schema {m.schema_hash:08x}), this host "
