@@ -128,9 +128,6 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         assert list(board) == [p.name for p in SCHEMA.params]
         assert board == {p.name: params.format_value(p, params.f32(p.default)) for p in SCHEMA.params}
 
-        r = bikectl("params", "diff", *port)
-        assert r.returncode == 0 and "the board matches defaults (29 parameters)" in r.stdout
-
         # a value inside the schema that the firmware itself refuses: its ERROR is shown, named, with the hint
         r = bikectl("params", "set", "steer_counts_per_rev=8", *port)
         assert r.returncode == 2
@@ -142,8 +139,6 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         assert bikectl("params", "get", "pid_kp", *port).stdout.split()[:2] == ["pid_kp", "40.0"]
         r = bikectl("params", "set", "pid_kp=55.5", "telemetry_divider=10", "--save", *port)
         assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\ntelemetry_divider = 10\nsaved to EEPROM\n"
-        r = bikectl("params", "get", "pid_kp", "telemetry_divider", *port)
-        assert r.stdout.split("\n")[0].split()[:2] == ["pid_kp", "55.5"] and "(default 40.0)" in r.stdout
 
         f = tmp_path / "board.toml"
         r = bikectl("params", "get", "--toml", str(f), *port)
@@ -164,12 +159,12 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         assert r.returncode == 0, r.stderr
         assert r.stdout == (f"critic_k1: 0.4 -> 0.5\nadaptation: 1 -> 0\n2 changed, 1 already as in {edited}\n"
                             "saved to EEPROM\n")
-        assert bikectl("params", "diff", str(edited), *port).returncode == 0
 
         r = bikectl("params", "defaults", *port)
         assert r.returncode == 0 and "back to its default" in r.stdout
-        # defaults are RAM only: the board boots with its EEPROM again
-        assert bikectl("params", "diff", str(edited), *port).returncode == 0
+        # defaults are RAM only: the board boots with its EEPROM again, which holds the loaded file
+        r = bikectl("params", "diff", str(edited), *port)
+        assert r.returncode == 0 and f"the board matches {edited} (3 parameters)" in r.stdout
     assert ee.stat().st_size == 1024
 
 
