@@ -174,3 +174,11 @@ def _one_byte_hex(tmp_path):
     f = tmp_path / "one.hex"
     f.write_text(hex_line(0, [0]) + "\n" + EOF_LINE + "\n")
     return f
+
+
+@needs_avrdude
+@pytest.mark.board
+def test_flash_a_real_uno(request, fw):
+    """pytest --port /dev/ttyACM0 tests/host -m board: builds, flashes and checks the `uno` firmware."""
+    res = build_and_upload("uno", request.config.getoption("--port"), project_dir=fw.project_dir)
+    assert res.upload.bytes_verified == fw.flash_used and res.version.schema_hash == SCHEMA.schema_hash

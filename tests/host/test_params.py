@@ -204,3 +204,16 @@ def test_armed_firmware_refuses_non_live_parameters_and_save(fw):
         assert params.set_param(link, "pid_kp", 41) == 41.0          # a live parameter changes while armed
         link.request("COMMAND", "ACK", command="DISARM")
         params.save(link)
+
+
+@pytest.mark.board
+def test_params_on_a_real_uno(request):
+    """pytest --port /dev/ttyACM0 tests/host -m board: a real UNO running this checkout's `uno` firmware."""
+    with connect(request.config.getoption("--port")) as link:
+        before = params.get_all(link)
+        assert list(before) == [p.name for p in SCHEMA.params]
+        new = params.f32(before["pid_kp"] + 1.0 if before["pid_kp"] < 1999 else before["pid_kp"] - 1.0)
+        assert params.set_param(link, "pid_kp", new) == new
+        assert params.set_param(link, "pid_kp", before["pid_kp"]) == before["pid_kp"]   # RAM only, restored
+        with pytest.raises(FirmwareRefused, match="OUT_OF_RANGE"):
+            params.set_param(link, "steer_counts_per_rev", 8)
