@@ -17,7 +17,6 @@ from typing import Optional
 
 import serial
 
-from .errors import BikectlError
 from .link import DEFAULT_BAUD, Link, LinkError
 from .ports import pick_port
 from .protocol.codec import SCHEMA, ProtocolError

@@ -16,7 +16,6 @@ Parameter files are flat TOML, one `name = value` per line (see write_toml); val
 so they are compared as float32 and written with the fewest digits that give the same float32."""
 from __future__ import annotations
 
-import math
 import os
 import struct
 import time

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from bikectl.connection import NoReplyError, PortBusyError, PortPermissionError, connect, no_reply_text
+from bikectl.connection import NoReplyError, PortBusyError, connect, no_reply_text
 from bikectl.errors import BikectlError
 from bikectl.link import LinkError
 from bikectl.ports import list_ports
