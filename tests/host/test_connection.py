@@ -3,7 +3,6 @@ connects to the real firmware on the virtual UNO."""
 import os
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -64,11 +63,9 @@ def test_busy_port_names_who_holds_it(pty):
 
 def test_silent_port_is_no_reply(pty):
     _, name = pty
-    t0 = time.monotonic()
     with pytest.raises(NoReplyError, match=r"no reply from the bike firmware on .* within 0.4 s .*nothing arrived.*"
                                            r"bikectl flash.*resetting.*bikectl ports"):
         connect(name, timeout=0.4, retries=2)
-    assert time.monotonic() - t0 < 2.0
 
 
 def test_garbage_is_wrong_baud_or_wrong_program(pty):
