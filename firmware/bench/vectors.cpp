@@ -15,6 +15,22 @@ static void line(const char* tag, int32_t a, int32_t b) {
     io_puts(tag); io_putc(' '); io_putl(a); io_putc(' '); io_putl(b); io_putc('\n');
 }
 
+// fx::mulq at every shift the core uses and at the byte-window edge cases (S = 8B + j, j = -3..4)
+static void mul_lines(int32_t a, int32_t b) {
+    using fx::mulq;
+    line("mul", mulq<1>(a, b), mulq<4>(a, b));
+    line("mul", mulq<5>(a, b), mulq<8>(a, b));
+    line("mul", mulq<12>(a, b), mulq<13>(a, b));
+    line("mul", mulq<16>(a, b), mulq<22>(a, b));
+    line("mul", mulq<24>(a, b), mulq<28>(a, b));
+    line("mul", mulq<29>(a, b), mulq<30>(a, b));
+    line("mul", mulq<31>(a, b), mulq<32>(a, b));
+    line("mul", mulq<33>(a, b), mulq<36>(a, b));
+    line("mul", mulq<40>(a, b), mulq<45>(a, b));
+    line("mul", mulq<53>(a, b), mulq<62>(a, b));
+    line("mul", fx::mul(a, b, 16), fx::mul(a, b, 31));  // the run-time-shift form agrees (host check)
+}
+
 int main() {
     io_init();
     // primitives at and beyond the limits
@@ -23,10 +39,14 @@ int main() {
     const uint8_t n = sizeof(edge) / sizeof(edge[0]);
     for (uint8_t i = 0; i < n; ++i)
         for (uint8_t j = 0; j < n; ++j) {
-            line("mul", fx::mul(edge[i], edge[j], 16), fx::mul(edge[i], edge[j], 31));
+            mul_lines(edge[i], edge[j]);
             line("add", fx::add(edge[i], edge[j]), fx::sub(edge[i], edge[j]));
             line("atan", fx::atan2_deg(edge[i] >> 16, edge[j] >> 16), fx::mulw(edge[i], (uint16_t)edge[j]));
         }
+    for (uint16_t k = 0; k < 300; ++k) {  // random magnitudes: every byte window of the product
+        int32_t x = (int32_t)next(), y = (int32_t)next();
+        mul_lines(x >> (k % 31), y >> ((k / 31) % 31));
+    }
     for (uint16_t k = 0; k < 300; ++k) {
         int32_t z = (int32_t)next();
         line("mf", fx::sigmoid(z >> 10), fx::gauss(z >> 12));

@@ -58,17 +58,17 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint1
         dt_us_cached = dt_us;
     }
     phi_acc = atan2_deg(ay, az);
-    int32_t rate = mul(gx, gyro_k, 8);
+    int32_t rate = mulq<8>(gx, gyro_k);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;
     }
     int32_t angle = kalman.update(phi_acc, rate, dt_q);
-    phi = mul(angle, RAD_PER_DEG_Q36, FXQ_DEG + 36 - FXQ_RAD);
+    phi = mulq<FXQ_DEG + 36 - FXQ_RAD>(angle, RAD_PER_DEG_Q36);
     outer_tick = (phase == 0);
     if (outer_tick) delta_ref = fuzzy.step(phi_ref, phi);
     if (++phase >= decimation) phase = 0;
-    delta = mul(enc, enc_k, 8);
+    delta = mulq<8>(enc, enc_k);
     out = pid.update(delta_ref, delta, dt_q);
     return out;
 }

@@ -6,34 +6,9 @@
 namespace fx {
 
 int32_t mul(int32_t a, int32_t b, uint8_t shift) {
-    bool negative = (a ^ b) < 0;
-    uint32_t ua = a < 0 ? (uint32_t)0 - (uint32_t)a : (uint32_t)a;
-    uint32_t ub = b < 0 ? (uint32_t)0 - (uint32_t)b : (uint32_t)b;
-    // the magnitude as little-endian bytes, zero padded so that any 5-byte window is in bounds
-    union { uint32_t w[4]; uint8_t b[16]; } p;
-    umul32x32(ua, ub, &p.w[1], &p.w[0]);
-    p.w[2] = p.w[3] = 0;
-    uint8_t s1 = (uint8_t)(shift - 1), k = s1 >> 3, bits = s1 & 7;
-    // W = floor(|ab| / 2^(shift-1)) as 40 bits (w, g); result = (W + 1) / 2: round to nearest, ties away
-    uint32_t w = (uint32_t)p.b[k] | ((uint32_t)p.b[k + 1] << 8) | ((uint32_t)p.b[k + 2] << 16) |
-                 ((uint32_t)p.b[k + 3] << 24);
-    uint8_t g = p.b[k + 4], above = 0;
-    for (uint8_t i = (uint8_t)(k + 5); i < 8; ++i) above |= p.b[i];
-#ifdef __AVR__
-    for (uint8_t i = 0; i < bits; ++i)
-        __asm__("lsr %[g]\n\tror %D[w]\n\tror %C[w]\n\tror %B[w]\n\tror %A[w]" : [w] "+r"(w), [g] "+r"(g));
-#else
-    if (bits) {
-        w = (w >> bits) | ((uint32_t)g << (32 - bits));
-        g = (uint8_t)(g >> bits);
-    }
-#endif
-    if (g > 1 || above) return negative ? INT32_MIN : INT32_MAX;  // W >= 2^33: |result| >= 2^32
-    if (++w == 0) ++g;  // W + 1
-    if (g > 1) return negative ? INT32_MIN : INT32_MAX;
-    uint32_t r = (w >> 1) | ((uint32_t)g << 31);
-    if (negative) return r > 0x80000000UL ? INT32_MIN : (int32_t)((uint32_t)0 - r);
-    return r > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)r;
+    // plain 64-bit arithmetic: the same result as mulq<shift> (tested), slow on the AVR
+    int64_t p = (int64_t)a * (int64_t)b + ((int64_t)1 << (shift - 1));
+    return sat64(p >> shift);
 }
 
 bool from_real(double v, uint8_t q, int32_t* out) {
@@ -82,7 +57,7 @@ int32_t atan2_deg(int32_t y, int32_t x) {
     }
     if (x < 0) a = PI_Q16 - a;
     if (y < 0) a = -a;
-    return mul(a, DEG_PER_RAD_Q22, 16);
+    return mulq<16>(a, DEG_PER_RAD_Q22);
 }
 
 }  // namespace fx

@@ -114,10 +114,81 @@ static inline int32_t clamp(int32_t v, int32_t lo, int32_t hi) {
     return v < lo ? lo : (v > hi ? hi : v);
 }
 
-// round(a * b / 2^shift), saturated; 1 <= shift <= 62; ties away from zero. Out of line (fixed.cpp):
-// the 64-bit magnitude product comes from umul32x32 (16 hardware MULs on the AVR), then a 5-byte
-// window at bit shift-1 is shifted by (shift-1)%8 bits, incremented and halved (the rounding), so the
-// runtime shift costs at most 8 single-bit steps instead of a 64-bit shift. About 200 cycles on the AVR.
+// Signed 64-bit product a*b as (hi, lo) words: the unsigned product of the two bit patterns, minus
+// 2^32*b if a < 0 and 2^32*a if b < 0 (mod 2^64).
+static FX_INLINE void smul32x32(int32_t a, int32_t b, uint32_t* hi, uint32_t* lo) {
+    uint32_t h, l;
+    umul32x32((uint32_t)a, (uint32_t)b, &h, &l);
+    if (a < 0) h -= (uint32_t)b;
+    if (b < 0) h -= (uint32_t)a;
+    *hi = h;
+    *lo = l;
+}
+
+#ifdef __AVR__
+// x >> n for a compile-time n: avr-gcc -Os turns a constant 32-bit shift into a loop of n single-bit
+// steps; whole bytes are register moves, so split n into bytes and at most 7 bits (1 to 4 usually).
+#define FX_ASM_SHR1(w, g) __asm__("asr %[g]\n\tror %D[w]\n\tror %C[w]\n\tror %B[w]\n\tror %A[w]" : [w] "+r"(w), [g] "+r"(g))
+#define FX_ASM_SHL1(w, g) __asm__("lsl %[g]\n\trol %A[w]\n\trol %B[w]\n\trol %C[w]\n\trol %D[w]" : [w] "+r"(w), [g] "+r"(g))
+#endif
+
+// round(a * b / 2^S), saturated, ties toward +infinity: floor((a*b + 2^(S-1)) / 2^S), 1 <= S <= 62,
+// S a compile-time constant. On the AVR: the 64-bit product from 16 hardware MULs (umul32x32) with the
+// sign corrected, the rounding constant added, then the 32-bit result taken at the nearest byte
+// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 130 cycles.
+template <uint8_t S>
+__attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
+    static_assert(S >= 1 && S <= 62, "shift out of range");
+#ifdef __AVR__
+    uint32_t h, l;
+    smul32x32(a, b, &h, &l);
+    // + 2^(S-1)
+    if (S <= 32) {
+        const uint32_t c = 1UL << ((S - 1) & 31);
+        l += c;
+        if (l < c) ++h;
+    } else {
+        h += 1UL << ((S - 33) & 31);
+    }
+    const uint8_t B = (uint8_t)((S + 3) / 8);        // nearest byte boundary, j = S - 8B in [-4, 3]
+    const int8_t j = (int8_t)(S - 8 * B);
+    // W = bytes B..B+3 of the 64-bit value, g = byte B+4 (j >= 0) or byte B-1 (j < 0), top = the rest
+    uint32_t w;
+    uint8_t g;
+    int32_t top;  // (value >> 8(B+5)) as a signed number (j >= 0), or >> 8(B+4) (j < 0)
+    switch (B) {  // constant: only one branch is compiled
+    case 0: w = l; g = (uint8_t)h; top = (int32_t)h >> 8; break;
+    case 1: w = (l >> 8) | (h << 24); g = (j < 0) ? (uint8_t)l : (uint8_t)(h >> 8); top = (int32_t)h >> (j < 0 ? 8 : 16); break;
+    case 2: w = (l >> 16) | (h << 16); g = (j < 0) ? (uint8_t)(l >> 8) : (uint8_t)(h >> 16); top = (int32_t)h >> (j < 0 ? 16 : 24); break;
+    case 3: w = (l >> 24) | (h << 8); g = (j < 0) ? (uint8_t)(l >> 16) : (uint8_t)(h >> 24); top = (j < 0) ? (int32_t)h >> 24 : ((int32_t)h >> 31); break;
+    case 4: w = h; g = (j < 0) ? (uint8_t)(l >> 24) : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    case 5: w = (uint32_t)((int32_t)h >> 8); g = (j < 0) ? (uint8_t)h : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    case 6: w = (uint32_t)((int32_t)h >> 16); g = (j < 0) ? (uint8_t)(h >> 8) : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    case 7: w = (uint32_t)((int32_t)h >> 24); g = (j < 0) ? (uint8_t)(h >> 16) : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    default: w = (uint32_t)((int32_t)h >> 31); g = (uint8_t)(h >> 24); top = (int32_t)h >> 31; break;  // B = 8, j < 0
+    }
+    // the value is negative iff top < 0; it fits int32 iff every bit above the result's bit 31
+    // equals the result's sign
+    if (j >= 0) {
+        // top and g must extend g's sign before the shift, g the result's sign after it
+        bool ok = top == (int32_t)((int8_t)g >> 7);
+        for (int8_t i = 0; i < j; ++i) FX_ASM_SHR1(w, g);
+        ok = ok && (int8_t)g == (int8_t)((int32_t)w >> 31);
+        if (!ok) return top < 0 ? INT32_MIN : INT32_MAX;
+    } else {
+        // the -j bits that leave w at the top and the new sign bit must all equal top
+        int8_t out = (int8_t)((int8_t)(w >> 24) >> ((7 + j) & 7));  // 8-bit: no 32-bit shift loop
+        for (int8_t i = 0; i < -j; ++i) FX_ASM_SHL1(w, g);
+        if ((int32_t)out != top) return top < 0 ? INT32_MIN : INT32_MAX;
+    }
+    return (int32_t)w;
+#else
+    int64_t p = (int64_t)a * (int64_t)b + ((int64_t)1 << (S - 1));
+    return sat64(p >> S);
+#endif
+}
+
+// The same with the shift at run time (the ctypes API and tests; not used on the AVR's hot paths).
 int32_t mul(int32_t a, int32_t b, uint8_t shift);
 
 // (a * w + c) >> 16 for unsigned a, w and a rounding constant c < 2^16 (the result fits 32 bits).

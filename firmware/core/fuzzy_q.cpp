@@ -106,17 +106,17 @@ void FuzzyQ::adapt() {
     using namespace fx;
     if (!critic) { r = 0; return; }  // the fixed FIS has no critic (as the reference: r = 0)
     // r = k1 e + k2 de (eq 15), FXQ_RAD
-    r = add(mul(k1, e, FXQ_K), mul(k2, de, FXQ_K));
+    r = add(mulq<FXQ_K>(k1, e), mulq<FXQ_K>(k2, de));
     if (ticks == 0) return;  // no previous action to judge yet
     // g = s * eta * r, then a[j][m] += g * x_prev[m] * wn_prev[j] with x_prev = (1, e_prev, de_prev)
-    int32_t g = mul(eta, r, FXQ_K);
+    int32_t g = mulq<FXQ_K>(eta, r);
     if (s < 0) g = neg(g);
     // g_m in FXQ_RAD (rad of delta per unit of coefficient); the consequents are FXQ_A, 6 bits coarser:
     // keep the products in FXQ_RAD and round once when adding
     int32_t gm[3];
     gm[0] = g;
-    gm[1] = mul(g, e_prev, FXQ_RAD);
-    gm[2] = mul(g, de_prev, FXQ_RAD);
+    gm[1] = mulq<FXQ_RAD>(g, e_prev);
+    gm[2] = mulq<FXQ_RAD>(g, de_prev);
     for (uint8_t j = 0; j < 9; ++j) {
         uint16_t w = wn[j];
         for (uint8_t m = 0; m < 3; ++m) {
@@ -131,9 +131,9 @@ void FuzzyQ::adapt() {
 static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
     using namespace fx;
     // N(x) = sigmoid(-slope (x + c)), Z(x) = exp(-(x/sigma)^2 / 2), P(x) = sigmoid(slope (x - c))
-    mu[0] = sigmoid(neg(mul(p.slope, add(x, p.centre), FXQ_RAD)));
-    mu[1] = gauss(mul(p.inv_sigma, x, FXQ_RAD));
-    mu[2] = sigmoid(mul(p.slope, sub(x, p.centre), FXQ_RAD));
+    mu[0] = sigmoid(neg(mulq<FXQ_RAD>(p.slope, add(x, p.centre))));
+    mu[1] = gauss(mulq<FXQ_RAD>(p.inv_sigma, x));
+    mu[2] = sigmoid(mulq<FXQ_RAD>(p.slope, sub(x, p.centre)));
 }
 
 int32_t FuzzyQ::infer() {
@@ -163,7 +163,7 @@ int32_t FuzzyQ::infer() {
     int32_t A[3] = {0, 0, 0};
     for (uint8_t j = 0; j < 9; ++j)
         for (uint8_t m = 0; m < 3; ++m) A[m] = add(A[m], mulw(a[j][m], wn[j]));
-    u = add(add(lshift_sat(A[0], FXQ_RAD - FXQ_A), mul(A[1], e, FXQ_A)), mul(A[2], de, FXQ_A));
+    u = add(add(lshift_sat(A[0], FXQ_RAD - FXQ_A), mulq<FXQ_A>(A[1], e)), mulq<FXQ_A>(A[2], de));
     delta_ref = clamp(u, neg(delta_max), delta_max);
     return delta_ref;
 }

@@ -28,14 +28,14 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     using namespace fx;
     if (dt != dt_cached) {  // the loop period is constant in practice: one product saved per step
-        qb_dt = mul(q_bias, dt, FXQ_DT);
+        qb_dt = mulq<FXQ_DT>(q_bias, dt);
         dt_cached = dt;
     }
     // predict
     rate = sub(new_rate, bias);
-    angle = add(angle, mul(dt, rate, FXQ_DT));
-    int32_t dtP11 = mul(dt, P[1][1], FXQ_DT);
-    P[0][0] = add(P[0][0], mul(dt, add(sub(sub(dtP11, P[0][1]), P[1][0]), q_angle), FXQ_DT));
+    angle = add(angle, mulq<FXQ_DT>(dt, rate));
+    int32_t dtP11 = mulq<FXQ_DT>(dt, P[1][1]);
+    P[0][0] = add(P[0][0], mulq<FXQ_DT>(dt, add(sub(sub(dtP11, P[0][1]), P[1][0]), q_angle)));
     P[0][1] = sub(P[0][1], dtP11);
     P[1][0] = sub(P[1][0], dtP11);
     P[1][1] = add(P[1][1], qb_dt);
@@ -44,12 +44,12 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     int32_t K0 = div_frac(P[0][0], S, FXQ_P);
     int32_t K1 = div_frac(P[1][0], S, FXQ_P);
     int32_t y = sub(new_angle, angle);
-    angle = add(angle, mul(K0, y, FXQ_P));
-    bias = add(bias, mul(K1, y, FXQ_P));
+    angle = add(angle, mulq<FXQ_P>(K0, y));
+    bias = add(bias, mulq<FXQ_P>(K1, y));
     int32_t P00t = P[0][0], P01t = P[0][1];
-    P[0][0] = sub(P[0][0], mul(K0, P00t, FXQ_P));
-    P[0][1] = sub(P[0][1], mul(K0, P01t, FXQ_P));
-    P[1][0] = sub(P[1][0], mul(K1, P00t, FXQ_P));
-    P[1][1] = sub(P[1][1], mul(K1, P01t, FXQ_P));
+    P[0][0] = sub(P[0][0], mulq<FXQ_P>(K0, P00t));
+    P[0][1] = sub(P[0][1], mulq<FXQ_P>(K0, P01t));
+    P[1][0] = sub(P[1][0], mulq<FXQ_P>(K1, P00t));
+    P[1][1] = sub(P[1][1], mulq<FXQ_P>(K1, P01t));
     return angle;
 }

@@ -70,14 +70,14 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
     }
     int32_t err = sub(sp, meas);
     // ki * (err * dt): err*dt keeps FXQ_RAD resolution, so small ki*dt products are not lost
-    integral = clamp(add(integral, mul(ki, mul(err, dt, FXQ_DT), FXQ_G + FXQ_RAD - FXQ_OUT)),
+    integral = clamp(add(integral, mulq<FXQ_G + FXQ_RAD - FXQ_OUT>(ki, mulq<FXQ_DT>(err, dt))),
                      out_min, out_max);
     int32_t dterm = 0;
     if (have_prev) {
-        int32_t d = neg(mul(sub(meas, prev_meas), inv_dt, FXQ_RAD + FXQ_Z - FXQ_DRATE));  // FXQ_DRATE
-        dterm = mul(kd, d, FXQ_G + FXQ_DRATE - FXQ_OUT);
+        int32_t d = neg(mulq<FXQ_RAD + FXQ_Z - FXQ_DRATE>(sub(meas, prev_meas), inv_dt));  // FXQ_DRATE
+        dterm = mulq<FXQ_G + FXQ_DRATE - FXQ_OUT>(kd, d);
     }
-    output = clamp(add(add(mul(kp, err, FXQ_G + FXQ_RAD - FXQ_OUT), integral), dterm), out_min, out_max);
+    output = clamp(add(add(mulq<FXQ_G + FXQ_RAD - FXQ_OUT>(kp, err), integral), dterm), out_min, out_max);
     prev_meas = meas;
     have_prev = true;
     return output;
