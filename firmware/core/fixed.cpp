@@ -21,16 +21,16 @@ bool from_real(double v, uint8_t q, int32_t* out) {
 }
 
 uint16_t sigmoid(int32_t z) {
-    if (z >= 0) return lut(fx_sig_table, FX_SIG_N, z, FX_SIG_SHIFT);
+    if (z >= 0) return lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, z);
     // sigmoid(-z) = 1 - sigmoid(z); the table's value at |z| is >= 0.5
     int32_t m = (z == INT32_MIN) ? INT32_MAX : -z;
-    return (uint16_t)(65536UL - lut(fx_sig_table, FX_SIG_N, m, FX_SIG_SHIFT));
+    return (uint16_t)(65536UL - lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, m));
 }
 
 uint16_t gauss(int32_t t) {
     int32_t m = t >= 0 ? t : ((t == INT32_MIN) ? INT32_MAX : -t);
-    if (((uint32_t)m >> FX_GAU_SHIFT) >= (uint32_t)(FX_GAU_N - 1)) return 0;
-    return lut(fx_gau_table, FX_GAU_N, m, FX_GAU_SHIFT);
+    if ((uint32_t)m >= ((uint32_t)(FX_GAU_N - 1) << FX_GAU_SHIFT)) return 0;
+    return lut<FX_GAU_SHIFT, FX_GAU_N>(fx_gau_table, m);
 }
 
 // 180/pi in Q22 of (deg per rad) scaled so that rad Q16 * K >> 16 = deg Q22:
@@ -50,10 +50,10 @@ int32_t atan2_deg(int32_t y, int32_t x) {
     int32_t a;  // rad Q16 in [0, pi/2]
     if (ay <= ax) {
         int32_t z = udiv_frac(ay, ax, 16);
-        a = lut(fx_atan_table, FX_ATAN_N, z, FX_ATAN_SHIFT);
+        a = lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z);
     } else {
         int32_t z = udiv_frac(ax, ay, 16);
-        a = HALF_PI_Q16 - (int32_t)lut(fx_atan_table, FX_ATAN_N, z, FX_ATAN_SHIFT);
+        a = HALF_PI_Q16 - (int32_t)lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z);
     }
     if (x < 0) a = PI_Q16 - a;
     if (y < 0) a = -a;

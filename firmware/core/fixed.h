@@ -179,7 +179,7 @@ __attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
         // the -j bits that leave w at the top and the new sign bit must all equal top
         int8_t out = (int8_t)((int8_t)(w >> 24) >> ((7 + j) & 7));  // 8-bit: no 32-bit shift loop
         for (int8_t i = 0; i < -j; ++i) FX_ASM_SHL1(w, g);
-        if ((int32_t)out != top) return top < 0 ? INT32_MIN : INT32_MAX;
+        if ((int32_t)out != top || (top != 0 && top != -1)) return top < 0 ? INT32_MIN : INT32_MAX;
     }
     return (int32_t)w;
 #else
@@ -226,6 +226,45 @@ static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
 static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
     if (a >= 0) return (int32_t)umul32x16_hi((uint32_t)a, w, 0x8000u);
     return -(int32_t)umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0x7FFFu);
+}
+
+// round(a * w / 2^24) for a weight-like w: the 32x16 product for Q24 constants (dt). Ties away from 0.
+static FX_INLINE int32_t mulw24(int32_t a, uint16_t w) {
+    // (|a| w + 2^23) >> 24 = (((|a| w) >> 16) + 128) >> 8: the low 16 bits cannot carry into bit 23
+    if (a >= 0) return (int32_t)((umul32x16_hi((uint32_t)a, w, 0) + 128u) >> 8);
+    return -(int32_t)((umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0) + 128u) >> 8);
+}
+
+// round(num * 2^16 / den) for 0 <= num < den <= 2^31 - 1, saturated to 65535: a 16-bit restoring
+// division (about 300 cycles on the AVR, where the 32/32 libgcc division costs 600).
+static inline uint16_t udiv_q16(uint32_t num, uint32_t den) {
+    uint16_t q;
+#ifdef __AVR__
+    uint8_t n = 16;
+    // q collects the inverted quotient bits: the carry of the comparison is 1 when no subtraction
+    __asm__(
+        "1:\n\t"
+        "lsl %A[num]\n\t" "rol %B[num]\n\t" "rol %C[num]\n\t" "rol %D[num]\n\t"
+        "cp %A[num], %A[den]\n\t" "cpc %B[num], %B[den]\n\t" "cpc %C[num], %C[den]\n\t" "cpc %D[num], %D[den]\n\t"
+        "brcs 2f\n\t"
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t" "sbc %C[num], %C[den]\n\t" "sbc %D[num], %D[den]\n\t"
+        "2:\n\t"
+        "rol %A[q]\n\t" "rol %B[q]\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t"
+        "com %A[q]\n\t" "com %B[q]"
+        : [num] "+r"(num), [q] "=&r"(q), [n] "+d"(n)
+        : [den] "r"(den));
+#else
+    uint32_t qq = 0;
+    for (uint8_t i = 0; i < 16; ++i) {
+        num <<= 1;
+        qq <<= 1;
+        if (num >= den) { num -= den; qq |= 1; }
+    }
+    q = (uint16_t)qq;
+#endif
+    if ((num << 1) >= den && q != 0xFFFFu) ++q;  // round to nearest (num < den < 2^31: no bit lost)
+    return q;
 }
 
 // round(w1 * w2 / 2^16) for two weights.
@@ -277,15 +316,30 @@ static inline int32_t div_frac(int32_t num, int32_t den, uint8_t frac) {
     return -udiv_frac(m, (uint32_t)den, frac);
 }
 
-// Linear interpolation in a Q16 table at a Q16.16 argument x >= 0 (index = x >> shift). Beyond the
-// last entry reads the last entry. Same arithmetic as gen_tables.py's interp().
-static inline uint16_t lut(const uint16_t* tab, uint16_t n, int32_t x, uint8_t shift) {
-    uint32_t idx = (uint32_t)x >> shift;
-    if (idx >= (uint32_t)(n - 1)) return FX_READ_U16(&tab[n - 1]);
-    uint16_t frac = (uint16_t)((uint32_t)x & ((1UL << shift) - 1));
-    int32_t v0 = FX_READ_U16(&tab[idx]);
-    int32_t v1 = FX_READ_U16(&tab[idx + 1]);
-    return (uint16_t)(v0 + (((v1 - v0) * (int32_t)frac + (1L << (shift - 1))) >> shift));
+// x >> N (arithmetic) for a compile-time N, as whole-byte moves then at most 7 single-bit steps:
+// avr-gcc -Os would run N single-bit iterations of a 32-bit shift (the empty asm keeps the two
+// parts from being folded back into one shift).
+template <uint8_t N>
+static FX_INLINE int32_t asr_c(int32_t x) {
+    if (N >= 8) {
+        x >>= (N & ~7);
+        __asm__("" : "+r"(x));
+    }
+    return x >> (N & 7);
+}
+
+// Linear interpolation in a Q16 table at a Q16.16 argument x >= 0 (index = x >> SHIFT, SHIFT <= 15).
+// Beyond the last entry reads the last entry. Same arithmetic as gen_tables.py's interp(): a 16x16
+// product of the step and the fraction, rounded, ties up.
+template <uint8_t SHIFT, uint16_t N>
+static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
+    if ((uint32_t)x >= ((uint32_t)(N - 1) << SHIFT)) return FX_READ_U16(&tab[N - 1]);
+    uint16_t idx = (uint16_t)asr_c<SHIFT>(x);  // < N - 1
+    uint16_t frac = (uint16_t)x & (uint16_t)((1u << SHIFT) - 1);
+    uint16_t v0 = FX_READ_U16(&tab[idx]);
+    int16_t d = (int16_t)(FX_READ_U16(&tab[idx + 1]) - v0);  // |step| < 2^15 in every table
+    int32_t p = (int32_t)d * (int32_t)frac + (int32_t)(1L << (SHIFT - 1));
+    return (uint16_t)(v0 + (int16_t)asr_c<SHIFT>(p));
 }
 
 // Conversion used by setters only (parameters arrive as floating point): round to nearest,

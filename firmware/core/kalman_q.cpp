@@ -2,13 +2,15 @@
 
 // Defaults of the paper (eq 28-29): q_angle 0.001, q_bias 0.003, r 0.03, in FXQ_P (Q30).
 // round(0.001 * 2^30) = 1073742, round(0.003 * 2^30) = 3221225, round(0.03 * 2^30) = 32212255.
-KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0) {
+KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0) {
     reset();
 }
 
 void KalmanQ::reset() {
     angle = bias = rate = 0;
     P[0][0] = P[0][1] = P[1][0] = P[1][1] = 0;
+    K0 = 0;
+    K1 = 0;
 }
 
 void KalmanQ::set_angle(int32_t a) { angle = a; }
@@ -25,31 +27,50 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
     return FX_OK;
 }
 
+// x * dt: a 32x16 product by dt in Q24 when dt < 3.9 ms (the loop periods in use), else 32x32 in Q31
+int32_t KalmanQ::times_dt(int32_t x, int32_t dt) const {
+    return dt24 ? fx::mulw24(x, dt24) : fx::mulq<FXQ_DT>(dt, x);
+}
+
+// x * K1 (K1 in Q16, any sign and size)
+int32_t KalmanQ::times_k1(int32_t x) const {
+    if (K1 >= 0 && K1 <= 0xFFFF) return fx::mulw(x, (uint16_t)K1);
+    if (K1 < 0 && K1 >= -0xFFFF) return fx::neg(fx::mulw(x, (uint16_t)(-K1)));
+    return fx::mulq<16>(x, K1);
+}
+
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     using namespace fx;
-    if (dt != dt_cached) {  // the loop period is constant in practice: one product saved per step
+    if (dt != dt_cached) {  // the loop period is constant in practice: once per change
         qb_dt = mulq<FXQ_DT>(q_bias, dt);
+        dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
         dt_cached = dt;
     }
-    // predict
+    // predict (P01 and P10 are equal: same start, same updates, kept as one value)
     rate = sub(new_rate, bias);
-    angle = add(angle, mulq<FXQ_DT>(dt, rate));
-    int32_t dtP11 = mulq<FXQ_DT>(dt, P[1][1]);
-    P[0][0] = add(P[0][0], mulq<FXQ_DT>(dt, add(sub(sub(dtP11, P[0][1]), P[1][0]), q_angle)));
+    angle = add(angle, times_dt(rate, dt));
+    int32_t dtP11 = times_dt(P[1][1], dt);
+    P[0][0] = add(P[0][0], times_dt(add(sub(sub(dtP11, P[0][1]), P[0][1]), q_angle), dt));
     P[0][1] = sub(P[0][1], dtP11);
-    P[1][0] = sub(P[1][0], dtP11);
     P[1][1] = add(P[1][1], qb_dt);
-    // update: S = P00 + R >= R > 0
+    // update: S = P00 + R >= R > 0; gains in Q16 (K0 in [0, 1)), two 16-bit divisions
     int32_t S = add(P[0][0], r);
-    int32_t K0 = div_frac(P[0][0], S, FXQ_P);
-    int32_t K1 = div_frac(P[1][0], S, FXQ_P);
+    K0 = P[0][0] > 0 ? udiv_q16((uint32_t)P[0][0], (uint32_t)S) : 0;
+    int32_t P10 = P[0][1];
+    uint32_t m10 = P10 >= 0 ? (uint32_t)P10 : (uint32_t)0 - (uint32_t)P10;
+    if (m10 < (uint32_t)S) {
+        int32_t k = udiv_q16(m10, (uint32_t)S);
+        K1 = P10 >= 0 ? k : -k;
+    } else {
+        K1 = div_frac(P10, S, 16);  // |K1| >= 1: only with extreme parameters
+    }
     int32_t y = sub(new_angle, angle);
-    angle = add(angle, mulq<FXQ_P>(K0, y));
-    bias = add(bias, mulq<FXQ_P>(K1, y));
+    angle = add(angle, mulw(y, K0));
+    bias = add(bias, times_k1(y));
     int32_t P00t = P[0][0], P01t = P[0][1];
-    P[0][0] = sub(P[0][0], mulq<FXQ_P>(K0, P00t));
-    P[0][1] = sub(P[0][1], mulq<FXQ_P>(K0, P01t));
-    P[1][0] = sub(P[1][0], mulq<FXQ_P>(K1, P00t));
-    P[1][1] = sub(P[1][1], mulq<FXQ_P>(K1, P01t));
+    P[0][0] = sub(P00t, mulw(P00t, K0));
+    P[0][1] = sub(P01t, mulw(P01t, K0));  // = P01 - K1 P00 in exact arithmetic
+    P[1][1] = sub(P[1][1], times_k1(P01t));
+    P[1][0] = P[0][1];
     return angle;
 }

@@ -15,10 +15,15 @@ public:
     int32_t update(int32_t new_angle_deg_q, int32_t new_rate_dps_q, int32_t dt_q);
 
     int32_t angle, bias, rate;   // FXQ_DEG
-    int32_t P[2][2];             // FXQ_P
+    int32_t P[2][2];             // FXQ_P; P[1][0] == P[0][1] (symmetric, updated once)
     int32_t q_angle, q_bias, r;  // FXQ_P
+    uint16_t K0;                 // gain of the last update, Q16 in [0, 1)
+    int32_t K1;                  // Q16
 private:
-    int32_t dt_cached, qb_dt;    // q_bias*dt and q_angle for the cached dt
+    int32_t dt_cached, qb_dt;    // q_bias*dt for the cached dt
+    uint16_t dt24;               // the cached dt in Q24 if below 2^-8 s, else 0
+    int32_t times_dt(int32_t x, int32_t dt) const;
+    int32_t times_k1(int32_t x) const;
 };
 
 #endif
