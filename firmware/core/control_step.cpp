@@ -65,8 +65,22 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint1
     }
     int32_t angle = kalman.update(phi_acc, rate, dt_q);
     phi = mulq<FXQ_DEG + 36 - FXQ_RAD>(angle, RAD_PER_DEG_Q36);
+    // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
+    // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
+    // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than
+    // slices, the whole tick runs at once (no delay).
     outer_tick = (phase == 0);
-    if (outer_tick) delta_ref = fuzzy.step(phi_ref, phi);
+    if (outer_tick) fuzzy.begin(phi_ref, phi);
+    if (fuzzy.busy()) {
+        bool done;
+        if (decimation < FX_FUZZY_SLICES) {
+            while (!fuzzy.run_slice()) {}
+            done = true;
+        } else {
+            done = fuzzy.run_slice();
+        }
+        if (done) delta_ref = fuzzy.delta_ref;
+    }
     if (++phase >= decimation) phase = 0;
     delta = mulq<8>(enc, enc_k);
     out = pid.update(delta_ref, delta, dt_q);

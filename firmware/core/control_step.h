@@ -1,4 +1,6 @@
 // One whole control step: accelerometer roll + Kalman -> outer fuzzy (every `decimation` steps) -> PID.
+// The outer fuzzy tick is spread over FX_FUZZY_SLICES steps from the outer tick on (one slice per
+// step); its delta_ref applies from the step that completes it (see step()).
 // Inputs are the raw sensor words (MPU6050 counts, encoder counts) and the time step in microseconds,
 // so the drivers only read registers; nothing here reads a clock.
 #ifndef FX_CONTROL_STEP_H
@@ -28,10 +30,10 @@ public:
     int32_t phi_acc;        // FXQ_DEG: accelerometer roll of the last step
     int32_t phi;            // FXQ_RAD: filtered roll of the last step
     int32_t delta;          // FXQ_RAD: steering angle of the last step
-    int32_t delta_ref;      // FXQ_RAD: held between outer ticks
+    int32_t delta_ref;      // FXQ_RAD: held between outer ticks (updated when the fuzzy tick completes)
     int32_t out;            // FXQ_OUT
     uint8_t decimation, phase;
-    bool outer_tick;        // whether the last step ran the outer loop
+    bool outer_tick;        // whether the last step started an outer tick (sampled phi for the fuzzy)
     bool seeded;            // first step seeds the filter with the accelerometer roll (TKJ practice)
     int32_t dt_q;           // FXQ_DT for dt_us_cached
 private:

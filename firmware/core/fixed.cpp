@@ -33,31 +33,27 @@ uint16_t gauss(int32_t t) {
     return lut<FX_GAU_SHIFT, FX_GAU_N>(fx_gau_table, m);
 }
 
-// 180/pi in Q22 of (deg per rad) scaled so that rad Q16 * K >> 16 = deg Q22:
-// K = round(180/pi * 2^22) = 240315917 (fits int32).
-static const int32_t DEG_PER_RAD_Q22 = 240315917L;
-// pi/2 and pi in rad Q16
-static const int32_t HALF_PI_Q16 = 102944L;
-static const int32_t PI_Q16 = 205887L;
+// 45, 90 and 180 deg in FXQ_DEG; the atan table is in units of 45 deg (Q16): times 2880 = 45 * 2^6
+static const int32_t DEG45_Q22 = 45L << FXQ_DEG, DEG90_Q22 = 90L << FXQ_DEG, DEG180_Q22 = 180L << FXQ_DEG;
 
 int32_t atan2_deg(int32_t y, int32_t x) {
     uint32_t ax = x >= 0 ? (uint32_t)x : (uint32_t)0 - (uint32_t)x;
     uint32_t ay = y >= 0 ? (uint32_t)y : (uint32_t)0 - (uint32_t)y;
     if (ax == 0 && ay == 0) return 0;
-    // inputs are accelerometer counts (|v| <= 2^15 here, up to 2^16 allowed): keep the ratio's
-    // numerator below 2^31 for udiv_frac
+    // inputs are accelerometer counts (|v| <= 2^15 here, up to 2^16 allowed): keep both below 2^16
     while (ax >= 0x10000UL || ay >= 0x10000UL) { ax >>= 1; ay >>= 1; }
-    int32_t a;  // rad Q16 in [0, pi/2]
-    if (ay <= ax) {
-        int32_t z = udiv_frac(ay, ax, 16);
-        a = lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z);
+    int32_t a;  // deg in [0, 90]
+    if (ay == ax) {
+        a = DEG45_Q22;
     } else {
-        int32_t z = udiv_frac(ax, ay, 16);
-        a = HALF_PI_Q16 - (int32_t)lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z);
+        bool steep = ay > ax;
+        uint16_t z = steep ? udiv_q16(ax, ay) : udiv_q16(ay, ax);  // ratio in [0, 1), Q16
+        a = (int32_t)((uint32_t)lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z) * 2880u);
+        if (steep) a = DEG90_Q22 - a;
     }
-    if (x < 0) a = PI_Q16 - a;
+    if (x < 0) a = DEG180_Q22 - a;
     if (y < 0) a = -a;
-    return mulq<16>(a, DEG_PER_RAD_Q22);
+    return a;
 }
 
 }  // namespace fx

@@ -96,6 +96,25 @@ static inline __attribute__((always_inline)) void umul32x32(uint32_t a, uint32_t
 
 
 
+#ifdef __AVR__
+// On signed overflow the 32-bit result has the wrong sign bit: T takes it; MAX when it is set (the
+// true result is positive), else its complement MIN. 6 cycles without overflow (gcc's
+// __builtin_add_overflow sequence is about 25 instructions).
+#define FX_ASM_SAT_TAIL \
+    "brvc 1f\n\t" "bst %D[r], 7\n\t" "clr %A[r]\n\t" "dec %A[r]\n\t" "mov %B[r], %A[r]\n\t" \
+    "mov %C[r], %A[r]\n\t" "mov %D[r], %A[r]\n\t" "lsr %D[r]\n\t" "brts 1f\n\t" \
+    "com %A[r]\n\t" "com %B[r]\n\t" "com %C[r]\n\t" "com %D[r]\n\t" "1:"
+static FX_INLINE int32_t add(int32_t a, int32_t b) {
+    __asm__("add %A[r], %A[b]\n\t" "adc %B[r], %B[b]\n\t" "adc %C[r], %C[b]\n\t" "adc %D[r], %D[b]\n\t"
+            FX_ASM_SAT_TAIL : [r] "+r"(a) : [b] "r"(b));
+    return a;
+}
+static FX_INLINE int32_t sub(int32_t a, int32_t b) {
+    __asm__("sub %A[r], %A[b]\n\t" "sbc %B[r], %B[b]\n\t" "sbc %C[r], %C[b]\n\t" "sbc %D[r], %D[b]\n\t"
+            FX_ASM_SAT_TAIL : [r] "+r"(a) : [b] "r"(b));
+    return a;
+}
+#else
 static inline int32_t add(int32_t a, int32_t b) {
     int32_t r;
     if (__builtin_add_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
@@ -107,6 +126,7 @@ static inline int32_t sub(int32_t a, int32_t b) {
     if (__builtin_sub_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
     return r;
 }
+#endif
 
 static inline int32_t neg(int32_t a) { return a == INT32_MIN ? INT32_MAX : -a; }
 
@@ -272,10 +292,28 @@ static inline uint16_t mulww(uint16_t a, uint16_t b) {
     return (uint16_t)(((uint32_t)a * (uint32_t)b + 0x8000UL) >> 16);
 }
 
+// x >> N (arithmetic) for a compile-time N, as whole-byte moves then at most 7 single-bit steps:
+// avr-gcc -Os would run N single-bit iterations of a 32-bit shift (the empty asm keeps the two
+// parts from being folded back into one shift).
+template <uint8_t N>
+static FX_INLINE int32_t asr_c(int32_t x) {
+    if (N >= 8) {
+        x >>= (N & ~7);
+        __asm__("" : "+r"(x));
+    }
+    return x >> (N & 7);
+}
+
 // round(a / 2^n), ties toward +infinity, in 32-bit arithmetic (n >= 1):
 // floor((a + 2^(n-1)) / 2^n) = floor((floor(a / 2^(n-1)) + 1) / 2), which cannot overflow.
 static FX_INLINE int32_t rshift_round(int32_t a, uint8_t n) {
     return ((a >> (n - 1)) + 1) >> 1;
+}
+
+// The same for a compile-time n (no shift loop on the AVR).
+template <uint8_t N>
+static FX_INLINE int32_t rshift_round_c(int32_t a) {
+    return (asr_c<N - 1>(a) + 1) >> 1;
 }
 
 // a << n saturated (0 <= n <= 30).
@@ -314,18 +352,6 @@ static inline int32_t div_frac(int32_t num, int32_t den, uint8_t frac) {
     if (num >= 0) return udiv_frac((uint32_t)num, (uint32_t)den, frac);
     uint32_t m = (uint32_t)0 - (uint32_t)num;
     return -udiv_frac(m, (uint32_t)den, frac);
-}
-
-// x >> N (arithmetic) for a compile-time N, as whole-byte moves then at most 7 single-bit steps:
-// avr-gcc -Os would run N single-bit iterations of a 32-bit shift (the empty asm keeps the two
-// parts from being folded back into one shift).
-template <uint8_t N>
-static FX_INLINE int32_t asr_c(int32_t x) {
-    if (N >= 8) {
-        x >>= (N & ~7);
-        __asm__("" : "+r"(x));
-    }
-    return x >> (N & 7);
 }
 
 // Linear interpolation in a Q16 table at a Q16.16 argument x >= 0 (index = x >> SHIFT, SHIFT <= 15).

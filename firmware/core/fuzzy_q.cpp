@@ -23,6 +23,7 @@ FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
     mf[FX_INPUT_DE].slope = 2293760L;     // 35
     mf[FX_INPUT_DE].centre = 93952410L;   // 0.35 rad/tick
     mf[FX_INPUT_DE].inv_sigma = 436907L;  // 1/0.15
+    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mulq<FXQ_RAD>(mf[i].slope, mf[i].centre);
     k1 = 838861L;    // 0.05 (paper, simulation)
     k2 = 167772L;    // 0.01
     eta = 8388608L;  // 0.5
@@ -39,6 +40,7 @@ void FuzzyQ::reset() {
     }
     e = de = e_prev = de_prev = r = u = delta_ref = 0;
     ticks = 0;
+    slice = FX_FUZZY_SLICES;
 }
 
 static bool finite_in(double v, double lo, double hi, int8_t* err) {
@@ -58,6 +60,7 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
     fx::from_real(slope, FXQ_Z, &m.slope);
     fx::from_real(centre, FXQ_RAD, &m.centre);
     fx::from_real(1.0 / sigma, FXQ_Z, &m.inv_sigma);
+    m.zc = fx::mulq<FXQ_RAD>(m.slope, m.centre);
     mf[input] = m;
     return FX_OK;
 }
@@ -85,6 +88,10 @@ int8_t FuzzyQ::set_a_max(double v) {
     int8_t err = FX_OK;
     if (!finite_in(v, 0.0, 500.0, &err)) return err;
     fx::from_real(v, FXQ_A, &a_max);
+    // the critic update skips zero-weight rules, so the limit is applied to the whole table here
+    if (a_max)
+        for (uint8_t j = 0; j < 9; ++j)
+            for (uint8_t m = 0; m < 3; ++m) a[j][m] = fx::clamp(a[j][m], -a_max, a_max);
     return FX_OK;
 }
 
@@ -102,6 +109,9 @@ void FuzzyQ::errors(int32_t phi_ref, int32_t phi) {
     de = ticks ? fx::sub(e, e_prev) : 0;
 }
 
+// Rules with a zero normalized weight are skipped in the critic update and the inference: their
+// terms are exactly 0 (mulw(x, 0) = 0 and the rounded shift of 0 is 0), so skipping changes no bit.
+// A consequent outside a_max is still clamped: set_a_max clamps the table when the limit shrinks.
 void FuzzyQ::adapt() {
     using namespace fx;
     if (!critic) { r = 0; return; }  // the fixed FIS has no critic (as the reference: r = 0)
@@ -118,9 +128,10 @@ void FuzzyQ::adapt() {
     gm[1] = mulq<FXQ_RAD>(g, e_prev);
     gm[2] = mulq<FXQ_RAD>(g, de_prev);
     for (uint8_t j = 0; j < 9; ++j) {
-        uint16_t w = wn[j];
+        uint16_t wj = wn[j];
+        if (wj == 0) continue;
         for (uint8_t m = 0; m < 3; ++m) {
-            int32_t d = rshift_round(mulw(gm[m], w), FXQ_RAD - FXQ_A);
+            int32_t d = rshift_round_c<FXQ_RAD - FXQ_A>(mulw(gm[m], wj));
             int32_t v = add(a[j][m], d);
             if (a_max) v = clamp(v, -a_max, a_max);
             a[j][m] = v;
@@ -130,42 +141,66 @@ void FuzzyQ::adapt() {
 
 static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
     using namespace fx;
-    // N(x) = sigmoid(-slope (x + c)), Z(x) = exp(-(x/sigma)^2 / 2), P(x) = sigmoid(slope (x - c))
-    mu[0] = sigmoid(neg(mulq<FXQ_RAD>(p.slope, add(x, p.centre))));
+    // N(x) = sigmoid(-slope (x + c)), Z(x) = exp(-(x/sigma)^2 / 2), P(x) = sigmoid(slope (x - c)):
+    // one product slope*x for both sigmoids, slope*c is cached
+    int32_t z = mulq<FXQ_RAD>(p.slope, x);
+    mu[0] = sigmoid(neg(add(z, p.zc)));
     mu[1] = gauss(mulq<FXQ_RAD>(p.inv_sigma, x));
-    mu[2] = sigmoid(mulq<FXQ_RAD>(p.slope, sub(x, p.centre)));
+    mu[2] = sigmoid(sub(z, p.zc));
 }
 
-int32_t FuzzyQ::infer() {
+void FuzzyQ::weights() {
     using namespace fx;
-    uint16_t me[3], md[3], w[9];
-    memberships(e, mf[FX_INPUT_E], me);
-    memberships(de, mf[FX_INPUT_DE], md);
     uint32_t sum = 0;
-    for (uint8_t i = 0; i < 3; ++i)
+    for (uint8_t i = 0; i < 3; ++i) {
+        uint16_t mi = mu_e[i];
         for (uint8_t k = 0; k < 3; ++k) {
-            uint16_t v = mulww(me[i], md[k]);
+            uint16_t v = (mi && mu_de[k]) ? mulww(mi, mu_de[k]) : 0;
             w[3 * i + k] = v;
             sum += v;
         }
-    if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
-        for (uint8_t j = 0; j < 9; ++j) wn[j] = UNIFORM_W;
-    } else {
-        // one division per tick: inv = 2^32 / sum, so wn = w * inv / 2^16 (Q16)
-        uint32_t inv = 0xFFFFFFFFUL / sum;
-        uint16_t ih = (uint16_t)(inv >> 16), il = (uint16_t)inv;
-        for (uint8_t j = 0; j < 9; ++j) {
-            uint32_t v = (uint32_t)w[j] * ih + (((uint32_t)w[j] * il + 0x8000UL) >> 16);
-            wn[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
-        }
     }
+    wsum = sum;
+}
+
+void FuzzyQ::normalize() {
+    uint32_t sum = wsum;
+    if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
+        for (uint8_t j = 0; j < 9; ++j) wn_next[j] = UNIFORM_W;
+        return;
+    }
+    // one division per tick: inv = 2^32 / sum, so wn = w * inv / 2^16 (Q16)
+    uint32_t inv = 0xFFFFFFFFUL / sum;
+    uint16_t ih = (uint16_t)(inv >> 16), il = (uint16_t)inv;
+    for (uint8_t j = 0; j < 9; ++j) {
+        uint16_t wj = w[j];
+        if (wj == 0) { wn_next[j] = 0; continue; }
+        uint32_t v = (uint32_t)wj * ih + (((uint32_t)wj * il + 0x8000UL) >> 16);
+        wn_next[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
+    }
+}
+
+int32_t FuzzyQ::output() {
+    using namespace fx;
     // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de with A_m = sum_j wn_j a_mj
     int32_t A[3] = {0, 0, 0};
-    for (uint8_t j = 0; j < 9; ++j)
-        for (uint8_t m = 0; m < 3; ++m) A[m] = add(A[m], mulw(a[j][m], wn[j]));
+    for (uint8_t j = 0; j < 9; ++j) {
+        uint16_t wj = wn_next[j];
+        wn[j] = wj;
+        if (wj == 0) continue;
+        for (uint8_t m = 0; m < 3; ++m) A[m] = add(A[m], mulw(a[j][m], wj));
+    }
     u = add(add(lshift_sat(A[0], FXQ_RAD - FXQ_A), mulq<FXQ_A>(A[1], e)), mulq<FXQ_A>(A[2], de));
     delta_ref = clamp(u, neg(delta_max), delta_max);
     return delta_ref;
+}
+
+int32_t FuzzyQ::infer() {
+    memberships(e, mf[FX_INPUT_E], mu_e);
+    memberships(de, mf[FX_INPUT_DE], mu_de);
+    weights();
+    normalize();
+    return output();
 }
 
 void FuzzyQ::finish() {
@@ -174,10 +209,27 @@ void FuzzyQ::finish() {
     if (ticks != 0xFFFFu) ++ticks;
 }
 
-int32_t FuzzyQ::step(int32_t phi_ref, int32_t phi) {
+void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
+    while (busy()) run_slice();  // a tick still in progress (e.g. the decimation changed) ends first
     errors(phi_ref, phi);
-    adapt();
-    infer();
-    finish();
+    slice = 0;
+}
+
+bool FuzzyQ::run_slice() {
+    switch (slice) {
+    case 0: memberships(e, mf[FX_INPUT_E], mu_e); break;
+    case 1: memberships(de, mf[FX_INPUT_DE], mu_de); weights(); break;
+    case 2: normalize(); break;
+    case 3: adapt(); break;
+    case 4: output(); finish(); break;
+    default: return false;
+    }
+    ++slice;
+    return slice == FX_FUZZY_SLICES;
+}
+
+int32_t FuzzyQ::step(int32_t phi_ref, int32_t phi) {
+    begin(phi_ref, phi);
+    while (!run_slice()) {}
     return delta_ref;
 }

@@ -11,7 +11,12 @@ struct MembershipQ {
     int32_t slope;      // FXQ_Z (1/rad)
     int32_t centre;     // FXQ_RAD
     int32_t inv_sigma;  // FXQ_Z (1/rad)
+    int32_t zc;         // slope * centre, FXQ_Z: N = sigmoid(-(slope x + zc)), P = sigmoid(slope x - zc)
 };
+
+// One outer tick of the controller runs as FX_FUZZY_SLICES slices (see FuzzyQ::run_slice), so that
+// ControlStep can spread it over the inner ticks that follow (docs/fixed_point.md).
+#define FX_FUZZY_SLICES 5
 
 class FuzzyQ {
 public:
@@ -28,7 +33,15 @@ public:
     void set_critic_enabled(bool on) { critic = on; }
 
     // One outer tick: phi_ref, phi in FXQ_RAD; returns delta_ref (FXQ_RAD), clamped.
+    // = begin() and run_slice() until it returns true.
     int32_t step(int32_t phi_ref, int32_t phi);
+    // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
+    // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
+    // final. Slices: 0 errors and e memberships, 1 de memberships and rule weights, 2 normalized
+    // weights, 3 critic update (r, g; consequents of rules 0..8), 4 inference u and delta_ref.
+    void begin(int32_t phi_ref, int32_t phi);
+    bool run_slice();
+    bool busy() const { return slice < FX_FUZZY_SLICES; }
     // The stages of step(), callable one by one (the cycle benchmark times them):
     void errors(int32_t phi_ref, int32_t phi);  // e, de
     void adapt();                               // critic update (needs errors())
@@ -45,6 +58,13 @@ public:
     int32_t e, de, e_prev, de_prev, r, u, delta_ref;  // FXQ_RAD
     uint16_t wn[9];                 // FXQ_W
     uint16_t ticks;                 // saturates at 65535 (only "first tick or not" matters)
+private:
+    uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
+    uint16_t mu_e[3], mu_de[3], w[9], wn_next[9];  // this tick's memberships and weights
+    uint32_t wsum;
+    void weights();
+    void normalize();
+    int32_t output();
 };
 
 #endif

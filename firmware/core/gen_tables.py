@@ -19,7 +19,8 @@ SIG_N = 513
 # exp(-t^2/2), t in [0, 8], step 1/64 (513 entries); t >= 8 reads 0.
 GAU_SHIFT = 10
 GAU_N = 513
-# atan(z), z in [0, 1], step 1/256 (257 entries), value in rad Q16.
+# atan(z), z in [0, 1], step 1/256 (257 entries), value in units of 45 deg, Q16 (1.0 saturates to
+# 65535): times 2880 = 45 * 2^22 / 2^16 it is degrees in FXQ_DEG with one 16x16 product.
 ATAN_SHIFT = 8          # z is Q16: index = z >> 8, fraction = low 8 bits
 ATAN_N = 257
 
@@ -38,7 +39,7 @@ def gau(t):
 
 SIG = [q16(sig(i / 32.0)) for i in range(SIG_N)]
 GAU = [q16(gau(i / 64.0)) for i in range(GAU_N)]
-ATAN = [q16(math.atan(i / 256.0)) for i in range(ATAN_N)]
+ATAN = [q16(math.atan(i / 256.0) * 4.0 / math.pi) for i in range(ATAN_N)]
 
 
 def interp(tab, x_q, shift):
@@ -67,7 +68,7 @@ def worst(tab, shift, f, xmax, scale, tail=None, beyond=4096):
 
 ERR_SIG = worst(SIG, SIG_SHIFT, sig, 16.0, 65536.0)
 ERR_GAU = worst(GAU, GAU_SHIFT, gau, 8.0, 65536.0, tail=0.0)
-ERR_ATAN = worst(ATAN, ATAN_SHIFT, math.atan, 1.0, 65536.0, beyond=0)
+ERR_ATAN = 45.0 * worst(ATAN, ATAN_SHIFT, lambda z: math.atan(z) * 4.0 / math.pi, 1.0, 65536.0, beyond=0)
 
 
 def fmt(tab):
@@ -98,11 +99,11 @@ extern const uint16_t fx_sig_table[FX_SIG_N] FX_PROGMEM;
 #define FX_GAU_MAX_ERR {ERR_GAU:.3e}
 extern const uint16_t fx_gau_table[FX_GAU_N] FX_PROGMEM;
 
-// atan(z) in rad for z = i/256, i = 0..{ATAN_N - 1}; values Q16.
-// Worst error of the linearly interpolated lookup over z in [0, 1]: {ERR_ATAN:.3e} rad
+// atan(z) in units of 45 deg for z = i/256, i = 0..{ATAN_N - 1}; values Q16 (1.0 saturates to 65535).
+// Worst error of the linearly interpolated lookup over z in [0, 1]: {ERR_ATAN:.3e} deg
 #define FX_ATAN_N {ATAN_N}
 #define FX_ATAN_SHIFT {ATAN_SHIFT}
-#define FX_ATAN_MAX_ERR {ERR_ATAN:.3e}
+#define FX_ATAN_MAX_ERR_DEG {ERR_ATAN:.3e}
 extern const uint16_t fx_atan_table[FX_ATAN_N] FX_PROGMEM;
 
 #endif
@@ -120,7 +121,7 @@ const uint16_t fx_gau_table[FX_GAU_N] FX_PROGMEM = {{
 {fmt(GAU)}
 }};
 
-// max interpolation error {ERR_ATAN:.3e} rad
+// max interpolation error {ERR_ATAN:.3e} deg
 const uint16_t fx_atan_table[FX_ATAN_N] FX_PROGMEM = {{
 {fmt(ATAN)}
 }};
@@ -129,7 +130,7 @@ const uint16_t fx_atan_table[FX_ATAN_N] FX_PROGMEM = {{
         f.write(h)
     with open(os.path.join(HERE, "tables.cpp"), "w") as f:
         f.write(c)
-    print(f"sigmoid err {ERR_SIG:.3e}, gauss err {ERR_GAU:.3e}, atan err {ERR_ATAN:.3e} rad")
+    print(f"sigmoid err {ERR_SIG:.3e}, gauss err {ERR_GAU:.3e}, atan err {ERR_ATAN:.3e} deg")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@
 // stall torque); the bike firmware sets its own.
 PidQ::PidQ()
     : kp(314572800L), ki(104857600L), kd(209715200L), out_min(-163840L), out_max(163840L),
-      dt_cached(-1), inv_dt(0) {
+      dt_cached(-1), ki_dt(0), kd_dt(0) {
     reset();
 }
 
@@ -22,6 +22,7 @@ int8_t PidQ::set_gains(double p, double i, double d) {
     fx::from_real(p, FXQ_G, &kp);
     fx::from_real(i, FXQ_G, &ki);
     fx::from_real(d, FXQ_G, &kd);
+    dt_cached = -1;  // the cached ki*dt and kd/dt follow the gains
     return FX_OK;
 }
 
@@ -64,19 +65,17 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
         have_prev = true;
         return output;
     }
-    if (dt != dt_cached) {  // the loop period is constant in practice: one division per change
-        inv_dt = dt > 0 ? udiv_frac(1UL << 16, (uint32_t)dt, FXQ_DT) : 0;  // (1/dt) in FXQ_Z
+    if (dt != dt_cached) {  // the loop period is constant in practice: once per change of dt or gains
+        int32_t inv_dt = dt > 0 ? udiv_frac(1UL << 16, (uint32_t)dt, FXQ_DT) : 0;  // (1/dt) in FXQ_Z
+        ki_dt = mulq<FXQ_G + FXQ_DT - PID_Q_KIDT>(ki, dt);
+        kd_dt = mulq<FXQ_G + FXQ_Z - PID_Q_KDDT>(kd, inv_dt);
         dt_cached = dt;
     }
+    // three products per step: kp*err, (ki dt)*err, (kd/dt)*(meas - prev_meas)
     int32_t err = sub(sp, meas);
-    // ki * (err * dt): err*dt keeps FXQ_RAD resolution, so small ki*dt products are not lost
-    integral = clamp(add(integral, mulq<FXQ_G + FXQ_RAD - FXQ_OUT>(ki, mulq<FXQ_DT>(err, dt))),
-                     out_min, out_max);
+    integral = clamp(add(integral, mulq<PID_Q_KIDT + FXQ_RAD - FXQ_OUT>(ki_dt, err)), out_min, out_max);
     int32_t dterm = 0;
-    if (have_prev) {
-        int32_t d = neg(mulq<FXQ_RAD + FXQ_Z - FXQ_DRATE>(sub(meas, prev_meas), inv_dt));  // FXQ_DRATE
-        dterm = mulq<FXQ_G + FXQ_DRATE - FXQ_OUT>(kd, d);
-    }
+    if (have_prev) dterm = neg(mulq<PID_Q_KDDT + FXQ_RAD - FXQ_OUT>(kd_dt, sub(meas, prev_meas)));
     output = clamp(add(add(mulq<FXQ_G + FXQ_RAD - FXQ_OUT>(kp, err), integral), dterm), out_min, out_max);
     prev_meas = meas;
     have_prev = true;

@@ -4,6 +4,9 @@
 #define FX_PID_Q_H
 #include "fixed.h"
 
+#define PID_Q_KIDT 23   // ki*dt: ki <= 2000 times dt <= 65 ms fits
+#define PID_Q_KDDT 4    // kd/dt: kd <= 2000 over dt >= 16 us fits (saturates beyond)
+
 class PidQ {
 public:
     PidQ();
@@ -20,7 +23,9 @@ public:
     int32_t prev_meas;            // FXQ_RAD
     bool have_prev, manual;
 private:
-    int32_t dt_cached, inv_dt;    // 1/dt in FXQ_Z for the cached dt
+    int32_t dt_cached;
+    int32_t ki_dt;                // ki*dt for the cached dt, PID_Q_KIDT (+-256, LSB 1.2e-7)
+    int32_t kd_dt;                // kd/dt for the cached dt, PID_Q_KDDT (+-1.3e8, LSB 0.06)
 };
 
 #endif

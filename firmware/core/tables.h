@@ -18,11 +18,11 @@ extern const uint16_t fx_sig_table[FX_SIG_N] FX_PROGMEM;
 #define FX_GAU_MAX_ERR 4.506e-05
 extern const uint16_t fx_gau_table[FX_GAU_N] FX_PROGMEM;
 
-// atan(z) in rad for z = i/256, i = 0..256; values Q16.
-// Worst error of the linearly interpolated lookup over z in [0, 1]: 1.532e-05 rad
+// atan(z) in units of 45 deg for z = i/256, i = 0..256; values Q16 (1.0 saturates to 65535).
+// Worst error of the linearly interpolated lookup over z in [0, 1]: 9.305e-04 deg
 #define FX_ATAN_N 257
 #define FX_ATAN_SHIFT 8
-#define FX_ATAN_MAX_ERR 1.532e-05
+#define FX_ATAN_MAX_ERR_DEG 9.305e-04
 extern const uint16_t fx_atan_table[FX_ATAN_N] FX_PROGMEM;
 
 #endif
