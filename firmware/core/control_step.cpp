@@ -53,12 +53,12 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
 
 int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us) {
     using namespace fx;
-    if (dt_us != dt_us_cached) {  // round(dt_us * 2^31 / 1e6): once per change of the loop period
-        dt_q = (int32_t)(((uint64_t)dt_us * 2147483648ULL + 500000ULL) / 1000000ULL);
+    if (dt_us != dt_us_cached) {  // dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19: once per change
+        dt_q = mulq<19>((int32_t)dt_us, 1125899907L);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
         dt_us_cached = dt_us;
     }
     phi_acc = atan2_deg(ay, az);
-    int32_t rate = mulq<8>(gx, gyro_k);
+    int32_t rate = mul16_shr8(gyro_k, gx);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;
@@ -82,7 +82,8 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint1
         if (done) delta_ref = fuzzy.delta_ref;
     }
     if (++phase >= decimation) phase = 0;
-    delta = mulq<8>(enc, enc_k);
+    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
+    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mulq<8>(enc, enc_k);
     out = pid.update(delta_ref, delta, dt_q);
     return out;
 }

@@ -14,7 +14,9 @@
 #include <avr/pgmspace.h>
 #define FX_PROGMEM PROGMEM
 #define FX_READ_U16(p) pgm_read_word(p)
+#define FX_READ_I32(p) ((int32_t)pgm_read_dword(p))
 #else
+#define FX_READ_I32(p) (*(p))
 #define FX_PROGMEM
 #define FX_READ_U16(p) (*(p))
 #endif
@@ -211,8 +213,8 @@ __attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
 // The same with the shift at run time (the ctypes API and tests; not used on the AVR's hot paths).
 int32_t mul(int32_t a, int32_t b, uint8_t shift);
 
-// (a * w + c) >> 16 for unsigned a, w and a rounding constant c < 2^16 (the result fits 32 bits).
-static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
+// The 48-bit product a * w + c of unsigned a, w and c < 2^16 as (bits 16..47, bits 0..15).
+static FX_INLINE uint32_t umul32x16_c(uint32_t a, uint16_t w, uint16_t c, uint16_t* low) {
 #ifdef __AVR__
     uint32_t r;
     uint16_t lo = c;  // bytes 0, 1 of the 48-bit sum start as the rounding constant
@@ -233,10 +235,32 @@ static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
         : [r] "=&r"(r), [lo] "+&r"(lo), [z] "=&r"(z)
         : [a] "r"(a), [w] "r"(w)
         : "r0");
+    *low = lo;
     return r;
 #else
-    return (uint32_t)(((uint64_t)a * w + c) >> 16);
+    uint64_t p = (uint64_t)a * w + c;
+    *low = (uint16_t)p;
+    return (uint32_t)(p >> 16);
 #endif
+}
+
+// (a * w + c) >> 16 for unsigned a, w and a rounding constant c < 2^16 (the result fits 32 bits).
+static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
+    uint16_t lo;
+    return umul32x16_c(a, w, c, &lo);
+}
+
+// round(k * x / 2^8) for a 16-bit x, saturated, ties away from zero: the sensor-count conversions
+// (counts times a Q(q+8) scale), 8 hardware MULs instead of 16.
+static inline int32_t mul16_shr8(int32_t k, int16_t x) {
+    bool negative = (k < 0) != (x < 0);
+    uint32_t uk = k < 0 ? (uint32_t)0 - (uint32_t)k : (uint32_t)k;
+    uint16_t ux = x < 0 ? (uint16_t)(0u - (uint16_t)x) : (uint16_t)x;
+    uint16_t lo;
+    uint32_t hi = umul32x16_c(uk, ux, 0x80u, &lo);  // + 2^7: round
+    if (hi >= 0x800000UL) return negative ? INT32_MIN : INT32_MAX;  // |result| >= 2^31
+    uint32_t m = (hi << 8) | (uint8_t)(lo >> 8);
+    return negative ? -(int32_t)m : (int32_t)m;
 }
 
 // round(a * w / 2^16) for a weight w in [0, 1), ties toward +infinity: floor((a w + 2^15) / 2^16).

@@ -7,7 +7,7 @@
 // Retuned reference table (hil_sim/control/fuzzy.py): kp 10 / 13.5, a2 = +3.0 (kd = -0.03 s at 10 ms).
 static const int32_t KP_SMALL = 41943040L, KP_LARGE = 56623104L;  // 10.0, 13.5 in FXQ_A
 static const int32_t A2 = 12582912L;                                // +3.0 in FXQ_A
-static const int32_t DEFAULT_A[9][3] = {
+static const int32_t DEFAULT_A[9][3] FX_PROGMEM = {  // flash on the AVR: 108 B of RAM saved
     {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
     {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2},
     {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
@@ -16,7 +16,7 @@ static const uint16_t UNIFORM_W = 7282;  // round(65536 / 9)
 
 FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
     for (uint8_t j = 0; j < 9; ++j)
-        for (uint8_t m = 0; m < 3; ++m) a_init[j][m] = DEFAULT_A[j][m];
+        for (uint8_t m = 0; m < 3; ++m) a_init[j][m] = FX_READ_I32(&DEFAULT_A[j][m]);
     mf[FX_INPUT_E].slope = 2293760L;      // 35
     mf[FX_INPUT_E].centre = 53687091L;    // 0.2 rad
     mf[FX_INPUT_E].inv_sigma = 1310720L;  // 1/0.05
@@ -166,7 +166,7 @@ void FuzzyQ::weights() {
 void FuzzyQ::normalize() {
     uint32_t sum = wsum;
     if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
-        for (uint8_t j = 0; j < 9; ++j) wn_next[j] = UNIFORM_W;
+        for (uint8_t j = 0; j < 9; ++j) w[j] = UNIFORM_W;
         return;
     }
     // one division per tick: inv = 2^32 / sum, so wn = w * inv / 2^16 (Q16)
@@ -174,9 +174,9 @@ void FuzzyQ::normalize() {
     uint16_t ih = (uint16_t)(inv >> 16), il = (uint16_t)inv;
     for (uint8_t j = 0; j < 9; ++j) {
         uint16_t wj = w[j];
-        if (wj == 0) { wn_next[j] = 0; continue; }
+        if (wj == 0) { w[j] = 0; continue; }
         uint32_t v = (uint32_t)wj * ih + (((uint32_t)wj * il + 0x8000UL) >> 16);
-        wn_next[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
+        w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
     }
 }
 
@@ -185,7 +185,7 @@ int32_t FuzzyQ::output() {
     // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de with A_m = sum_j wn_j a_mj
     int32_t A[3] = {0, 0, 0};
     for (uint8_t j = 0; j < 9; ++j) {
-        uint16_t wj = wn_next[j];
+        uint16_t wj = w[j];
         wn[j] = wj;
         if (wj == 0) continue;
         for (uint8_t m = 0; m < 3; ++m) A[m] = add(A[m], mulw(a[j][m], wj));

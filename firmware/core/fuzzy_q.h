@@ -60,7 +60,7 @@ public:
     uint16_t ticks;                 // saturates at 65535 (only "first tick or not" matters)
 private:
     uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
-    uint16_t mu_e[3], mu_de[3], w[9], wn_next[9];  // this tick's memberships and weights
+    uint16_t mu_e[3], mu_de[3], w[9];  // this tick's memberships, weights (normalized in place)
     uint32_t wsum;
     void weights();
     void normalize();

@@ -28,15 +28,15 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
 }
 
 // x * dt: a 32x16 product by dt in Q24 when dt < 3.9 ms (the loop periods in use), else 32x32 in Q31
-int32_t KalmanQ::times_dt(int32_t x, int32_t dt) const {
+static inline int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
     return dt24 ? fx::mulw24(x, dt24) : fx::mulq<FXQ_DT>(dt, x);
 }
 
 // x * K1 (K1 in Q16, any sign and size)
-int32_t KalmanQ::times_k1(int32_t x) const {
-    if (K1 >= 0 && K1 <= 0xFFFF) return fx::mulw(x, (uint16_t)K1);
-    if (K1 < 0 && K1 >= -0xFFFF) return fx::neg(fx::mulw(x, (uint16_t)(-K1)));
-    return fx::mulq<16>(x, K1);
+static inline int32_t times_k1(int32_t x, int32_t k1) {
+    if (k1 >= 0 && k1 <= 0xFFFF) return fx::mulw(x, (uint16_t)k1);
+    if (k1 < 0 && k1 >= -0xFFFF) return fx::neg(fx::mulw(x, (uint16_t)(-k1)));
+    return fx::mulq<16>(x, k1);
 }
 
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
@@ -46,31 +46,34 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
         dt_cached = dt;
     }
+    const uint16_t d24 = dt24;
     // predict (P01 and P10 are equal: same start, same updates, kept as one value)
-    rate = sub(new_rate, bias);
-    angle = add(angle, times_dt(rate, dt));
-    int32_t dtP11 = times_dt(P[1][1], dt);
-    P[0][0] = add(P[0][0], times_dt(add(sub(sub(dtP11, P[0][1]), P[0][1]), q_angle), dt));
-    P[0][1] = sub(P[0][1], dtP11);
-    P[1][1] = add(P[1][1], qb_dt);
+    int32_t P00 = P[0][0], P01 = P[0][1], P11 = P[1][1];
+    int32_t rt = sub(new_rate, bias);
+    rate = rt;
+    int32_t ang = add(angle, times_dt(rt, dt, d24));
+    int32_t dtP11 = times_dt(P11, dt, d24);
+    P00 = add(P00, times_dt(add(sub(sub(dtP11, P01), P01), q_angle), dt, d24));
+    P01 = sub(P01, dtP11);
+    P11 = add(P11, qb_dt);
     // update: S = P00 + R >= R > 0; gains in Q16 (K0 in [0, 1)), two 16-bit divisions
-    int32_t S = add(P[0][0], r);
-    K0 = P[0][0] > 0 ? udiv_q16((uint32_t)P[0][0], (uint32_t)S) : 0;
-    int32_t P10 = P[0][1];
-    uint32_t m10 = P10 >= 0 ? (uint32_t)P10 : (uint32_t)0 - (uint32_t)P10;
-    if (m10 < (uint32_t)S) {
-        int32_t k = udiv_q16(m10, (uint32_t)S);
-        K1 = P10 >= 0 ? k : -k;
+    int32_t S = add(P00, r);
+    uint16_t k0 = P00 > 0 ? udiv_q16((uint32_t)P00, (uint32_t)S) : 0;
+    uint32_t m01 = P01 >= 0 ? (uint32_t)P01 : (uint32_t)0 - (uint32_t)P01;
+    int32_t k1;
+    if (m01 < (uint32_t)S) {
+        k1 = udiv_q16(m01, (uint32_t)S);
+        if (P01 < 0) k1 = -k1;
     } else {
-        K1 = div_frac(P10, S, 16);  // |K1| >= 1: only with extreme parameters
+        k1 = div_frac(P01, S, 16);  // |K1| >= 1: only with extreme parameters
     }
-    int32_t y = sub(new_angle, angle);
-    angle = add(angle, mulw(y, K0));
-    bias = add(bias, times_k1(y));
-    int32_t P00t = P[0][0], P01t = P[0][1];
-    P[0][0] = sub(P00t, mulw(P00t, K0));
-    P[0][1] = sub(P01t, mulw(P01t, K0));  // = P01 - K1 P00 in exact arithmetic
-    P[1][1] = sub(P[1][1], times_k1(P01t));
-    P[1][0] = P[0][1];
+    int32_t y = sub(new_angle, ang);
+    angle = add(ang, mulw(y, k0));
+    bias = add(bias, times_k1(y, k1));
+    P[0][0] = sub(P00, mulw(P00, k0));
+    P[0][1] = P[1][0] = sub(P01, mulw(P01, k0));  // = P01 - K1 P00 in exact arithmetic
+    P[1][1] = sub(P11, times_k1(P01, k1));
+    K0 = k0;
+    K1 = k1;
     return angle;
 }

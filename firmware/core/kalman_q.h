@@ -22,8 +22,6 @@ public:
 private:
     int32_t dt_cached, qb_dt;    // q_bias*dt for the cached dt
     uint16_t dt24;               // the cached dt in Q24 if below 2^-8 s, else 0
-    int32_t times_dt(int32_t x, int32_t dt) const;
-    int32_t times_k1(int32_t x) const;
 };
 
 #endif

@@ -35,8 +35,10 @@ def build_avr(program: str, out_dir: Path, extra_sources: list[Path] | None = No
     elf = out_dir / f"{program}.elf"
     srcs = sorted((FIRMWARE / "core").glob("*.cpp")) + [FIRMWARE / "bench" / f"{program}.cpp"]
     srcs += extra_sources or []
-    cmd = [gxx, "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-I", str(FIRMWARE / "core"),
-           *map(str, srcs), "-o", str(elf), "-lm"]
+    # unused functions and data (the ctypes API, say) are dropped, as in the PlatformIO firmware build:
+    # the benchmark's RAM (2 KB with the float twin) then keeps room for its stack
+    cmd = [gxx, "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-ffunction-sections", "-fdata-sections",
+           "-Wl,--gc-sections", "-I", str(FIRMWARE / "core"), *map(str, srcs), "-o", str(elf), "-lm"]
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise BikectlError(f"avr-g++ failed for {program}:\n{res.stderr}")
