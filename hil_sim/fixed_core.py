@@ -94,6 +94,11 @@ def load_library(path: str | os.PathLike | None = None):
         "fxc_step_set_decimation": (i32, [vp, i32]), "fxc_step_set_phi_ref": (i32, [vp, d]),
         "fxc_step_set_gyro_scale": (i32, [vp, d]), "fxc_step_set_counts_per_rev": (i32, [vp, d]),
         "fxc_step": (i32, [vp, i32, i32, i32, i32, i32]), "fxc_step_state": (None, [vp, vp]),
+        "fxc_step_set_speed": (i32, [vp, d]), "fxc_step_set_imu_height": (i32, [vp, d]),
+        "fxc_step_gz": (i32, [vp, i32, i32, i32, i32, i32, i32]), "fxc_step_accel": (vp, [vp]),
+        "fxc_accel_size": (u16, []), "fxc_accel_init": (None, [vp]), "fxc_accel_reset": (None, [vp]),
+        "fxc_accel_set_params": (i32, [vp, d, d, d]),
+        "fxc_accel_update": (i32, [vp, i32, i32, i32, i32, i32, i32, i32]), "fxc_accel_a_over_g": (i32, [vp]),
     }
     for name, (res, args) in sigs.items():
         f = getattr(lib, name)
@@ -259,6 +264,35 @@ class FixedPID(_Obj):
         return from_q(self.lib.fxc_pid_integral(self.ptr), "OUT")
 
 
+class FixedAccelRoll(_Obj):
+    """AccelRollQ: the compensated accelerometer roll (hil_sim.control.accel_roll.AccelRoll in fixed point)."""
+    _kind = "accel"
+
+    def __init__(self, speed_mps=0.0, imu_height_m=0.0, rate_tau_s=0.01, lib=None, _mem=None, _keep=None):
+        super().__init__(lib, _mem, _keep)
+        if _mem is None:
+            self.lib.fxc_accel_init(self.ptr)
+            self.set_params(speed_mps, imu_height_m, rate_tau_s)
+
+    def set_params(self, speed_mps, imu_height_m, rate_tau_s):
+        _check(self.lib.fxc_accel_set_params(self.ptr, speed_mps, imu_height_m, rate_tau_s),
+               "accel roll parameters")
+
+    def reset(self):
+        self.lib.fxc_accel_reset(self.ptr)
+
+    def update(self, ay, az, gx_dps, gz_dps, phi_prev_rad, dt_s):
+        """Same arguments as AccelRoll.update (raw accel words, rates in deg/s); returns deg."""
+        dt_us = int(round(dt_s * 1e6))
+        dt_q = int((dt_us * 2147483648 + 500000) // 1000000)
+        return from_q(self.lib.fxc_accel_update(self.ptr, int(ay), int(az), to_q(gx_dps, "DEG"), to_q(gz_dps, "DEG"),
+                                                to_q(phi_prev_rad, "RAD"), dt_q, dt_us), "DEG")
+
+    @property
+    def a_over_g(self):
+        return from_q(self.lib.fxc_accel_a_over_g(self.ptr), "RAD")
+
+
 class FixedCore(_Obj):
     """ControlStep: one whole control step (accelerometer roll, Kalman, outer fuzzy, PID)."""
     _kind = "step"
@@ -289,9 +323,19 @@ class FixedCore(_Obj):
     def set_counts_per_rev(self, counts):
         _check(self.lib.fxc_step_set_counts_per_rev(self.ptr, counts), "encoder counts per revolution")
 
-    def step(self, ay, az, gx, enc, dt_us):
-        """Raw MPU6050 words (accel Y, Z; gyro X), encoder counts, dt in us -> PID output."""
-        return from_q(self.lib.fxc_step(self.ptr, int(ay), int(az), int(gx), int(enc), int(dt_us)), "OUT")
+    def set_speed(self, v_mps):
+        _check(self.lib.fxc_step_set_speed(self.ptr, v_mps), "speed_mps")
+
+    def set_imu_height(self, h_m):
+        _check(self.lib.fxc_step_set_imu_height(self.ptr, h_m), "imu_height_m")
+
+    def step(self, ay, az, gx, enc, dt_us, gz=None):
+        """Raw MPU6050 words (accel Y, Z; gyro X, and Z for the compensation), encoder counts, dt in us
+        -> PID output."""
+        if gz is None:
+            return from_q(self.lib.fxc_step(self.ptr, int(ay), int(az), int(gx), int(enc), int(dt_us)), "OUT")
+        return from_q(self.lib.fxc_step_gz(self.ptr, int(ay), int(az), int(gx), int(gz), int(enc), int(dt_us)),
+                      "OUT")
 
     @property
     def state(self):

@@ -24,6 +24,7 @@ import numpy as np
 
 from .bikes import get_bike, scale_mass
 from .control.fuzzy import DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
+from .control.accel_roll import DEFAULT_RATE_TAU_S, AccelRoll
 from .control.kalman import KalmanRoll, roll_from_accel
 from .control.lqr import LQRBalance
 from .control.pid import PID
@@ -55,6 +56,12 @@ class ControllerConfig:
     # the firmware's choice) lags it by about Kp/Kd = 0.67 s with the paper's gains. See docs/controllers.md.
     pid_derivative: str = "error"
     supply_V: float = 24.0            # bench motor supply
+    # Motor mode: the accelerometer roll's lateral-acceleration compensation (hil_sim.control.accel_roll).
+    # "full": v psi' + h phi''; "yaw": v psi' only; "none": the paper's plain atan2(ay, az).
+    accel_compensation: str = "full"
+    speed_mps: Optional[float] = None     # the firmware's speed parameter; None: the scenario's speed
+    imu_height_m: Optional[float] = None  # the firmware's IMU height parameter; None: the bike's
+    rate_tau_s: float = DEFAULT_RATE_TAU_S  # low-pass of the roll-acceleration estimate
 
     def resolved(self, actuator: str) -> "ControllerConfig":
         sim = actuator == "ideal"
@@ -100,9 +107,10 @@ def make_outer_controller(name: str, cfg: ControllerConfig):
 
 
 def run_scenario(sc: Scenario, controller: Optional[str] = None, cfg: Optional[ControllerConfig] = None,
-                 outer_factory=None) -> RunResult:
+                 outer_factory=None, twin_factory=None) -> RunResult:
     """Run one scenario; `outer_factory(cfg)` may supply another outer controller with the same step()
-    interface (the fixed-point core, for example)."""
+    interface (the fixed-point core, for example); in motor mode `twin_factory(cfg, outer, counts_per_rad,
+    speed_mps=, imu_height_m=)` another whole control step with FirmwareTwin's interface."""
     if controller is not None:
         sc = sc.with_controller(controller)
     base = cfg or ControllerConfig()
@@ -114,7 +122,7 @@ def run_scenario(sc: Scenario, controller: Optional[str] = None, cfg: Optional[C
     if sc.actuator == "ideal":
         traj, outer = _run_ideal(sc, cfg, bike, plant, rng, outer_factory)
     else:
-        traj, outer = _run_motor(sc, cfg, bike, plant, rng, outer_factory)
+        traj, outer = _run_motor(sc, cfg, bike, plant, rng, outer_factory, twin_factory)
     m = compute_metrics(traj["t_s"], traj["phi_deg"], traj["phi_ref_deg"], traj["torque_Nm"],
                         band_deg=sc.settling_band_deg)
     cons = np.array(outer.consequents, dtype=float) if hasattr(outer, "consequents") else None
@@ -213,28 +221,64 @@ def _plant_row(plant) -> dict:
                 x_m=plant.x_m, y_m=plant.y_m)
 
 
+ACCEL_COMPENSATIONS = ("full", "yaw", "none")
+GYRO_CAL_SAMPLES = 256   # firmware/src/app.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
+
+
 class FirmwareTwin:
     """The firmware's control step in double precision: raw sensor counts in, PWM duty and direction out.
 
-    Kalman roll filter -> outer controller every `decimation` ticks -> steering PID on the encoder angle.
-    The fixed-point core (firmware/core) and the firmware in HIL mode do exactly this, tick for tick."""
+    Compensated accelerometer roll + Kalman roll filter -> outer controller every `decimation` ticks ->
+    steering PID on the encoder angle. The fixed-point core (firmware/core) and the firmware in HIL mode do
+    exactly this, tick for tick. Around it, the firmware's start procedure (the bench's held start):
+    `calibrate()` takes the gyro biases from still samples and restarts the filter, the filter then runs while
+    the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history."""
 
-    def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float):
+    def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float, speed_mps: float = 0.0,
+                 imu_height_m: float = 0.0):
+        if cfg.accel_compensation not in ACCEL_COMPENSATIONS:
+            raise ValueError(f"accel_compensation must be one of {', '.join(ACCEL_COMPENSATIONS)}, "
+                             f"got {cfg.accel_compensation!r}")
         self.cfg = cfg
         self.outer = outer
         self.dt = cfg.loop_period_s
         self.decimation = max(1, int(round(cfg.outer_period_s / cfg.loop_period_s)))
         self.kalman = KalmanRoll()
         self.pid = PID(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, -1.0, 1.0)
+        comp = cfg.accel_compensation
+        self.accel_roll = AccelRoll(speed_mps if comp != "none" else 0.0,
+                                    imu_height_m if comp == "full" else 0.0, cfg.rate_tau_s)
         self.counts_per_rad = counts_per_rad
+        self.gyro_bias_lsb = (0, 0)   # X, Z
+        self.reset()
+
+    def reset(self):
+        """ControlStep::reset(): the filter restarts from the next accelerometer roll."""
+        self.kalman = KalmanRoll()
+        self.accel_roll.reset()
+        self.pid.reset()
+        self.outer.reset()
         self.tick = 0
         self.delta_ref = 0.0
         self.phi_est_rad = 0.0
 
+    def calibrate(self, samples) -> None:
+        """Gyro X and Z biases from still samples (the firmware's start calibration), then reset()."""
+        gx = [c[4] for c in samples]
+        gz = [c[6] for c in samples]
+        self.gyro_bias_lsb = (int(round(sum(gx) / len(gx))), int(round(sum(gz) / len(gz))))
+        self.reset()
+
+    def release(self) -> None:
+        """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running)."""
+        self.outer.reset()
+        self.pid.reset()
+
     def step(self, counts, encoder_count: int, phi_ref_rad: float):
-        ax, ay, az, _temp, gx, _gy, _gz = counts
-        acc_roll_deg = math.degrees(roll_from_accel(ay, az))
-        rate_dps = float(gyro_counts_to_dps(gx))
+        ax, ay, az, _temp, gx, _gy, gz = counts
+        rate_dps = float(gyro_counts_to_dps(gx - self.gyro_bias_lsb[0]))
+        gz_dps = float(gyro_counts_to_dps(gz - self.gyro_bias_lsb[1]))
+        acc_roll_deg = self.accel_roll.update(ay, az, rate_dps, gz_dps, self.phi_est_rad, self.dt)
         if self.tick == 0:
             self.kalman.set_angle(acc_roll_deg)
         phi_deg = self.kalman.step(acc_roll_deg, rate_dps, self.dt)
@@ -247,7 +291,21 @@ class FirmwareTwin:
         return abs(u), (1 if u >= 0 else 0)
 
 
-def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
+def held_start(twin, imu, plant, enc, sc, dt) -> None:
+    """The bench's start: the bike held still at phi0 for sc.hold_s (gyro calibration, then the filter
+    settles on the static roll), then released. Nothing of the hold is logged; t = 0 is the release."""
+    n = _steps(sc.hold_s, dt)
+    if n == 0:
+        return
+    still = lambda: imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
+    n_cal = min(GYRO_CAL_SAMPLES, n)
+    twin.calibrate([still() for _ in range(n_cal)])
+    for _ in range(n - n_cal):
+        twin.step(still(), enc.count(plant.delta_rad), sc.reference.at(0.0) * DEG)
+    twin.release()
+
+
+def _run_motor(sc, cfg, bike, plant, rng, outer_factory, twin_factory=None):
     from .motor import DCMotor
     if sc.controller == "lqr":
         raise ValueError("the LQR yardstick runs with the ideal actuator only (actuator = \"ideal\")")
@@ -256,7 +314,11 @@ def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
     imu = MPU6050Model(rng=rng, noise_scale=sc.sensor_noise_scale)
     enc = QuadratureEncoder()
     outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg)
-    twin = FirmwareTwin(cfg, outer, enc.counts_per_rad)
+    twin = (twin_factory or FirmwareTwin)(cfg, outer, enc.counts_per_rad,
+                                          speed_mps=cfg.speed_mps if cfg.speed_mps is not None else sc.speed_mps,
+                                          imu_height_m=(cfg.imu_height_m if cfg.imu_height_m is not None
+                                                        else bike.imu_height_m))
+    held_start(twin, imu, plant, enc, sc, dt)
     log = _Log()
     for k in range(_steps(sc.duration_s, dt) + 1):
         t = k * dt

@@ -15,6 +15,7 @@ A scenario file is a flat TOML table plus a few sub-tables; every key is checked
     sensors = "ideal"          # ideal: the controller sees the true roll | mpu6050: raw counts -> Kalman filter
     sensor_noise_scale = 1.0
     settling_band_deg = 0.5    # default: 2 % of the initial error
+    hold_s = 1.0               # motor: held still at phi0 before release (gyro calibration, filter settles)
 
     [reference]                # the roll reference
     kind = "sine"              # constant | step | sine
@@ -104,6 +105,7 @@ class Scenario:
     sensors: str = "ideal"
     sensor_noise_scale: float = 1.0
     settling_band_deg: Optional[float] = None
+    hold_s: float = 1.0        # motor mode: the bike is held still at phi0 this long before release (bench)
     reference: Reference = field(default_factory=Reference)
     controller_params: dict = field(default_factory=dict)
     disturbance: tuple = ()
@@ -197,7 +199,7 @@ def _check_keys(where: str, table: dict, allowed) -> None:
 
 _TOP_FLOATS = {"speed_kmh": {"nonneg": True}, "speed_mps": {"nonneg": True}, "mass_scale": {"positive": True},
                "phi0_deg": {}, "duration_s": {"positive": True}, "sensor_noise_scale": {"nonneg": True},
-               "settling_band_deg": {"positive": True}}
+               "settling_band_deg": {"positive": True}, "hold_s": {"nonneg": True}}
 _TOP_STRS = {"name": None, "description": None, "bike": None, "controller": CONTROLLERS,
              "actuator": ACTUATORS, "sensors": SENSORS}
 _TABLES = ("reference", "controller_params", "disturbance", "speed_change")
@@ -252,6 +254,8 @@ def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
                 params[key] = _consequents(w, value)
             elif key == "pid_derivative":
                 params[key] = _expect(w, key, value, str, choices=("error", "measurement"))
+            elif key == "accel_compensation":
+                params[key] = _expect(w, key, value, str, choices=("full", "yaw", "none"))
             else:
                 params[key] = _expect(w, key, value, float)
         kw["controller_params"] = params

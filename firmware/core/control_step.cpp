@@ -11,6 +11,7 @@ void ControlStep::reset() {
     kalman.reset();
     fuzzy.reset();
     pid.reset();
+    accel.reset();
     phi_acc = phi = delta = delta_ref = out = 0;
     phase = 0;
     outer_tick = false;
@@ -51,14 +52,22 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
     return FX_OK;
 }
 
+int8_t ControlStep::set_speed(double v) { return accel.set_speed(v); }
+int8_t ControlStep::set_imu_height(double h) { return accel.set_imu_height(h); }
+
 int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us) {
+    return step(ay, az, gx, 0, enc, dt_us);
+}
+
+int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
     using namespace fx;
     if (dt_us != dt_us_cached) {  // round(dt_us * 2^31 / 1e6): once per change of the loop period
         dt_q = (int32_t)(((uint64_t)dt_us * 2147483648ULL + 500000ULL) / 1000000ULL);
         dt_us_cached = dt_us;
     }
-    phi_acc = atan2_deg(ay, az);
     int32_t rate = mul(gx, gyro_k, 8);
+    // compensated with the previous step's filtered roll (phi); the plain atan2 when speed = height = 0
+    phi_acc = accel.update(ay, az, rate, (accel.k_yaw != 0) ? mul(gz, gyro_k, 8) : 0, phi, dt_q, dt_us);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;

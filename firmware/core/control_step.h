@@ -7,6 +7,7 @@
 #include "kalman_q.h"
 #include "fuzzy_q.h"
 #include "pid_q.h"
+#include "accel_roll_q.h"
 
 class ControlStep {
 public:
@@ -16,14 +17,20 @@ public:
     int8_t set_phi_ref(double phi_ref_rad);    // |phi_ref| <= 1.5 rad
     int8_t set_gyro_scale(double lsb_per_dps); // MPU6050: 131 at +-250 deg/s; (1, 1000]
     int8_t set_counts_per_rev(double counts);  // steering encoder counts per revolution (x4 decoding)
+    // Accelerometer-roll compensation (accel_roll_q.h); both 0 (the default): the plain atan2(ay, az).
+    int8_t set_speed(double v_mps);            // forward speed, [0, 20] m/s (live)
+    int8_t set_imu_height(double h_m);         // IMU height above the ground, [0, 2] m
 
     // ay, az: accelerometer Y (left), Z (up); gx: gyro X (forward) = roll rate; enc: steering counts;
     // dt_us: time since the previous step (1..65535 us). Returns the PID output (FXQ_OUT).
     int32_t step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us);
+    // The same with the Z gyro (yaw rate; chip Z up), which the compensation needs.
+    int32_t step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us);
 
     KalmanQ kalman;
     FuzzyQ fuzzy;
     PidQ pid;
+    AccelRollQ accel;
     int32_t phi_ref;        // FXQ_RAD
     int32_t phi_acc;        // FXQ_DEG: accelerometer roll of the last step
     int32_t phi;            // FXQ_RAD: filtered roll of the last step

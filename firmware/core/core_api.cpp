@@ -92,4 +92,30 @@ void fxc_step_state(const void* sv, int32_t o[6]) {
     o[0] = s->phi_acc; o[1] = s->phi; o[2] = s->delta; o[3] = s->delta_ref; o[4] = s->out; o[5] = s->outer_tick;
 }
 
+int32_t fxc_step_set_speed(void* s, double v) { return ((ControlStep*)s)->set_speed(v); }
+int32_t fxc_step_set_imu_height(void* s, double h) { return ((ControlStep*)s)->set_imu_height(h); }
+static int16_t word(int32_t v) { return (int16_t)fx::clamp(v, -32768, 32767); }
+static uint16_t dt_word(int32_t dt_us) { return (uint16_t)fx::clamp(dt_us, 1, 65535); }
+int32_t fxc_step_gz(void* s, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t enc, int32_t dt_us) {
+    return ((ControlStep*)s)->step(word(ay), word(az), word(gx), word(gz), enc, dt_word(dt_us));
+}
+void* fxc_step_accel(void* s) { return &((ControlStep*)s)->accel; }
+uint16_t fxc_accel_size(void) { return sizeof(AccelRollQ); }
+void fxc_accel_init(void* a) { *(AccelRollQ*)a = AccelRollQ(); }
+void fxc_accel_reset(void* a) { ((AccelRollQ*)a)->reset(); }
+int32_t fxc_accel_set_params(void* av, double v, double h, double tau) {
+    AccelRollQ* a = (AccelRollQ*)av;
+    AccelRollQ keep = *a;  // all or nothing: a rejected value stores none of the three
+    int8_t err = a->set_speed(v);
+    if (!err) err = a->set_imu_height(h);
+    if (!err) err = a->set_rate_tau(tau);
+    if (err) *a = keep;
+    return err;
+}
+int32_t fxc_accel_update(void* a, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t phi_prev, int32_t dt_q,
+                         int32_t dt_us) {
+    return ((AccelRollQ*)a)->update(word(ay), word(az), gx, gz, phi_prev, dt_q, dt_word(dt_us));
+}
+int32_t fxc_accel_a_over_g(const void* a) { return ((const AccelRollQ*)a)->a_over_g; }
+
 }  // extern "C"

@@ -61,6 +61,18 @@ int32_t fxc_step_set_gyro_scale(void* s, double lsb_per_dps);
 int32_t fxc_step_set_counts_per_rev(void* s, double counts);
 int32_t fxc_step(void* s, int32_t ay, int32_t az, int32_t gx, int32_t enc, int32_t dt_us);
 void fxc_step_state(const void* s, int32_t out[6]);  // phi_acc(deg), phi, delta, delta_ref, out, outer
+// accelerometer-roll compensation (accel_roll_q.h)
+int32_t fxc_step_set_speed(void* s, double v_mps);
+int32_t fxc_step_set_imu_height(void* s, double h_m);
+int32_t fxc_step_gz(void* s, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t enc, int32_t dt_us);
+void* fxc_step_accel(void* s);
+uint16_t fxc_accel_size(void);
+void fxc_accel_init(void* a);
+void fxc_accel_reset(void* a);
+int32_t fxc_accel_set_params(void* a, double v_mps, double h_m, double tau_s);
+int32_t fxc_accel_update(void* a, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t phi_prev, int32_t dt_q,
+                         int32_t dt_us);
+int32_t fxc_accel_a_over_g(const void* a);  // A of the last update, Q28
 
 #ifdef __cplusplus
 }
