@@ -23,7 +23,7 @@ from typing import Optional
 import numpy as np
 
 from .bikes import get_bike, scale_mass
-from .control.fuzzy import DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
+from .control.fuzzy import BENCH_CONSEQUENTS, DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
 from .control.accel_roll import DEFAULT_RATE_TAU_S, AccelRoll
 from .control.kalman import KalmanRoll, roll_from_accel
 from .control.lqr import LQRBalance
@@ -43,14 +43,18 @@ class ControllerConfig:
     None means "the default for this actuator mode" (the paper's simulation or bench values)."""
     outer_period_s: float = 0.01      # outer (fuzzy / LQR) period; de is per this period
     loop_period_s: float = 0.002      # firmware loop (sensors, Kalman, PID) in "motor" mode: 500 Hz
-    k1: Optional[float] = None        # critic r = k1 e + k2 de (eq 15); paper: 0.05 (sim), 0.4 (bench)
-    k2: Optional[float] = None        # paper: 0.01 (sim), 0.3 (bench)
-    eta: Optional[float] = None       # learning rate; paper: 0.5 (sim), 1.0 (bench)
+    # critic r = k1 e + k2 de (eq 15) and learning rate eta. Paper: 0.05/0.01/0.5 (sim), 0.4/0.3/1.0 (bench);
+    # ours, tuned for a 10 ms tick (docs/controllers.md "Tuning in closed loop"): 0.002/0.02/1.0 (ideal),
+    # 0.02/0.3/1.0 (motor)
+    k1: Optional[float] = None
+    k2: Optional[float] = None
+    eta: Optional[float] = None
     delta_max_rad: float = 0.6        # steering reference limit (about 34 deg)
     pid_kp: Optional[float] = None    # inner PID; paper: 300/100/200 (sim, N m per rad), 40/0.001/1 (bench)
     pid_ki: Optional[float] = None
     pid_kd: Optional[float] = None
-    consequents: Optional[list] = None  # 9x3 initial consequents; default: DEFAULT_CONSEQUENTS
+    consequents: Optional[list] = None  # 9x3 initial consequents; default: DEFAULT_CONSEQUENTS (ideal),
+                                        # BENCH_CONSEQUENTS (motor)
     # Ideal mode only: where the continuous PID takes its derivative. "error" (Simulink's PID block, which
     # the paper's MATLAB simulation most likely used) follows the reference closely; "measurement" (no kick,
     # the firmware's choice) lags it by about Kp/Kd = 0.67 s with the paper's gains. See docs/controllers.md.
@@ -65,9 +69,10 @@ class ControllerConfig:
 
     def resolved(self, actuator: str) -> "ControllerConfig":
         sim = actuator == "ideal"
-        defaults = dict(k1=0.05 if sim else 0.4, k2=0.01 if sim else 0.3, eta=0.5 if sim else 1.0,
+        defaults = dict(k1=0.002 if sim else 0.02, k2=0.02 if sim else 0.3, eta=1.0,
                         pid_kp=300.0 if sim else 40.0, pid_ki=100.0 if sim else 0.001,
-                        pid_kd=200.0 if sim else 1.0)
+                        pid_kd=200.0 if sim else 1.0,
+                        consequents=[list(r) for r in (DEFAULT_CONSEQUENTS if sim else BENCH_CONSEQUENTS)])
         return replace(self, **{k: (getattr(self, k) if getattr(self, k) is not None else v)
                                 for k, v in defaults.items()})
 
@@ -124,7 +129,7 @@ def run_scenario(sc: Scenario, controller: Optional[str] = None, cfg: Optional[C
     else:
         traj, outer = _run_motor(sc, cfg, bike, plant, rng, outer_factory, twin_factory)
     m = compute_metrics(traj["t_s"], traj["phi_deg"], traj["phi_ref_deg"], traj["torque_Nm"],
-                        band_deg=sc.settling_band_deg)
+                        band_deg=sc.settling_band_deg, period_s=sc.reference.period_s, duration_s=sc.duration_s)
     cons = np.array(outer.consequents, dtype=float) if hasattr(outer, "consequents") else None
     return RunResult(sc, cfg, traj, m, cons)
 

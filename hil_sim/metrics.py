@@ -15,6 +15,10 @@ Definitions (e(t) = phi_ref(t) - phi(t), e0 = e(0)):
 - rms_error_deg: root mean square of e(t) over the whole run (uniform samples).
 - control_effort_Nm2s: integral of torque^2 dt (rectangle rule on the samples), peak_torque_Nm: max |torque|.
 - max_abs_roll_deg and balanced: balanced is False when |phi| ever exceeded the fall limit.
+- tracking_rms_deg: for a periodic reference (a sine: pass its period), the RMS of e(t) over the last
+  `tracking_periods` whole periods of the run (default 1): how well the loop tracks once it has converged,
+  without the start-up transient that rms_error_deg includes. None without a period, or when the run is
+  shorter than those periods (a run that fell ends early: None too).
 """
 from __future__ import annotations
 
@@ -42,6 +46,7 @@ class Metrics:
     peak_torque_Nm: float
     max_abs_roll_deg: float
     balanced: bool
+    tracking_rms_deg: Optional[float] = None
 
     def as_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
@@ -69,8 +74,23 @@ def rise_time(t: np.ndarray, err: np.ndarray, e0: float) -> Optional[float]:
     return float(t[i10[0]] - t[i90[0]])
 
 
+def tracking_rms(t: np.ndarray, err: np.ndarray, period_s: float, periods: int = 1,
+                 duration_s: Optional[float] = None) -> Optional[float]:
+    """RMS of err over the last `periods` periods before duration_s (default: the last sample's time);
+    None when the samples do not cover that window (the run ended early)."""
+    if not (period_s > 0) or periods < 1:
+        raise ValueError(f"tracking needs a period > 0 s and >= 1 period, got {period_s} s, {periods}")
+    end = float(t[-1]) if duration_s is None else float(duration_s)
+    start = end - periods * period_s
+    if start < float(t[0]) - 1e-9 or float(t[-1]) < end - 1e-9:
+        return None
+    window = (t >= start - 1e-9) & (t <= end + 1e-9)
+    return float(np.sqrt(np.mean(err[window] ** 2)))
+
+
 def compute_metrics(t_s, phi_deg, phi_ref_deg, torque_Nm=None, band_deg: Optional[float] = None,
-                    fall_limit_deg: float = FALL_LIMIT_DEG) -> Metrics:
+                    fall_limit_deg: float = FALL_LIMIT_DEG, period_s: Optional[float] = None,
+                    tracking_periods: int = 1, duration_s: Optional[float] = None) -> Metrics:
     t = np.asarray(t_s, dtype=float)
     phi = np.asarray(phi_deg, dtype=float)
     ref = np.asarray(phi_ref_deg, dtype=float)
@@ -103,4 +123,6 @@ def compute_metrics(t_s, phi_deg, phi_ref_deg, torque_Nm=None, band_deg: Optiona
         peak_torque_Nm=peak,
         max_abs_roll_deg=max_roll,
         balanced=bool(max_roll <= fall_limit_deg),
+        tracking_rms_deg=(None if period_s is None or max_roll > fall_limit_deg
+                          else tracking_rms(t, err, period_s, tracking_periods, duration_s)),
     )

@@ -66,6 +66,13 @@ class Reference:
     frequency_rad_s: float = 0.0  # sine
     start_s: float = 0.0          # step time, or sine start
 
+    @property
+    def period_s(self):
+        """The period of a sine reference (s); None for the others (tracking_rms_deg needs it)."""
+        if self.kind == "sine" and self.frequency_rad_s > 0:
+            return 2 * math.pi / self.frequency_rad_s
+        return None
+
     def at(self, t_s: float) -> float:
         """Reference roll in degrees at time t."""
         if self.kind == "constant":
@@ -153,6 +160,11 @@ BUILTIN = {
         name="case3_sine", description="Paper case 3, tracking: mass +20 %, 5 km/h, sine reference 5 deg at pi/3 rad/s",
         speed_kmh=5.0, mass_scale=1.2, phi0_deg=0.0, duration_s=12.0, settling_band_deg=0.5,
         reference=Reference(kind="sine", amplitude_deg=5.0, frequency_rad_s=PI_3),
+        # Holding 5 deg of lean at 5 km/h with +20 % mass needs a steady steer of -K00/K01 * 5 = 43 deg:
+        # the steer limit is raised to 0.8 rad (46 deg) and the critic learns at the paper's bench rates,
+        # since the table holds no steady-turn steer and only the adapted a0 can supply it
+        # (docs/controllers.md, "case3_sine").
+        controller_params={"delta_max_rad": 0.8, "k1": 0.4, "k2": 0.3, "eta": 1.0},
         paper={"critic": {"settling_time_s": 3.2}}),
     "bench1": Scenario(
         name="bench1", description="Paper bench case 1: 10 km/h, phi0 = -18 deg, DC motor, MPU6050 + Kalman",

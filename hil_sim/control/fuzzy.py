@@ -133,6 +133,14 @@ DEFAULT_CONSEQUENTS = (
 )
 
 
+# Bench (motor-mode) initial consequents: kp 2 rad/rad, kd +0.08 s (a2 = -8 rad/(rad/tick)) on every rule.
+# The DC motor lags the reference by tens of ms, so the ideal-mode table's kp 10 with negative kd
+# oscillates; with the compensated accelerometer roll this table balances bench1 and tracks bench2.
+# Chosen by the closed-loop search in docs/controllers.md ("Bench cases").
+_BENCH_KP, _BENCH_KD = 2.0, 0.08
+BENCH_CONSEQUENTS = tuple((0.0, -_BENCH_KP, -_BENCH_KD / DESIGN_OUTER_PERIOD_S) for _ in range(9))
+
+
 def _check_consequents(consequents):
     try:
         a = np.array(consequents, dtype=float)

@@ -65,3 +65,21 @@ def test_bad_shapes_are_rejected():
         compute_metrics([0.0], [1.0], [0.0])
     with pytest.raises(ValueError):
         compute_metrics([0, 1, 2], [1, 2], [0, 0, 0])
+
+
+def test_tracking_rms_over_the_last_period():
+    """A decaying transient on top of a steady tracking error: only the last period's error counts."""
+    t = np.arange(0, 12.0 + 1e-9, 0.01)
+    period = 6.0
+    ref = 5 * np.sin(2 * np.pi * t / period)
+    err = 0.5 * np.sin(2 * np.pi * t / period + 1.0) + 10 * np.exp(-5 * t)
+    m = compute_metrics(t, ref - err, ref, band_deg=0.5, period_s=period)
+    assert m.tracking_rms_deg == pytest.approx(0.5 / np.sqrt(2), rel=2e-3)
+    assert m.rms_error_deg > 1.0
+    assert compute_metrics(t, ref - err, ref, band_deg=0.5).tracking_rms_deg is None
+    # a run shorter than the window (it fell) has no tracking figure
+    short = t < 5.0
+    assert compute_metrics(t[short], (ref - err)[short], ref[short], band_deg=0.5, period_s=period,
+                           duration_s=12.0).tracking_rms_deg is None
+    m2 = compute_metrics(t, ref - err, ref, band_deg=0.5, period_s=period / 2, tracking_periods=2)
+    assert m2.tracking_rms_deg == pytest.approx(m.tracking_rms_deg, rel=1e-9)

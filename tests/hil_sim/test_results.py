@@ -7,6 +7,8 @@ cannot reach a paper figure the test pins down what happens instead (see docs/co
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from hil_sim.loop import run_scenario
@@ -24,24 +26,32 @@ def metrics(case: str, ctrl: str):
     return _cache[key]
 
 
-# Ideal-actuator cases: (case, controller) -> (overshoot_deg, settling_time_s, rms_error_deg).
-IDEAL = {
-    ("case1", "critic"): (0.73, 0.45, 0.854),
-    ("case1", "fis"): (0.71, 0.46, 0.854),
-    ("case1", "lqr"): (0.00, 0.44, 2.183),
-    ("case2", "critic"): (0.00, 11.14, 0.432),
-    ("case2", "fis"): (0.00, 11.41, 0.459),
-    ("case2", "lqr"): (0.00, None, 0.654),
-    ("case3", "critic"): (0.19, 0.38, 0.987),
-    ("case3", "fis"): (0.00, 0.50, 0.993),
-    ("case3", "lqr"): (0.84, 1.11, 1.904),
-    ("case3_sine", "lqr"): (0.00, 11.11, 0.611),
+# (case, controller) -> (overshoot_deg, settling_time_s, rms_error_deg, tracking_rms_deg).
+FIGURES = {
+    ("case1", "critic"): (0.70, 0.45, 0.854, None),
+    ("case1", "fis"): (0.71, 0.46, 0.854, None),
+    ("case1", "lqr"): (0.00, 0.44, 2.183, None),
+    ("case2", "critic"): (0.00, 11.41, 0.458, 0.458),
+    ("case2", "fis"): (0.00, 11.41, 0.459, 0.459),
+    ("case2", "lqr"): (0.00, None, 0.654, 0.664),
+    ("case3", "critic"): (0.00, 0.50, 0.991, None),
+    ("case3", "fis"): (0.00, 0.50, 0.993, None),
+    ("case3", "lqr"): (0.84, 1.11, 1.904, None),
+    ("case3_sine", "critic"): (0.00, None, 0.669, 0.721),
+    ("case3_sine", "lqr"): (0.00, 11.11, 0.611, 0.640),
+    # bench: DC motor, MPU6050 + compensated accelerometer roll + Kalman, held start (the firmware twin)
+    ("bench1", "critic"): (0.60, 0.542, 2.723, None),
+    ("bench1", "fis"): (0.67, 0.554, 2.809, None),
+    ("bench2", "critic"): (0.00, None, 1.717, 1.834),
+    ("bench2", "fis"): (0.00, None, 3.831, 3.855),
 }
+STEP_CASES = ("case1", "case3", "bench1")          # judged on overshoot, settling and RMS
+TRACKING_CASES = ("case2", "case3_sine", "bench2")  # judged on tracking_rms_deg (and RMS)
 
 
-@pytest.mark.parametrize("case, ctrl", sorted(IDEAL))
-def test_ideal_case_figures(case, ctrl):
-    os_deg, ts_s, rms_deg = IDEAL[(case, ctrl)]
+@pytest.mark.parametrize("case, ctrl", sorted(FIGURES))
+def test_case_figures(case, ctrl):
+    os_deg, ts_s, rms_deg, track_deg = FIGURES[(case, ctrl)]
     m = metrics(case, ctrl)
     assert m.balanced
     assert m.overshoot_deg == pytest.approx(os_deg, abs=DEG_TOL)
@@ -50,6 +60,10 @@ def test_ideal_case_figures(case, ctrl):
         assert m.settling_time_s is None
     else:
         assert m.settling_time_s == pytest.approx(ts_s, abs=TICK_S + 1e-9)
+    if track_deg is None:
+        assert m.tracking_rms_deg is None
+    else:
+        assert m.tracking_rms_deg == pytest.approx(track_deg, abs=DEG_TOL)
 
 
 def test_case1_critic_meets_the_paper():
@@ -59,36 +73,41 @@ def test_case1_critic_meets_the_paper():
     assert m.settling_time_s <= paper["settling_time_s"]      # 1.0 s into +-2 % of 15 deg
 
 
-@pytest.mark.parametrize("case", ["case1", "case3"])
-def test_critic_settles_faster_than_the_fis(case):
-    assert metrics(case, "critic").settling_time_s < metrics(case, "fis").settling_time_s
+@pytest.mark.parametrize("case", STEP_CASES)
+def test_critic_is_nowhere_worse_than_the_fis_on_a_step(case):
+    # The fair comparison (docs/controllers.md): the FIS is the critic's own initial table with adaptation
+    # off. On case 3 both reach 0 overshoot and 0.50 s (a tie; the critic wins on RMS only): any learning
+    # rate that settles faster adds overshoot there (the a0 update is integral action on e).
+    c, f = metrics(case, "critic"), metrics(case, "fis")
+    assert c.overshoot_deg <= f.overshoot_deg + 1e-9
+    assert c.settling_time_s <= f.settling_time_s + 1e-9
+    assert c.rms_error_deg < f.rms_error_deg
 
 
-@pytest.mark.parametrize("case", ["case1", "case2", "case3"])
-def test_critic_tracks_at_least_as_well_as_the_fis(case):
-    assert metrics(case, "critic").rms_error_deg <= metrics(case, "fis").rms_error_deg + 1e-6
+@pytest.mark.parametrize("case", ["case1", "bench1"])
+def test_critic_beats_the_fis_on_every_step_figure(case):
+    c, f = metrics(case, "critic"), metrics(case, "fis")
+    assert c.overshoot_deg < f.overshoot_deg and c.settling_time_s < f.settling_time_s
 
 
-@pytest.mark.parametrize("case", ["case1", "case3"])
-def test_critic_overshoot_is_not_below_the_fis(case):
-    # Honest record of a paper claim we do NOT reproduce: the critic's online tuning acts like integral
-    # action on the error (a0 += -eta k1 e wn each tick), which adds overshoot against a well-tuned
-    # fixed table. If this starts failing, the critic now beats the FIS here: update the README.
-    assert metrics(case, "critic").overshoot_deg > metrics(case, "fis").overshoot_deg
+@pytest.mark.parametrize("case", ["case2", "bench2"])
+def test_critic_tracks_better_than_the_fis(case):
+    assert metrics(case, "critic").tracking_rms_deg < metrics(case, "fis").tracking_rms_deg
 
 
-@pytest.mark.parametrize("ctrl", ["critic", "fis"])
-def test_case3_sine_is_out_of_reach_with_the_steer_limit(ctrl):
-    # Holding 5 deg of lean at 5 km/h with +20 % mass needs delta = -K00/K01 * 5 deg = 43 deg of steer,
-    # above the 34 deg (0.6 rad) clamp, and an e-only table settles at phi = kp phi_ref / (kp - 8.55).
-    assert not metrics("case3_sine", ctrl).balanced
+def test_case3_sine_only_the_critic_stays_up():
+    # Holding 5 deg of lean at 5 km/h with +20 % mass needs delta = -K00/K01 * 5 deg = 43 deg of steer; the
+    # scenario allows 46 deg. An e-only table settles at phi = kp phi_ref / (kp - 8.55) (7x the reference
+    # at kp 10): the FIS runs away; the critic learns the steady-turn steer in a0 and tracks.
+    assert metrics("case3_sine", "critic").balanced
+    assert not metrics("case3_sine", "fis").balanced
 
 
 @pytest.mark.parametrize("case", ["bench1", "bench2"])
-@pytest.mark.parametrize("ctrl", ["critic", "fis"])
-def test_bench_cases_fall_with_the_uncompensated_accelerometer(case, ctrl):
-    # Known failure, explained in docs/controllers.md: the accelerometer roll that the paper's Kalman
-    # filter trusts (R = 0.03 deg^2) includes v psi_dot + h phi_ddot, which is tens of degrees while the
-    # bike recovers; the estimate runs 15 deg ahead of the true roll and the bike falls. When the
-    # firmware twin compensates it, replace this test with the bench figures.
-    assert not metrics(case, ctrl).balanced
+def test_bench_cases_fall_with_the_uncompensated_accelerometer(case):
+    # The paper's plain atan2(ay, az) includes v psi_dot + h phi_ddot (tens of degrees while the bike
+    # recovers), and the Kalman filter (R = 0.03 deg^2) follows it: the bench falls without the compensation.
+    sc = BUILTIN[case]
+    m = run_scenario(replace(sc, controller_params={**sc.controller_params, "accel_compensation": "none"}),
+                     "critic").metrics
+    assert not m.balanced

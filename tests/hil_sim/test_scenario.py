@@ -84,3 +84,20 @@ def test_missing_name_bad_toml_and_missing_file(tmp_path):
         get_scenario(str(tmp_path / "nope.toml"))
     with pytest.raises(ScenarioError, match="unknown scenario"):
         get_scenario("case9")
+
+
+def test_held_start_and_compensation_fields():
+    sc = scenario_from_dict({"name": "held", "actuator": "motor", "hold_s": 0.5,
+                             "controller_params": {"accel_compensation": "yaw", "speed_mps": 2.0,
+                                                   "imu_height_m": 0.3}})
+    assert sc.hold_s == 0.5 and sc.controller_params["accel_compensation"] == "yaw"
+    assert BUILTIN["bench1"].hold_s == 1.0
+    with pytest.raises(ScenarioError, match="'hold_s' must be >= 0"):
+        scenario_from_dict({"name": "x", "hold_s": -1})
+    with pytest.raises(ScenarioError, match="'accel_compensation' must be one of full, yaw, none"):
+        scenario_from_dict({"name": "x", "controller_params": {"accel_compensation": "exact"}})
+
+
+def test_sine_reference_period():
+    assert BUILTIN["case2"].reference.period_s == pytest.approx(6.0)
+    assert BUILTIN["case1"].reference.period_s is None
