@@ -97,8 +97,8 @@ def load_library(path: str | os.PathLike | None = None):
         "fxc_step_set_speed": (i32, [vp, d]), "fxc_step_set_imu_height": (i32, [vp, d]),
         "fxc_step_gz": (i32, [vp, i32, i32, i32, i32, i32, i32]), "fxc_step_accel": (vp, [vp]),
         "fxc_accel_size": (u16, []), "fxc_accel_init": (None, [vp]), "fxc_accel_reset": (None, [vp]),
-        "fxc_accel_set_params": (i32, [vp, d, d, d]),
-        "fxc_accel_update": (i32, [vp, i32, i32, i32, i32, i32, i32, i32]), "fxc_accel_a_over_g": (i32, [vp]),
+        "fxc_accel_set_params": (i32, [vp, d, d]),
+        "fxc_accel_update": (i32, [vp, i32, i32, i32, i32, i32, i32]), "fxc_accel_a_over_g": (i32, [vp]),
     }
     for name, (res, args) in sigs.items():
         f = getattr(lib, name)
@@ -268,25 +268,22 @@ class FixedAccelRoll(_Obj):
     """AccelRollQ: the compensated accelerometer roll (hil_sim.control.accel_roll.AccelRoll in fixed point)."""
     _kind = "accel"
 
-    def __init__(self, speed_mps=0.0, imu_height_m=0.0, rate_tau_s=0.01, lib=None, _mem=None, _keep=None):
+    def __init__(self, speed_mps=0.0, imu_height_m=0.0, lib=None, _mem=None, _keep=None):
         super().__init__(lib, _mem, _keep)
         if _mem is None:
             self.lib.fxc_accel_init(self.ptr)
-            self.set_params(speed_mps, imu_height_m, rate_tau_s)
+            self.set_params(speed_mps, imu_height_m)
 
-    def set_params(self, speed_mps, imu_height_m, rate_tau_s):
-        _check(self.lib.fxc_accel_set_params(self.ptr, speed_mps, imu_height_m, rate_tau_s),
-               "accel roll parameters")
+    def set_params(self, speed_mps, imu_height_m):
+        _check(self.lib.fxc_accel_set_params(self.ptr, speed_mps, imu_height_m), "accel roll parameters")
 
     def reset(self):
         self.lib.fxc_accel_reset(self.ptr)
 
     def update(self, ay, az, gx_dps, gz_dps, phi_prev_rad, dt_s):
         """Same arguments as AccelRoll.update (raw accel words, rates in deg/s); returns deg."""
-        dt_us = int(round(dt_s * 1e6))
-        dt_q = int((dt_us * 2147483648 + 500000) // 1000000)
         return from_q(self.lib.fxc_accel_update(self.ptr, int(ay), int(az), to_q(gx_dps, "DEG"), to_q(gz_dps, "DEG"),
-                                                to_q(phi_prev_rad, "RAD"), dt_q, dt_us), "DEG")
+                                                to_q(phi_prev_rad, "RAD"), int(round(dt_s * 1e6))), "DEG")
 
     @property
     def a_over_g(self):
@@ -344,3 +341,58 @@ class FixedCore(_Obj):
         return {"phi_acc_deg": from_q(out[0], "DEG"), "phi_rad": from_q(out[1], "RAD"),
                 "delta_rad": from_q(out[2], "RAD"), "delta_ref_rad": from_q(out[3], "RAD"),
                 "out": from_q(out[4], "OUT"), "outer_tick": bool(out[5])}
+
+
+class FixedTwin:
+    """hil_sim.loop.FirmwareTwin's interface around the fixed-point ControlStep: the closed loop with the
+    firmware's own arithmetic (`run_scenario(..., twin_factory=FixedTwin.factory(critic, lib))`).
+    The gyro-bias calibration and the release are the firmware's app-level steps (firmware/src/app.cpp)."""
+
+    def __init__(self, cfg, outer, counts_per_rad, speed_mps=0.0, imu_height_m=0.0, critic=True, lib=None):
+        import math
+        self.cfg = cfg
+        self.core = FixedCore(critic=critic, decimation=max(1, int(round(cfg.outer_period_s / cfg.loop_period_s))),
+                              lib=lib)
+        self.dt_us = int(round(cfg.loop_period_s * 1e6))
+        self.core.set_counts_per_rev(counts_per_rad * 2 * math.pi)
+        self.core.pid.set_gains(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd)
+        self.core.pid.set_limits(-1.0, 1.0)
+        if critic:
+            self.core.fuzzy.set_critic(cfg.k1, cfg.k2, cfg.eta)
+        self.core.fuzzy.set_delta_max(cfg.delta_max_rad)
+        self.core.fuzzy.set_consequents(cfg.consequents)
+        comp = cfg.accel_compensation
+        self.core.set_speed(speed_mps if comp != "none" else 0.0)
+        self.core.set_imu_height(imu_height_m if comp == "full" else 0.0)
+        self.outer = self.core.fuzzy
+        self.gyro_bias_lsb = (0, 0)
+        self.reset()
+
+    @classmethod
+    def factory(cls, critic=True, lib=None):
+        return lambda cfg, outer, counts_per_rad, **kw: cls(cfg, outer, counts_per_rad, critic=critic, lib=lib, **kw)
+
+    def reset(self):
+        self.core.reset()
+        self.delta_ref = 0.0
+        self.phi_est_rad = 0.0
+
+    def calibrate(self, samples):
+        from hil_sim.loop import mean_counts
+        self.gyro_bias_lsb = (mean_counts([c[4] for c in samples]), mean_counts([c[6] for c in samples]))
+        self.reset()
+
+    def release(self):
+        self.core.fuzzy.reset()
+        self.core.pid.reset()
+
+    def step(self, counts, encoder_count, phi_ref_rad):
+        _ax, ay, az, _t, gx, _gy, gz = counts
+        clip = lambda v: max(-32768, min(32767, v))
+        self.core.set_phi_ref(phi_ref_rad)
+        u = self.core.step(ay, az, clip(gx - self.gyro_bias_lsb[0]), encoder_count, self.dt_us,
+                           gz=clip(gz - self.gyro_bias_lsb[1]))
+        st = self.core.state
+        self.delta_ref = st["delta_ref_rad"]
+        self.phi_est_rad = st["phi_rad"]
+        return abs(u), (1 if u >= 0 else 0)

@@ -24,7 +24,7 @@ import numpy as np
 
 from .bikes import get_bike, scale_mass
 from .control.fuzzy import BENCH_CONSEQUENTS, DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
-from .control.accel_roll import DEFAULT_RATE_TAU_S, AccelRoll
+from .control.accel_roll import AccelRoll
 from .control.kalman import KalmanRoll, roll_from_accel
 from .control.lqr import LQRBalance
 from .control.pid import PID
@@ -65,7 +65,6 @@ class ControllerConfig:
     accel_compensation: str = "full"
     speed_mps: Optional[float] = None     # the firmware's speed parameter; None: the scenario's speed
     imu_height_m: Optional[float] = None  # the firmware's IMU height parameter; None: the bike's
-    rate_tau_s: float = DEFAULT_RATE_TAU_S  # low-pass of the roll-acceleration estimate
 
     def resolved(self, actuator: str) -> "ControllerConfig":
         sim = actuator == "ideal"
@@ -230,6 +229,12 @@ ACCEL_COMPENSATIONS = ("full", "yaw", "none")
 GYRO_CAL_SAMPLES = 256   # firmware/src/app.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
 
 
+def mean_counts(values) -> int:
+    """app.cpp's bias average: the sum over n rounded half away from zero (C division truncates)."""
+    n, s = len(values), int(sum(values))
+    return (abs(s) + n // 2) // n * (1 if s >= 0 else -1)
+
+
 class FirmwareTwin:
     """The firmware's control step in double precision: raw sensor counts in, PWM duty and direction out.
 
@@ -252,7 +257,7 @@ class FirmwareTwin:
         self.pid = PID(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, -1.0, 1.0)
         comp = cfg.accel_compensation
         self.accel_roll = AccelRoll(speed_mps if comp != "none" else 0.0,
-                                    imu_height_m if comp == "full" else 0.0, cfg.rate_tau_s)
+                                    imu_height_m if comp == "full" else 0.0)
         self.counts_per_rad = counts_per_rad
         self.gyro_bias_lsb = (0, 0)   # X, Z
         self.reset()
@@ -269,9 +274,7 @@ class FirmwareTwin:
 
     def calibrate(self, samples) -> None:
         """Gyro X and Z biases from still samples (the firmware's start calibration), then reset()."""
-        gx = [c[4] for c in samples]
-        gz = [c[6] for c in samples]
-        self.gyro_bias_lsb = (int(round(sum(gx) / len(gx))), int(round(sum(gz) / len(gz))))
+        self.gyro_bias_lsb = (mean_counts([c[4] for c in samples]), mean_counts([c[6] for c in samples]))
         self.reset()
 
     def release(self) -> None:
@@ -340,4 +343,4 @@ def _run_motor(sc, cfg, bike, plant, rng, outer_factory, twin_factory=None):
             log.add(t_s=t + dt, phi_ref_deg=phi_ref / DEG, delta_ref_deg=twin.delta_ref / DEG, torque_Nm=torque,
                     phi_est_deg=twin.phi_est_rad / DEG, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **_plant_row(plant))
             break
-    return log.trajectory(), outer
+    return log.trajectory(), twin.outer

@@ -1,7 +1,8 @@
 // Accelerometer roll of a moving, steering bike with the lateral acceleration removed, in fixed point.
 // Reference: hil_sim/control/accel_roll.py (AccelRoll), step for step; the derivation is there and in
 // docs/controllers.md. With A = (v psi' + h phi'') / g:
-//     phi_acc = atan2(ay + A az, az - A ay),   psi' = -gz sec(phi_prev),   phi'' = low-passed d(gx)/dt
+//     phi_acc = atan2(ay + A az, az - A ay),   psi' = -gz sec(phi_prev),   phi'' = (gx - gx_prev) / dt
+// (unfiltered: the Kalman filter averages its noise; a low-pass lags it, docs/controllers.md).
 // Speed 0 and height 0 (the defaults) switch it off: then it is exactly atan2_deg(ay, az), at no cost.
 #ifndef FX_ACCEL_ROLL_Q_H
 #define FX_ACCEL_ROLL_Q_H
@@ -10,27 +11,22 @@
 class AccelRollQ {
 public:
     AccelRollQ();
-    void reset();                           // forget the previous gyro rate and the filtered phi''
+    void reset();                           // forget the previous gyro rate
     int8_t set_speed(double v_mps);         // forward speed, [0, 20] m/s
     int8_t set_imu_height(double h_m);      // IMU height above the ground, [0, 2] m
-    int8_t set_rate_tau(double tau_s);      // low-pass time constant of phi'', [0, 1] s
     // ay, az: raw accelerometer words; gx, gz: bias-corrected rates (FXQ_DEG deg/s); phi_prev: the
-    // filtered roll of the previous step (FXQ_RAD); dt_q (FXQ_DT) and dt_us: the time step.
+    // filtered roll of the previous step (FXQ_RAD); dt_us: the time step.
     // Returns the roll in FXQ_DEG.
-    int32_t update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, int32_t dt_q,
-                   uint16_t dt_us);
+    int32_t update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
 
     int32_t k_yaw;      // v * (pi/180) / g: A per deg/s of yaw rate, Q34
     int32_t k_h;        // h * (pi/180) / g: A per deg/s^2 of roll acceleration, Q38
-    int32_t tau;        // FXQ_DT
     int32_t gx_prev;    // FXQ_DEG
-    int32_t dgx_f;      // low-passed gx difference per step, FXQ_DEG
     int32_t a_over_g;   // A of the last step, FXQ_RAD (Q28)
     bool primed;        // gx_prev holds a rate
 private:
-    int32_t dt_cached;
-    int32_t c_q16;      // dt / (tau + dt), Q16 (65536 = 1 when tau = 0)
-    int32_t inv_dt_q8;  // 1 / dt in Hz, Q8
+    uint16_t dt_us_cached;
+    int32_t k_h_dt;     // k_h / dt: A per deg/s of gyro change in one step, Q28
 };
 
 #endif

@@ -103,18 +103,16 @@ void* fxc_step_accel(void* s) { return &((ControlStep*)s)->accel; }
 uint16_t fxc_accel_size(void) { return sizeof(AccelRollQ); }
 void fxc_accel_init(void* a) { *(AccelRollQ*)a = AccelRollQ(); }
 void fxc_accel_reset(void* a) { ((AccelRollQ*)a)->reset(); }
-int32_t fxc_accel_set_params(void* av, double v, double h, double tau) {
+int32_t fxc_accel_set_params(void* av, double v, double h) {
     AccelRollQ* a = (AccelRollQ*)av;
-    AccelRollQ keep = *a;  // all or nothing: a rejected value stores none of the three
+    AccelRollQ keep = *a;  // all or nothing: a rejected value stores neither
     int8_t err = a->set_speed(v);
     if (!err) err = a->set_imu_height(h);
-    if (!err) err = a->set_rate_tau(tau);
     if (err) *a = keep;
     return err;
 }
-int32_t fxc_accel_update(void* a, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t phi_prev, int32_t dt_q,
-                         int32_t dt_us) {
-    return ((AccelRollQ*)a)->update(word(ay), word(az), gx, gz, phi_prev, dt_q, dt_word(dt_us));
+int32_t fxc_accel_update(void* a, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t phi_prev, int32_t dt_us) {
+    return ((AccelRollQ*)a)->update(word(ay), word(az), gx, gz, phi_prev, dt_word(dt_us));
 }
 int32_t fxc_accel_a_over_g(const void* a) { return ((const AccelRollQ*)a)->a_over_g; }
 

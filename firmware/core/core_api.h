@@ -69,9 +69,8 @@ void* fxc_step_accel(void* s);
 uint16_t fxc_accel_size(void);
 void fxc_accel_init(void* a);
 void fxc_accel_reset(void* a);
-int32_t fxc_accel_set_params(void* a, double v_mps, double h_m, double tau_s);
-int32_t fxc_accel_update(void* a, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t phi_prev, int32_t dt_q,
-                         int32_t dt_us);
+int32_t fxc_accel_set_params(void* a, double v_mps, double h_m);
+int32_t fxc_accel_update(void* a, int32_t ay, int32_t az, int32_t gx, int32_t gz, int32_t phi_prev, int32_t dt_us);
 int32_t fxc_accel_a_over_g(const void* a);  // A of the last update, Q28
 
 #ifdef __cplusplus

@@ -40,6 +40,8 @@ float manual_delta_rad;
 
 bool imu_init_ok, imu_ok, calibrated;
 int16_t gyro_bias_lsb;
+int16_t gyro_z_bias_lsb;  // yaw gyro bias, for the accelerometer-roll compensation (same still window)
+int32_t cal_sum_z;
 uint16_t cal_n, cal_ticks;
 int32_t cal_sum;
 int16_t cal_min, cal_max;
@@ -217,6 +219,8 @@ int8_t apply(uint8_t id) {
         return ctl.kalman.set_params(params.get(PROTO_PARAM_KALMAN_Q_ANGLE), params.get(PROTO_PARAM_KALMAN_Q_BIAS),
                                      params.get(PROTO_PARAM_KALMAN_R));
     case PROTO_PARAM_STEER_COUNTS_PER_REV: return ctl.set_counts_per_rev(v);
+    case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);
+    case PROTO_PARAM_IMU_HEIGHT_M: return ctl.set_imu_height(v);
     default: return FX_OK;  // read where used: telemetry divider, timeouts, overrun count, motor limits
     }
 }
@@ -381,8 +385,9 @@ void service_dumps() {
 }
 
 // ------------------------------------------------------------------ the control step
-void calibrate(int16_t gx) {
-    if (cal_n == 0) { cal_sum = 0; cal_min = cal_max = gx; }
+void calibrate(int16_t gx, int16_t gz) {
+    if (cal_n == 0) { cal_sum = 0; cal_sum_z = 0; cal_min = cal_max = gx; }
+    cal_sum_z += gz;
     if (gx < cal_min) cal_min = gx;
     if (gx > cal_max) cal_max = gx;
     cal_sum += gx;
@@ -392,6 +397,8 @@ void calibrate(int16_t gx) {
     else if (cal_n >= CAL_SAMPLES) {
         gyro_bias_lsb = (int16_t)((cal_sum + (cal_sum >= 0 ? CAL_SAMPLES / 2 : -(int32_t)(CAL_SAMPLES / 2))) /
                                   (int32_t)CAL_SAMPLES);
+        gyro_z_bias_lsb = (int16_t)((cal_sum_z + (cal_sum_z >= 0 ? CAL_SAMPLES / 2 : -(int32_t)(CAL_SAMPLES / 2))) /
+                                    (int32_t)CAL_SAMPLES);
         calibrated = true;
         ctl.reset();   // the filter restarts from the accelerometer with the bias removed (parameters kept)
         return;
@@ -470,14 +477,17 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
         }
         last_sample = s;
     }
-    if (imu_ok && !calibrated) calibrate(s.gyro[0]);
+    if (imu_ok && !calibrated) calibrate(s.gyro[0], s.gyro[2]);
 
     int32_t gx = (int32_t)s.gyro[0] - gyro_bias_lsb;
     if (gx > 32767) gx = 32767;
     if (gx < -32768) gx = -32768;
+    int32_t gz = (int32_t)s.gyro[2] - gyro_z_bias_lsb;
+    if (gz > 32767) gz = 32767;
+    if (gz < -32768) gz = -32768;
     set_reference();
     MARK_OPEN(REGION_CORE);
-    ctl.step(s.accel[1], s.accel[2], (int16_t)gx, enc, dt_us);
+    ctl.step(s.accel[1], s.accel[2], (int16_t)gx, (int16_t)gz, enc, dt_us);
     MARK_CLOSE(REGION_CORE);
 
     if (safety.armed) {

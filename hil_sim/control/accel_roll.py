@@ -15,19 +15,19 @@ A comes from the gyro and two parameters, since the firmware has no speed sensor
 - yaw rate from the Z gyro: gz = -psi' cos(phi), so psi' = -gz sec(phi_prev), phi_prev the filtered roll
   of the previous step (sec by its 4th-order series, the same in fixed point; 1.9 % low at 45 deg);
 - `speed_mps` (live parameter: the rider/host knows the speed) and `imu_height_m`;
-- the roll acceleration h phi'' as the difference of successive X-gyro rates through a first-order
-  low-pass of time constant `rate_tau_s` (imu_height_m = 0 turns the term off). Speed and height both 0:
-  the plain atan2(ay, az). Measured figures: docs/controllers.md.
+- the roll acceleration h phi'' as the difference of successive X-gyro rates over dt, unfiltered
+  (imu_height_m = 0 turns the term off): the Kalman filter downstream averages its noise, and any low-pass
+  lags it (bench1, estimate error RMS: 0.05 deg unfiltered, 0.6 deg with a 10 ms low-pass, 2.2 deg with
+  20 ms; docs/controllers.md). Speed and height both 0: the plain atan2(ay, az).
 
 `AccelRoll` is the double-precision reference of firmware/core/accel_roll_q.{h,cpp}, step for step.
 """
 import math
 
-from hil_sim.control import ParameterError, _finite, _non_negative
+from hil_sim.control import ParameterError, _finite
 
 G_MPS2 = 9.80665            # the chip's g (hil_sim.sensors.G0_MPS2)
 SEC_PHI_LIMIT_RAD = 0.8     # |phi_prev| is clamped here before the secant series (46 deg; the bike is down)
-DEFAULT_RATE_TAU_S = 0.01   # low-pass of the roll-acceleration estimate (see docs/controllers.md)
 DEG = math.pi / 180.0
 
 
@@ -50,10 +50,9 @@ class AccelRoll:
     ay, az in any common unit (raw counts); gx, gz bias-corrected rates in deg/s.
     """
 
-    def __init__(self, speed_mps=0.0, imu_height_m=0.0, rate_tau_s=DEFAULT_RATE_TAU_S):
+    def __init__(self, speed_mps=0.0, imu_height_m=0.0):
         self.set_speed(speed_mps)
         self.set_imu_height(imu_height_m)
-        self.set_rate_tau(rate_tau_s)
         self.reset()
 
     def set_speed(self, v):
@@ -68,14 +67,8 @@ class AccelRoll:
             raise ParameterError(f"imu_height_m must be in [0, 2] m, got {h}")
         self.imu_height_m = h
 
-    def set_rate_tau(self, tau):
-        tau = _non_negative("rate_tau_s", tau)
-        if tau > 0.999:
-            raise ParameterError(f"rate_tau_s must be in [0, 0.999] s, got {tau}")
-        self.rate_tau_s = tau
-
     def reset(self):
-        """Forget the previous rate (the next step's roll-acceleration term starts from zero)."""
+        """Forget the previous rate (the next step has no roll-acceleration term)."""
         self.prev_gx_dps = None
         self.phi_ddot_rad_s2 = 0.0
         self.a_over_g = 0.0
@@ -86,10 +79,8 @@ class AccelRoll:
             return math.degrees(math.atan2(ay, az))
         yaw_rate = -gz_dps * DEG * sec_series(phi_prev_rad)
         a = self.speed_mps * yaw_rate
-        if self.imu_height_m > 0.0:
-            if self.prev_gx_dps is not None:
-                raw = (gx_dps - self.prev_gx_dps) * DEG / dt_s
-                self.phi_ddot_rad_s2 += dt_s / (self.rate_tau_s + dt_s) * (raw - self.phi_ddot_rad_s2)
+        if self.prev_gx_dps is not None:
+            self.phi_ddot_rad_s2 = (gx_dps - self.prev_gx_dps) * DEG / dt_s
             a += self.imu_height_m * self.phi_ddot_rad_s2
         self.prev_gx_dps = gx_dps
         self.a_over_g = a / G_MPS2

@@ -29,10 +29,10 @@ def recovery_like_inputs(n=1500, seed=3):
     return out
 
 
-@pytest.mark.parametrize("v, h, tau", [(2.778, 0.4, 0.01), (1.389, 0.4, 0.0), (5.0, 0.0, 0.01), (0.0, 0.0, 0.01)])
-def test_fixed_point_matches_the_double_reference(fxlib, v, h, tau):
-    ref = AccelRoll(v, h, tau)
-    fx = fixed_core.FixedAccelRoll(v, h, tau, lib=fxlib)
+@pytest.mark.parametrize("v, h", [(2.778, 0.4), (1.389, 1.0), (5.0, 0.0), (0.0, 0.4), (0.0, 0.0)])
+def test_fixed_point_matches_the_double_reference(fxlib, v, h):
+    ref = AccelRoll(v, h)
+    fx = fixed_core.FixedAccelRoll(v, h, lib=fxlib)
     worst = worst_a = 0.0
     for phi, ay, az, gx, gz in recovery_like_inputs():
         gx_dps, gz_dps = gx / GYRO_LSB_PER_DPS, gz / GYRO_LSB_PER_DPS
@@ -40,17 +40,17 @@ def test_fixed_point_matches_the_double_reference(fxlib, v, h, tau):
         got = fx.update(ay, az, gx_dps, gz_dps, phi, DT)
         worst = max(worst, abs(got - want))
         worst_a = max(worst_a, abs(fx.a_over_g - ref.a_over_g))
-    print(f"v={v} h={h} tau={tau}: max |fixed - double| {worst:.2e} deg, A {worst_a:.2e}")
+    print(f"v={v} h={h}: max |fixed - double| {worst:.2e} deg, A {worst_a:.2e}")
     assert worst < 0.01      # deg: the atan2 table's own error is ~3e-3 deg
     assert worst_a < 1e-4
 
 
 def test_rejected_parameters_store_nothing(fxlib):
-    fx = fixed_core.FixedAccelRoll(2.0, 0.4, 0.01, lib=fxlib)
-    for bad in [(-1.0, 0.4, 0.01), (2.0, 2.5, 0.01), (2.0, 0.4, 1.5), (float("nan"), 0.4, 0.01)]:
+    fx = fixed_core.FixedAccelRoll(2.0, 0.4, lib=fxlib)
+    for bad in [(-1.0, 0.4), (2.0, 2.5), (25.0, 0.4), (float("nan"), 0.4), (2.0, float("inf"))]:
         with pytest.raises(fixed_core.FixedCoreError):
             fx.set_params(*bad)
-    ref = AccelRoll(2.0, 0.4, 0.01)
+    ref = AccelRoll(2.0, 0.4)
     for phi, ay, az, gx, gz in recovery_like_inputs(200):
         want = ref.update(ay, az, gx / GYRO_LSB_PER_DPS, gz / GYRO_LSB_PER_DPS, phi, DT)
         got = fx.update(ay, az, gx / GYRO_LSB_PER_DPS, gz / GYRO_LSB_PER_DPS, phi, DT)

@@ -39,3 +39,20 @@ def test_fixed_point_loop_tracks_the_double_loop(fxlib, case, controller):
         a_fx = np.array(fx.final_consequents)
         # the 27 consequents after a whole run: within 0.1 % of the largest consequent
         assert np.max(np.abs(a_ref - a_fx)) < 1e-3 * np.max(np.abs(a_ref))
+
+
+@pytest.mark.parametrize("case", ["bench1", "bench2"])
+@pytest.mark.parametrize("controller", ["critic", "fis"])
+def test_fixed_point_control_step_tracks_the_firmware_twin_on_the_bench(fxlib, case, controller):
+    """The whole ControlStep (compensated accelerometer roll, Kalman, fuzzy, PID) in fixed point against
+    FirmwareTwin, both with the held start, the DC motor and the MPU6050 model: same bound."""
+    sc = BUILTIN[case]
+    ref = run_scenario(sc, controller)
+    fx = run_scenario(sc, controller, twin_factory=fixed_core.FixedTwin.factory(controller == "critic", fxlib))
+    assert fx.metrics.balanced
+    n = len(ref.trajectory["t_s"])
+    assert len(fx.trajectory["t_s"]) == n
+    d_phi = ref.trajectory["phi_deg"] - fx.trajectory["phi_deg"]
+    rms = float(np.sqrt(np.mean(d_phi ** 2)))
+    print(f"{case}/{controller}: roll RMS difference {rms:.2e} deg, max {np.max(np.abs(d_phi)):.2e} deg")
+    assert rms < 0.1

@@ -40,10 +40,10 @@ FIGURES = {
     ("case3_sine", "critic"): (0.00, None, 0.669, 0.721),
     ("case3_sine", "lqr"): (0.00, 11.11, 0.611, 0.640),
     # bench: DC motor, MPU6050 + compensated accelerometer roll + Kalman, held start (the firmware twin)
-    ("bench1", "critic"): (0.60, 0.542, 2.723, None),
-    ("bench1", "fis"): (0.67, 0.554, 2.809, None),
-    ("bench2", "critic"): (0.00, None, 1.717, 1.834),
-    ("bench2", "fis"): (0.00, None, 3.831, 3.855),
+    ("bench1", "critic"): (0.15, 0.500, 2.735, None),
+    ("bench1", "fis"): (0.17, 0.614, 2.820, None),
+    ("bench2", "critic"): (0.00, None, 1.932, 2.065),
+    ("bench2", "fis"): (0.00, None, 4.317, 4.316),
 }
 STEP_CASES = ("case1", "case3", "bench1")          # judged on overshoot, settling and RMS
 TRACKING_CASES = ("case2", "case3_sine", "bench2")  # judged on tracking_rms_deg (and RMS)

@@ -23,7 +23,7 @@
 typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0x135D2419UL
+#define PROTO_SCHEMA_HASH 0x2FF2BA37UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_HEADER_SIZE 2  // msg_id, seq
@@ -767,7 +767,7 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 }
 
 // ---- parameters: ids, and one table of type, default and range (the only place ranges live)
-#define PROTO_PARAM_COUNT 29
+#define PROTO_PARAM_COUNT 31
 #define PROTO_PARAM_ALL 255  // PARAM_GET: every parameter
 #define PROTO_PARAM_PID_KP 0  // float, 1/rad: steering PID proportional gain: duty (-1..1) per rad of steering error
 #define PROTO_PARAM_PID_KI 1  // float, 1/(rad s): steering PID integral gain
@@ -798,6 +798,8 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_KALMAN_Q_BIAS 26  // float, (deg/s)^2/s: Kalman process noise of the gyro bias (per second)
 #define PROTO_PARAM_KALMAN_R 27  // float, deg^2: Kalman measurement noise of the accelerometer roll
 #define PROTO_PARAM_STEER_COUNTS_PER_REV 28  // int, counts: steering encoder counts per steering revolution (200 ppr x4, no gearing)
+#define PROTO_PARAM_SPEED_MPS 29  // float, m/s: forward speed for the accelerometer-roll compensation (v psi'); 0 with imu_height_m 0: plain atan2
+#define PROTO_PARAM_IMU_HEIGHT_M 30  // float, m: IMU height above the ground for the compensation's roll-acceleration term (h phi'')
 #define PROTO_PARAM_FLAG_INT 1      // value must be integral
 #define PROTO_PARAM_FLAG_LIVE 2     // may change while armed
 #define PROTO_PARAM_FLAG_ALLOWED 4  // only the values listed in proto_param_allowed[]
@@ -835,6 +837,8 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {0.003f, 1e-06f, 1.0f, 0},  // 26 kalman_q_bias
     {0.03f, 1e-06f, 1.0f, 0},  // 27 kalman_r
     {800.0f, 4.0f, 60000.0f, PROTO_PARAM_FLAG_INT},  // 28 steer_counts_per_rev
+    {2.778f, 0.0f, 20.0f, PROTO_PARAM_FLAG_LIVE},  // 29 speed_mps
+    {0.4f, 0.0f, 2.0f, 0},  // 30 imu_height_m
 };
 struct ProtoParamAllowed {
     uint8_t id;

@@ -40,14 +40,14 @@ def test_yaw_term_from_the_z_gyro():
 
 
 def test_roll_acceleration_term_follows_a_ramp_of_the_roll_rate():
-    """phi_ddot constant: the low-passed gyro difference converges to it, then the roll is exact."""
+    """phi_ddot constant: the gyro difference over dt is it, and the roll is exact from the second step."""
     h, phi_ddot, dt = 0.4, 3.0, 0.002
-    ar = AccelRoll(speed_mps=0.0, imu_height_m=h, rate_tau_s=0.01)
-    for k in range(200):
+    ar = AccelRoll(speed_mps=0.0, imu_height_m=h)
+    for k in range(3):
         phi = 5 * DEG
         f = MPU6050Model.true_signals(phi, phi_ddot * k * dt, 0.0, h * phi_ddot)
         got = ar.update(f[1], f[2], f[3], f[5], phi, dt)
-    assert ar.phi_ddot_rad_s2 == pytest.approx(phi_ddot, rel=1e-6)
+    assert ar.phi_ddot_rad_s2 == pytest.approx(phi_ddot, rel=1e-9)
     assert got == pytest.approx(5.0, abs=1e-6)
 
 
@@ -57,10 +57,10 @@ def test_off_is_the_plain_atan2():
 
 
 @pytest.mark.parametrize("setter, bad", [("set_speed", -1.0), ("set_speed", float("nan")), ("set_speed", 25.0),
-                                         ("set_imu_height", 3.0), ("set_rate_tau", -0.1), ("set_rate_tau", 1.0)])
+                                         ("set_imu_height", 3.0), ("set_imu_height", -0.1)])
 def test_bad_parameters_are_rejected_and_not_stored(setter, bad):
     ar = AccelRoll(speed_mps=2.0, imu_height_m=0.4)
-    before = (ar.speed_mps, ar.imu_height_m, ar.rate_tau_s)
+    before = (ar.speed_mps, ar.imu_height_m)
     with pytest.raises(ParameterError):
         getattr(ar, setter)(bad)
-    assert (ar.speed_mps, ar.imu_height_m, ar.rate_tau_s) == before
+    assert (ar.speed_mps, ar.imu_height_m) == before
