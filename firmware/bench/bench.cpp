@@ -26,9 +26,21 @@ static FuzzyF ff;
 static PidQ pq;
 static PidF pf;
 
-enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_N };
+static AccelRollQ arq;   // the compensated accelerometer roll (accel_roll_q.h), on at the bench's 10 km/h
+static float ar_gx_prev_f;
+
+// The same in float (accel_roll.py's formula): A = (v psi' + h phi'') / g, atan2(ay + A az, az - A ay).
+static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_prev, float dt) {
+    float x2 = phi_prev * phi_prev;
+    float sec = 1.0f + x2 * (0.5f + x2 * (5.0f / 24.0f));
+    float a = (-2.778f * gz * sec + 0.4f * (gx - ar_gx_prev_f) / dt) * (0.0174533f / 9.80665f);
+    ar_gx_prev_f = gx;
+    return atan2f(ay + a * az, az - a * ay) * 57.29578f;
+}
+
+enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_N };
 static const char* const NAMES[ST_N] = {"accel_roll", "kalman", "membership_inference", "critic_update", "pid",
-                                        "control_step", "control_step_inner"};
+                                        "control_step", "control_step_inner", "accel_roll_compensated"};
 static uint16_t worst[ST_N][2];
 static uint16_t overhead;
 
@@ -53,6 +65,8 @@ int main() {
         overhead = t;
     }
     csf.init(); kf.init(); ff.init(); pf.init();
+    arq.set_speed(2.778);
+    arq.set_imu_height(0.4);
     uint32_t lcg = 12345;
     int32_t phase_q = 0;
     float delta_ref_f = 0;
@@ -78,6 +92,16 @@ int main() {
         float acc_f = 0;
         MEASURE(ST_ATAN, 0, acc_q = fx::atan2_deg(ay, az));
         MEASURE(ST_ATAN, 1, acc_f = atan2f((float)ay, (float)az) * 57.29578f);
+        {
+            int32_t gz_q = (int32_t)noise * 4096L, phi_prev_q = fx::mul(kq.angle, 1199381129L, 30);
+            float gz_f = noise * (1.0f / 1024.0f), phi_prev_f = kf.angle * 0.017453292f;
+            volatile int32_t comp_q;
+            volatile float comp_f;
+            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(ay, az, fx::mul(gx, 8196502L, 8), gz_q, phi_prev_q, 1000));
+            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(ay, az, gx * (1.0f / 131.0f), gz_f, phi_prev_f, 0.001f));
+            (void)comp_q;
+            (void)comp_f;
+        }
         int32_t rate_q = fx::mul(gx, 8196502L, 8);
         float rate_f = gx * (1.0f / 131.0f);
         if (i == 0) { kq.set_angle(acc_q); kf.angle = acc_f; }
