@@ -36,6 +36,7 @@ def rows(case_names):
                 "case": name, "controller": ctrl, "balanced": m.balanced,
                 "overshoot_deg": m.overshoot_deg, "settling_time_s": m.settling_time_s,
                 "band_deg": m.settling_band_deg, "rms_error_deg": m.rms_error_deg,
+                "tracking_rms_deg": m.tracking_rms_deg,
                 "peak_torque_Nm": m.peak_torque_Nm,
                 "paper_overshoot_deg": paper.get("overshoot_deg"),
                 "paper_settling_time_s": paper.get("settling_time_s"),
@@ -44,14 +45,15 @@ def rows(case_names):
 
 def markdown(result_rows) -> str:
     head = ("| case | controller | balanced | overshoot (deg) | settling (s) [band] | RMS error (deg) "
-            "| peak torque (N m) | paper overshoot (deg) | paper settling (s) |")
-    lines = [head, "|" + "---|" * 9]
+            "| tracking RMS, last period (deg) | peak torque (N m) | paper overshoot (deg) | paper settling (s) |")
+    lines = [head, "|" + "---|" * 10]
     for r in result_rows:
         if not r["balanced"]:
-            ours = "fell | - | - | - | -"
+            ours = "fell | - | - | - | - | -"
         else:
+            track = "-" if r["tracking_rms_deg"] is None else f"{r['tracking_rms_deg']:.3f}"
             ours = (f"yes | {_fmt(r['overshoot_deg'])} | {_fmt(r['settling_time_s'])} [{r['band_deg']:.2f}] | "
-                    f"{_fmt(r['rms_error_deg'], 3)} | {_fmt(r['peak_torque_Nm'], 1)}")
+                    f"{_fmt(r['rms_error_deg'], 3)} | {track} | {_fmt(r['peak_torque_Nm'], 1)}")
         pov = "-" if r["paper_overshoot_deg"] is None else f"{r['paper_overshoot_deg']:.1f}"
         pst = "-" if r["paper_settling_time_s"] is None else f"{r['paper_settling_time_s']:.1f}"
         lines.append(f"| {r['case']} | {r['controller']} | {ours} | {pov} | {pst} |")
@@ -69,7 +71,8 @@ def main(argv=None) -> int:
         return 2
     print(markdown(rows(names)))
     print("\nPeak torque is the largest mean PID torque over one 10 ms tick; in ideal mode it includes the "
-          "derivative-on-error kick (Kd times the reference jump, an impulse of the ideal actuator).")
+          "derivative-on-error kick (Kd times the reference jump, an impulse of the ideal actuator). "
+          "Tracking RMS (sine cases): hil_sim.metrics tracking_rms_deg over the last period (6 s) of the run.")
     return 0
 
 
