@@ -39,8 +39,27 @@ static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_
 }
 
 enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_N };
-static const char* const NAMES[ST_N] = {"accel_roll", "kalman", "membership_inference", "critic_update", "pid",
-                                        "control_step", "control_step_inner", "accel_roll_compensated"};
+// Stage names in flash: the bench's RAM is tight (all the fixed and float objects at once), and a stack
+// that runs into .bss corrupts the figures silently.
+#ifdef __AVR__
+#define NAME_READ_CHAR(p) ((char)pgm_read_byte(p))
+#define NAME_READ_PTR(p) ((const char*)pgm_read_word(p))
+#else
+#define NAME_READ_CHAR(p) (*(p))
+#define NAME_READ_PTR(p) (*(p))
+#endif
+static const char N_ATAN[] FX_PROGMEM = "accel_roll";
+static const char N_KALMAN[] FX_PROGMEM = "kalman";
+static const char N_INFER[] FX_PROGMEM = "membership_inference";
+static const char N_CRITIC[] FX_PROGMEM = "critic_update";
+static const char N_PID[] FX_PROGMEM = "pid";
+static const char N_STEP[] FX_PROGMEM = "control_step";
+static const char N_INNER[] FX_PROGMEM = "control_step_inner";
+static const char N_COMP[] FX_PROGMEM = "accel_roll_compensated";
+static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP};
+static void puts_flash(const char* p) {
+    for (char c = NAME_READ_CHAR(p); c; c = NAME_READ_CHAR(++p)) io_putc(c);
+}
 static uint16_t worst[ST_N][2];
 static uint16_t overhead;
 
@@ -130,7 +149,7 @@ int main() {
     io_putc('\n');
     for (uint8_t s = 0; s < ST_N; ++s) {
         io_puts("cycles ");
-        io_puts(NAMES[s]);
+        puts_flash(NAME_READ_PTR(&NAMES[s]));
         io_putc(' ');
         io_putl(worst[s][0]);
         io_putc(' ');
