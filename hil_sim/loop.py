@@ -23,7 +23,8 @@ from typing import Optional
 import numpy as np
 
 from .bikes import get_bike, scale_mass
-from .control.fuzzy import DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
+from .control.fuzzy import BENCH_CONSEQUENTS, DEFAULT_CONSEQUENTS, CriticNeuroFuzzy, FixedFIS
+from .control.accel_roll import AccelRoll
 from .control.kalman import KalmanRoll, roll_from_accel
 from .control.lqr import LQRBalance
 from .control.pid import PID
@@ -42,25 +43,35 @@ class ControllerConfig:
     None means "the default for this actuator mode" (the paper's simulation or bench values)."""
     outer_period_s: float = 0.01      # outer (fuzzy / LQR) period; de is per this period
     loop_period_s: float = 0.002      # firmware loop (sensors, Kalman, PID) in "motor" mode: 500 Hz
-    k1: Optional[float] = None        # critic r = k1 e + k2 de (eq 15); paper: 0.05 (sim), 0.4 (bench)
-    k2: Optional[float] = None        # paper: 0.01 (sim), 0.3 (bench)
-    eta: Optional[float] = None       # learning rate; paper: 0.5 (sim), 1.0 (bench)
+    # critic r = k1 e + k2 de (eq 15) and learning rate eta. Paper: 0.05/0.01/0.5 (sim), 0.4/0.3/1.0 (bench);
+    # ours, tuned for a 10 ms tick (docs/controllers.md "Tuning in closed loop"): 0.002/0.02/1.0 (ideal),
+    # 0.02/0.3/1.0 (motor)
+    k1: Optional[float] = None
+    k2: Optional[float] = None
+    eta: Optional[float] = None
     delta_max_rad: float = 0.6        # steering reference limit (about 34 deg)
     pid_kp: Optional[float] = None    # inner PID; paper: 300/100/200 (sim, N m per rad), 40/0.001/1 (bench)
     pid_ki: Optional[float] = None
     pid_kd: Optional[float] = None
-    consequents: Optional[list] = None  # 9x3 initial consequents; default: DEFAULT_CONSEQUENTS
+    consequents: Optional[list] = None  # 9x3 initial consequents; default: DEFAULT_CONSEQUENTS (ideal),
+                                        # BENCH_CONSEQUENTS (motor)
     # Ideal mode only: where the continuous PID takes its derivative. "error" (Simulink's PID block, which
     # the paper's MATLAB simulation most likely used) follows the reference closely; "measurement" (no kick,
     # the firmware's choice) lags it by about Kp/Kd = 0.67 s with the paper's gains. See docs/controllers.md.
     pid_derivative: str = "error"
     supply_V: float = 24.0            # bench motor supply
+    # Motor mode: the accelerometer roll's lateral-acceleration compensation (hil_sim.control.accel_roll).
+    # "full": v psi' + h phi''; "yaw": v psi' only; "none": the paper's plain atan2(ay, az).
+    accel_compensation: str = "full"
+    speed_mps: Optional[float] = None     # the firmware's speed parameter; None: the scenario's speed
+    imu_height_m: Optional[float] = None  # the firmware's IMU height parameter; None: the bike's
 
     def resolved(self, actuator: str) -> "ControllerConfig":
         sim = actuator == "ideal"
-        defaults = dict(k1=0.05 if sim else 0.4, k2=0.01 if sim else 0.3, eta=0.5 if sim else 1.0,
+        defaults = dict(k1=0.002 if sim else 0.02, k2=0.02 if sim else 0.3, eta=1.0,
                         pid_kp=300.0 if sim else 40.0, pid_ki=100.0 if sim else 0.001,
-                        pid_kd=200.0 if sim else 1.0)
+                        pid_kd=200.0 if sim else 1.0,
+                        consequents=[list(r) for r in (DEFAULT_CONSEQUENTS if sim else BENCH_CONSEQUENTS)])
         return replace(self, **{k: (getattr(self, k) if getattr(self, k) is not None else v)
                                 for k, v in defaults.items()})
 
@@ -100,9 +111,10 @@ def make_outer_controller(name: str, cfg: ControllerConfig):
 
 
 def run_scenario(sc: Scenario, controller: Optional[str] = None, cfg: Optional[ControllerConfig] = None,
-                 outer_factory=None) -> RunResult:
+                 outer_factory=None, twin_factory=None) -> RunResult:
     """Run one scenario; `outer_factory(cfg)` may supply another outer controller with the same step()
-    interface (the fixed-point core, for example)."""
+    interface (the fixed-point core, for example); in motor mode `twin_factory(cfg, outer, counts_per_rad,
+    speed_mps=, imu_height_m=)` another whole control step with FirmwareTwin's interface."""
     if controller is not None:
         sc = sc.with_controller(controller)
     base = cfg or ControllerConfig()
@@ -114,9 +126,9 @@ def run_scenario(sc: Scenario, controller: Optional[str] = None, cfg: Optional[C
     if sc.actuator == "ideal":
         traj, outer = _run_ideal(sc, cfg, bike, plant, rng, outer_factory)
     else:
-        traj, outer = _run_motor(sc, cfg, bike, plant, rng, outer_factory)
+        traj, outer = _run_motor(sc, cfg, bike, plant, rng, outer_factory, twin_factory)
     m = compute_metrics(traj["t_s"], traj["phi_deg"], traj["phi_ref_deg"], traj["torque_Nm"],
-                        band_deg=sc.settling_band_deg)
+                        band_deg=sc.settling_band_deg, period_s=sc.reference.period_s, duration_s=sc.duration_s)
     cons = np.array(outer.consequents, dtype=float) if hasattr(outer, "consequents") else None
     return RunResult(sc, cfg, traj, m, cons)
 
@@ -213,28 +225,68 @@ def _plant_row(plant) -> dict:
                 x_m=plant.x_m, y_m=plant.y_m)
 
 
+ACCEL_COMPENSATIONS = ("full", "yaw", "none")
+GYRO_CAL_SAMPLES = 256   # firmware/src/app.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
+
+
+def mean_counts(values) -> int:
+    """app.cpp's bias average: the sum over n rounded half away from zero (C division truncates)."""
+    n, s = len(values), int(sum(values))
+    return (abs(s) + n // 2) // n * (1 if s >= 0 else -1)
+
+
 class FirmwareTwin:
     """The firmware's control step in double precision: raw sensor counts in, PWM duty and direction out.
 
-    Kalman roll filter -> outer controller every `decimation` ticks -> steering PID on the encoder angle.
-    The fixed-point core (firmware/core) and the firmware in HIL mode do exactly this, tick for tick."""
+    Compensated accelerometer roll + Kalman roll filter -> outer controller every `decimation` ticks ->
+    steering PID on the encoder angle. The fixed-point core (firmware/core) and the firmware in HIL mode do
+    exactly this, tick for tick. Around it, the firmware's start procedure (the bench's held start):
+    `calibrate()` takes the gyro biases from still samples and restarts the filter, the filter then runs while
+    the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history."""
 
-    def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float):
+    def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float, speed_mps: float = 0.0,
+                 imu_height_m: float = 0.0):
+        if cfg.accel_compensation not in ACCEL_COMPENSATIONS:
+            raise ValueError(f"accel_compensation must be one of {', '.join(ACCEL_COMPENSATIONS)}, "
+                             f"got {cfg.accel_compensation!r}")
         self.cfg = cfg
         self.outer = outer
         self.dt = cfg.loop_period_s
         self.decimation = max(1, int(round(cfg.outer_period_s / cfg.loop_period_s)))
         self.kalman = KalmanRoll()
         self.pid = PID(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, -1.0, 1.0)
+        comp = cfg.accel_compensation
+        self.accel_roll = AccelRoll(speed_mps if comp != "none" else 0.0,
+                                    imu_height_m if comp == "full" else 0.0)
         self.counts_per_rad = counts_per_rad
+        self.gyro_bias_lsb = (0, 0)   # X, Z
+        self.reset()
+
+    def reset(self):
+        """ControlStep::reset(): the filter restarts from the next accelerometer roll."""
+        self.kalman = KalmanRoll()
+        self.accel_roll.reset()
+        self.pid.reset()
+        self.outer.reset()
         self.tick = 0
         self.delta_ref = 0.0
         self.phi_est_rad = 0.0
 
+    def calibrate(self, samples) -> None:
+        """Gyro X and Z biases from still samples (the firmware's start calibration), then reset()."""
+        self.gyro_bias_lsb = (mean_counts([c[4] for c in samples]), mean_counts([c[6] for c in samples]))
+        self.reset()
+
+    def release(self) -> None:
+        """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running)."""
+        self.outer.reset()
+        self.pid.reset()
+
     def step(self, counts, encoder_count: int, phi_ref_rad: float):
-        ax, ay, az, _temp, gx, _gy, _gz = counts
-        acc_roll_deg = math.degrees(roll_from_accel(ay, az))
-        rate_dps = float(gyro_counts_to_dps(gx))
+        ax, ay, az, _temp, gx, _gy, gz = counts
+        rate_dps = float(gyro_counts_to_dps(gx - self.gyro_bias_lsb[0]))
+        gz_dps = float(gyro_counts_to_dps(gz - self.gyro_bias_lsb[1]))
+        acc_roll_deg = self.accel_roll.update(ay, az, rate_dps, gz_dps, self.phi_est_rad, self.dt)
         if self.tick == 0:
             self.kalman.set_angle(acc_roll_deg)
         phi_deg = self.kalman.step(acc_roll_deg, rate_dps, self.dt)
@@ -247,7 +299,21 @@ class FirmwareTwin:
         return abs(u), (1 if u >= 0 else 0)
 
 
-def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
+def held_start(twin, imu, plant, enc, sc, dt) -> None:
+    """The bench's start: the bike held still at phi0 for sc.hold_s (gyro calibration, then the filter
+    settles on the static roll), then released. Nothing of the hold is logged; t = 0 is the release."""
+    n = _steps(sc.hold_s, dt)
+    if n == 0:
+        return
+    still = lambda: imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
+    n_cal = min(GYRO_CAL_SAMPLES, n)
+    twin.calibrate([still() for _ in range(n_cal)])
+    for _ in range(n - n_cal):
+        twin.step(still(), enc.count(plant.delta_rad), sc.reference.at(0.0) * DEG)
+    twin.release()
+
+
+def _run_motor(sc, cfg, bike, plant, rng, outer_factory, twin_factory=None):
     from .motor import DCMotor
     if sc.controller == "lqr":
         raise ValueError("the LQR yardstick runs with the ideal actuator only (actuator = \"ideal\")")
@@ -256,7 +322,11 @@ def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
     imu = MPU6050Model(rng=rng, noise_scale=sc.sensor_noise_scale)
     enc = QuadratureEncoder()
     outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg)
-    twin = FirmwareTwin(cfg, outer, enc.counts_per_rad)
+    twin = (twin_factory or FirmwareTwin)(cfg, outer, enc.counts_per_rad,
+                                          speed_mps=cfg.speed_mps if cfg.speed_mps is not None else sc.speed_mps,
+                                          imu_height_m=(cfg.imu_height_m if cfg.imu_height_m is not None
+                                                        else bike.imu_height_m))
+    held_start(twin, imu, plant, enc, sc, dt)
     log = _Log()
     for k in range(_steps(sc.duration_s, dt) + 1):
         t = k * dt
@@ -273,4 +343,4 @@ def _run_motor(sc, cfg, bike, plant, rng, outer_factory):
             log.add(t_s=t + dt, phi_ref_deg=phi_ref / DEG, delta_ref_deg=twin.delta_ref / DEG, torque_Nm=torque,
                     phi_est_deg=twin.phi_est_rad / DEG, roll_torque_Nm=tau_d, speed_kmh=v_kmh, **_plant_row(plant))
             break
-    return log.trajectory(), outer
+    return log.trajectory(), twin.outer

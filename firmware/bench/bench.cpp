@@ -26,9 +26,40 @@ static FuzzyF ff;
 static PidQ pq;
 static PidF pf;
 
-enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_N };
-static const char* const NAMES[ST_N] = {"accel_roll", "kalman", "membership_inference", "critic_update", "pid",
-                                        "control_step", "control_step_inner"};
+static AccelRollQ arq;   // the compensated accelerometer roll (accel_roll_q.h), on at the bench's 10 km/h
+static float ar_gx_prev_f;
+
+// The same in float (accel_roll.py's formula): A = (v psi' + h phi'') / g, atan2(ay + A az, az - A ay).
+static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_prev, float dt) {
+    float x2 = phi_prev * phi_prev;
+    float sec = 1.0f + x2 * (0.5f + x2 * (5.0f / 24.0f));
+    float a = (-2.778f * gz * sec + 0.4f * (gx - ar_gx_prev_f) / dt) * (0.0174533f / 9.80665f);
+    ar_gx_prev_f = gx;
+    return atan2f(ay + a * az, az - a * ay) * 57.29578f;
+}
+
+enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_N };
+// Stage names in flash: the bench's RAM is tight (all the fixed and float objects at once), and a stack
+// that runs into .bss corrupts the figures silently.
+#ifdef __AVR__
+#define NAME_READ_CHAR(p) ((char)pgm_read_byte(p))
+#define NAME_READ_PTR(p) ((const char*)pgm_read_word(p))
+#else
+#define NAME_READ_CHAR(p) (*(p))
+#define NAME_READ_PTR(p) (*(p))
+#endif
+static const char N_ATAN[] FX_PROGMEM = "accel_roll";
+static const char N_KALMAN[] FX_PROGMEM = "kalman";
+static const char N_INFER[] FX_PROGMEM = "membership_inference";
+static const char N_CRITIC[] FX_PROGMEM = "critic_update";
+static const char N_PID[] FX_PROGMEM = "pid";
+static const char N_STEP[] FX_PROGMEM = "control_step";
+static const char N_INNER[] FX_PROGMEM = "control_step_inner";
+static const char N_COMP[] FX_PROGMEM = "accel_roll_compensated";
+static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP};
+static void puts_flash(const char* p) {
+    for (char c = NAME_READ_CHAR(p); c; c = NAME_READ_CHAR(++p)) io_putc(c);
+}
 static uint16_t worst[ST_N][2];
 static uint16_t overhead;
 
@@ -53,6 +84,8 @@ int main() {
         overhead = t;
     }
     csf.init(); kf.init(); ff.init(); pf.init();
+    arq.set_speed(2.778);
+    arq.set_imu_height(0.4);
     uint32_t lcg = 12345;
     int32_t phase_q = 0;
     float delta_ref_f = 0;
@@ -78,6 +111,16 @@ int main() {
         float acc_f = 0;
         MEASURE(ST_ATAN, 0, acc_q = fx::atan2_deg(ay, az));
         MEASURE(ST_ATAN, 1, acc_f = atan2f((float)ay, (float)az) * 57.29578f);
+        {
+            int32_t gz_q = (int32_t)noise * 4096L, phi_prev_q = fx::mul(kq.angle, 1199381129L, 30);
+            float gz_f = noise * (1.0f / 1024.0f), phi_prev_f = kf.angle * 0.017453292f;
+            volatile int32_t comp_q;
+            volatile float comp_f;
+            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(ay, az, fx::mul(gx, 8196502L, 8), gz_q, phi_prev_q, 1000));
+            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(ay, az, gx * (1.0f / 131.0f), gz_f, phi_prev_f, 0.001f));
+            (void)comp_q;
+            (void)comp_f;
+        }
         int32_t rate_q = fx::mul(gx, 8196502L, 8);
         float rate_f = gx * (1.0f / 131.0f);
         if (i == 0) { kq.set_angle(acc_q); kf.angle = acc_f; }
@@ -106,7 +149,7 @@ int main() {
     io_putc('\n');
     for (uint8_t s = 0; s < ST_N; ++s) {
         io_puts("cycles ");
-        io_puts(NAMES[s]);
+        puts_flash(NAME_READ_PTR(&NAMES[s]));
         io_putc(' ');
         io_putl(worst[s][0]);
         io_putc(' ');
