@@ -11,6 +11,7 @@ void ControlStep::reset() {
     kalman.reset();
     fuzzy.reset();
     pid.reset();
+    accel.reset();
     phi_acc = phi = delta = delta_ref = out = 0;
     phase = 0;
     outer_tick = false;
@@ -51,24 +52,47 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
     return FX_OK;
 }
 
+int8_t ControlStep::set_speed(double v) { return accel.set_speed(v); }
+int8_t ControlStep::set_imu_height(double h) { return accel.set_imu_height(h); }
+
 int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us) {
+    return step(ay, az, gx, 0, enc, dt_us);
+}
+
+int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
     using namespace fx;
-    if (dt_us != dt_us_cached) {  // round(dt_us * 2^31 / 1e6): once per change of the loop period
-        dt_q = (int32_t)(((uint64_t)dt_us * 2147483648ULL + 500000ULL) / 1000000ULL);
+    if (dt_us != dt_us_cached) {  // dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19: once per change
+        dt_q = mulq<19>((int32_t)dt_us, 1125899907L);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
         dt_us_cached = dt_us;
     }
-    phi_acc = atan2_deg(ay, az);
-    int32_t rate = mul(gx, gyro_k, 8);
+    int32_t rate = mul16_shr8(gyro_k, gx);
+    // compensated with the previous step's filtered roll (phi); the plain atan2 when speed = height = 0
+    phi_acc = accel.update(ay, az, rate, (accel.k_yaw != 0) ? mul16_shr8(gyro_k, gz) : 0, phi, dt_us);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;
     }
     int32_t angle = kalman.update(phi_acc, rate, dt_q);
-    phi = mul(angle, RAD_PER_DEG_Q36, FXQ_DEG + 36 - FXQ_RAD);
+    phi = mulq<FXQ_DEG + 36 - FXQ_RAD>(angle, RAD_PER_DEG_Q36);
+    // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
+    // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
+    // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than
+    // slices, the whole tick runs at once (no delay).
     outer_tick = (phase == 0);
-    if (outer_tick) delta_ref = fuzzy.step(phi_ref, phi);
+    if (outer_tick) fuzzy.begin(phi_ref, phi);
+    if (fuzzy.busy()) {
+        bool done;
+        if (decimation < FX_FUZZY_SLICES) {
+            while (!fuzzy.run_slice()) {}
+            done = true;
+        } else {
+            done = fuzzy.run_slice();
+        }
+        if (done) delta_ref = fuzzy.delta_ref;
+    }
     if (++phase >= decimation) phase = 0;
-    delta = mul(enc, enc_k, 8);
+    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
+    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mulq<8>(enc, enc_k);
     out = pid.update(delta_ref, delta, dt_q);
     return out;
 }
