@@ -60,11 +60,11 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n);
 
 namespace hal {
 // ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (RX and TX
-// rings of 128 bytes) and the Arduino core's millis() (Timer0).
+// rings of 128 bytes); wall time counts control ticks (Timer2), so it starts with tick_init.
 void serial_begin(uint32_t baud);
 int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking
 void serial_write(const uint8_t* data, uint8_t n);  // blocks only while the TX ring is full (20 us per byte)
 uint16_t serial_rx_overflows();                 // bytes lost to a full RX ring (wraps)
-uint32_t millis_now();
+uint32_t millis_now();                          // ms since the first tick_init, in steps of the tick period
 }  // namespace hal

@@ -271,9 +271,14 @@ uint16_t encoder_errors() {
 // ============================================================ control tick
 static const uint8_t TICK_COUNTS = 250;  // OCR2A + 1
 static volatile uint32_t ticks;
+static volatile uint32_t ms;  // wall time: the tick period (1, 2 or 4 ms) added per tick, never reset
+static uint8_t period_ms;
 static uint16_t rate_hz, period_us, cycles_per_count;
 
-ISR(TIMER2_COMPA_vect) { ticks++; }
+ISR(TIMER2_COMPA_vect) {
+    ticks++;
+    ms += period_ms;
+}
 
 bool tick_init(uint16_t hz) {
     uint8_t cs;
@@ -295,6 +300,7 @@ bool tick_init(uint16_t hz) {
     }
     rate_hz = hz;
     period_us = (uint16_t)(1000000UL / hz);
+    period_ms = (uint8_t)(1000u / hz);
     return true;
 }
 
@@ -348,8 +354,6 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n) {
 // byte, no vtable, 128-byte rings. TX: one tick's frames never wait for the line. RX: the loop reads
 // between ticks, and at 500 kbaud up to 115 bytes arrive during an outer tick (2.3 ms); HardwareSerial's
 // 64 bytes would drop a fast sender's bytes there.
-#include <Arduino.h>  // millis() (Timer0, the core's)
-
 namespace hal {
 namespace {
 const uint8_t RX_SIZE = 128, TX_SIZE = 128;  // powers of two: the indices wrap with a mask
@@ -397,7 +401,13 @@ void serial_write(const uint8_t* data, uint8_t n) {
 
 uint16_t serial_rx_overflows() { return rx_overflows; }
 
-uint32_t millis_now() { return millis(); }
+// Milliseconds since boot from the control tick (Timer2), not the Arduino core's Timer0: no second timer
+// interrupt (80 cycles every 1.024 ms) jittering the loop, and a tick's time is a whole number of periods.
+uint32_t millis_now() {
+    uint32_t m;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { m = ms; }
+    return m;
+}
 }  // namespace hal
 
 ISR(USART_RX_vect) {
