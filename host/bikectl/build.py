@@ -33,7 +33,10 @@ DEFAULT_TIMEOUT_S = 900.0
 _SIZE_RE = re.compile(r"^(RAM|Flash):\s.*\(used (\d+) bytes from (\d+) bytes\)", re.M)
 # One line per compiled translation unit in PlatformIO's non-verbose output.
 _COMPILING_RE = re.compile(r"^Compiling (\S+)", re.M)
-_ERROR_LINE_RE = re.compile(r"(error|Error|\*\*\*|undefined reference|multiple definition)")
+_ERROR_LINE_RE = re.compile(r"(error|Error|\*\*\*|undefined reference|multiple definition|overflowed by)")
+# ld's "region `text' overflowed by N bytes": the program does not fit the flash (or RAM for `data')
+_OVERFLOW_RE = re.compile(r"region [`'](\w+)' overflowed by (\d+) bytes")
+_REGION_NAMES = {"text": "flash", "data": "RAM"}
 
 
 @dataclass
@@ -182,9 +185,15 @@ def build(
     seconds = time.monotonic() - t0
     output = proc.stdout or ""
     if proc.returncode != 0:
+        over = _OVERFLOW_RE.search(output)
+        hint = ""
+        if over:
+            region = _REGION_NAMES.get(over.group(1), over.group(1))
+            hint = ("\nthe firmware does not fit: %s bytes over the UNO's %s; shrink the program "
+                    "(avr-nm --size-sort -C on the .elf shows the largest symbols)" % (over.group(2), region))
         raise BikectlError(
-            "firmware build `pio run -e %s` failed in %s (exit %d):\n%s"
-            % (env, project, proc.returncode, _error_excerpt(output))
+            "firmware build `pio run -e %s` failed in %s (exit %d):\n%s%s"
+            % (env, project, proc.returncode, _error_excerpt(output), hint)
         )
 
     build_dir = _build_dir(project, env)

@@ -160,6 +160,19 @@ def test_compile_error_is_a_clear_bikectl_error(tmp_path):
     assert "src/main.cpp:2" in msg and "undeclared_thing" in msg
 
 
+def test_program_too_big_for_the_flash_says_so_and_by_how_much(tmp_path):
+    shutil.copytree(FIXTURE, tmp_path / "p", ignore=shutil.ignore_patterns(".pio"))
+    # 2 x 17,000 bytes of flash data (an AVR array stays under 32 KB): more than the 32,256 B the UNO
+    # leaves beside optiboot
+    (tmp_path / "p" / "src" / "main.cpp").write_text(
+        "#include <Arduino.h>\n#include <avr/pgmspace.h>\n"
+        "const uint8_t a[17000] PROGMEM = {1};\nconst uint8_t b[17000] PROGMEM = {2};\n"
+        "void setup() { Serial.begin(9600); }\n"
+        "void loop() { unsigned i = millis() % 17000; Serial.write(pgm_read_byte(&a[i]) + pgm_read_byte(&b[i])); }\n")
+    with pytest.raises(BikectlError, match=r"does not fit: \d+ bytes over the UNO's flash"):
+        bbuild.build("uno", tmp_path / "p")
+
+
 def test_unknown_env_and_missing_project_are_errors(tmp_path):
     with pytest.raises(BikectlError, match=r"unknown PlatformIO environment 'nope'.*known: uno, native"):
         bbuild.build("nope", FIXTURE)
