@@ -109,6 +109,7 @@ class Scenario:
     disturbance: tuple = ()
     speed_change: tuple = ()
     paper: dict = field(default_factory=dict)  # the paper's published figures for this case (built-ins only)
+    faults: tuple = ()  # hil_sim.events.Fault: firmware-side faults, run by `bikectl hil` only
 
     @property
     def speed_mps(self) -> float:
@@ -200,7 +201,7 @@ _TOP_FLOATS = {"speed_kmh": {"nonneg": True}, "speed_mps": {"nonneg": True}, "ma
                "settling_band_deg": {"positive": True}}
 _TOP_STRS = {"name": None, "description": None, "bike": None, "controller": CONTROLLERS,
              "actuator": ACTUATORS, "sensors": SENSORS}
-_TABLES = ("reference", "controller_params", "disturbance", "speed_change")
+_TABLES = ("reference", "controller_params", "disturbance", "speed_change", "fault")
 
 
 def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
@@ -274,6 +275,27 @@ def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
                     raise ScenarioError(f"{w}: missing field(s) {', '.join(missing)}")
                 out.append(cls(**{n: _expect(w, n, item[n], float, nonneg=n != "roll_torque_Nm") for n in names}))
             kw[key] = tuple(out)
+    if "fault" in data:
+        # [[fault]]: timed events for firmware-in-the-loop runs (hil_sim/events.py); a push and a speed change
+        # are physics, so they join the disturbances and speed changes that the reference loop runs too.
+        from .events import fault_from_dict
+        items = data["fault"]
+        if isinstance(items, dict):
+            items = [items]
+        if not isinstance(items, list):
+            raise ScenarioError(f"{where}: 'fault' must be an array of tables ([[fault]])")
+        faults = []
+        for i, item in enumerate(items):
+            w = f"{where} [[fault]] #{i + 1}"
+            if not isinstance(item, dict):
+                raise ScenarioError(f"{w}: must be a table")
+            faults.append(fault_from_dict(item, w, _expect))
+        for f in faults:
+            if f.kind == "push":
+                kw["disturbance"] = kw.get("disturbance", ()) + (Disturbance(f.start_s, f.duration_s, f.roll_torque_Nm),)
+            elif f.kind == "speed_change":
+                kw["speed_change"] = kw.get("speed_change", ()) + (SpeedChange(f.start_s, f.speed_kmh),)
+        kw["faults"] = tuple(faults)
     return Scenario(**kw)
 
 

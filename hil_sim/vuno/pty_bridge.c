@@ -45,6 +45,18 @@ static void uart_out_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 {
 	(void)irq;
 	pty_bridge_t *b = (pty_bridge_t *)param;
+	if (b->channel) {
+		if (b->ch_out_len < sizeof(b->ch_out))
+			b->ch_out[b->ch_out_len++] = (uint8_t)value;
+		else
+			b->ch_dropped++;
+		if ((uint8_t)value == 0) {
+			b->ch_delim_total++;
+			if (b->ch_delims < sizeof(b->ch_delim_cycle) / sizeof(b->ch_delim_cycle[0]))
+				b->ch_delim_cycle[b->ch_delims++] = b->clock ? b->clock() : b->avr->cycle;
+		}
+		return;
+	}
 	/* A real UNO's USB bridge drops what the AVR sends while no program has the port open; so do we,
 	 * so that the next client never reads stale output. */
 	if (!b->connected || b->out_len >= sizeof(b->out)) {
@@ -152,8 +164,38 @@ static void check_baud(pty_bridge_t *b)
 	}
 }
 
+void pty_bridge_channel_feed(pty_bridge_t *b)
+{
+	while (b->ch_in_head < b->ch_in_len && b->rx_ready)
+		avr_raise_irq(b->uart_in, b->ch_in[b->ch_in_head++]);
+	if (b->ch_in_head == b->ch_in_len)
+		b->ch_in_head = b->ch_in_len = 0;
+}
+
+int pty_bridge_channel_send(pty_bridge_t *b, const uint8_t *p, size_t n)
+{
+	if (b->ch_in_head == b->ch_in_len)
+		b->ch_in_head = b->ch_in_len = 0;
+	if (b->ch_in_head > 0 && b->ch_in_len + n > sizeof(b->ch_in)) {
+		memmove(b->ch_in, b->ch_in + b->ch_in_head, b->ch_in_len - b->ch_in_head);
+		b->ch_in_len -= b->ch_in_head;
+		b->ch_in_head = 0;
+	}
+	if (b->ch_in_len + n > sizeof(b->ch_in))
+		return -1;
+	memcpy(b->ch_in + b->ch_in_len, p, n);
+	b->ch_in_len += n;
+	pty_bridge_channel_feed(b);
+	return 0;
+}
+
 void pty_bridge_service(pty_bridge_t *b)
 {
+	if (b->channel) {
+		/* the pty is not the serial port now: nothing from it reaches the AVR, no client resets it */
+		pty_bridge_channel_feed(b);
+		return;
+	}
 	struct pollfd p = { .fd = b->master, .events = POLLIN | (b->out_len ? POLLOUT : 0) };
 	if (poll(&p, 1, 0) < 0)
 		return;

@@ -20,10 +20,23 @@ typedef struct pty_bridge_t {
 	uint64_t bytes_to_client, bytes_from_client, bytes_dropped;
 	long last_client_baud, last_fw_baud, warned_client_baud, warned_fw_baud;
 	int mismatch_checks;
+	/* Simulated-time serial channel (`serial on`): the command channel replaces the pty. Bytes the host
+	 * injects reach the UART at the cycle they are injected (then at the UART's own byte rate); bytes the
+	 * AVR sends are captured with the cycle count of every 0x00 (a frame delimiter). Deterministic: no
+	 * wall-clock path between the host and the AVR. */
+	int channel;
+	uint8_t ch_in[4096]; size_t ch_in_head, ch_in_len;
+	uint8_t ch_out[8192]; size_t ch_out_len;
+	uint64_t ch_delim_cycle[512]; size_t ch_delims;
+	uint64_t ch_delim_total;  /* delimiters sent since start (run ... delim stops on a change) */
+	uint64_t ch_dropped;      /* captured bytes lost because the host did not collect them */
+	uint64_t (*clock)(void);  /* total cycles (continues across resets), set by the caller */
 } pty_bridge_t;
 
 int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path); /* 0 or -1 with errno message printed */
 void pty_bridge_service(pty_bridge_t *b);  /* poll the pty: connection state, I/O; call from the main loop */
 void pty_bridge_close(pty_bridge_t *b);
+void pty_bridge_channel_feed(pty_bridge_t *b);                          /* injected bytes -> UART while it has room */
+int pty_bridge_channel_send(pty_bridge_t *b, const uint8_t *p, size_t n); /* 0, or -1 when the queue is full */
 long pty_bridge_firmware_baud(avr_t *avr); /* from UBRR0 and U2X0; 0 when the receiver is off */
 #endif

@@ -76,6 +76,15 @@ class Step:
     exit_code: Optional[int]
 
 
+@dataclass(frozen=True)
+class SerialOutput:
+    """Bytes the AVR sent on the serial channel, the total cycle of each 0x00 among them, and how many
+    bytes the vuno had to drop since start because they were not collected (8 KiB buffer)."""
+    data: bytes
+    delimiter_cycles: tuple
+    dropped: int
+
+
 class VirtualUno:
     """One virtual UNO process. Use as a context manager; `port` is the pseudo-terminal path."""
 
@@ -291,6 +300,32 @@ class VirtualUno:
 
     def reset(self) -> None:
         self.command("reset")
+
+    # -- the simulated-time serial channel (docs/vuno.md) ---------------------------------------
+    def serial_on(self) -> None:
+        """Make the command channel the UNO's serial port: bytes reach the UART at the cycle they are sent
+        and the AVR's output is collected with cycle stamps (deterministic; the pty is no longer used)."""
+        self.command("serial on")
+
+    def serial_send(self, data: bytes) -> int:
+        """Queue bytes for the AVR's UART RX (delivered from now at the UART's byte rate); returns the cycle."""
+        if not data:
+            return self.cycles()
+        if len(data) > 2000:
+            raise VunoError(f"serial_send takes at most 2000 bytes per call, got {len(data)}")
+        return int(self.command("serial send " + bytes(data).hex()))
+
+    def serial_recv(self) -> SerialOutput:
+        """What the AVR sent since the last call, and the cycle at which each 0x00 (frame end) went out."""
+        data, stamps, dropped = self.command("serial recv").split()
+        return SerialOutput(b"" if data == "-" else bytes.fromhex(data),
+                            () if stamps == "-" else tuple(int(x) for x in stamps.split(",")), int(dropped))
+
+    def run_until_delimiter(self, n: int) -> Step:
+        """Run at most n cycles, stopping after the instruction that sends a 0x00 on the serial channel."""
+        if int(n) <= 0:
+            raise VunoError(f"run_until_delimiter needs a positive cycle count, got {n!r}")
+        return self._step(self.command(f"run {int(n)} delim"))
 
 
 def symbol_address(elf: os.PathLike | str, name: str) -> int:

@@ -391,11 +391,17 @@ static void service(void)
 		set_exit(EXIT_OK, "signal");
 }
 
+/* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
+static int stop_on_delim;
+static uint64_t delim_mark;
+
 /* Run until total cycle `target` (or an exit condition). Services the pty every `chunk` cycles. */
 static void run_until(uint64_t target)
 {
 	const uint64_t chunk = 16000; /* 1 ms of AVR time */
 	while (exit_code < 0 && total_cycles() < target) {
+		if (stop_on_delim && pty.ch_delim_total != delim_mark)
+			break;
 		uint64_t end = total_cycles() + chunk;
 		if (end > target)
 			end = target;
@@ -418,6 +424,8 @@ static void run_until(uint64_t target)
 				set_exit(EXIT_CRASH, "AVR crashed");
 				break;
 			}
+			if (stop_on_delim && pty.ch_delim_total != delim_mark)
+				break;
 		}
 		if (opt_max_cycles && total_cycles() >= opt_max_cycles)
 			set_exit(EXIT_SIM_LIMIT, "simulated-time limit");
@@ -445,8 +453,13 @@ static void command(char *line)
 		char *a = strtok_r(NULL, " \t\r\n", &save);
 		char *endp = NULL;
 		unsigned long long n = a ? strtoull(a, &endp, 10) : 0;
-		if (!a || *endp || !n) {
-			reply("err run needs a positive cycle count");
+		char *flag = strtok_r(NULL, " \t\r\n", &save);
+		if (!a || *endp || !n || (flag && strcmp(flag, "delim"))) {
+			reply("err run needs a positive cycle count (and optionally `delim`)");
+			return;
+		}
+		if (flag && !pty.channel) {
+			reply("err run N delim needs the serial channel (serial on)");
 			return;
 		}
 		if (!opt_lockstep) {
@@ -455,7 +468,10 @@ static void command(char *line)
 		}
 		if (enc_pos != enc_target && !enc_timer_armed)
 			enc_schedule(n);
+		stop_on_delim = flag != NULL;
+		delim_mark = pty.ch_delim_total;
 		run_until(total_cycles() + n);
+		stop_on_delim = 0;
 		double duty;
 		int dir;
 		motor_read(&duty, &dir);
@@ -524,6 +540,51 @@ static void command(char *line)
 		reply("ok %d %lu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
 				(unsigned long long)pty.bytes_to_client, (unsigned long long)pty.bytes_from_client,
 				(unsigned long long)pty.bytes_dropped);
+	} else if (!strcmp(cmd, "serial")) {
+		/* The simulated-time serial channel (docs/vuno.md): `serial on`, `serial send HEX`, `serial recv`. */
+		char *what = strtok_r(NULL, " \t\r\n", &save), *arg = strtok_r(NULL, " \t\r\n", &save);
+		if (what && !strcmp(what, "on")) {
+			pty.channel = 1;
+			reply("ok");
+		} else if (what && !strcmp(what, "send") && arg && pty.channel) {
+			size_t len = strlen(arg);
+			uint8_t buf[2000];
+			if (len % 2 || len / 2 > sizeof(buf)) {
+				reply("err serial send needs an even number of hex digits (at most 2000 bytes)");
+				return;
+			}
+			for (size_t i = 0; i < len / 2; i++) {
+				unsigned v;
+				if (sscanf(arg + 2 * i, "%2x", &v) != 1) {
+					reply("err serial send: not hex at offset %zu", 2 * i);
+					return;
+				}
+				buf[i] = (uint8_t)v;
+			}
+			if (pty_bridge_channel_send(&pty, buf, len / 2)) {
+				reply("err serial send: input queue full (4096 bytes)");
+				return;
+			}
+			reply("ok %llu", (unsigned long long)total_cycles());
+		} else if (what && !strcmp(what, "recv") && pty.channel) {
+			/* ok HEX|- DELIM_CYCLES|- DROPPED: what the AVR sent since the last recv, and the cycle of each 0x00 */
+			static char out[2 * sizeof(pty.ch_out) + 32 * 512 + 64];
+			size_t o = 0;
+			if (!pty.ch_out_len)
+				out[o++] = '-';
+			for (size_t i = 0; i < pty.ch_out_len; i++)
+				o += (size_t)sprintf(out + o, "%02x", pty.ch_out[i]);
+			out[o++] = ' ';
+			if (!pty.ch_delims)
+				out[o++] = '-';
+			for (size_t i = 0; i < pty.ch_delims; i++)
+				o += (size_t)sprintf(out + o, i ? ",%llu" : "%llu", (unsigned long long)pty.ch_delim_cycle[i]);
+			out[o] = 0;
+			reply("ok %s %llu", out, (unsigned long long)pty.ch_dropped);
+			pty.ch_out_len = 0;
+			pty.ch_delims = 0;
+		} else
+			reply("err serial on | serial send HEX | serial recv (after serial on)");
 	} else if (!strcmp(cmd, "peek")) {
 		/* peek ADDR N: N bytes of data memory (RAM or I/O) as hex, for tests and debugging */
 		char *a = strtok_r(NULL, " \t\r\n", &save), *b = strtok_r(NULL, " \t\r\n", &save);
@@ -721,6 +782,7 @@ int main(int argc, char **argv)
 
 	if (pty_bridge_open(&pty, avr, opt_pty))
 		return EXIT_USAGE;
+	pty.clock = total_cycles;
 	printf("%s\n", pty.slave_path);
 	fflush(stdout);
 
