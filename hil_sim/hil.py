@@ -269,10 +269,22 @@ class VunoPeripherals:
             raise HilError("--peripherals runs the bike build (uno), this is uno_hil")
         return got[0]
 
-    def request(self, name, **fields):
-        return self.link.request(name, **fields)
+    def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), max_periods=50, **fields):
+        # The bike build samples its MPU6050 on its own timer: while a reply is awaited the registers keep
+        # getting the held bike's samples (identical bursts for 20 ms would be a stale IMU).
+        self.link.send(name, **fields)
+        for _ in range(max_periods):
+            got = self.link.take(lambda m: m.name in reply)
+            if got is not None:
+                return got[0]
+            self.tick(-1, self.held_sample() if self.held_sample else self.last_counts, self.last_encoder)
+        raise HilError(f"no reply to {name} from the firmware within {max_periods} control periods")
+
+    held_sample = None       # run_hil sets it: the sensor words of the bike held at its start attitude
+    last_encoder = 0
 
     def tick(self, k, counts, encoder, fault_bits=0, corrupt=False) -> Optional[TickReply]:
+        self.last_counts, self.last_encoder = tuple(counts), int(encoder)
         want = "absent" if fault_bits & 1 else "frozen" if fault_bits & 2 else "none"
         if want != self.fault:
             self.uno.mpu_fault(want)
@@ -558,6 +570,11 @@ class HilResult(RunResult):
     stats: dict = field(default_factory=dict)
 
 
+def _BLOCKING(SCHEMA) -> int:
+    F = SCHEMA.enums["fault"]
+    return sum(F[n] for n in ("FALL", "IMU_ABSENT", "IMU_STALE", "IMU_CAL_FAILED", "HIL_TIMEOUT", "OVERRUNS"))
+
+
 def motor_scenario(sc: Scenario) -> Scenario:
     """The scenario as the firmware runs it: with the DC motor and the MPU6050 (the paper's cases 1-3 use
     an ideal torque actuator and the true roll in the reference; the firmware always drives the motor)."""
@@ -626,6 +643,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     F = SCHEMA.enums["fault"]
     S = SCHEMA.enums["status"]
 
+    fw.held_sample = lambda: imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
     version = fw.boot()
     for name, value in params.items():
         r = fw.request("PARAM_SET", param_id=SCHEMA.param(name).id, value=float(value))
@@ -667,7 +685,6 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     phi_est, delta_ref, critic_r = sc.phi0_deg, 0.0, 0.0
     fault_tick = None            # first tick (from release) whose reply shows a latched fault
     fault_bits_seen = 0
-    off_tick = None              # first tick whose reply has duty 0 after the fault
     onset = faults.first_onset()
     last_tel = None
     n_steps = _steps(sc.duration_s, dt)
@@ -691,8 +708,6 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
             duty, direction, status = rep.duty, rep.direction, rep.status
             if status & S["FAULT_LATCHED"] and fault_tick is None:
                 fault_tick = i
-            if fault_tick is not None and off_tick is None and duty == 0.0:
-                off_tick = i
         for m in fw.telemetry():
             last_tel = m
             phi_est, delta_ref, critic_r = m.phi_deg, m.delta_ref_deg, m.critic_r
@@ -712,32 +727,36 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         if _fallen(plant):
             log.add(**dict(row, t_s=t + dt, **_plant_row(plant)))
             break
-    # the firmware's final word: one more frame (or, after link faults, the first one back)
-    if not isinstance(fw, PortHil) or True:
-        counts = imu.sample_bicycle(plant, dt)
-        rep = fw.tick(first_tick + i + 1, counts, enc.count(plant.delta_rad))
+    # after the run: a few more frames with the plant stopped where it is (or, after link faults, the first
+    # ones back), until a TELEMETRY reports the latched fault bits
+    # A fallen bike lies at its last attitude (held): the firmware's fall detection gets up to 100 ms more.
+    fell = _fallen(plant)
+    after_duty = []
+    for j in range(1, 51 if fell else 7):
+        counts = imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
+        rep = fw.tick(first_tick + i + j, counts, enc.count(plant.delta_rad))
         if rep is not None:
-            status = rep.status
+            status, duty = rep.status, rep.duty
+            after_duty.append(rep.duty)
             if status & S["FAULT_LATCHED"] and fault_tick is None:
-                fault_tick = i + 1
-            if fault_tick is not None and off_tick is None and rep.duty == 0.0:
-                off_tick = i + 1
-            duty = rep.duty
-    for m in fw.telemetry():
-        last_tel = m
-        fault_bits_seen |= m.faults
-    if last_tel is None or not (status & S["FAULT_LATCHED"]) or fault_bits_seen == 0:
-        # ask for the fault bits when no telemetry said them: one more tick's telemetry
-        fw.request("PARAM_GET", param_id=0)
-        for m in fw.telemetry():
+                fault_tick = i + j
+        tel = fw.telemetry()
+        for m in tel:
             last_tel = m
             fault_bits_seen |= m.faults
-
+        if tel and j >= 2 and (not fell or status & S["FAULT_LATCHED"]):
+            break
+    duties = np.concatenate([np.abs(np.asarray(log.rows["duty"], dtype=float)), np.abs(after_duty)])
+    nonzero = np.flatnonzero(duties != 0.0)
+    off_tick = int(nonzero[-1] + 1) if len(nonzero) else 0   # from this tick on the motor stayed off
+    if off_tick >= len(duties):
+        off_tick = None                                       # still driving at the end
     traj = log.trajectory()
     m = compute_metrics(traj["t_s"], traj["phi_deg"], traj["phi_ref_deg"], traj["torque_Nm"],
                         band_deg=sc.settling_band_deg)
     faults_named = SCHEMA.bit_names("fault", fault_bits_seen)
-    safety = {"armed_at_end": bool(status & S["ARMED"]), "fault_latched": bool(status & S["FAULT_LATCHED"]),
+    safety = {"armed_at_end": bool(status & S["ARMED"]),
+              "fault_latched": bool(status & S["FAULT_LATCHED"]) or bool(fault_bits_seen & _BLOCKING(SCHEMA)),
               "faults": faults_named, "motor_off_at_end": duty == 0.0, "fault_tick": fault_tick,
               "motor_off_tick": off_tick, "fault_onset_tick": None if onset is None else int(round(onset / dt)),
               "fall_limit_deg": fall_limit, "hil_timeout_ms": hil_timeout_ms, "imu_timeout_ms": imu_timeout_ms,
@@ -749,6 +768,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         e = expectation(f.kind, imu_timeout_ms, hil_timeout_ms)
         expect[f.kind] = {"fault": e.fault, "deadline_ticks": e.deadline_ticks, "why": e.why}
     safety["expected"] = expect
+    safety["fell_at_tick"] = i if fell else None
     return HilResult(sc, cfg, traj, m, None, safety=safety, stats=fw.stats())
 
 
