@@ -729,10 +729,10 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
             break
     # after the run: a few more frames with the plant stopped where it is (or, after link faults, the first
     # ones back), until a TELEMETRY reports the latched fault bits
-    # A fallen bike lies at its last attitude (held): the firmware's fall detection gets up to 100 ms more.
+    # A fallen bike lies at its last attitude (held): the firmware's fall detection gets up to 1 s more.
     fell = _fallen(plant)
     after_duty = []
-    for j in range(1, 51 if fell else 7):
+    for j in range(1, 501 if fell else 7):
         counts = imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
         rep = fw.tick(first_tick + i + j, counts, enc.count(plant.delta_rad))
         if rep is not None:
@@ -744,9 +744,10 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         for m in tel:
             last_tel = m
             fault_bits_seen |= m.faults
-        if tel and j >= 2 and (not fell or status & S["FAULT_LATCHED"]):
+        if (not fell and tel and j >= 2) or (fell and fault_bits_seen & _BLOCKING(SCHEMA)):
             break
-    duties = np.concatenate([np.abs(np.asarray(log.rows["duty"], dtype=float)), np.abs(after_duty)])
+    logged = log.rows["duty"][:-1] if fell else log.rows["duty"]   # a fall logs one extra row (the state past the limit)
+    duties = np.concatenate([np.abs(np.asarray(logged, dtype=float)), np.abs(after_duty)])
     nonzero = np.flatnonzero(duties != 0.0)
     off_tick = int(nonzero[-1] + 1) if len(nonzero) else 0   # from this tick on the motor stayed off
     if off_tick >= len(duties):
@@ -769,6 +770,8 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         expect[f.kind] = {"fault": e.fault, "deadline_ticks": e.deadline_ticks, "why": e.why}
     safety["expected"] = expect
     safety["fell_at_tick"] = i if fell else None
+    # ticks from the plant passing the loop's fall limit to the firmware's FALL (motor off)
+    safety["fall_detect_ticks"] = (fault_tick - i) if fell and fault_tick is not None and fault_tick >= i else None
     return HilResult(sc, cfg, traj, m, None, safety=safety, stats=fw.stats())
 
 
