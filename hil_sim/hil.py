@@ -165,9 +165,11 @@ class VunoHil:
     name = "virtual UNO, uno_hil, HIL frames"
     deterministic = True
 
-    def __init__(self, elf, loop_rate_hz: int = 500, max_late_periods: int = 20):
+    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None):
+        """elf: the uno_hil ELF; or flash_file: a flash image the virtual UNO boots (e.g. one avrdude wrote
+        through optiboot)."""
         from .vuno import VirtualUno
-        self.uno = VirtualUno(elf)
+        self.uno = VirtualUno(elf, flash_file=flash_file)
         self.link = _VunoSerial(self.uno, loop_rate_hz)
         self.period = self.link.period
         self.max_late = max_late_periods
