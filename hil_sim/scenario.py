@@ -33,6 +33,10 @@ A scenario file is a flat TOML table plus a few sub-tables; every key is checked
     [[speed_change]]
     at_s = 3.0
     speed_kmh = 8.0
+
+    [[fault]]                  # firmware-in-the-loop events (hil_sim/events.py, docs/hil.md)
+    kind = "imu_frozen"
+    start_s = 0.2
 """
 from __future__ import annotations
 
