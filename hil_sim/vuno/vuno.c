@@ -3,6 +3,7 @@
  * outputs (OC1A duty, DIR on PB0) readable, GPIOR0 profiling markers, optiboot, and persistent flash and
  * EEPROM. Usage and exit codes: docs/vuno.md (and `vuno --help`). */
 #define _GNU_SOURCE
+#include <ctype.h>
 #include <errno.h>
 #include <getopt.h>
 #include <poll.h>
@@ -555,7 +556,8 @@ static void command(char *line)
 			}
 			for (size_t i = 0; i < len / 2; i++) {
 				unsigned v;
-				if (sscanf(arg + 2 * i, "%2x", &v) != 1) {
+				if (!isxdigit((unsigned char)arg[2 * i]) || !isxdigit((unsigned char)arg[2 * i + 1]) ||
+						sscanf(arg + 2 * i, "%2x", &v) != 1) {
 					reply("err serial send: not hex at offset %zu", 2 * i);
 					return;
 				}
