@@ -176,6 +176,12 @@ class VunoHil:
         self.tick_start = None
         self.late_ticks = 0
         self.latencies = []
+        # realtime (run_hil(..., realtime=True) sets it after release): frames on a fixed 500 Hz grid of AVR
+        # time whatever the replies do; tick() then returns every reply of the period with its time in it
+        self.realtime = False
+        self.was_realtime = False
+        self.sent_at = {}
+        self.unanswered = 0
 
     def close(self):
         self.uno.close()
@@ -194,8 +200,29 @@ class VunoHil:
         self.tick_start = self.uno.cycles()
         return m
 
-    def tick(self, k, counts, encoder, fault_bits=0, corrupt=False) -> Optional[TickReply]:
-        """One control period: the sensor frame at its first cycle, the reply, the rest of the period."""
+    def _period_replies(self, start):
+        """Run to the end of the period starting at `start`; the HIL_ACTUATORs that came in it, as
+        (seconds into the period, TickReply), and the period's end becomes the next start."""
+        self.link.run(start + self.period - self.uno.cycles())
+        self.tick_start = start + self.period
+        out = []
+        while True:
+            got = self.link.take(lambda m: m.name == "HIL_ACTUATOR")
+            if got is None:
+                return out
+            m, cyc = got
+            sent = self.sent_at.pop(m.tick, None)
+            if sent is None:
+                continue
+            lat = cyc - sent
+            self.latencies.append(lat)
+            if lat > self.period:
+                self.late_ticks += 1
+            out.append((max(0, cyc - start) / F_CPU, TickReply(m.duty / MOTOR_TOP, m.direction, m.status, lat / F_CPU)))
+
+    def tick(self, k, counts, encoder, fault_bits=0, corrupt=False):
+        """One control period: the sensor frame at its first cycle, the reply, the rest of the period.
+        Realtime: the frame at the period's first cycle and whatever replies come within the period (a list)."""
         start = self.tick_start
         frame = self.link.frame("HIL_SENSOR", tick=k & 0xFFFFFFFF, accel=list(counts[0:3]), temp=counts[3],
                                 gyro=list(counts[4:7]), encoder=int(encoder), fault_inject=fault_bits)
@@ -206,6 +233,14 @@ class VunoHil:
             b[len(b) // 2] ^= 0x55 if b[len(b) // 2] ^ 0x55 else 0x5A
             frame = bytes(b)
         self.link.send_raw(frame)
+        if self.realtime:
+            if not corrupt:
+                self.sent_at[k & 0xFFFFFFFF] = start
+                stale = [t for t in self.sent_at if t < k - self.max_late]
+                for t in stale:          # never answered (lost in a full RX buffer, or rejected)
+                    del self.sent_at[t]
+                self.unanswered += len(stale)
+            return self._period_replies(start)
         if corrupt:
             self.link.run(start + self.period - self.uno.cycles())
             self.tick_start = start + self.period
@@ -228,7 +263,9 @@ class VunoHil:
         return TickReply(m.duty / MOTOR_TOP, m.direction, m.status, latency / F_CPU)
 
     def idle(self):
-        """One period with no frame (link loss)."""
+        """One period with no frame (link loss); realtime: the replies that still come in it."""
+        if self.realtime:
+            return self._period_replies(self.tick_start)
         self.link.run(self.tick_start + self.period - self.uno.cycles())
         self.tick_start += self.period
 
@@ -238,8 +275,9 @@ class VunoHil:
     def stats(self) -> dict:
         lat = np.array(self.latencies, dtype=float) / F_CPU * 1e3 if self.latencies else np.zeros(1)
         ticks = max(1, len(self.latencies))
-        return {"link": self.name, "latency_ms_mean": float(lat.mean()), "latency_ms_max": float(lat.max()),
-                "late_ticks": self.late_ticks, "ticks": len(self.latencies),
+        return {"link": self.name + (", realtime" if self.was_realtime else ""), "latency_ms_mean": float(lat.mean()),
+                "latency_ms_max": float(lat.max()), "late_ticks": self.late_ticks, "ticks": len(self.latencies),
+                "unanswered": self.unanswered + len(self.sent_at),
                 "bytes_to_fw_per_tick": self.link.bytes_to_fw / ticks,
                 "bytes_from_fw_per_tick": self.link.bytes_from_fw / ticks,
                 "firmware_cycles": self.uno.cycles()}
@@ -616,12 +654,17 @@ def _mode_command(sc: Scenario) -> dict:
 
 
 def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[ControllerConfig] = None,
-            on_tick=None) -> HilResult:
+            on_tick=None, realtime: bool = False) -> HilResult:
     """Run scenario `sc` with the firmware behind `fw` (VunoHil, VunoPeripherals or PortHil) in the loop.
 
     Sequence: boot (VERSION), parameters, gyro calibration with the bike held at phi0 (the plant does not
     move), ARM, SET_MODE, release at t = 0, then one tick per control period until duration_s or the fall.
-    on_tick(t_s, row) is called every tick (the live plot)."""
+    on_tick(t_s, row) is called every tick (the live plot).
+
+    realtime (VunoHil only): after release the sensor frames go out on a fixed 500 Hz grid of AVR time, the
+    firmware's replies act on the plant from the moment their last byte is out (quantized to 1/32 of the
+    period), late or not: the plant sees the firmware's real latency. Default: lockstep (the reply to tick k
+    acts over tick k, as FirmwareTwin's), the latency only measured."""
     SCHEMA = _bikectl()[0]
     if controller is not None:
         sc = sc.with_controller(controller)
@@ -681,6 +724,10 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         if r.name != "ACK":
             raise HilError(f"the firmware refused SET_MODE: {SCHEMA.enum_name('error', r.code)} (detail {r.detail})")
     first_tick = k
+    if realtime:
+        if not isinstance(fw, VunoHil):
+            raise HilError("realtime runs need the virtual UNO with HIL frames (not --port or --peripherals)")
+        fw.realtime = fw.was_realtime = True
 
     log = _Log()
     duty, direction, status = 0.0, 0, 0
@@ -702,10 +749,18 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         bits = (1 if "i2c_failure" in active else 0) | (2 if "imu_frozen" in active else 0)
         count = enc.count(plant.delta_rad) + faults.encoder_offset(t)
         if "link_loss" in active:
-            fw.idle()
-            rep = None
+            rep = fw.idle()
         else:
             rep = fw.tick(first_tick + i, counts, count, bits, corrupt="corrupt_frames" in active)
+        segments = None
+        if isinstance(rep, list):
+            # realtime: the duty changes inside the tick when a reply comes (quantized: the plant's exact
+            # steps are cached per step length)
+            segments, held = [], (duty, direction)
+            for off, r in rep:
+                q = min(32, int(round(off / dt * 32)))
+                segments.append((q, r))
+            rep = rep[-1][1] if rep else None
         if rep is not None:
             duty, direction, status = rep.duty, rep.direction, rep.status
             if status & S["FAULT_LATCHED"] and fault_tick is None:
@@ -719,6 +774,16 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         if "motor_stall" in active:
             torque = plant.step(dt, 0.0, roll_torque_Nm=tau_d,
                                 extra_steer_inertia_kgm2=motor.reflected_inertia_kgm2).mean_Nm
+        elif segments is not None:
+            torque, q0, (d_now, dir_now) = 0.0, 0, held
+            for q, r in segments + [(32, None)]:
+                if q > q0:
+                    seg = (q - q0) * dt / 32
+                    torque += plant.step_motor(seg, motor.voltage(d_now, dir_now), motor,
+                                               roll_torque_Nm=tau_d).mean_Nm * seg / dt
+                    q0 = q
+                if r is not None:
+                    d_now, dir_now = r.duty, r.direction
         else:
             torque = plant.step_motor(dt, volts, motor, roll_torque_Nm=tau_d).mean_Nm
         row = dict(t_s=t, phi_ref_deg=phi_ref / DEG, delta_ref_deg=delta_ref, torque_Nm=torque, phi_est_deg=phi_est,
@@ -733,6 +798,9 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     # ones back), until a TELEMETRY reports the latched fault bits
     # A fallen bike lies at its last attitude (held): the firmware's fall detection gets up to 1 s more.
     fell = _fallen(plant)
+    if realtime:
+        fw.realtime = False      # the after-run frames are lockstep (their replies are only looked at)
+        fw.sent_at.clear()       # still in flight: not lost
     after_duty = []
     for j in range(1, 501 if fell else 7):
         counts = imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)

@@ -175,3 +175,25 @@ def test_bikectl_hil_command(tmp_path, hil_elf):
     bad = subprocess.run([sys.executable, "-m", "bikectl.cli", "hil", "case1", "--firmware", str(tmp_path / "no.elf")],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "error:" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_realtime_frames_on_a_fixed_grid(hil_elf):
+    """--realtime: frames every 2 ms of AVR time whatever the replies do, the plant sees the real latency.
+    Pinned today: the fixed FIS keeps up (every frame answered, within 1 deg of the zero-latency twin); the
+    critic's slower outer tick builds a backlog that overflows the firmware's 64-byte RX buffer, so frames are
+    lost (rejected by the firmware's parser), and the run still ends safe."""
+    sc = BUILTIN["case1"]
+    fis = run_hil(sc, VunoHil(hil_elf), "fis", realtime=True)
+    assert fis.stats["link"].endswith("realtime") and fis.stats["unanswered"] == 0
+    assert fis.safety["rx_rejected"] == 0
+    assert trajectory_distance(fis.trajectory, run_hil(sc, TwinHil(), "fis").trajectory)["max_deg"] < 1.0
+    again = run_hil(sc, VunoHil(hil_elf), "fis", realtime=True)
+    assert np.array_equal(fis.trajectory["phi_deg"], again.trajectory["phi_deg"])      # still deterministic
+    critic = run_hil(sc, VunoHil(hil_elf), "critic", realtime=True)
+    # every frame the firmware did not answer is one its parser rejected and counted (none silently dropped)
+    assert critic.stats["unanswered"] <= critic.safety["rx_rejected"]
+    assert "FALL" in critic.safety["faults"] and critic.safety["motor_off_at_end"]
+    print(f"\nrealtime case 1: fis latency mean {fis.stats['latency_ms_mean']:.2f} ms, max "
+          f"{fis.stats['latency_ms_max']:.2f} ms; critic mean {critic.stats['latency_ms_mean']:.2f} ms, max "
+          f"{critic.stats['latency_ms_max']:.2f} ms, {critic.stats['unanswered']} frames unanswered, "
+          f"{critic.safety['rx_rejected']} rejected by the firmware")

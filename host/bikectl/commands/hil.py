@@ -22,6 +22,9 @@ def register(sub):
     p.add_argument("--csv", metavar="FILE", help="write the trajectory as CSV (the columns of `bikectl sim`)")
     p.add_argument("--json", action="store_true", help="print the metrics (and the HIL figures) as one JSON object")
     p.add_argument("--plot", metavar="FILE", help="write the figure: critic against the fixed FIS, both on the firmware")
+    p.add_argument("--realtime", action="store_true",
+                   help="virtual UNO: sensor frames on a fixed 500 Hz grid, replies act when they come (the plant "
+                        "sees the firmware's latency); default: lockstep, the reply to a tick acts over that tick")
     p.add_argument("--live", action="store_true", help="show the roll angle live while it runs (needs a display)")
     p.set_defaults(func=run)
     return p
@@ -33,7 +36,7 @@ def _run_one(sc, args, controller, live=None):
     fw = None
     try:
         fw = open_firmware(args.port, args.peripherals, args.firmware)
-        return run_hil(sc, fw, controller, on_tick=live)
+        return run_hil(sc, fw, controller, on_tick=live, realtime=args.realtime)
     except (HilError, VunoError, ValueError) as exc:
         raise BikectlError(f"scenario {sc.name}: {exc}") from None
     finally:
@@ -113,7 +116,8 @@ def print_hil(res) -> None:
     print(f"  firmware       {st['link']}")
     if "latency_ms_mean" in st:
         print(f"  latency        mean {st['latency_ms_mean']:.2f} ms, max {st['latency_ms_max']:.2f} ms "
-              f"(sensor frame in -> actuator frame out); {st['late_ticks']} of {st['ticks']} replies after the 2 ms period")
+              f"(sensor frame in -> actuator frame out); {st['late_ticks']} of {st['ticks']} replies after the 2 ms period"
+              + (f", {st['unanswered']} frames never answered" if st.get("unanswered") else ""))
     if "bytes_to_fw_per_tick" in st:
         print(f"  link           {st['bytes_to_fw_per_tick']:.1f} B/tick to the firmware, "
               f"{st['bytes_from_fw_per_tick']:.1f} B/tick back (500000 baud carries 100 B per 2 ms each way)")
