@@ -121,3 +121,31 @@ def format_result(r: dict) -> str:
             f"({r['points_per_line']} points per line), Agg, blitting; {r['telemetry_frames']} frames decoded "
             f"and logged in {r['wall_s']:.1f} s, {r['full_redraws']} full redraws; required "
             f">= {r['required_fps']:.0f} fps: {ok}")
+
+
+def bench_record(n_frames: int = 20000, chunk: int = 4096, repeats: int = 3) -> dict:
+    """Frames per second through the monitor's receive path (FrameTap: split, decode, log to a real file,
+    flushed per read) and back through LogReader (decode from the file), best of `repeats`."""
+    rng = random.Random(2)
+    data = b"".join(synthetic_frame(k, 500.0, rng) for k in range(n_frames))
+    best_rec = best_read = 0.0
+    with tempfile.TemporaryDirectory() as d:
+        for i in range(repeats):
+            path = os.path.join(d, f"bench{i}.bikelog")
+            src = _Source()
+            with LogWriter(path, port="synthetic") as log:
+                tap = FrameTap(src, log)
+                t0 = time.perf_counter()
+                got = 0
+                for j in range(0, len(data), chunk):
+                    got += len(tap.feed(data[j:j + chunk]))
+                dt = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            from .logs import LogReader
+            back = sum(1 for r in LogReader(path) if r.message is not None)
+            dt_read = time.perf_counter() - t0
+            if got != n_frames or back != n_frames:
+                raise RuntimeError(f"recording benchmark lost frames: {got} logged, {back} read of {n_frames}")
+            best_rec = max(best_rec, n_frames / dt)
+            best_read = max(best_read, n_frames / dt_read)
+    return {"record_frames_per_s": best_rec, "log_read_frames_per_s": best_read}

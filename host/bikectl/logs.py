@@ -36,11 +36,13 @@ EVENT = 3   # host event, UTF-8 JSON object with an "event" key (version, port_l
 KIND_NAMES = {RX: "rx", TX: "tx", EVENT: "event"}
 
 # verdicts of RX records: the decoder counter the frame landed in (docs/protocol.md, "Receiving")
-OK, COBS_ERROR, CRC_ERROR, BAD_LENGTH, UNKNOWN_ID, OVERSIZED = range(6)
+# OVERSIZED_PART: a piece of a run without 0x00 that goes on in the next record (the run's last piece,
+# ended by the 0x00, is OVERSIZED: counted once, as the decoder counts it)
+OK, COBS_ERROR, CRC_ERROR, BAD_LENGTH, UNKNOWN_ID, OVERSIZED, OVERSIZED_PART = range(7)
 VERDICT_COUNTERS = {OK: "frames_ok", COBS_ERROR: "cobs_errors", CRC_ERROR: "crc_errors",
                     BAD_LENGTH: "bad_length", UNKNOWN_ID: "unknown_id", OVERSIZED: "oversized"}
 VERDICT_NAMES = {OK: "ok", COBS_ERROR: "cobs_error", CRC_ERROR: "crc_error", BAD_LENGTH: "bad_length",
-                 UNKNOWN_ID: "unknown_id", OVERSIZED: "oversized"}
+                 UNKNOWN_ID: "unknown_id", OVERSIZED: "oversized", OVERSIZED_PART: "oversized_part"}
 
 _REC = struct.Struct("<BBdH")
 MAX_DATA = 0xFFFF
@@ -212,11 +214,11 @@ class LogReader:
                                            "decode: the file is damaged")
                         if rec.message.name == "VERSION":
                             self.firmware = version_info(rec.message)
-                    else:
+                    elif verdict != OVERSIZED_PART:
                         # count as the monitor did (the frame itself cannot be trusted)
                         name = VERDICT_COUNTERS[verdict]
                         setattr(rx_dec.counters, name, getattr(rx_dec.counters, name) + 1)
-                    rx_dec.counters.bytes_in += n + 1
+                    rx_dec.counters.bytes_in += n + (verdict != OVERSIZED_PART)
                 elif kind == TX:
                     rec.message = tx_dec.decode_frame(data)
                     if rec.message is None:
@@ -286,9 +288,8 @@ class FrameTap:
             if self._oversized or len(part) > self.dec.max_encoded:
                 self.dec.counters.oversized += 1
                 self._oversized = False
-                if part:
-                    rows.append((RX, OVERSIZED, t, part))
-                    out.append(Record(RX, OVERSIZED, t, part))
+                rows.append((RX, OVERSIZED, t, part))     # even if empty: it ends the run (counted once)
+                out.append(Record(RX, OVERSIZED, t, part))
                 continue
             if not part:
                 continue   # 0x00 0x00: an empty frame, ignored by every receiver
@@ -301,8 +302,8 @@ class FrameTap:
             piece = bytes(self._buf[:OVERSIZED_CHUNK])
             del self._buf[:OVERSIZED_CHUNK]
             self._oversized = True
-            rows.append((RX, OVERSIZED, t, piece))
-            out.append(Record(RX, OVERSIZED, t, piece))
+            rows.append((RX, OVERSIZED_PART, t, piece))
+            out.append(Record(RX, OVERSIZED_PART, t, piece))
         if len(self._buf) > self.dec.max_encoded:
             self._oversized = True
         if self.log is not None and rows:

@@ -23,15 +23,35 @@ def _sim_args(p):
 
 
 def _codec(args):
+    from bikectl.bench_monitor import bench_record
     from bikectl.protocol.bench import bench_decode, bench_encode
     res = {"decode_frames_per_s": bench_decode(), "encode_frames_per_s": bench_encode(),
            "required_decode_frames_per_s": 20 * 500}
+    res.update(bench_record())
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         print(f"host codec: decode {res['decode_frames_per_s']:,.0f} TELEMETRY frames/s, "
               f"encode {res['encode_frames_per_s']:,.0f} frames/s (needed: 20 x 500 Hz = 10,000 frames/s)")
+        print(f"monitor receive path (split + decode + log to file, bikectl.logs.FrameTap): "
+              f"{res['record_frames_per_s']:,.0f} frames/s; log read-back (LogReader): "
+              f"{res['log_read_frames_per_s']:,.0f} frames/s")
     return 0
+
+
+def _monitor(args):
+    from bikectl.bench_monitor import bench_monitor, format_result
+    res = bench_monitor(seconds=args.seconds, n_channels=args.channels, rate_hz=args.rate)
+    print(json.dumps(res, indent=2) if args.json else format_result(res))
+    return 0
+
+
+def _monitor_args(p):
+    p.add_argument("--seconds", type=float, default=5.0, help="wall seconds to draw (default 5)")
+    p.add_argument("--channels", type=int, default=8, choices=range(1, 10), metavar="N",
+                   help="TELEMETRY channels plotted (1-9, default 8)")
+    p.add_argument("--rate", type=float, default=500.0, help="telemetry rate in Hz (default 500)")
+    p.add_argument("--json", action="store_true", help="print JSON")
 
 
 # name -> (help, add_arguments(parser), run(args))
@@ -42,6 +62,8 @@ SUBBENCHES = {
             _sim_args, _sim),
     "codec": ("frames per second decoded and encoded by the host protocol codec",
               lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _codec),
+    "monitor": ("frames per second drawn by the live plot (Agg, blitting) with 500 Hz telemetry on 8 channels",
+                _monitor_args, _monitor),
 }
 
 
