@@ -239,11 +239,9 @@ class Monitor:
         HELLO is resent every resend_s: a UNO that just reset (the port's open) is in its bootloader."""
         nonce = int.from_bytes(os.urandom(2), "little") or 1
         deadline = time.monotonic() + timeout
-        tries = 0
         while time.monotonic() < deadline:
             self.link.send_raw(b"\x00")    # resynchronize a parser that holds half a frame
             self.send("HELLO", nonce=nonce)
-            tries += 1
             resend = min(deadline, time.monotonic() + resend_s)
             while time.monotonic() < resend:
                 for r in self.poll(0.05):
@@ -259,9 +257,11 @@ class Monitor:
                     if self.log is not None:
                         self.log.event("version", firmware=version_info(m))
                     return m
-        raise MonitorError(f"no VERSION reply to HELLO within {timeout:g} s ({tries} tries) on "
-                           f"{getattr(self.link.port, 'name', self.link.port)}: is the bike firmware running on "
-                           "that port (bikectl ports; bikectl flash)?")
+        from .connection import NoReplyError, no_reply_text   # one wording for every command
+        c = self.link.decoder.counters
+        port = self.link.port
+        raise NoReplyError(no_reply_text(str(getattr(port, "name", port)), getattr(port, "baudrate", SCHEMA.baud),
+                                         timeout, c.bytes_in, c.frames_ok, c.rejected))
 
     # -- the loop
     def status(self, fps: Optional[float] = None) -> str:

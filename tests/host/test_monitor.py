@@ -10,7 +10,6 @@ import csv
 import json
 import os
 import pty
-import random
 import sys
 import threading
 import time
@@ -26,46 +25,21 @@ from bikectl.monitor import Monitor, MonitorError, status_line
 from bikectl.protocol import SCHEMA, FrameDecoder, cobs_decode, cobs_encode, encode
 from bikectl.errors import BikectlError
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "firmware"))
-from firmware_vuno import TICK_CYCLES, build_firmware, imu_counts  # noqa: E402
+from board_helpers import TickedUno, uno_build
 
 CMD = SCHEMA.enums["command"]
 
 
 # ------------------------------------------------------------------ the virtual UNO, end to end
-class Driver(threading.Thread):
-    """Runs the virtual UNO in lockstep (2 control ticks per round trip), a still bike at 0 deg."""
-
-    def __init__(self, uno):
-        super().__init__(daemon=True)
-        self.uno, self.stop, self.error = uno, False, None
-
-    def run(self):
-        rng = random.Random(7)
-        try:
-            while not self.stop:
-                self.uno.step(2 * TICK_CYCLES, imu=imu_counts(0.5, rng))
-        except Exception as e:     # reported by the test, not lost in the thread
-            self.error = e
-
-
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    from hil_sim.vuno import VirtualUno
+    fw = uno_build(tmp_path_factory.getbasetemp())       # shared with the other host tests
     d = tmp_path_factory.mktemp("monitor")
-    fw = build_firmware("uno", d / "fw")
     log, png = d / "run.bikelog", d / "live.png"
-    with VirtualUno(fw.elf) as uno:
-        drv = Driver(uno)
-        drv.start()
-        try:
-            rc = cli.main(["monitor", "--headless", "--port", uno.port, "--record", str(log), "--duration", "2.5",
-                           "--channels", "phi_deg,phi_ref_deg,delta_deg,motor_cmd,critic_r", "--mode", "BALANCE",
-                           "--arm", "--png", str(png)])
-        finally:
-            drv.stop = True
-            drv.join(10)
-    assert drv.error is None, drv.error
+    with TickedUno(fw.elf) as bike:     # lockstep, ticked by a thread with a live-looking level IMU
+        rc = cli.main(["monitor", "--headless", "--port", bike.port, "--record", str(log), "--duration", "2.5",
+                       "--channels", "phi_deg,phi_ref_deg,delta_deg,motor_cmd,critic_r", "--mode", "BALANCE",
+                       "--arm", "--png", str(png)])
     return {"rc": rc, "log": log, "png": png, "dir": d}
 
 
@@ -99,7 +73,7 @@ def test_export_replay_report_on_the_recording(recorded, capsys):
     n_tel = sum(1 for _ in LogReader(log).messages("TELEMETRY"))
     assert cli.main(["export", str(log), "--csv", str(d / "run.csv")]) == 0
     rows = list(csv.DictReader(open(d / "run.csv")))
-    assert len(rows) == n_tel and float(rows[-1]["phi_deg [deg]"]) == pytest.approx(0.5, abs=0.5)
+    assert len(rows) == n_tel and abs(float(rows[-1]["phi_deg [deg]"])) < 1.0
     capsys.readouterr()
     assert cli.main(["replay", str(log), "--headless", "--speed", "0", "--png", str(d / "replay.png")]) == 0
     assert f"replayed {n_tel} TELEMETRY frames" in capsys.readouterr().out
@@ -124,6 +98,7 @@ class FakeFirmware(threading.Thread):
         self.master, slave = pty.openpty()
         self.port = os.ttyname(slave)
         os.close(slave)      # the client opens its own; keeping none here lets a close be seen
+        os.set_blocking(self.master, False)
         self.hash, self.refuse, self.answer_hello = schema_hash, refuse, answer_hello
         self.vanish_after, self.status, self.faults = vanish_after, status, faults
         self.dec = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "to_fw"])
@@ -133,8 +108,22 @@ class FakeFirmware(threading.Thread):
         self.got = []
         self.streaming = threading.Event()
 
-    def write(self, frame):
-        os.write(self.master, frame)
+    def write(self, frame) -> bool:
+        """Write a whole frame, or nothing if the client has stopped reading (a full pty buffer)."""
+        try:
+            n = os.write(self.master, frame)
+        except BlockingIOError:
+            return False
+        deadline = time.monotonic() + 0.2
+        while n < len(frame):      # a partial write: finish it if the client is still reading
+            if time.monotonic() > deadline or self.stop:
+                return False
+            time.sleep(0.001)
+            try:
+                n += os.write(self.master, frame[n:])
+            except BlockingIOError:
+                pass
+        return True
 
     def reply(self, name, **f):
         self.write(encode(name, seq=self.seq, **f))
@@ -176,8 +165,8 @@ class FakeFirmware(threading.Thread):
                                 self.reply("ACK", request_id=m.id, request_seq=m.seq)
                 if self.streaming.is_set():
                     frame = self.telemetry()
-                    self.write(frame)
-                    self.sent_tel.append(frame)
+                    if self.write(frame):
+                        self.sent_tel.append(frame)
                     while self.garbage:
                         self.write(self.garbage.pop(0))
                     if self.vanish_after is not None and len(self.sent_tel) >= self.vanish_after:
@@ -264,7 +253,7 @@ def test_garbage_and_crc_errors_are_counted_on_screen_and_logged(fake, tmp_path)
 def test_no_reply_and_other_schema_are_clear_errors(fake):
     fw = fake(answer_hello=False)
     with Link(fw.port) as link, Monitor(link) as mon:
-        with pytest.raises(MonitorError, match="no VERSION reply to HELLO within 0.6 s .* is the bike firmware running"):
+        with pytest.raises(BikectlError, match="no reply from the bike firmware on /dev/pts/.* within 0.6 s .*nothing arrived"):
             mon.handshake(timeout=0.6, resend_s=0.2)
     fw2 = fake(schema_hash=0xDEADBEEF)
     with Link(fw2.port) as link, Monitor(link) as mon:
@@ -312,7 +301,7 @@ def test_keyboard_sends_commands(fake, tmp_path):
 
 # ------------------------------------------------------------------ command-line errors
 @pytest.mark.parametrize("argv, message", [
-    (["--channels", "phi_deg,status"], "unknown TELEMETRY channel(s) status .*shown by name"),
+    (["--channels", "phi_deg,status"], r"unknown TELEMETRY channel\(s\) status .*shown by name"),
     (["--channels", "phi_deg,phi_deg"], "channel listed twice"),
     (["--arm", "--disarm"], "--arm and --disarm together"),
     (["--mode", "BALANCE", "--ref", "2"], "--ref is the TRACK roll reference or the MANUAL steering angle"),
@@ -335,7 +324,7 @@ def test_monitor_refuses_to_overwrite_a_log(tmp_path, capsys):
 def test_monitor_on_loop_url_without_firmware(capsys):
     """loop:// echoes our HELLO: no VERSION ever comes back."""
     assert cli.main(["monitor", "--headless", "--port", "loop://", "--duration", "1"]) == 2
-    assert "no VERSION reply to HELLO" in capsys.readouterr().err
+    assert "no reply from the bike firmware on loop://" in capsys.readouterr().err
 
 
 def test_window_needs_a_display(monkeypatch, capsys):
