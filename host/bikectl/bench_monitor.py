@@ -101,6 +101,12 @@ def bench_monitor(seconds: float = 5.0, n_channels: int = 8, rate_hz: float = 50
                 plot.draw(status_line(buf.last, src.counters, f"bench"))
             wall = time.perf_counter() - t0
             log_bytes = os.path.getsize(log_path)
+            # what a full redraw costs (a channel leaving its y range, a resize): axes, ticks, labels
+            t1 = time.perf_counter()
+            for _ in range(5):
+                plot._invalidate()
+                plot.draw(status_line(buf.last, src.counters, "bench"))
+            full_ms = (time.perf_counter() - t1) / 5 * 1000
     finally:
         if os.path.exists(log_path):
             os.unlink(log_path)
@@ -110,7 +116,8 @@ def bench_monitor(seconds: float = 5.0, n_channels: int = 8, rate_hz: float = 50
         raise RuntimeError(f"benchmark stream decoded wrong: {k} sent, counters {c}")
     return {"fps": drawn / wall, "frames_drawn": drawn, "wall_s": wall, "channels": channels,
             "telemetry_rate_hz": rate_hz, "telemetry_frames": k - k0, "window_s": window_s,
-            "points_per_line": min(len(buf.window()[0]), 2000), "full_redraws": plot.full_redraws - full0,
+            "samples_per_line": len(buf.window()[0]), "pixel_columns": int(plot.axes[0].bbox.width), "full_redraws": plot.full_redraws - full0 - 5,
+            "full_redraw_ms": full_ms,
             "log_bytes_per_s": log_bytes / (wall + window_s), "required_fps": REQUIRED_FPS}
 
 
@@ -118,8 +125,9 @@ def format_result(r: dict) -> str:
     ok = "met" if r["fps"] >= r["required_fps"] else "NOT met"
     return (f"live plot: {r['fps']:.1f} frames drawn/s with {r['telemetry_rate_hz']:.0f} Hz TELEMETRY, "
             f"{len(r['channels'])} channels ({', '.join(r['channels'])}), {r['window_s']:g} s window "
-            f"({r['points_per_line']} points per line), Agg, blitting; {r['telemetry_frames']} frames decoded "
-            f"and logged in {r['wall_s']:.1f} s, {r['full_redraws']} full redraws; required "
+            f"({r['samples_per_line']} samples per line, drawn as min/max over {r['pixel_columns']} pixel columns), Agg, blitting; {r['telemetry_frames']} frames decoded "
+            f"and logged in {r['wall_s']:.1f} s, {r['full_redraws']} full redraws (one costs "
+            f"{r['full_redraw_ms']:.0f} ms); required "
             f">= {r['required_fps']:.0f} fps: {ok}")
 
 

@@ -28,7 +28,6 @@ DEFAULT_CHANNELS = ["phi_deg", "phi_ref_deg", "delta_deg", "delta_ref_deg", "mot
 # initial y ranges (grown, never shrunk, when the data leaves them)
 Y_RANGE = {"phi_deg": 20.0, "phi_ref_deg": 20.0, "delta_deg": 35.0, "delta_ref_deg": 35.0,
            "gyro_rate_dps": 100.0, "gyro_bias_dps": 5.0, "motor_cmd": 1.0, "critic_r": 0.5}
-MAX_POINTS = 2000      # per line per frame: more than the pixels of a wide window
 TELEMETRY_MAX_HZ = 500
 STATUS_HZ = 4          # status text redraws per second (text costs more to render than 8 lines)
 
@@ -114,6 +113,22 @@ def require_display() -> None:
             matplotlib.use("TkAgg")
         except ImportError:
             raise BikectlError("matplotlib has no GUI backend here (install python3-tk), or use --headless") from None
+
+
+def envelope(x, ys, columns: int):
+    """At most 2 points per pixel column: each column's min and max (as an oscilloscope draws), so a spike
+    never disappears between samples and 8 x 5000 samples draw as 8 x 2 x width points."""
+    n = len(x)
+    if columns < 1 or n <= 2 * columns:
+        return x, ys
+    idx = np.linspace(0, n, columns + 1).astype(np.intp)[:-1]
+    lo = np.minimum.reduceat(ys, idx, axis=1)
+    hi = np.maximum.reduceat(ys, idx, axis=1)
+    xe = np.repeat(x[idx], 2)
+    xe[1::2] = np.append(x[idx[1:] - 1], x[-1])        # the max at the column's last sample time
+    ye = np.empty((ys.shape[0], 2 * columns))
+    ye[:, 0::2], ye[:, 1::2] = lo, hi
+    return xe, ye
 
 
 def _strip_keymaps(keys) -> None:
@@ -222,9 +237,7 @@ class LivePlot:
     def draw(self, status: str = "") -> None:
         """Draw the newest window: lines and status only, unless a full redraw is due."""
         x, ys = self.buffer.window()
-        step = max(1, len(x) // MAX_POINTS)
-        if step > 1:
-            x, ys = x[::-step][::-1], ys[:, ::-step][:, ::-1]   # keep the newest sample
+        x, ys = envelope(x, ys, int(self.axes[0].bbox.width))
         for k, line, _ in self.lines:
             line.set_data(x, ys[k])
         self._grow_ylim(ys)

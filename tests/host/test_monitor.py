@@ -406,4 +406,18 @@ def test_bench_monitor_prints_its_figures(capsys):
     assert cli.main(["bench", "monitor", "--seconds", "0.5", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert len(r["channels"]) == 8 and r["telemetry_rate_hz"] == 500 and r["frames_drawn"] > 0
-    assert r["points_per_line"] == 2000 and r["fps"] > 0 and r["required_fps"] == 30
+    assert r["samples_per_line"] == 5001 and r["fps"] > 0 and r["required_fps"] == 30
+
+
+def test_envelope_keeps_spikes_and_the_newest_sample():
+    import numpy as np
+    from bikectl.liveplot import envelope
+    x = np.linspace(-10, 0, 5001)
+    ys = np.zeros((2, 5001))
+    ys[0, 1234] = 7.0          # a single-sample spike
+    ys[1, 4321] = -3.0
+    xe, ye = envelope(x, ys, 700)
+    assert len(xe) == 1400 and ye.shape == (2, 1400)
+    assert ye[0].max() == 7.0 and ye[1].min() == -3.0 and xe[-1] == 0.0 and xe[0] == -10.0
+    assert np.all(np.diff(xe) >= 0)
+    assert envelope(x[:100], ys[:, :100], 700)[0] is not None and len(envelope(x[:100], ys[:, :100], 700)[0]) == 100
