@@ -219,7 +219,8 @@ class Monitor:
             self.command_async("disarm", "DISARM")
         elif key == "m":
             nxt = MODES[(MODES.index(self.mode_name()) + 1) % len(MODES)]
-            self.command_async(f"mode {nxt}", "SET_MODE", **self.set_reference(self.ref_deg, nxt))
+            # each mode starts at reference 0: a roll reference is no steering angle (MANUAL), nor vice versa
+            self.command_async(f"mode {nxt}", "SET_MODE", **self.set_reference(0.0, nxt))
         elif key == "r":
             self.command_async("reset adaptation", "RESET_ADAPTATION")
         elif key == "c":
