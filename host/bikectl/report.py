@@ -157,8 +157,8 @@ def format_report(r: dict) -> str:
     fmt = lambda v, unit: "did not settle" if v is None else f"{v:.3f} {unit}"
     for i, s in enumerate(r["segments"]):
         head = "armed" if s["armed"] else "not armed (whole log)"
-        lines.append(f"segment {i + 1}: {head}, mode {s['mode']}, from {s['start_s']:.2f} s for "
-                     f"{s['duration_s']:.2f} s ({s['samples']} samples)"
+        lines.append(f"segment {i + 1}: {head}, mode {s['mode']}, from {s['start_s']:.2f} s into the log, "
+                     f"{s['duration_s']:.2f} s of firmware time ({s['samples']} samples)"
                      + (f", faults {' '.join(s['faults_at_end'])}" if s["faults_at_end"] else ""))
         m = s["metrics"]
         if m is None:

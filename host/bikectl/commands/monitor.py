@@ -90,8 +90,8 @@ def run(args) -> int:
                 if command == "ARM":
                     mon.wait_ready(args.ready_timeout)
                 mon.command(command, **fields)
-                print(f"{command} {' '.join(f'{k}={v}' for k, v in fields.items())}: ok".replace("  ", " "),
-                      file=sys.stderr)
+                args_text = "".join(f" {k}={v}" for k, v in fields.items())
+                print(f"{command}{args_text}: ok", file=sys.stderr)
             mon.run(args.duration, plot=plot, draw_hz=30.0 if not args.headless else 2.0)
             if plot is not None and args.png:
                 plot.draw(mon.status())
