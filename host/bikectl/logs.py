@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import struct
 import time
 from dataclasses import dataclass
@@ -318,13 +319,20 @@ class FrameTap:
         try:
             n = port.in_waiting
             if not n and timeout > 0:
-                old = port.timeout
-                try:
-                    port.timeout = timeout
-                    first = port.read(1)
-                finally:
-                    port.timeout = old
-                data = first + (port.read(port.in_waiting) if first else b"")
+                fd = _fileno(port)
+                if fd is not None:
+                    # wait without touching port.timeout (on a real port, setting it reconfigures termios)
+                    if select.select([fd], [], [], timeout)[0]:
+                        n = max(port.in_waiting, 1)   # readable with nothing waiting: a vanished device,
+                    data = port.read(n) if n else b""   # which this read reports as an error
+                else:                                   # loop://, socket://: pyserial's own timeout
+                    old = port.timeout
+                    try:
+                        port.timeout = timeout
+                        first = port.read(1)
+                    finally:
+                        port.timeout = old
+                    data = first + (port.read(port.in_waiting) if first else b"")
             else:
                 data = port.read(n) if n else b""
         except (serial.SerialException, OSError, TypeError) as e:
@@ -338,6 +346,13 @@ class FrameTap:
         if self.log is not None:
             self.log.tx(encode(name, seq=seq, **fields))
         return seq
+
+
+def _fileno(port) -> Optional[int]:
+    try:
+        return port.fileno()
+    except (AttributeError, NotImplementedError, OSError, ValueError, serial.SerialException):
+        return None
 
 
 # ------------------------------------------------------------------ CSV export
