@@ -277,6 +277,19 @@ def test_refused_commands_name_the_reason(fake, tmp_path, capsys):
     assert "not ready to arm after 0.5 s: status IMU_OK" in capsys.readouterr().err
 
 
+def test_cli_control_flags_send_their_commands(fake, tmp_path, capsys):
+    fw = fake()
+    log = tmp_path / "f.bikelog"
+    assert cli.main(["monitor", "--headless", "--port", fw.port, "--record", str(log), "--duration", "0.2",
+                     "--clear-faults", "--sine", "4:0.5", "--ref", "1", "--reset-adaptation", "--arm"]) == 0
+    err = capsys.readouterr().err
+    assert "SET_MODE mode=TRACK shape=SINE ref_deg=1.0 amplitude_deg=4.0 freq_hz=0.5: ok" in err and "ARM: ok" in err
+    cmds = [r.message for r in LogReader(log) if r.kind == TX and r.message.name == "COMMAND"]
+    assert [SCHEMA.enum_name("command", m.command) for m in cmds] == ["CLEAR_FAULTS", "SET_MODE", "RESET_ADAPTATION",
+                                                                        "ARM"]
+    assert SCHEMA.enum_name("ref_shape", cmds[1].shape) == "SINE" and cmds[1].amplitude_deg == 4.0
+
+
 def test_keyboard_sends_commands(fake, tmp_path):
     fw = fake()
     log = tmp_path / "k.bikelog"
@@ -306,6 +319,9 @@ def test_keyboard_sends_commands(fake, tmp_path):
     (["--arm", "--disarm"], "--arm and --disarm together"),
     (["--mode", "BALANCE", "--ref", "2"], "--ref is the TRACK roll reference or the MANUAL steering angle"),
     (["--duration", "0"], "--duration must be > 0 s"),
+    (["--sine", "5"], "--sine takes AMPLITUDE_DEG:FREQ_HZ, e.g. 5:0.5"),
+    (["--sine", "5:0"], "the frequency must be > 0 Hz"),
+    (["--sine", "5:0.5", "--mode", "MANUAL"], "--sine is a TRACK reference"),
     (["--window", "0", "--png", "x.png"], "the plot window must be > 0 s"),
 ])
 def test_monitor_argument_errors(argv, message, capsys):

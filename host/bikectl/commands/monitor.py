@@ -30,6 +30,8 @@ def register(sub):
     g.add_argument("--mode", choices=list(SCHEMA.enums["mode"]), help="SET_MODE")
     g.add_argument("--ref", type=float, metavar="DEG",
                    help="reference: roll in TRACK (the default mode with --ref), steering angle in MANUAL")
+    g.add_argument("--sine", metavar="AMP:FREQ",
+                   help="TRACK a sine roll reference: amplitude deg, frequency Hz, around --ref (e.g. 5:0.5)")
     g.add_argument("--reset-adaptation", action="store_true", help="RESET_ADAPTATION (consequents back to the table)")
     g.add_argument("--arm", action="store_true", help="ARM, once IMU_OK and CALIBRATED (waits up to --ready-timeout)")
     g.add_argument("--ready-timeout", type=float, default=10.0, metavar="S", help="for --arm (default 10)")
@@ -48,12 +50,18 @@ def control_plan(args) -> list:
         raise BikectlError("--arm and --disarm together: choose one")
     if args.ref is not None and args.mode not in (None, "TRACK", "MANUAL"):
         raise BikectlError(f"--ref is the TRACK roll reference or the MANUAL steering angle, not for mode {args.mode}")
+    sine = parse_sine(args.sine) if args.sine else None
+    if sine and args.mode not in (None, "TRACK"):
+        raise BikectlError(f"--sine is a TRACK reference, not for mode {args.mode}")
     plan = []
     if args.clear_faults:
         plan.append(("CLEAR_FAULTS", {}))
     if args.disarm:
         plan.append(("DISARM", {}))
-    if args.mode is not None or args.ref is not None:
+    if sine:
+        plan.append(("SET_MODE", dict(mode="TRACK", shape="SINE", ref_deg=args.ref or 0.0, amplitude_deg=sine[0],
+                                      freq_hz=sine[1])))
+    elif args.mode is not None or args.ref is not None:
         mode = args.mode or "TRACK"
         plan.append(("SET_MODE", dict(mode=mode, shape="CONSTANT", ref_deg=args.ref or 0.0)))
     if args.reset_adaptation:
@@ -61,6 +69,16 @@ def control_plan(args) -> list:
     if args.arm:
         plan.append(("ARM", {}))
     return plan
+
+
+def parse_sine(text: str) -> tuple:
+    try:
+        amp, freq = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise BikectlError(f"--sine takes AMPLITUDE_DEG:FREQ_HZ, e.g. 5:0.5; got {text!r}") from None
+    if not (freq > 0 and amp >= 0):
+        raise BikectlError(f"--sine {text}: the frequency must be > 0 Hz and the amplitude >= 0 deg")
+    return amp, freq
 
 
 def run(args) -> int:
