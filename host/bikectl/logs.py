@@ -89,6 +89,7 @@ class LogWriter:
             raise LogError(f"{self.path} exists: give another file name (a log is never overwritten)") from None
         except OSError as e:
             raise LogError(f"cannot create log {self.path}: {e.strerror}") from None
+        self._failed = False
         self.t_start = time.time()
         self.header = {"format": FORMAT_VERSION, "bikectl": __version__,
                        "protocol_version": SCHEMA.version, "schema_hash": SCHEMA.schema_hash,
@@ -103,6 +104,7 @@ class LogWriter:
             self._f.write(data)
             self._f.flush()
         except OSError as e:
+            self._failed = True
             raise LogError(f"cannot write log {self.path}: {e.strerror}") from None
 
     @staticmethod
@@ -131,8 +133,13 @@ class LogWriter:
         self.write_batch([(EVENT, OK, time.time() if t_host is None else t_host, body)])
 
     def close(self) -> None:
-        if not self._f.closed:
-            self._f.close()
+        if self._f.closed:
+            return
+        try:
+            self._f.close()     # the file is closed even when this last flush fails
+        except OSError as e:
+            if not self._failed:    # a failed write has already said so
+                raise LogError(f"cannot write log {self.path}: {e.strerror}") from None
 
     def __enter__(self):
         return self

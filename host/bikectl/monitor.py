@@ -20,7 +20,7 @@ from typing import List, Optional, Sequence
 
 from .errors import BikectlError
 from .liveplot import LivePlot, TelemetryBuffer
-from .logs import RX, FrameTap, LogWriter, Record, version_info
+from .logs import RX, FrameTap, LogError, LogWriter, Record, version_info
 from .protocol.codec import SCHEMA, Message
 
 MODES = list(SCHEMA.enums["mode"])           # MOTOR_OFF, BALANCE, TRACK, MANUAL
@@ -92,15 +92,21 @@ class Monitor:
             info = {"counters": self.link.counters}
             if error is not None and not isinstance(error, KeyboardInterrupt):
                 info["error"] = str(error)
-            self.log.event("end", **info)
-            self.log.close()
+            try:
+                self.log.event("end", **info)
+            except LogError:
+                if error is None:
+                    raise
+            finally:
+                self.log.close()
 
     # -- receiving
     def poll(self, timeout: float = 0.0) -> List[Record]:
         """Read the port (waiting up to timeout for the first byte), log, update state; returns the records."""
+        from .link import LinkError
         try:
             recs = self.tap.read(timeout)
-        except BikectlError as e:
+        except LinkError as e:
             if self.log is not None:
                 self.log.event("port_lost", error=str(e))
             where = f"; the log {self.record_path} holds every frame received until then" if self.log else ""

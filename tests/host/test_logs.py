@@ -185,6 +185,13 @@ def test_writer_errors(tmp_path):
     with LogWriter(tmp_path / "y.bikelog") as log:
         with pytest.raises(LogError, match="longer than 65535"):
             log.rx(b"\x01" * 70000)
+    # a full disk: the writer's file swapped for /dev/full (every write fails with ENOSPC)
+    log = LogWriter(tmp_path / "z.bikelog")
+    log._f.close()
+    log._f = open("/dev/full", "wb")
+    with pytest.raises(LogError, match="cannot write log .*z.bikelog: No space left on device"):
+        log.rx(telemetry(0)[:-1])
+    log.close()
 
 
 def header(**over):

@@ -93,7 +93,7 @@ class FakeFirmware(threading.Thread):
     `vanish_after` frames: closes the master (the port disappears, as an unplugged USB cable)."""
 
     def __init__(self, schema_hash=SCHEMA.schema_hash, refuse=None, answer_hello=True, vanish_after=None,
-                 status=8 | 16, faults=0):
+                 status=8 | 16, faults=0, stream=True, answer_commands=True):
         super().__init__(daemon=True)
         self.master, slave = pty.openpty()
         self.port = os.ttyname(slave)
@@ -101,6 +101,7 @@ class FakeFirmware(threading.Thread):
         os.set_blocking(self.master, False)
         self.hash, self.refuse, self.answer_hello = schema_hash, refuse, answer_hello
         self.vanish_after, self.status, self.faults = vanish_after, status, faults
+        self.stream, self.answer_commands = stream, answer_commands
         self.dec = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "to_fw"])
         self.seq, self.k, self.stop = 0, 0, False
         self.sent_tel = []
@@ -155,8 +156,9 @@ class FakeFirmware(threading.Thread):
                                        fw_major=0, fw_minor=1, fw_patch=0, variant="BIKE", loop_rate_hz=500,
                                        reset_cause="EXTERNAL", param_source="EEPROM", uptime_ms=1,
                                        param_count=len(SCHEMA.params))
-                            self.streaming.set()
-                        elif m.name == "COMMAND":
+                            if self.stream:
+                                self.streaming.set()
+                        elif m.name == "COMMAND" and self.answer_commands:
                             name = SCHEMA.enum_name("command", m.command)
                             if self.refuse and name in self.refuse:
                                 self.reply("ERROR", request_id=m.id, request_seq=m.seq, code=self.refuse[name],
@@ -290,6 +292,28 @@ def test_cli_control_flags_send_their_commands(fake, tmp_path, capsys):
     assert SCHEMA.enum_name("ref_shape", cmds[1].shape) == "SINE" and cmds[1].amplitude_deg == 4.0
 
 
+def test_full_disk_is_named_not_taken_for_a_lost_port(fake, tmp_path):
+    from bikectl.logs import LogError
+    fw = fake()
+    with Link(fw.port) as link:
+        with pytest.raises(LogError, match="cannot write log .*No space left on device"):
+            with Monitor(link, record=tmp_path / "d.bikelog") as mon:
+                mon.handshake()
+                mon.log._f.close()
+                mon.log._f = open("/dev/full", "wb")     # every later write fails with ENOSPC
+                mon.run(duration_s=2)
+
+
+def test_silent_firmware_errors(fake, tmp_path, capsys):
+    fw = fake(stream=False, answer_commands=False)      # answers HELLO, then nothing
+    with Link(fw.port) as link, Monitor(link) as mon:
+        mon.handshake()
+        with pytest.raises(MonitorError, match="no TELEMETRY within 0.3 s .*cannot arm blind"):
+            mon.wait_ready(0.3)
+        with pytest.raises(MonitorError, match="no reply to COMMAND within 0.3 s: is the bike firmware running"):
+            mon.wait_reply(mon.send("COMMAND", command="DISARM"), timeout=0.3)
+
+
 def test_keyboard_sends_commands(fake, tmp_path):
     fw = fake()
     log = tmp_path / "k.bikelog"
@@ -359,6 +383,14 @@ def test_replay_errors(tmp_path, capsys):
     write_step_log(log, seconds=0.5)
     assert cli.main(["replay", str(log), "--headless", "--speed", "-1"]) == 2
     assert "--speed must be >= 0" in capsys.readouterr().err
+
+
+def test_png_that_cannot_be_written(tmp_path, capsys):
+    from test_export import write_step_log
+    log = tmp_path / "s.bikelog"
+    write_step_log(log, seconds=0.3)
+    assert cli.main(["replay", str(log), "--headless", "--speed", "0", "--png", str(tmp_path / "no" / "x.png")]) == 2
+    assert "cannot write" in capsys.readouterr().err
 
 
 def test_replay_paces_by_the_recorded_host_time(tmp_path, capsys):
