@@ -17,7 +17,7 @@ namespace {
 
 // Gyro bias calibration at start: CAL_SAMPLES consecutive samples whose X-gyro spread stays within
 // CAL_SPREAD_LSB (2 deg/s: the bike is held still); restarted on motion, failed after CAL_TIMEOUT_S.
-const uint16_t CAL_SAMPLES = 256;
+const uint16_t CAL_SAMPLES = 256;  // mean256() divides by it
 const int16_t CAL_SPREAD_LSB = 262;
 const uint8_t CAL_TIMEOUT_S = 3;
 const uint16_t IMU_RETRY_TICKS = 250;  // re-probe an absent MPU6050 this often (while disarmed)
@@ -127,7 +127,7 @@ void send_consequents(uint8_t group) {
 int16_t scaled(int32_t q, uint16_t w, uint8_t pre = 0) {
     uint32_t m = q < 0 ? (uint32_t)0 - (uint32_t)q : (uint32_t)q;
     if (m > (0x7FFFFFFFUL >> pre)) return q < 0 ? (int16_t)-32768 : (int16_t)32767;  // far beyond the field
-    m = (uint32_t)fx::mulw((int32_t)(m << pre), w);     // round(m w / 2^16): the core's 8-MUL product
+    m = fx::umul32x16_hi(m << pre, w, 0);               // m w / 2^16: the core's 8-MUL product
     m = ((m + 0x4000UL) << 1) >> 16;                    // round(m / 2^15): a 1-bit shift and a word move
     if (q < 0) return m >= 32768UL ? (int16_t)-32768 : -(int16_t)m;
     return m >= 32767UL ? (int16_t)32767 : (int16_t)m;
@@ -284,7 +284,10 @@ uint8_t firmware_check(uint8_t id, float v) {
 }
 
 // ------------------------------------------------------------------ commands
-bool finite(float x) { return x == x && x < 3.4e38f && x > -3.4e38f; }
+__attribute__((noinline)) bool finite(float x) { return x == x && x < 3.4e38f && x > -3.4e38f; }
+
+// round(sum / 256) for the calibration window (CAL_SAMPLES = 256): a shift, no 32-bit division
+int16_t mean256(int32_t sum) { return (int16_t)((sum + 128) >> 8); }
 
 void command(const ProtoMsg* m) {
     const ProtoCommand& c = m->u.command;
@@ -325,7 +328,12 @@ void command(const ProtoMsg* m) {
         }
         // Into or out of MANUAL (whose ticks run no outer step): the outer loop restarts its error history,
         // so the first outer tick after it takes de = 0 and judges no action it did not take (consequents kept).
-        if ((mode == PROTO_MODE_MANUAL) != (c.mode == PROTO_MODE_MANUAL)) ctl.fuzzy.ticks = 0;
+        // An outer tick still in progress (the core spreads it over the steps after it) ends now, so that
+        // no slice of it runs, or adapts, in MANUAL.
+        if ((mode == PROTO_MODE_MANUAL) != (c.mode == PROTO_MODE_MANUAL)) {
+            while (ctl.fuzzy.busy()) ctl.fuzzy.run_slice();
+            ctl.fuzzy.ticks = 0;
+        }
         mode = c.mode;
         ref.shape = c.shape;
         ref.ref_q = deg_to_rad_q(c.ref_deg);
@@ -453,10 +461,8 @@ void calibrate(int16_t gx, int16_t gz) {
     cal_ticks++;
     if ((int32_t)cal_max - cal_min > CAL_SPREAD_LSB) cal_n = 0;  // moved: start the window again
     else if (cal_n >= CAL_SAMPLES) {
-        gyro_bias_lsb = (int16_t)((cal_sum + (cal_sum >= 0 ? CAL_SAMPLES / 2 : -(int32_t)(CAL_SAMPLES / 2))) /
-                                  (int32_t)CAL_SAMPLES);
-        gyro_z_bias_lsb = (int16_t)((cal_sum_z + (cal_sum_z >= 0 ? CAL_SAMPLES / 2 : -(int32_t)(CAL_SAMPLES / 2))) /
-                                    (int32_t)CAL_SAMPLES);
+        gyro_bias_lsb = mean256(cal_sum);
+        gyro_z_bias_lsb = mean256(cal_sum_z);
         calibrated = true;
         ctl.reset();   // the filter restarts from the accelerometer with the bias removed (parameters kept)
         return;
@@ -520,21 +526,13 @@ void set_reference() {
 // A core value no valid run reaches: a roll estimate beyond +-180 deg or saturated, a negative or
 // saturated Kalman variance, a consequent at its fixed-point limit (the critic diverged; with a_max 0
 // nothing else bounds it). Fixed point cannot go NaN: this is its "non-finite". The consequents change
-// only in an outer step; they are checked on the tick after it (the outer tick is the longest), or on
-// the same tick when every tick is an outer one.
-bool consequents_changed;
-
-bool core_state_invalid() {
+// only when an outer tick completes (fuzzy_done): only then are they checked.
+bool core_state_invalid(bool fuzzy_done) {
     const int32_t DEG180_Q = 754974720L;  // 180 deg in FXQ_DEG
     const KalmanQ& k = ctl.kalman;
     if (k.angle > DEG180_Q || k.angle < -DEG180_Q) return true;
     if (k.P[0][0] < 0 || k.P[1][1] < 0 || k.P[0][0] == INT32_MAX || k.P[1][1] == INT32_MAX) return true;
-    if (ctl.outer_tick) {
-        consequents_changed = true;
-        if (ctl.decimation > 1) return false;
-    }
-    if (!consequents_changed) return false;
-    consequents_changed = false;
+    if (!fuzzy_done) return false;
     const int32_t* a = &ctl.fuzzy.a[0][0];
     for (uint8_t i = 0; i < 27; i++) {
         uint16_t hi = (uint16_t)((uint32_t)a[i] >> 16);  // INT32_MAX / INT32_MIN: 0x7FFF.... / 0x8000....
@@ -600,15 +598,17 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
     if (gz > 32767) gz = 32767;
     if (gz < -32768) gz = -32768;
     set_reference();
+    bool fuzzy_was_busy = ctl.fuzzy.busy();
     MARK_OPEN(REGION_CORE);
     ctl.step(s.accel[1], s.accel[2], (int16_t)gx, (int16_t)gz, enc, dt_us);
     MARK_CLOSE(REGION_CORE);
+    bool fuzzy_done = (fuzzy_was_busy || ctl.outer_tick) && !ctl.fuzzy.busy();  // an outer tick completed
 
     if (safety.armed) {
         int32_t a = ctl.phi < 0 ? -ctl.phi : ctl.phi;
         if (a > fall_limit_q) safety.raise(PROTO_FAULT_FALL);
     }
-    if (core_state_invalid()) safety.raise(PROTO_FAULT_NOT_FINITE);
+    if (core_state_invalid(fuzzy_done)) safety.raise(PROTO_FAULT_NOT_FINITE);
     // Every blocking fault above has disarmed: run is false and the motor is written off in this tick.
     bool run = safety.armed && imu_ok && mode != PROTO_MODE_MOTOR_OFF;
     drive(run, duty, dir);

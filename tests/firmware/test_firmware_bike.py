@@ -228,8 +228,10 @@ def test_fall_disarms_and_latches(bike):
     assert bike.request("COMMAND", command="ARM").name == "ERROR"     # latched
     assert bike.request("COMMAND", command="CLEAR_FAULTS").name == "ACK"
     assert bike.request("COMMAND", command="ARM").name == "ACK"
+    armed = bike.until(lambda t: t.status & ARMED)                    # (older frames may still arrive)
+    assert armed.status & ARMED and not armed.faults
     bike.phi_deg = 60.0                                               # a second fall: a second count
-    bike.until(lambda t: t.faults & F["FALL"])
+    bike.until(lambda t: t.time_ms > armed.time_ms and t.faults & F["FALL"])
     assert bike.uno.motor()[0] == 0.0
     assert fault_counts(bike).counts[fault_index("FALL")] == 2
 
@@ -376,12 +378,13 @@ def test_param_get_all(bike):
     bike.take()
     bike.send("PARAM_GET", param_id=255)
     vals = []
-    for _ in range(200):                                 # the pty delivers on wall time: wait for all 29
+    n = len(SCHEMA.params)
+    for _ in range(200):                                 # the pty delivers on wall time: wait for all
         bike.ticks(1)
         vals += bike.take("PARAM_VALUE")
-        if len(vals) >= 29:
+        if len(vals) >= n:
             break
-    assert [m.param_id for m in vals] == list(range(29))
+    assert [m.param_id for m in vals] == list(range(n))
     assert [m.value for m in vals][:3] == pytest.approx([40.0, 0.001, 1.0])
 
 
