@@ -337,10 +337,10 @@ void command(const ProtoMsg* m) {
         mode = c.mode;
         ref.shape = c.shape;
         ref.ref_q = deg_to_rad_q(c.ref_deg);
-        ref.amp_q = c.shape == PROTO_REF_SHAPE_SINE ? deg_to_rad_q(c.amplitude_deg) : 0;
+        ref.amp_q = c.shape == PROTO_REF_SHAPE_SINE ? deg_to_rad_q(fabsf(c.amplitude_deg)) : 0;
         ref.freq_hz = c.freq_hz;
         ref.delay_s = c.delay_s;
-        ref.phase = 0;
+        ref.phase = c.amplitude_deg < 0.0f ? 0x80000000UL : 0;  // -a sin(x) = a sin(x + pi)
         ref.ticks = 0;
         prepare_reference();
         if (mode == PROTO_MODE_MOTOR_OFF) motor_stop();
@@ -509,7 +509,8 @@ void set_reference() {
             if (ref.shape == PROTO_REF_SHAPE_SINE) {
                 int16_t sn = sin_q15(ref.phase);
                 ref.phase += ref.phase_inc;
-                int32_t p = fx::mulw(ref.amp_q, (uint16_t)(2 * (sn < 0 ? -sn : sn)));  // amp |sin|
+                // |amp| |sin| (amp_q = |amplitude|, its sign folded into the phase at SET_MODE)
+                int32_t p = (int32_t)fx::umul32x16_hi((uint32_t)ref.amp_q, (uint16_t)(2 * (sn < 0 ? -sn : sn)), 0x8000u);
                 phi_ref += sn < 0 ? -p : p;
             }
         }
