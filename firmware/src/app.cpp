@@ -35,11 +35,10 @@ uint8_t mode = PROTO_MODE_BALANCE;
 struct Reference {
     uint8_t shape;
     float freq_hz, delay_s;         // as commanded (kept to re-derive the tick values at another loop rate)
-    int32_t ref_q, amp_q;           // FXQ_RAD
+    int32_t ref_q, amp_q;           // FXQ_RAD (MANUAL: ref_q is the steering angle)
     uint32_t phase, phase_inc;      // sine phase, 2^32 = one turn; per tick
     uint32_t delay_ticks, ticks;    // STEP: ticks from the command until ref_q applies; ticks since the command
 } ref;
-int32_t manual_delta_q;             // FXQ_RAD: MANUAL's steering angle
 
 bool imu_init_ok, imu_ok, calibrated;
 int16_t gyro_bias_lsb;
@@ -274,11 +273,10 @@ void apply_all() {
 
 // Checks beyond the schema's: what this firmware can do with the value.
 uint8_t firmware_check(uint8_t id, float v) {
-    uint16_t rate = (uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ);
-    uint16_t div = (uint16_t)params.get_int(PROTO_PARAM_TELEMETRY_DIVIDER);
-    if (id == PROTO_PARAM_TELEMETRY_DIVIDER) div = (uint16_t)v;
-    if (id == PROTO_PARAM_LOOP_RATE_HZ) rate = (uint16_t)v;
-    if (div != 0 && rate / div > 500) return PROTO_ERROR_OUT_OF_RANGE;  // TELEMETRY above 500 Hz: no room
+    uint16_t rate = hal::tick_rate(), div = tel_divider;
+    if (id == PROTO_PARAM_LOOP_RATE_HZ) rate = (uint16_t)v;          // (both integral and in range: the
+    else if (id == PROTO_PARAM_TELEMETRY_DIVIDER) div = (uint16_t)v;  // schema's check came first)
+    if (div != 0 && rate > 500UL * div) return PROTO_ERROR_OUT_OF_RANGE;  // TELEMETRY above 500 Hz: no room
     if (id == PROTO_PARAM_STEER_COUNTS_PER_REV && v < 16.0f) return PROTO_ERROR_OUT_OF_RANGE;  // core's limit
     return 0;
 }
@@ -317,12 +315,10 @@ void command(const ProtoMsg* m) {
         if (c.mode == PROTO_MODE_MANUAL) {
             float lim = params.get(PROTO_PARAM_DELTA_MAX) * 57.29578f;
             if (c.ref_deg > lim || c.ref_deg < -lim) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 3; break; }
-            manual_delta_q = deg_to_rad_q(c.ref_deg);
         } else if (c.mode == PROTO_MODE_TRACK) {
             // the reference must stay within the arming limit: a target beyond it is a deliberate fall
-            float lim = params.get(PROTO_PARAM_ARM_ROLL_LIMIT_DEG);
             float peak = fabsf(c.ref_deg) + (c.shape == PROTO_REF_SHAPE_SINE ? fabsf(c.amplitude_deg) : 0.0f);
-            if (peak > lim) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 3; break; }
+            if (peak > params.get(PROTO_PARAM_ARM_ROLL_LIMIT_DEG)) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 3; break; }
             if (c.freq_hz < 0.0f || c.freq_hz > 50.0f) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 5; break; }
             if (c.delay_s < 0.0f || c.delay_s > 3600.0f) { err = PROTO_ERROR_BAD_ARGUMENT; detail = 6; break; }
         }
@@ -520,7 +516,7 @@ void set_reference() {
         // Outer loop bypassed through ControlStep's public state: no outer tick this step (phase != 0),
         // the PID holds the commanded steering angle, the consequents are not touched.
         ctl.phase = 1;
-        ctl.delta_ref = manual_delta_q;
+        ctl.delta_ref = ref.ref_q;  // MANUAL: ref_deg is the steering angle
     }
 }
 

@@ -365,6 +365,15 @@ def test_parameter_errors(bike):
         assert r.name == "ERROR" and r.code == E[code] and r.detail == p, (p, v, r)
     r = bike.request("PARAM_GET", param_id=pid("pid_kp"))
     assert r.name == "PARAM_VALUE" and r.value == 40.0
+    # the firmware's own limit: no TELEMETRY above 500 Hz (1000 Hz loop, divider 1), whichever is set last
+    assert bike.request("PARAM_SET", param_id=pid("telemetry_divider"), value=1.0).name == "PARAM_VALUE"
+    r = bike.request("PARAM_SET", param_id=pid("loop_rate_hz"), value=1000.0)
+    assert r.name == "ERROR" and r.code == E["OUT_OF_RANGE"]
+    assert bike.request("PARAM_SET", param_id=pid("telemetry_divider"), value=5.0).name == "PARAM_VALUE"
+    assert bike.request("PARAM_SET", param_id=pid("loop_rate_hz"), value=1000.0).name == "PARAM_VALUE"
+    r = bike.request("PARAM_SET", param_id=pid("telemetry_divider"), value=1.0)
+    assert r.name == "ERROR" and r.code == E["OUT_OF_RANGE"]
+    assert bike.request("PARAM_SET", param_id=pid("loop_rate_hz"), value=500.0).name == "PARAM_VALUE"
     bike.calibrate()
     assert bike.request("COMMAND", command="ARM").name == "ACK"
     r = bike.request("PARAM_SET", param_id=pid("loop_rate_hz"), value=250.0)   # not live
