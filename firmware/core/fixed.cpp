@@ -5,6 +5,54 @@
 
 namespace fx {
 
+#ifdef __AVR__
+uint32_t fx_prod[2];
+
+// Column-wise schoolbook product with a rotating 3-byte accumulator (x, y, z = bytes k, k+1, k+2
+// of column k): a byte is final after its column and is stored at once, so the whole product needs
+// 4 scratch registers and no stack. Then the sign correction of the high word (see smul32x32).
+void smul64(int32_t a, int32_t b) {
+    uint8_t r0_, r1_, r2_, z;
+#define COL_ADD(i, j, X, Y, Z) "mul %" #i "[a], %" #j "[b]\n\t" "add %[" X "], r0\n\t" "adc %[" Y "], r1\n\t" "adc %[" Z "], %[z]\n\t"
+    __asm__ volatile(
+        "clr %[z]\n\t"
+        // column 0: x = R0, y = R1, z = R2
+        "mul %A[a], %A[b]\n\t" "mov %[R0], r0\n\t" "mov %[R1], r1\n\t" "clr %[R2]\n\t"
+        "sts %[p], %[R0]\n\t" "clr %[R0]\n\t"
+        // column 1: x = R1, y = R2, z = R0
+        COL_ADD(A, B, "R1", "R2", "R0") COL_ADD(B, A, "R1", "R2", "R0")
+        "sts %[p]+1, %[R1]\n\t" "clr %[R1]\n\t"
+        // column 2: x = R2, y = R0, z = R1
+        COL_ADD(A, C, "R2", "R0", "R1") COL_ADD(B, B, "R2", "R0", "R1") COL_ADD(C, A, "R2", "R0", "R1")
+        "sts %[p]+2, %[R2]\n\t" "clr %[R2]\n\t"
+        // column 3: x = R0, y = R1, z = R2
+        COL_ADD(A, D, "R0", "R1", "R2") COL_ADD(B, C, "R0", "R1", "R2") COL_ADD(C, B, "R0", "R1", "R2")
+        COL_ADD(D, A, "R0", "R1", "R2")
+        "sts %[p]+3, %[R0]\n\t" "clr %[R0]\n\t"
+        // column 4: x = R1, y = R2, z = R0
+        COL_ADD(B, D, "R1", "R2", "R0") COL_ADD(C, C, "R1", "R2", "R0") COL_ADD(D, B, "R1", "R2", "R0")
+        "mov r0, %[R1]\n\t" "clr %[R1]\n\t" "push r0\n\t"
+        // column 5: x = R2, y = R0, z = R1
+        COL_ADD(C, D, "R2", "R0", "R1") COL_ADD(D, C, "R2", "R0", "R1")
+        // column 6: x = R0, y = R1
+        "mul %D[a], %D[b]\n\t" "add %[R0], r0\n\t" "adc %[R1], r1\n\t"
+        // high word (bytes 4..7) = (pop, R2, R0, R1): minus b if a < 0, minus a if b < 0
+        "pop %[z]\n\t"
+        "sbrs %D[a], 7\n\t" "rjmp 1f\n\t"
+        "sub %[z], %A[b]\n\t" "sbc %[R2], %B[b]\n\t" "sbc %[R0], %C[b]\n\t" "sbc %[R1], %D[b]\n\t"
+        "1:\n\t"
+        "sbrs %D[b], 7\n\t" "rjmp 2f\n\t"
+        "sub %[z], %A[a]\n\t" "sbc %[R2], %B[a]\n\t" "sbc %[R0], %C[a]\n\t" "sbc %[R1], %D[a]\n\t"
+        "2:\n\t"
+        "sts %[p]+4, %[z]\n\t" "sts %[p]+5, %[R2]\n\t" "sts %[p]+6, %[R0]\n\t" "sts %[p]+7, %[R1]\n\t"
+        "clr r1"
+        : [R0] "=&r"(r0_), [R1] "=&r"(r1_), [R2] "=&r"(r2_), [z] "=&r"(z)
+        : [a] "r"(a), [b] "r"(b), [p] "i"(fx_prod)
+        : "r0", "memory");
+#undef COL_ADD
+}
+#endif
+
 int32_t mul(int32_t a, int32_t b, uint8_t shift) {
     // plain 64-bit arithmetic: the same result as mulq<shift> (tested), slow on the AVR
     int64_t p = (int64_t)a * (int64_t)b + ((int64_t)1 << (shift - 1));

@@ -154,16 +154,24 @@ static FX_INLINE void smul32x32(int32_t a, int32_t b, uint32_t* hi, uint32_t* lo
 #define FX_ASM_SHL1(w, g) __asm__("lsl %[g]\n\trol %A[w]\n\trol %B[w]\n\trol %C[w]\n\trol %D[w]" : [w] "+r"(w), [g] "+r"(g))
 #endif
 
+#ifdef __AVR__
+// The signed 64-bit product, out of line and shared by every mulq<S> so that the 16-MUL body is in
+// flash once: it leaves the product in fx_prod (avr-gcc would pass a 64-bit value through the
+// stack). Not reentrant: the core is not called from interrupts.
+extern uint32_t fx_prod[2];  // lo, hi
+void smul64(int32_t a, int32_t b);
+#endif
+
 // round(a * b / 2^S), saturated, ties toward +infinity: floor((a*b + 2^(S-1)) / 2^S), 1 <= S <= 62,
-// S a compile-time constant. On the AVR: the 64-bit product from 16 hardware MULs (umul32x32) with the
+// S a compile-time constant. On the AVR: the 64-bit product from 16 hardware MULs (smul64) with the
 // sign corrected, the rounding constant added, then the 32-bit result taken at the nearest byte
-// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 130 cycles.
+// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 200 cycles.
 template <uint8_t S>
 __attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
     static_assert(S >= 1 && S <= 62, "shift out of range");
 #ifdef __AVR__
-    uint32_t h, l;
-    smul32x32(a, b, &h, &l);
+    smul64(a, b);
+    uint32_t h = fx_prod[1], l = fx_prod[0];
     // + 2^(S-1)
     if (S <= 32) {
         const uint32_t c = 1UL << ((S - 1) & 31);
