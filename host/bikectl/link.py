@@ -28,9 +28,10 @@ class LinkError(BikectlError):
 
 class Link:
     def __init__(self, port: Union[str, "serial.SerialBase"], baudrate: int = DEFAULT_BAUD, accept=None,
-                 open_timeout: float = 0.0):
+                 open_timeout: float = 0.0, owns: Optional[bool] = None):
         """port: a URL or path for serial.serial_for_url, or an open pyserial object (not closed by us
-        unless we opened it). accept: message names to deliver (default all; others count as unknown_id)."""
+        unless we opened it, or owns=True: bikectl.connection opens the port itself to name open errors).
+        accept: message names to deliver (default all; others count as unknown_id)."""
         if isinstance(port, (str, os.PathLike)):
             try:
                 self.port = serial.serial_for_url(os.fspath(port), baudrate=baudrate, timeout=open_timeout)
@@ -39,7 +40,7 @@ class Link:
             self._owns = True
         else:
             self.port = port
-            self._owns = False
+            self._owns = bool(owns)
         self.decoder = FrameDecoder(accept=accept)
         self._queue = collections.deque()
         self._tx_seq = 0
@@ -121,6 +122,10 @@ class Link:
                     self._queue.extend(self.decoder.feed(first))
                     self.poll()
 
+    def unread(self, messages) -> None:
+        """Put messages back at the front of the queue, in order (a reply matcher keeps what it skipped)."""
+        self._queue.extendleft(reversed(list(messages)))
+
     def _take(self, name, peek=False):
         if not self._queue:
             return None
@@ -171,8 +176,10 @@ class Link:
                 m = self.recv(left, name="VERSION")
                 if m is None:
                     break
+                if m.nonce == 0:
+                    break      # the board announces a reset: it missed our HELLO, send it again now
                 if m.nonce != nonce:
-                    continue   # a VERSION sent after a reset, or a stale reply
+                    continue   # a stale reply
                 if m.protocol_version != SCHEMA.version or m.schema_hash != SCHEMA.schema_hash:
                     raise ProtocolError(
                         f"firmware speaks protocol {m.protocol_version} (schema {m.schema_hash:08x}), this host "

@@ -22,8 +22,19 @@
 
 typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 
+// 1 where a message struct's bytes are its wire payload (little-endian, no padding: avr-gcc aligns
+// everything to 1 byte): packing is then one memcpy instead of a put per field (about 1.3 KB less
+// flash on the UNO). Checked per message below. Elsewhere the portable per-field code is used.
+#ifndef PROTO_WIRE_IS_STRUCT
+#ifdef __AVR__
+#define PROTO_WIRE_IS_STRUCT 1
+#else
+#define PROTO_WIRE_IS_STRUCT 0
+#endif
+#endif
+
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0x135D2419UL
+#define PROTO_SCHEMA_HASH 0x22B6B460UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_HEADER_SIZE 2  // msg_id, seq
@@ -37,6 +48,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_RESET_CAUSE_EXTERNAL 2
 #define PROTO_RESET_CAUSE_BROWN_OUT 4
 #define PROTO_RESET_CAUSE_WATCHDOG 8
+#define PROTO_RESET_CAUSE_REQUESTED 16
 
 #define PROTO_PARAM_SOURCE_EEPROM 0
 #define PROTO_PARAM_SOURCE_DEFAULTS_BLANK 1
@@ -57,6 +69,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_COMMAND_SET_MODE 3
 #define PROTO_COMMAND_RESET_ADAPTATION 4
 #define PROTO_COMMAND_CLEAR_FAULTS 5
+#define PROTO_COMMAND_REBOOT 6
 
 #define PROTO_STATUS_ARMED 1
 #define PROTO_STATUS_FAULT_LATCHED 2
@@ -182,6 +195,18 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_TO_FW_HIL_ACTUATOR 0
 #define PROTO_RX_HIL_ACTUATOR (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_HIL_ACTUATOR)   // firmware decodes it
 #define PROTO_TX_HIL_ACTUATOR (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_HIL_ACTUATOR)  // firmware encodes it
+#define PROTO_ID_FAULT_COUNTS_GET 16
+#define PROTO_LEN_FAULT_COUNTS_GET 0
+#define PROTO_CRC_EXTRA_FAULT_COUNTS_GET 244
+#define PROTO_TO_FW_FAULT_COUNTS_GET 1
+#define PROTO_RX_FAULT_COUNTS_GET (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_FAULT_COUNTS_GET)   // firmware decodes it
+#define PROTO_TX_FAULT_COUNTS_GET (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_FAULT_COUNTS_GET)  // firmware encodes it
+#define PROTO_ID_FAULT_COUNTS 17
+#define PROTO_LEN_FAULT_COUNTS 26
+#define PROTO_CRC_EXTRA_FAULT_COUNTS 3
+#define PROTO_TO_FW_FAULT_COUNTS 0
+#define PROTO_RX_FAULT_COUNTS (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_FAULT_COUNTS)   // firmware decodes it
+#define PROTO_TX_FAULT_COUNTS (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_FAULT_COUNTS)  // firmware encodes it
 
 // ---- scaled fields: physical value = raw * SCALE (unit in the comment)
 #define PROTO_SCALE_TELEMETRY_PHI_DEG 0.01f  // deg per LSB
@@ -213,6 +238,9 @@ static inline float proto_get_f32(const uint8_t* p) { uint32_t u = proto_get_u32
 struct ProtoHello {
     uint16_t nonce;  // echoed in VERSION to pair reply and request
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_hello_is_its_payload[sizeof(ProtoHello) == 2 ? 1 : -1];
+#endif
 static inline void proto_pack_hello(const ProtoHello* m, uint8_t* p) {
     proto_put_u16(p + 0, m->nonce);
 }
@@ -235,6 +263,9 @@ struct ProtoVersion {
     uint32_t uptime_ms;  // ms
     uint8_t param_count;
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_version_is_its_payload[sizeof(ProtoVersion) == 21 ? 1 : -1];
+#endif
 static inline void proto_pack_version(const ProtoVersion* m, uint8_t* p) {
     proto_put_u16(p + 0, m->nonce);
     proto_put_u16(p + 2, m->protocol_version);
@@ -282,6 +313,9 @@ struct ProtoTelemetry {
     uint16_t rx_rejected;  // frames rejected by the firmware's parser (wraps)
     uint16_t overruns;  // control loop overruns since boot (wraps)
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_telemetry_is_its_payload[sizeof(ProtoTelemetry) == 29 ? 1 : -1];
+#endif
 static inline void proto_pack_telemetry(const ProtoTelemetry* m, uint8_t* p) {
     proto_put_u32(p + 0, m->time_ms);
     proto_put_u16(p + 4, (uint16_t)m->phi_deg);
@@ -321,6 +355,9 @@ static inline void proto_unpack_telemetry(ProtoTelemetry* m, const uint8_t* p) {
 struct ProtoConsequentsGet {
     uint8_t group;  // 0..2, or 255 for all three
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_consequents_get_is_its_payload[sizeof(ProtoConsequentsGet) == 1 ? 1 : -1];
+#endif
 static inline void proto_pack_consequents_get(const ProtoConsequentsGet* m, uint8_t* p) {
     proto_put_u8(p + 0, m->group);
 }
@@ -333,6 +370,9 @@ struct ProtoConsequents {
     uint8_t group;
     float a[9];  // a0,a1,a2 of rule 3g, then 3g+1, then 3g+2
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_consequents_is_its_payload[sizeof(ProtoConsequents) == 37 ? 1 : -1];
+#endif
 static inline void proto_pack_consequents(const ProtoConsequents* m, uint8_t* p) {
     proto_put_u8(p + 0, m->group);
     for (uint8_t i = 0; i < 9; i++) proto_put_f32(p + 1 + 4 * i, m->a[i]);
@@ -346,6 +386,9 @@ static inline void proto_unpack_consequents(ProtoConsequents* m, const uint8_t* 
 struct ProtoParamGet {
     uint8_t param_id;  // or 255 for all
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_param_get_is_its_payload[sizeof(ProtoParamGet) == 1 ? 1 : -1];
+#endif
 static inline void proto_pack_param_get(const ProtoParamGet* m, uint8_t* p) {
     proto_put_u8(p + 0, m->param_id);
 }
@@ -358,6 +401,9 @@ struct ProtoParamSet {
     uint8_t param_id;
     float value;  // float32 for every parameter (ints exact below 2^24)
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_param_set_is_its_payload[sizeof(ProtoParamSet) == 5 ? 1 : -1];
+#endif
 static inline void proto_pack_param_set(const ProtoParamSet* m, uint8_t* p) {
     proto_put_u8(p + 0, m->param_id);
     proto_put_f32(p + 1, m->value);
@@ -395,6 +441,9 @@ struct ProtoParamValue {
     uint8_t param_count;
     float value;
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_param_value_is_its_payload[sizeof(ProtoParamValue) == 6 ? 1 : -1];
+#endif
 static inline void proto_pack_param_value(const ProtoParamValue* m, uint8_t* p) {
     proto_put_u8(p + 0, m->param_id);
     proto_put_u8(p + 1, m->param_count);
@@ -411,6 +460,9 @@ struct ProtoAck {
     uint8_t request_id;  // message id of the request
     uint8_t request_seq;  // seq of the request
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_ack_is_its_payload[sizeof(ProtoAck) == 2 ? 1 : -1];
+#endif
 static inline void proto_pack_ack(const ProtoAck* m, uint8_t* p) {
     proto_put_u8(p + 0, m->request_id);
     proto_put_u8(p + 1, m->request_seq);
@@ -427,6 +479,9 @@ struct ProtoError {
     uint8_t code;  // PROTO_ERROR_*
     uint8_t detail;  // param id, command, or field index concerned (0 if none)
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_error_is_its_payload[sizeof(ProtoError) == 4 ? 1 : -1];
+#endif
 static inline void proto_pack_error(const ProtoError* m, uint8_t* p) {
     proto_put_u8(p + 0, m->request_id);
     proto_put_u8(p + 1, m->request_seq);
@@ -450,6 +505,9 @@ struct ProtoCommand {
     float freq_hz;  // Hz; SINE frequency
     float delay_s;  // s; STEP delay
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_command_is_its_payload[sizeof(ProtoCommand) == 19 ? 1 : -1];
+#endif
 static inline void proto_pack_command(const ProtoCommand* m, uint8_t* p) {
     proto_put_u8(p + 0, m->command);
     proto_put_u8(p + 1, m->mode);
@@ -478,6 +536,9 @@ struct ProtoHilSensor {
     int32_t encoder;  // steering encoder count (x4)
     uint8_t fault_inject;  // PROTO_HIL_FAULT_*; bits
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_hil_sensor_is_its_payload[sizeof(ProtoHilSensor) == 23 ? 1 : -1];
+#endif
 static inline void proto_pack_hil_sensor(const ProtoHilSensor* m, uint8_t* p) {
     proto_put_u32(p + 0, m->tick);
     for (uint8_t i = 0; i < 3; i++) proto_put_u16(p + 4 + 2 * i, (uint16_t)m->accel[i]);
@@ -502,6 +563,9 @@ struct ProtoHilActuator {
     uint8_t direction;  // DIR pin: 1 = positive steering torque
     uint8_t status;  // PROTO_STATUS_*; bits
 };
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_hil_actuator_is_its_payload[sizeof(ProtoHilActuator) == 8 ? 1 : -1];
+#endif
 static inline void proto_pack_hil_actuator(const ProtoHilActuator* m, uint8_t* p) {
     proto_put_u32(p + 0, m->tick);
     proto_put_u16(p + 4, m->duty);
@@ -513,6 +577,40 @@ static inline void proto_unpack_hil_actuator(ProtoHilActuator* m, const uint8_t*
     m->duty = (uint16_t)proto_get_u16(p + 4);
     m->direction = (uint8_t)proto_get_u8(p + 6);
     m->status = (uint8_t)proto_get_u8(p + 7);
+}
+
+// FAULT_COUNTS_GET (to_fw, id 16, 0-byte payload): Asks for FAULT_COUNTS (also sent unasked after each newly latched fault).
+struct ProtoFaultCountsGet {
+    uint8_t unused_;  // empty payload
+};
+static inline void proto_pack_fault_counts_get(const ProtoFaultCountsGet* m, uint8_t* p) {
+    (void)m; (void)p;
+}
+static inline void proto_unpack_fault_counts_get(ProtoFaultCountsGet* m, const uint8_t* p) {
+    m->unused_ = 0; (void)p;
+}
+
+// FAULT_COUNTS (from_fw, id 17, 26-byte payload): How often each fault latched since boot (a fault counts once per latch, not per tick), and the low-level error counters.
+struct ProtoFaultCounts {
+    uint16_t counts[10];  // latches per fault bit, in bit order: FALL, IMU_ABSENT, ..., NOT_FINITE (wraps)
+    uint16_t twi_timeouts;  // I2C bus resets after a bounded wait ran out (wraps)
+    uint16_t encoder_errors;  // impossible quadrature transitions: lost encoder edges (wraps)
+    uint16_t rx_overflows;  // received bytes lost to a full UART buffer (wraps)
+};
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_fault_counts_is_its_payload[sizeof(ProtoFaultCounts) == 26 ? 1 : -1];
+#endif
+static inline void proto_pack_fault_counts(const ProtoFaultCounts* m, uint8_t* p) {
+    for (uint8_t i = 0; i < 10; i++) proto_put_u16(p + 0 + 2 * i, m->counts[i]);
+    proto_put_u16(p + 20, m->twi_timeouts);
+    proto_put_u16(p + 22, m->encoder_errors);
+    proto_put_u16(p + 24, m->rx_overflows);
+}
+static inline void proto_unpack_fault_counts(ProtoFaultCounts* m, const uint8_t* p) {
+    for (uint8_t i = 0; i < 10; i++) m->counts[i] = (uint16_t)proto_get_u16(p + 0 + 2 * i);
+    m->twi_timeouts = (uint16_t)proto_get_u16(p + 20);
+    m->encoder_errors = (uint16_t)proto_get_u16(p + 22);
+    m->rx_overflows = (uint16_t)proto_get_u16(p + 24);
 }
 
 // One decoded message: id, seq and the typed body (u.<lower-case name>).
@@ -535,6 +633,8 @@ struct ProtoMsg {
         ProtoCommand command;
         ProtoHilSensor hil_sensor;
         ProtoHilActuator hil_actuator;
+        ProtoFaultCountsGet fault_counts_get;
+        ProtoFaultCounts fault_counts;
     } u;
 };
 
@@ -612,6 +712,12 @@ static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #if PROTO_RX_HIL_ACTUATOR
     case 15: *len = 8; *crc_extra = 225; return true;
 #endif
+#if PROTO_RX_FAULT_COUNTS_GET
+    case 16: *len = 0; *crc_extra = 244; return true;
+#endif
+#if PROTO_RX_FAULT_COUNTS
+    case 17: *len = 26; *crc_extra = 3; return true;
+#endif
     default: *len = 0; *crc_extra = 0; return false;
     }
 }
@@ -662,10 +768,22 @@ static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #if PROTO_TX_HIL_ACTUATOR
     case 15: *len = 8; *crc_extra = 225; return true;
 #endif
+#if PROTO_TX_FAULT_COUNTS_GET
+    case 16: *len = 0; *crc_extra = 244; return true;
+#endif
+#if PROTO_TX_FAULT_COUNTS
+    case 17: *len = 26; *crc_extra = 3; return true;
+#endif
     default: *len = 0; *crc_extra = 0; return false;
     }
 }
 static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
+#if PROTO_WIRE_IS_STRUCT
+    uint8_t len, extra;
+    if (!proto_rx_info(m->id, &len, &extra)) return false;
+    memcpy(&m->u, payload, len);
+    return true;
+#else
     switch (m->id) {
 #if PROTO_RX_HELLO
     case 1: proto_unpack_hello(&m->u.hello, payload); return true;
@@ -712,10 +830,23 @@ static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #if PROTO_RX_HIL_ACTUATOR
     case 15: proto_unpack_hil_actuator(&m->u.hil_actuator, payload); return true;
 #endif
+#if PROTO_RX_FAULT_COUNTS_GET
+    case 16: proto_unpack_fault_counts_get(&m->u.fault_counts_get, payload); return true;
+#endif
+#if PROTO_RX_FAULT_COUNTS
+    case 17: proto_unpack_fault_counts(&m->u.fault_counts, payload); return true;
+#endif
     default: return false;
     }
+#endif
 }
 static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) {
+#if PROTO_WIRE_IS_STRUCT
+    uint8_t len, extra;
+    if (!proto_tx_info(id, &len, &extra)) return false;
+    memcpy(payload, msg, len);
+    return true;
+#else
     switch (id) {
 #if PROTO_TX_HELLO
     case 1: proto_pack_hello((const ProtoHello*)msg, payload); return true;
@@ -762,12 +893,19 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #if PROTO_TX_HIL_ACTUATOR
     case 15: proto_pack_hil_actuator((const ProtoHilActuator*)msg, payload); return true;
 #endif
+#if PROTO_TX_FAULT_COUNTS_GET
+    case 16: proto_pack_fault_counts_get((const ProtoFaultCountsGet*)msg, payload); return true;
+#endif
+#if PROTO_TX_FAULT_COUNTS
+    case 17: proto_pack_fault_counts((const ProtoFaultCounts*)msg, payload); return true;
+#endif
     default: (void)msg; (void)payload; return false;
     }
+#endif
 }
 
 // ---- parameters: ids, and one table of type, default and range (the only place ranges live)
-#define PROTO_PARAM_COUNT 29
+#define PROTO_PARAM_COUNT 31
 #define PROTO_PARAM_ALL 255  // PARAM_GET: every parameter
 #define PROTO_PARAM_PID_KP 0  // float, 1/rad: steering PID proportional gain: duty (-1..1) per rad of steering error
 #define PROTO_PARAM_PID_KI 1  // float, 1/(rad s): steering PID integral gain
@@ -798,6 +936,8 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_KALMAN_Q_BIAS 26  // float, (deg/s)^2/s: Kalman process noise of the gyro bias (per second)
 #define PROTO_PARAM_KALMAN_R 27  // float, deg^2: Kalman measurement noise of the accelerometer roll
 #define PROTO_PARAM_STEER_COUNTS_PER_REV 28  // int, counts: steering encoder counts per steering revolution (200 ppr x4, no gearing)
+#define PROTO_PARAM_SPEED_MPS 29  // float, m/s: forward speed for the accelerometer-roll compensation (v psi'); 0 with imu_height_m 0: plain atan2
+#define PROTO_PARAM_IMU_HEIGHT_M 30  // float, m: IMU height above the ground for the compensation's roll-acceleration term (h phi'')
 #define PROTO_PARAM_FLAG_INT 1      // value must be integral
 #define PROTO_PARAM_FLAG_LIVE 2     // may change while armed
 #define PROTO_PARAM_FLAG_ALLOWED 4  // only the values listed in proto_param_allowed[]
@@ -835,6 +975,8 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {0.003f, 1e-06f, 1.0f, 0},  // 26 kalman_q_bias
     {0.03f, 1e-06f, 1.0f, 0},  // 27 kalman_r
     {800.0f, 4.0f, 60000.0f, PROTO_PARAM_FLAG_INT},  // 28 steer_counts_per_rev
+    {2.778f, 0.0f, 20.0f, PROTO_PARAM_FLAG_LIVE},  // 29 speed_mps
+    {0.4f, 0.0f, 2.0f, 0},  // 30 imu_height_m
 };
 struct ProtoParamAllowed {
     uint8_t id;
