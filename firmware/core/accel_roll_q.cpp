@@ -36,24 +36,24 @@ int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32
     if (k_yaw != 0 || k_h != 0) {
         // yaw rate psi' = -gz sec(phi_prev): A_yaw = -k_yaw * gz * sec
         int32_t x = clamp(phi_prev, -SEC_LIMIT_Q28, SEC_LIMIT_Q28);
-        int32_t x2 = mul(x, x, FXQ_RAD);
+        int32_t x2 = mulq<FXQ_RAD>(x, x);
         // |x| <= 0.8: sec < 1.41, no sum here can overflow (plain + instead of the saturating add)
-        int32_t sec = ONE_Q28 + mul(x2, HALF_Q28 + mul(x2, FIVE_24_Q28, FXQ_RAD), FXQ_RAD);
-        int32_t a = neg(mul(mul(gz, sec, FXQ_RAD), k_yaw, FXQ_DEG + 34 - FXQ_RAD));
+        int32_t sec = ONE_Q28 + mulq<FXQ_RAD>(x2, HALF_Q28 + mulq<FXQ_RAD>(x2, FIVE_24_Q28));
+        int32_t a = neg(mulq<FXQ_DEG + 34 - FXQ_RAD>(mulq<FXQ_RAD>(gz, sec), k_yaw));
         // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
         if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
             int32_t inv_dt_q8 = (int32_t)((256000000UL + dt_us / 2) / dt_us);   // 1/dt in Hz, Q8
             k_h_dt = mul(k_h, inv_dt_q8, 38 + 8 - FXQ_RAD);
             dt_us_cached = dt_us;
         }
-        if (primed) a = add(a, mul(sub(gx, gx_prev), k_h_dt, FXQ_DEG));
+        if (primed) a = add(a, mulq<FXQ_DEG>(sub(gx, gx_prev), k_h_dt));
         gx_prev = gx;
         primed = true;
         a_over_g = a;
         // the measured vector rotated back by A, in counts Q8 (atan2_deg rescales). |A| <= 8 (Q28
         // saturates there), so |A az| < 2^26 and the plain sums cannot overflow.
-        y = (int32_t)ay * 256L + mul(a, az, FXQ_RAD - 8);
-        z = (int32_t)az * 256L - mul(a, ay, FXQ_RAD - 8);
+        y = (int32_t)ay * 256L + mulq<FXQ_RAD - 8>(a, az);
+        z = (int32_t)az * 256L - mulq<FXQ_RAD - 8>(a, ay);
     }
     return atan2_deg(y, z);
 }

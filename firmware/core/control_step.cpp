@@ -1,6 +1,6 @@
 #include "control_step.h"
 
-static const int32_t RAD_PER_DEG_Q36 = 1199381129L;  // round(pi/180 * 2^36): deg Q22 -> rad Q28 (>> 30)
+static const int32_t RAD_PER_DEG_Q34 = 299845282L;  // round(pi/180 * 2^34): deg Q22 -> rad Q28 (>> 28)
 
 ControlStep::ControlStep()
     : phi_ref(0), decimation(10), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L) {
@@ -62,7 +62,7 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint1
 int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
     using namespace fx;
     if (dt_us != dt_us_cached) {  // dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19: once per change
-        dt_q = mulq<19>((int32_t)dt_us, 1125899907L);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
+        dt_q = mul((int32_t)dt_us, 1125899907L, 19);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
         dt_us_cached = dt_us;
     }
     int32_t rate = mul16_shr8(gyro_k, gx);
@@ -73,7 +73,7 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_
         seeded = true;
     }
     int32_t angle = kalman.update(phi_acc, rate, dt_q);
-    phi = mulq<FXQ_DEG + 36 - FXQ_RAD>(angle, RAD_PER_DEG_Q36);
+    phi = mulq<FXQ_DEG + 34 - FXQ_RAD>(angle, RAD_PER_DEG_Q34);
     // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
     // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
     // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than
@@ -92,7 +92,7 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_
     }
     if (++phase >= decimation) phase = 0;
     // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
-    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mulq<8>(enc, enc_k);
+    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mul(enc, enc_k, 8);
     out = pid.update(delta_ref, delta, dt_q);
     return out;
 }

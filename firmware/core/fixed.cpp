@@ -54,9 +54,33 @@ void smul64(int32_t a, int32_t b) {
 #endif
 
 int32_t mul(int32_t a, int32_t b, uint8_t shift) {
-    // plain 64-bit arithmetic: the same result as mulq<shift> (tested), slow on the AVR
+#ifdef __AVR__
+    // compact and slower than mulq<S> (bytes in memory, run-time loops): cold paths only
+    smul64(a, b);
+    uint8_t* p = (uint8_t*)fx_prod;
+    // + 2^(shift-1), carried up through the bytes
+    uint8_t k = (uint8_t)((shift - 1) >> 3), c = (uint8_t)(1u << ((shift - 1) & 7));
+    for (; k < 8 && c; ++k) {
+        uint8_t v = (uint8_t)(p[k] + c);
+        c = v < p[k];
+        p[k] = v;
+    }
+    uint8_t sign = (uint8_t)((int8_t)p[7] >> 7);  // 0x00 or 0xFF
+    uint8_t B = shift >> 3, j = shift & 7;
+    union { uint32_t w; uint8_t b[4]; } r;
+    for (uint8_t i = 0; i < 4; ++i) r.b[i] = (uint8_t)(B + i) < 8 ? p[B + i] : sign;
+    uint8_t g = (uint8_t)(B + 4) < 8 ? p[B + 4] : sign;
+    bool ok = (uint8_t)((int8_t)g >> 7) == sign;
+    for (uint8_t i = (uint8_t)(B + 5); i < 8; ++i) ok = ok && p[i] == sign;
+    uint32_t w = r.w;
+    for (uint8_t i = 0; i < j; ++i) FX_ASM_SHR1(w, g);
+    ok = ok && g == (uint8_t)((int32_t)w >> 31);
+    if (!ok) return sign ? INT32_MIN : INT32_MAX;
+    return (int32_t)w;
+#else
     int64_t p = (int64_t)a * (int64_t)b + ((int64_t)1 << (shift - 1));
     return sat64(p >> shift);
+#endif
 }
 
 bool from_real(double v, uint8_t q, int32_t* out) {

@@ -23,7 +23,7 @@ FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
     mf[FX_INPUT_DE].slope = 2293760L;     // 35
     mf[FX_INPUT_DE].centre = 93952410L;   // 0.35 rad/tick
     mf[FX_INPUT_DE].inv_sigma = 436907L;  // 1/0.15
-    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mulq<FXQ_RAD>(mf[i].slope, mf[i].centre);
+    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mul(mf[i].slope, mf[i].centre, FXQ_RAD);
     k1 = 838861L;    // 0.05 (paper, simulation)
     k2 = 167772L;    // 0.01
     eta = 8388608L;  // 0.5
@@ -60,7 +60,7 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
     fx::from_real(slope, FXQ_Z, &m.slope);
     fx::from_real(centre, FXQ_RAD, &m.centre);
     fx::from_real(1.0 / sigma, FXQ_Z, &m.inv_sigma);
-    m.zc = fx::mulq<FXQ_RAD>(m.slope, m.centre);
+    m.zc = fx::mul(m.slope, m.centre, FXQ_RAD);
     mf[input] = m;
     return FX_OK;
 }

@@ -29,20 +29,20 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
 
 // x * dt: a 32x16 product by dt in Q24 when dt < 3.9 ms (the loop periods in use), else 32x32 in Q31
 static inline int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
-    return dt24 ? fx::mulw24(x, dt24) : fx::mulq<FXQ_DT>(dt, x);
+    return dt24 ? fx::mulw24(x, dt24) : fx::mul(dt, x, FXQ_DT);
 }
 
 // x * K1 (K1 in Q16, any sign and size)
 static inline int32_t times_k1(int32_t x, int32_t k1) {
     if (k1 >= 0 && k1 <= 0xFFFF) return fx::mulw(x, (uint16_t)k1);
     if (k1 < 0 && k1 >= -0xFFFF) return fx::neg(fx::mulw(x, (uint16_t)(-k1)));
-    return fx::mulq<16>(x, k1);
+    return fx::mul(x, k1, 16);
 }
 
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     using namespace fx;
     if (dt != dt_cached) {  // the loop period is constant in practice: once per change
-        qb_dt = mulq<FXQ_DT>(q_bias, dt);
+        qb_dt = mul(q_bias, dt, FXQ_DT);
         dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
         dt_cached = dt;
     }

@@ -67,8 +67,8 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
     }
     if (dt != dt_cached) {  // the loop period is constant in practice: once per change of dt or gains
         int32_t inv_dt = dt > 0 ? udiv_frac(1UL << 16, (uint32_t)dt, FXQ_DT) : 0;  // (1/dt) in FXQ_Z
-        ki_dt = mulq<FXQ_G + FXQ_DT - PID_Q_KIDT>(ki, dt);
-        kd_dt = mulq<FXQ_G + FXQ_Z - PID_Q_KDDT>(kd, inv_dt);
+        ki_dt = mul(ki, dt, FXQ_G + FXQ_DT - PID_Q_KIDT);
+        kd_dt = mul(kd, inv_dt, FXQ_G + FXQ_Z - PID_Q_KDDT);
         dt_cached = dt;
     }
     // three products per step: kp*err, (ki dt)*err, (kd/dt)*(meas - prev_meas)

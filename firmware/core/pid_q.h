@@ -4,7 +4,7 @@
 #define FX_PID_Q_H
 #include "fixed.h"
 
-#define PID_Q_KIDT 23   // ki*dt: ki <= 2000 times dt <= 65 ms fits
+#define PID_Q_KIDT 20   // ki*dt: ki <= 2000 times dt <= 65 ms fits; the products share kp's shift
 #define PID_Q_KDDT 4    // kd/dt: kd <= 2000 over dt >= 16 us fits (saturates beyond)
 
 class PidQ {
@@ -24,7 +24,7 @@ public:
     bool have_prev, manual;
 private:
     int32_t dt_cached;
-    int32_t ki_dt;                // ki*dt for the cached dt, PID_Q_KIDT (+-256, LSB 1.2e-7)
+    int32_t ki_dt;                // ki*dt for the cached dt, PID_Q_KIDT (+-2048, LSB 9.5e-7)
     int32_t kd_dt;                // kd/dt for the cached dt, PID_Q_KDDT (+-1.3e8, LSB 0.06)
 };
 
