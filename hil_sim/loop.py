@@ -242,7 +242,13 @@ class FirmwareTwin:
     steering PID on the encoder angle. The fixed-point core (firmware/core) and the firmware in HIL mode do
     exactly this, tick for tick. Around it, the firmware's start procedure (the bench's held start):
     `calibrate()` takes the gyro biases from still samples and restarts the filter, the filter then runs while
-    the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history."""
+    the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history.
+
+    The firmware spreads each outer tick over FUZZY_SLICES steps (docs/fixed_point.md): the delta_ref of
+    an outer tick applies from the step FUZZY_SLICES - 1 after it (at once if an outer period has fewer
+    steps than that)."""
+
+    FUZZY_SLICES = 5  # firmware/core/fuzzy_q.h FX_FUZZY_SLICES (a test checks they agree)
 
     def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float, speed_mps: float = 0.0,
                  imu_height_m: float = 0.0):
@@ -253,6 +259,7 @@ class FirmwareTwin:
         self.outer = outer
         self.dt = cfg.loop_period_s
         self.decimation = max(1, int(round(cfg.outer_period_s / cfg.loop_period_s)))
+        self.outer_latency = self.FUZZY_SLICES - 1 if self.decimation >= self.FUZZY_SLICES else 0
         self.kalman = KalmanRoll()
         self.pid = PID(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, -1.0, 1.0)
         comp = cfg.accel_compensation
@@ -270,6 +277,7 @@ class FirmwareTwin:
         self.outer.reset()
         self.tick = 0
         self.delta_ref = 0.0
+        self._pending_delta_ref = None
         self.phi_est_rad = 0.0
 
     def calibrate(self, samples) -> None:
@@ -281,6 +289,7 @@ class FirmwareTwin:
         """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running)."""
         self.outer.reset()
         self.pid.reset()
+        self._pending_delta_ref = None  # the firmware's fuzzy reset drops a tick in progress
 
     def step(self, counts, encoder_count: int, phi_ref_rad: float):
         ax, ay, az, _temp, gx, _gy, gz = counts
@@ -292,8 +301,11 @@ class FirmwareTwin:
         phi_deg = self.kalman.step(acc_roll_deg, rate_dps, self.dt)
         self.phi_est_rad = phi_deg * DEG
         delta = encoder_count / self.counts_per_rad
-        if self.tick % self.decimation == 0:
-            self.delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad)
+        phase = self.tick % self.decimation
+        if phase == 0:
+            self._pending_delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad)
+        if self._pending_delta_ref is not None and phase == self.outer_latency:
+            self.delta_ref, self._pending_delta_ref = self._pending_delta_ref, None
         self.tick += 1
         u = self.pid.update(self.delta_ref, delta, self.dt)
         return abs(u), (1 if u >= 0 else 0)

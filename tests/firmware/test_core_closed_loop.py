@@ -56,3 +56,29 @@ def test_fixed_point_control_step_tracks_the_firmware_twin_on_the_bench(fxlib, c
     rms = float(np.sqrt(np.mean(d_phi ** 2)))
     print(f"{case}/{controller}: roll RMS difference {rms:.2e} deg, max {np.max(np.abs(d_phi)):.2e} deg")
     assert rms < 0.1
+
+
+def test_the_sliced_outer_tick_applies_when_the_twin_says(fxlib):
+    """ControlStep spreads an outer tick over FX_FUZZY_SLICES steps; FirmwareTwin applies its delta_ref
+    FUZZY_SLICES - 1 steps after the tick (at once when an outer period is shorter): the same constant,
+    the same step, the same value as the whole tick computed at once (FuzzyQ::step)."""
+    import math
+    import re
+    from hil_sim.loop import FirmwareTwin
+    header = (fixed_core.CORE_DIR / "fuzzy_q.h").read_text()
+    slices = int(re.search(r"#define FX_FUZZY_SLICES (\d+)", header).group(1))
+    assert slices == FirmwareTwin.FUZZY_SLICES
+    for decimation in (10, slices, slices - 1, 1):
+        core = fixed_core.FixedCore(decimation=decimation, lib=fxlib)
+        whole = fixed_core.FixedFuzzy(lib=fxlib)
+        latency = slices - 1 if decimation >= slices else 0
+        expect, pending = 0.0, None
+        for k in range(60):
+            phi = 0.2 * math.sin(k / 7.0)  # rad, through the accelerometer words
+            core.step(int(16384 * math.sin(phi)), int(16384 * math.cos(phi)), 0, 0, 1000)
+            st = core.state
+            if k % decimation == 0:
+                pending = whole.step(0.0, st["phi_rad"])
+            if pending is not None and k % decimation == latency:
+                expect, pending = pending, None
+            assert st["delta_ref_rad"] == expect, (decimation, k)
