@@ -276,8 +276,11 @@ static inline int32_t mul16_shr8(int32_t k, int16_t x) {
 // critic update: 8 hardware MULs on the AVR. For a < 0, floor((-m w + 2^15) / 2^16) =
 // -floor((m w + 2^15 - 1) / 2^16) with m = |a|.
 static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
-    if (a >= 0) return (int32_t)umul32x16_hi((uint32_t)a, w, 0x8000u);
-    return -(int32_t)umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0x7FFFu);
+    // the unsigned product of a's bit pattern, minus 2^32 w when a < 0 (2^16 w in the >> 16 result):
+    // floor((a w + 2^15) / 2^16) for either sign without branches around the product
+    uint32_t r = umul32x16_hi((uint32_t)a, w, 0x8000u);
+    if (a < 0) r -= (uint32_t)w << 16;
+    return (int32_t)r;
 }
 
 // round(a * w / 2^24) for a weight-like w: the 32x16 product for Q24 constants (dt). Ties away from 0.

@@ -41,6 +41,7 @@ void FuzzyQ::reset() {
     e = de = e_prev = de_prev = r = u = delta_ref = 0;
     ticks = 0;
     slice = FX_FUZZY_SLICES;
+    adapt_on = false;
 }
 
 static bool finite_in(double v, double lo, double hi, int8_t* err) {
@@ -112,8 +113,9 @@ void FuzzyQ::errors(int32_t phi_ref, int32_t phi) {
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
 // terms are exactly 0 (mulw(x, 0) = 0 and the rounded shift of 0 is 0), so skipping changes no bit.
 // A consequent outside a_max is still clamped: set_a_max clamps the table when the limit shrinks.
-void FuzzyQ::adapt() {
+void FuzzyQ::adapt_prepare() {
     using namespace fx;
+    adapt_on = false;
     if (!critic) { r = 0; return; }  // the fixed FIS has no critic (as the reference: r = 0)
     // r = k1 e + k2 de (eq 15), FXQ_RAD
     r = add(mulq<FXQ_K>(k1, e), mulq<FXQ_K>(k2, de));
@@ -121,22 +123,47 @@ void FuzzyQ::adapt() {
     // g = s * eta * r, then a[j][m] += g * x_prev[m] * wn_prev[j] with x_prev = (1, e_prev, de_prev)
     int32_t g = mulq<FXQ_K>(eta, r);
     if (s < 0) g = neg(g);
-    // g_m in FXQ_RAD (rad of delta per unit of coefficient); the consequents are FXQ_A, 6 bits coarser:
-    // keep the products in FXQ_RAD and round once when adding
-    int32_t gm[3];
-    gm[0] = g;
-    gm[1] = mulq<FXQ_RAD>(g, e_prev);
-    gm[2] = mulq<FXQ_RAD>(g, de_prev);
-    for (uint8_t j = 0; j < 9; ++j) {
+    // g_m in FXQ_RAD (rad of delta per unit of coefficient), then rounded to the consequents' FXQ_A
+    // once, so that each rule's increment is one 32x16 product by its weight
+    gm[0] = rshift_round_c<FXQ_RAD - FXQ_A>(g);
+    gm[1] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq<FXQ_RAD>(g, e_prev));
+    gm[2] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq<FXQ_RAD>(g, de_prev));
+    adapt_on = true;
+}
+
+// One rule's three consequents += gm_m * w (out of line: a short body the compiler keeps in registers)
+static __attribute__((noinline)) void rule_update(int32_t* aj, const int32_t* gm, uint16_t w) {
+    aj[0] = fx::add(aj[0], fx::mulw(gm[0], w));
+    aj[1] = fx::add(aj[1], fx::mulw(gm[1], w));
+    aj[2] = fx::add(aj[2], fx::mulw(gm[2], w));
+}
+
+// A_m += a_mj * w for one rule
+static __attribute__((noinline)) void rule_accumulate(int32_t* A, const int32_t* aj, uint16_t w) {
+    A[0] = fx::add(A[0], fx::mulw(aj[0], w));
+    A[1] = fx::add(A[1], fx::mulw(aj[1], w));
+    A[2] = fx::add(A[2], fx::mulw(aj[2], w));
+}
+
+void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
+    using namespace fx;
+    if (!adapt_on) return;
+    for (uint8_t j = j0; j < j1; ++j) {
         uint16_t wj = wn[j];
         if (wj == 0) continue;
-        for (uint8_t m = 0; m < 3; ++m) {
-            int32_t d = rshift_round_c<FXQ_RAD - FXQ_A>(mulw(gm[m], wj));
-            int32_t v = add(a[j][m], d);
-            if (a_max) v = clamp(v, -a_max, a_max);
-            a[j][m] = v;
-        }
+        int32_t* aj = a[j];
+        rule_update(aj, gm, wj);
+        if (a_max)
+            for (uint8_t m = 0; m < 3; ++m) aj[m] = clamp(aj[m], -a_max, a_max);
     }
+}
+
+// Rules with a zero normalized weight are skipped in the critic update and the inference: their
+// terms are exactly 0 (mulw(x, 0) = 0), so skipping changes no bit. A consequent outside a_max is
+// still clamped: set_a_max clamps the table when the limit shrinks.
+void FuzzyQ::adapt() {
+    adapt_prepare();
+    adapt_rules(0, 9);
 }
 
 static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
@@ -171,25 +198,29 @@ void FuzzyQ::normalize() {
     }
     // one division per tick: inv = 2^32 / sum, so wn = w * inv / 2^16 (Q16)
     uint32_t inv = 0xFFFFFFFFUL / sum;
-    uint16_t ih = (uint16_t)(inv >> 16), il = (uint16_t)inv;
     for (uint8_t j = 0; j < 9; ++j) {
         uint16_t wj = w[j];
-        if (wj == 0) { w[j] = 0; continue; }
-        uint32_t v = (uint32_t)wj * ih + (((uint32_t)wj * il + 0x8000UL) >> 16);
+        if (wj == 0) continue;
+        uint32_t v = fx::umul32x16_hi(inv, wj, 0x8000u);  // round(w inv / 2^16)
         w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
     }
 }
 
-int32_t FuzzyQ::output() {
+// A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
+void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     using namespace fx;
-    // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de with A_m = sum_j wn_j a_mj
-    int32_t A[3] = {0, 0, 0};
-    for (uint8_t j = 0; j < 9; ++j) {
+    if (j0 == 0) A[0] = A[1] = A[2] = 0;
+    for (uint8_t j = j0; j < j1; ++j) {
         uint16_t wj = w[j];
         wn[j] = wj;
         if (wj == 0) continue;
-        for (uint8_t m = 0; m < 3; ++m) A[m] = add(A[m], mulw(a[j][m], wj));
+        rule_accumulate(A, a[j], wj);
     }
+}
+
+// u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de
+int32_t FuzzyQ::output() {
+    using namespace fx;
     u = add(add(lshift_sat(A[0], FXQ_RAD - FXQ_A), mulq<FXQ_A>(A[1], e)), mulq<FXQ_A>(A[2], de));
     delta_ref = clamp(u, neg(delta_max), delta_max);
     return delta_ref;
@@ -200,6 +231,7 @@ int32_t FuzzyQ::infer() {
     memberships(de, mf[FX_INPUT_DE], mu_de);
     weights();
     normalize();
+    accumulate(0, 9);
     return output();
 }
 
@@ -218,10 +250,12 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
 bool FuzzyQ::run_slice() {
     switch (slice) {
     case 0: memberships(e, mf[FX_INPUT_E], mu_e); break;
-    case 1: memberships(de, mf[FX_INPUT_DE], mu_de); weights(); break;
-    case 2: normalize(); break;
-    case 3: adapt(); break;
-    case 4: output(); finish(); break;
+    case 1: memberships(de, mf[FX_INPUT_DE], mu_de); break;
+    case 2: weights(); normalize(); break;
+    case 3: adapt_prepare(); break;
+    case 4: adapt_rules(0, 5); break;
+    case 5: adapt_rules(5, 9); accumulate(0, 4); break;
+    case 6: accumulate(4, 9); output(); finish(); break;
     default: return false;
     }
     ++slice;

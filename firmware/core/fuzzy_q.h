@@ -16,7 +16,7 @@ struct MembershipQ {
 
 // One outer tick of the controller runs as FX_FUZZY_SLICES slices (see FuzzyQ::run_slice), so that
 // ControlStep can spread it over the inner ticks that follow (docs/fixed_point.md).
-#define FX_FUZZY_SLICES 5
+#define FX_FUZZY_SLICES 7
 
 class FuzzyQ {
 public:
@@ -37,8 +37,8 @@ public:
     int32_t step(int32_t phi_ref, int32_t phi);
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
-    // final. Slices: 0 errors and e memberships, 1 de memberships and rule weights, 2 normalized
-    // weights, 3 critic update (r, g; consequents of rules 0..8), 4 inference u and delta_ref.
+    // final. Slices: 0 e memberships, 1 de memberships, 2 rule weights normalized, 3 critic r and g,
+    // 4 consequents of rules 0..4, 5 rules 5..8 and A_m of rules 0..3, 6 A_m of rules 4..8, u, delta_ref.
     void begin(int32_t phi_ref, int32_t phi);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }
@@ -62,8 +62,14 @@ private:
     uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
     uint16_t mu_e[3], mu_de[3], w[9];  // this tick's memberships, weights (normalized in place)
     uint32_t wsum;
+    int32_t gm[3];                  // critic increments per unit weight, FXQ_A
+    int32_t A[3];                   // sum_j wn_j a_mj, FXQ_A
+    bool adapt_on;                  // this tick updates the consequents
     void weights();
     void normalize();
+    void adapt_prepare();
+    void adapt_rules(uint8_t j0, uint8_t j1);
+    void accumulate(uint8_t j0, uint8_t j1);
     int32_t output();
 };
 
