@@ -2,6 +2,10 @@
 // step, fixed point and float, timed with Timer1 at prescaler 1 (one count per CPU cycle) minus the
 // cost of an empty measurement. Prints "cycles <stage> <fixed> <float>" lines (worst case over a
 // realistic run), then "done". Stages are timed on their own objects fed with the same signals.
+// The first step is reported on its own (control_step_first): it seeds the filter and computes every
+// constant cached per loop period (dt), which the later steps reuse; the worst cases of every stage
+// are over the other 399 steps. An outer tick's step starts the fuzzy tick, whose slices run on the
+// steps that follow (control_step_inner).
 #include <math.h>
 #include "avr_io.h"
 #include "float_twin.h"
@@ -38,7 +42,7 @@ static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_
     return atan2f(ay + a * az, az - a * ay) * 57.29578f;
 }
 
-enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_N };
+enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_STEP_FIRST, ST_N };
 // Stage names in flash: the bench's RAM is tight (all the fixed and float objects at once), and a stack
 // that runs into .bss corrupts the figures silently.
 #ifdef __AVR__
@@ -56,19 +60,25 @@ static const char N_PID[] FX_PROGMEM = "pid";
 static const char N_STEP[] FX_PROGMEM = "control_step";
 static const char N_INNER[] FX_PROGMEM = "control_step_inner";
 static const char N_COMP[] FX_PROGMEM = "accel_roll_compensated";
-static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP};
+static const char N_FIRST[] FX_PROGMEM = "control_step_first";
+static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP,
+                                                   N_FIRST};
 static void puts_flash(const char* p) {
     for (char c = NAME_READ_CHAR(p); c; c = NAME_READ_CHAR(++p)) io_putc(c);
 }
 static uint16_t worst[ST_N][2];
 static uint16_t overhead;
 
+static bool first;  // the first step: the whole step goes to ST_STEP_FIRST, the stages are not counted
+
 #define MEASURE(stage, which, code)                       \
     do {                                                  \
         T_START();                                        \
         code;                                             \
         uint16_t t_ = (uint16_t)(T_READ() - overhead);    \
-        if (t_ > worst[stage][which]) worst[stage][which] = t_; \
+        uint8_t st_ = (uint8_t)(stage);                   \
+        if (first) { st_ = ST_STEP_FIRST; if ((stage) != ST_STEP) t_ = 0; } \
+        if (t_ > worst[st_][which]) worst[st_][which] = t_; \
     } while (0)
 
 // a tilted bike falling back: deterministic synthetic sensor words around phi0 = -15 deg
@@ -103,6 +113,7 @@ int main() {
         int16_t ay = in_ay, az = in_az, gx = in_gx;
         int32_t enc = in_enc;
         bool outer = (phase_q == 0);
+        first = (i == 0);
 
         MEASURE(outer ? ST_STEP : ST_STEP_INNER, 0, cs.step(ay, az, gx, enc, 1000));
         MEASURE(outer ? ST_STEP : ST_STEP_INNER, 1, csf.step(ay, az, gx, enc, 1000));

@@ -322,6 +322,40 @@ static inline uint16_t udiv_q16(uint32_t num, uint32_t den) {
     return q;
 }
 
+// udiv_q16 of two numerators by one denominator in one loop (the Kalman gains P00/S and |P01|/S):
+// the shared loop control and operand loads save about 130 cycles on the AVR.
+static inline void udiv2_q16(uint32_t n0, uint32_t n1, uint32_t den, uint16_t* q0, uint16_t* q1) {
+#ifdef __AVR__
+    uint16_t a, b;
+    uint8_t n = 16;
+    __asm__(
+        "1:\n\t"
+        "lsl %A[n0]\n\t" "rol %B[n0]\n\t" "rol %C[n0]\n\t" "rol %D[n0]\n\t"
+        "cp %A[n0], %A[den]\n\t" "cpc %B[n0], %B[den]\n\t" "cpc %C[n0], %C[den]\n\t" "cpc %D[n0], %D[den]\n\t"
+        "brcs 2f\n\t"
+        "sub %A[n0], %A[den]\n\t" "sbc %B[n0], %B[den]\n\t" "sbc %C[n0], %C[den]\n\t" "sbc %D[n0], %D[den]\n\t"
+        "2:\n\t"
+        "rol %A[a]\n\t" "rol %B[a]\n\t"
+        "lsl %A[n1]\n\t" "rol %B[n1]\n\t" "rol %C[n1]\n\t" "rol %D[n1]\n\t"
+        "cp %A[n1], %A[den]\n\t" "cpc %B[n1], %B[den]\n\t" "cpc %C[n1], %C[den]\n\t" "cpc %D[n1], %D[den]\n\t"
+        "brcs 3f\n\t"
+        "sub %A[n1], %A[den]\n\t" "sbc %B[n1], %B[den]\n\t" "sbc %C[n1], %C[den]\n\t" "sbc %D[n1], %D[den]\n\t"
+        "3:\n\t"
+        "rol %A[b]\n\t" "rol %B[b]\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t"
+        "com %A[a]\n\t" "com %B[a]\n\t" "com %A[b]\n\t" "com %B[b]"
+        : [n0] "+r"(n0), [n1] "+r"(n1), [a] "=&r"(a), [b] "=&r"(b), [n] "+d"(n)
+        : [den] "r"(den));
+    if ((n0 << 1) >= den && a != 0xFFFFu) ++a;
+    if ((n1 << 1) >= den && b != 0xFFFFu) ++b;
+    *q0 = a;
+    *q1 = b;
+#else
+    *q0 = udiv_q16(n0, den);
+    *q1 = udiv_q16(n1, den);
+#endif
+}
+
 // round(w1 * w2 / 2^16) for two weights.
 static inline uint16_t mulww(uint16_t a, uint16_t b) {
     return (uint16_t)(((uint32_t)a * (uint32_t)b + 0x8000UL) >> 16);

@@ -28,14 +28,14 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
 }
 
 // x * dt: a 32x16 product by dt in Q24 when dt < 3.9 ms (the loop periods in use), else 32x32 in Q31
-static inline int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
+static FX_INLINE int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
     return dt24 ? fx::mulw24(x, dt24) : fx::mul(dt, x, FXQ_DT);
 }
 
 // x * K1 (K1 in Q16, any sign and size)
-static inline int32_t times_k1(int32_t x, int32_t k1) {
-    if (k1 >= 0 && k1 <= 0xFFFF) return fx::mulw(x, (uint16_t)k1);
-    if (k1 < 0 && k1 >= -0xFFFF) return fx::neg(fx::mulw(x, (uint16_t)(-k1)));
+static FX_INLINE int32_t times_k1(int32_t x, int32_t k1) {
+    if (k1 >= 0 && k1 <= 0xFFFFL) return fx::mulw(x, (uint16_t)k1);
+    if (k1 < 0 && k1 >= -0xFFFFL) return fx::neg(fx::mulw(x, (uint16_t)(-k1)));
     return fx::mul(x, k1, 16);
 }
 
@@ -58,13 +58,16 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     P11 = add(P11, qb_dt);
     // update: S = P00 + R >= R > 0; gains in Q16 (K0 in [0, 1)), two 16-bit divisions
     int32_t S = add(P00, r);
-    uint16_t k0 = P00 > 0 ? udiv_q16((uint32_t)P00, (uint32_t)S) : 0;
+    uint32_t m00 = P00 > 0 ? (uint32_t)P00 : 0;
     uint32_t m01 = P01 >= 0 ? (uint32_t)P01 : (uint32_t)0 - (uint32_t)P01;
+    uint16_t k0;
     int32_t k1;
     if (m01 < (uint32_t)S) {
-        k1 = udiv_q16(m01, (uint32_t)S);
-        if (P01 < 0) k1 = -k1;
+        uint16_t q1;
+        udiv2_q16(m00, m01, (uint32_t)S, &k0, &q1);
+        k1 = P01 >= 0 ? (int32_t)q1 : -(int32_t)q1;
     } else {
+        k0 = udiv_q16(m00, (uint32_t)S);
         k1 = div_frac(P01, S, 16);  // |K1| >= 1: only with extreme parameters
     }
     int32_t y = sub(new_angle, ang);
