@@ -1,6 +1,11 @@
 #include "control_step.h"
 
-static const int32_t RAD_PER_DEG_Q34 = 299845282L;  // round(pi/180 * 2^34): deg Q22 -> rad Q28 (>> 28)
+// deg Q22 -> rad Q28: x * pi/180 * 2^6 = x + x * 0.1170107..., the fraction as round(0.1170107 * 2^18) =
+// 30674 (relative error of the whole factor 1.2e-6): one 32x16 product instead of a 32x32 one
+static int32_t deg_to_rad(int32_t x) {
+    int32_t f = fx::mulw(x, 30674u);  // x * 30674 / 2^16, then / 4 (rounded) below
+    return fx::add(x, (f + 2) >> 2);
+}
 
 ControlStep::ControlStep()
     : phi_ref(0), decimation(10), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L) {
@@ -73,7 +78,7 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_
         seeded = true;
     }
     int32_t angle = kalman.update(phi_acc, rate, dt_q);
-    phi = mulq<FXQ_DEG + 34 - FXQ_RAD>(angle, RAD_PER_DEG_Q34);
+    phi = deg_to_rad(angle);
     // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
     // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
     // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than

@@ -258,17 +258,16 @@ static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
     return umul32x16_c(a, w, c, &lo);
 }
 
-// round(k * x / 2^8) for a 16-bit x, saturated, ties away from zero: the sensor-count conversions
-// (counts times a Q(q+8) scale), 8 hardware MULs instead of 16.
-static inline int32_t mul16_shr8(int32_t k, int16_t x) {
-    bool negative = (k < 0) != (x < 0);
-    uint32_t uk = k < 0 ? (uint32_t)0 - (uint32_t)k : (uint32_t)k;
-    uint16_t ux = x < 0 ? (uint16_t)(0u - (uint16_t)x) : (uint16_t)x;
+// round(k * x / 2^8) for a scale k >= 0 and a signed 16-bit x, saturated, ties toward +infinity:
+// the sensor-count conversions (counts times a Q(q+8) scale). 8 hardware MULs on x's bit pattern,
+// then minus 2^16 k when x < 0 (as mulw), no branches around the product.
+static inline int32_t mul16_shr8(uint32_t k, int16_t x) {
     uint16_t lo;
-    uint32_t hi = umul32x16_c(uk, ux, 0x80u, &lo);  // + 2^7: round
-    if (hi >= 0x800000UL) return negative ? INT32_MIN : INT32_MAX;  // |result| >= 2^31
-    uint32_t m = (hi << 8) | (uint8_t)(lo >> 8);
-    return negative ? -(int32_t)m : (int32_t)m;
+    int32_t h = (int32_t)umul32x16_c(k, (uint16_t)x, 0x80u, &lo);  // bits 16..47 of k x + 2^7
+    if (x < 0) h -= (int32_t)k;
+    if (h >= 0x800000L) return INT32_MAX;   // result >= 2^31
+    if (h < -0x800000L) return INT32_MIN;
+    return (int32_t)(((uint32_t)h << 8) | (uint8_t)(lo >> 8));
 }
 
 // round(a * w / 2^16) for a weight w in [0, 1), ties toward +infinity: floor((a w + 2^15) / 2^16).

@@ -1,7 +1,13 @@
-"""Cycle budget of one whole fixed-point control step on the simulated ATmega328P (deterministic)."""
+"""Cycle counts of the fixed-point control step on the simulated ATmega328P (deterministic)."""
 import pytest
 
 from bikectl import bench_cycles
+
+# What the core guarantees today (docs/fixed_point.md): every step of the 400-step run, outer tick or
+# not, within 500 us at 16 MHz (half of a 1 kHz period, a quarter of the bike firmware's 2 ms); the
+# first step (filter seed, cached per-dt constants) within 1 ms.
+STEP_CYCLES_MAX = 8000
+FIRST_STEP_CYCLES_MAX = 16000
 
 
 @pytest.fixture(scope="module")
@@ -11,11 +17,24 @@ def cycles():
 
 @pytest.mark.vuno
 def test_every_stage_reported_for_fixed_and_float(cycles):
-    for stage in ("kalman", "membership_inference", "critic_update", "pid", "control_step"):
+    for stage in ("kalman", "membership_inference", "critic_update", "pid", "control_step", "control_step_inner",
+                  "control_step_first"):
         assert cycles[stage]["fixed"] > 0 and cycles[stage]["float"] > 0
 
 
 @pytest.mark.vuno
-@pytest.mark.xfail(strict=True, reason="not met yet: the fixed step measures ~32,600 cycles (see docs/fixed_point.md)")
+def test_every_step_within_500_us(cycles):
+    for stage in ("control_step", "control_step_inner"):
+        assert cycles[stage]["fixed"] <= STEP_CYCLES_MAX, (stage, cycles[stage])
+    assert cycles["control_step_first"]["fixed"] <= FIRST_STEP_CYCLES_MAX, cycles["control_step_first"]
+    # and well below the float build of the same step
+    assert cycles["control_step"]["fixed"] * 5 < cycles["control_step"]["float"]
+
+
+@pytest.mark.vuno
+@pytest.mark.xfail(strict=True, reason="not met yet: worst steps ~5,600 (outer tick) / ~6,200 cycles (see "
+                                       "docs/fixed_point.md)")
 def test_control_step_within_budget(cycles):
+    # issue 3's budget, for every step: the outer tick's work is spread over the steps that follow it
     assert cycles["control_step"]["fixed"] <= bench_cycles.BUDGET_CYCLES
+    assert cycles["control_step_inner"]["fixed"] <= bench_cycles.BUDGET_CYCLES
