@@ -32,7 +32,7 @@ static float ar_gx_prev_f;
 // The same in float (accel_roll.py's formula): A = (v psi' + h phi'') / g, atan2(ay + A az, az - A ay).
 static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_prev, float dt) {
     float x2 = phi_prev * phi_prev;
-    float sec = 1.0f + x2 * (0.5f + x2 * (5.0f / 24.0f));
+    float sec = 1.0f + 0.5f * x2;
     float a = (-2.778f * gz * sec + 0.4f * (gx - ar_gx_prev_f) / dt) * (0.0174533f / 9.80665f);
     ar_gx_prev_f = gx;
     return atan2f(ay + a * az, az - a * ay) * 57.29578f;

@@ -19,10 +19,10 @@ public:
     // Returns the roll in FXQ_DEG.
     int32_t update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
 
-    int32_t k_yaw;      // v * (pi/180) / g: A per deg/s of yaw rate, Q34
+    int32_t k_yaw;      // -v * (pi/180) / g: A per deg/s of gz, Q34 (psi' = -gz sec(phi))
     int32_t k_h;        // h * (pi/180) / g: A per deg/s^2 of roll acceleration, Q38
     int32_t gx_prev;    // FXQ_DEG
-    int32_t a_over_g;   // A of the last step, FXQ_RAD (Q28)
+    int32_t a_over_g;   // A of the last compensated step (kept while off), FXQ_RAD (Q28)
     bool primed;        // gx_prev holds a rate
 private:
     uint16_t dt_us_cached;

@@ -67,7 +67,7 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_
     }
     int32_t rate = mul(gx, gyro_k, 8);
     // compensated with the previous step's filtered roll (phi); the plain atan2 when speed = height = 0
-    phi_acc = accel.update(ay, az, rate, (accel.k_yaw != 0) ? mul(gz, gyro_k, 8) : 0, phi, dt_us);
+    phi_acc = accel.update(ay, az, rate, mul(gz, gyro_k, 8), phi, dt_us);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;

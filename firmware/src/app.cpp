@@ -17,7 +17,7 @@ namespace {
 
 // Gyro bias calibration at start: CAL_SAMPLES consecutive samples whose X-gyro spread stays within
 // CAL_SPREAD_LSB (2 deg/s: the bike is held still); restarted on motion, failed after CAL_TIMEOUT_S.
-const uint16_t CAL_SAMPLES = 256;
+const uint16_t CAL_SAMPLES = 256;  // a power of two: the yaw-gyro bias divides by shifting (calibrate)
 const int16_t CAL_SPREAD_LSB = 262;
 const uint8_t CAL_TIMEOUT_S = 3;
 const uint16_t IMU_RETRY_TICKS = 250;  // re-probe an absent MPU6050 this often (while disarmed)
@@ -397,8 +397,7 @@ void calibrate(int16_t gx, int16_t gz) {
     else if (cal_n >= CAL_SAMPLES) {
         gyro_bias_lsb = (int16_t)((cal_sum + (cal_sum >= 0 ? CAL_SAMPLES / 2 : -(int32_t)(CAL_SAMPLES / 2))) /
                                   (int32_t)CAL_SAMPLES);
-        gyro_z_bias_lsb = (int16_t)((cal_sum_z + (cal_sum_z >= 0 ? CAL_SAMPLES / 2 : -(int32_t)(CAL_SAMPLES / 2))) /
-                                    (int32_t)CAL_SAMPLES);
+        gyro_z_bias_lsb = (int16_t)((cal_sum_z + CAL_SAMPLES / 2) >> 8);  // floor(mean + 1/2): CAL_SAMPLES = 256
         calibrated = true;
         ctl.reset();   // the filter restarts from the accelerometer with the bias removed (parameters kept)
         return;
@@ -595,6 +594,14 @@ void setup() {
     if (cause & PROTO_RESET_CAUSE_WATCHDOG) safety.raise(PROTO_FAULT_WATCHDOG_RESET);
     if (cause & PROTO_RESET_CAUSE_BROWN_OUT) safety.raise(PROTO_FAULT_BROWNOUT_RESET);
     ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
+    // The bench's initial table (hil_sim/control/fuzzy.py BENCH_CONSEQUENTS, docs/controllers.md "Bench
+    // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A. RESET_ADAPTATION returns here.
+    for (uint8_t j = 0; j < 9; ++j) {
+        ctl.fuzzy.a_init[j][0] = 0;
+        ctl.fuzzy.a_init[j][1] = -8388608L;
+        ctl.fuzzy.a_init[j][2] = -33554432L;
+    }
+    ctl.fuzzy.reset();
     if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(500);
     apply_all();
 #if BIKE_HIL

@@ -13,7 +13,8 @@ measured vector back removes it exactly:
 
 A comes from the gyro and two parameters, since the firmware has no speed sensor:
 - yaw rate from the Z gyro: gz = -psi' cos(phi), so psi' = -gz sec(phi_prev), phi_prev the filtered roll
-  of the previous step (sec by its 4th-order series, the same in fixed point; 1.9 % low at 45 deg);
+  of the previous step (sec ~ 1 + x^2/2, the same in fixed point: 1.5 % low at 30 deg, 7.5 % at 45 deg, where
+  the bike is falling anyway);
 - `speed_mps` (live parameter: the rider/host knows the speed) and `imu_height_m`;
 - the roll acceleration h phi'' as the difference of successive X-gyro rates over dt, unfiltered
   (imu_height_m = 0 turns the term off): the Kalman filter downstream averages its noise, and any low-pass
@@ -32,10 +33,9 @@ DEG = math.pi / 180.0
 
 
 def sec_series(phi_rad: float) -> float:
-    """1/cos(phi) as 1 + x^2/2 + 5 x^4/24 with x clamped to +-SEC_PHI_LIMIT_RAD (the firmware's form)."""
+    """1/cos(phi) as 1 + x^2/2 with x clamped to +-SEC_PHI_LIMIT_RAD (the firmware's form)."""
     x = max(-SEC_PHI_LIMIT_RAD, min(SEC_PHI_LIMIT_RAD, phi_rad))
-    x2 = x * x
-    return 1.0 + x2 * (0.5 + x2 * (5.0 / 24.0))
+    return 1.0 + 0.5 * x * x
 
 
 def compensated_roll_rad(ay, az, a_over_g):

@@ -241,12 +241,13 @@ def test_param_get_all(bike):
     bike.take()
     bike.send("PARAM_GET", param_id=255)
     vals = []
-    for _ in range(200):                                 # the pty delivers on wall time: wait for all 29
+    n = len(SCHEMA.params)
+    for _ in range(200):                                 # the pty delivers on wall time: wait for all of them
         bike.ticks(1)
         vals += bike.take("PARAM_VALUE")
-        if len(vals) >= 29:
+        if len(vals) >= n:
             break
-    assert [m.param_id for m in vals] == list(range(29))
+    assert [m.param_id for m in vals] == list(range(n))
     assert [m.value for m in vals][:3] == pytest.approx([40.0, 0.001, 1.0])
 
 

@@ -21,9 +21,9 @@ def test_rotation_back_is_exact(phi_deg, a_mps2):
 
 
 def test_secant_series():
-    for deg in (0, 10, 20, 30):
-        assert sec_series(deg * DEG) == pytest.approx(1 / math.cos(deg * DEG), rel=2e-3)
-    assert sec_series(2.0) == sec_series(0.8)  # clamped: 1.9 % low at 45 deg, flat beyond 46 deg
+    for deg, rel in ((0, 1e-12), (10, 2e-4), (20, 4e-3), (30, 1.6e-2)):
+        assert sec_series(deg * DEG) == pytest.approx(1 / math.cos(deg * DEG), rel=rel)
+    assert sec_series(2.0) == sec_series(0.8)  # clamped: flat beyond 46 deg
 
 
 def test_yaw_term_from_the_z_gyro():
@@ -34,7 +34,7 @@ def test_yaw_term_from_the_z_gyro():
     ar = AccelRoll(speed_mps=v, imu_height_m=0.4)
     for _ in range(3):  # constant rates: the roll-acceleration term stays 0
         got = ar.update(f[1], f[2], f[3], f[5], phi, 0.002)
-    assert got == pytest.approx(15.0, abs=0.01)
+    assert got == pytest.approx(15.0, abs=0.05)   # the secant series is 0.5 % low at 15 deg
     assert math.degrees(math.atan2(f[1], f[2])) == pytest.approx(15.0 - math.degrees(math.atan(v * psi_dot / G0_MPS2)),
                                                                  abs=1e-9)
 
