@@ -45,7 +45,7 @@ class ControllerConfig:
     loop_period_s: float = 0.002      # firmware loop (sensors, Kalman, PID) in "motor" mode: 500 Hz
     # critic r = k1 e + k2 de (eq 15) and learning rate eta. Paper: 0.05/0.01/0.5 (sim), 0.4/0.3/1.0 (bench);
     # ours, tuned for a 10 ms tick (docs/controllers.md "Tuning in closed loop"): 0.002/0.02/1.0 (ideal),
-    # 0.02/0.3/1.0 (motor)
+    # 0.03/0.5/1.0 (motor)
     k1: Optional[float] = None
     k2: Optional[float] = None
     eta: Optional[float] = None
@@ -68,7 +68,7 @@ class ControllerConfig:
 
     def resolved(self, actuator: str) -> "ControllerConfig":
         sim = actuator == "ideal"
-        defaults = dict(k1=0.002 if sim else 0.02, k2=0.02 if sim else 0.3, eta=1.0,
+        defaults = dict(k1=0.002 if sim else 0.03, k2=0.02 if sim else 0.5, eta=1.0,
                         pid_kp=300.0 if sim else 40.0, pid_ki=100.0 if sim else 0.001,
                         pid_kd=200.0 if sim else 1.0,
                         consequents=[list(r) for r in (DEFAULT_CONSEQUENTS if sim else BENCH_CONSEQUENTS)])

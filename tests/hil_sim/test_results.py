@@ -40,9 +40,9 @@ FIGURES = {
     ("case3_sine", "critic"): (0.00, None, 0.669, 0.721),
     ("case3_sine", "lqr"): (0.00, 11.11, 0.611, 0.640),
     # bench: DC motor, MPU6050 + compensated accelerometer roll + Kalman, held start (the firmware twin)
-    ("bench1", "critic"): (0.15, 0.498, 2.735, None),
+    ("bench1", "critic"): (0.14, 0.536, 2.722, None),
     ("bench1", "fis"): (0.18, 0.614, 2.821, None),
-    ("bench2", "critic"): (0.00, None, 1.935, 2.069),
+    ("bench2", "critic"): (0.00, None, 1.341, 1.414),
     ("bench2", "fis"): (0.00, None, 4.319, 4.318),
 }
 STEP_CASES = ("case1", "case3", "bench1")          # judged on overshoot, settling and RMS
