@@ -45,7 +45,7 @@ class ControllerConfig:
     loop_period_s: float = 0.002      # firmware loop (sensors, Kalman, PID) in "motor" mode: 500 Hz
     # critic r = k1 e + k2 de (eq 15) and learning rate eta. Paper: 0.05/0.01/0.5 (sim), 0.4/0.3/1.0 (bench);
     # ours, tuned for a 10 ms tick (docs/controllers.md "Tuning in closed loop"): 0.002/0.02/1.0 (ideal),
-    # 0.03/0.5/1.0 (motor)
+    # 0.02/0.3/1.0 (motor)
     k1: Optional[float] = None
     k2: Optional[float] = None
     eta: Optional[float] = None
@@ -68,7 +68,7 @@ class ControllerConfig:
 
     def resolved(self, actuator: str) -> "ControllerConfig":
         sim = actuator == "ideal"
-        defaults = dict(k1=0.002 if sim else 0.03, k2=0.02 if sim else 0.5, eta=1.0,
+        defaults = dict(k1=0.002 if sim else 0.02, k2=0.02 if sim else 0.3, eta=1.0,
                         pid_kp=300.0 if sim else 40.0, pid_ki=100.0 if sim else 0.001,
                         pid_kd=200.0 if sim else 1.0,
                         consequents=[list(r) for r in (DEFAULT_CONSEQUENTS if sim else BENCH_CONSEQUENTS)])
@@ -227,6 +227,7 @@ def _plant_row(plant) -> dict:
 
 ACCEL_COMPENSATIONS = ("full", "yaw", "none")
 GYRO_CAL_SAMPLES = 256   # firmware/src/app.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
+FUZZY_SLICES = 5         # firmware/core/fuzzy_q.h FX_FUZZY_SLICES: the outer tick runs over this many steps
 
 
 def mean_counts(values) -> int:
@@ -242,7 +243,9 @@ class FirmwareTwin:
     steering PID on the encoder angle. The fixed-point core (firmware/core) and the firmware in HIL mode do
     exactly this, tick for tick. Around it, the firmware's start procedure (the bench's held start):
     `calibrate()` takes the gyro biases from still samples and restarts the filter, the filter then runs while
-    the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history."""
+    the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history.
+    The firmware spreads one outer tick over FUZZY_SLICES loop steps (ControlStep::step), so a new delta_ref
+    takes effect FUZZY_SLICES - 1 steps after its outer tick (at once when decimation < FUZZY_SLICES)."""
 
     def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float, speed_mps: float = 0.0,
                  imu_height_m: float = 0.0):
@@ -271,6 +274,7 @@ class FirmwareTwin:
         self.tick = 0
         self.delta_ref = 0.0
         self.phi_est_rad = 0.0
+        self._pending = None   # (delta_ref, tick at which it takes effect)
 
     def calibrate(self, samples) -> None:
         """Gyro X and Z biases from still samples (the firmware's start calibration), then reset()."""
@@ -281,6 +285,7 @@ class FirmwareTwin:
         """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running)."""
         self.outer.reset()
         self.pid.reset()
+        self._pending = None
 
     def step(self, counts, encoder_count: int, phi_ref_rad: float):
         ax, ay, az, _temp, gx, _gy, gz = counts
@@ -293,7 +298,11 @@ class FirmwareTwin:
         self.phi_est_rad = phi_deg * DEG
         delta = encoder_count / self.counts_per_rad
         if self.tick % self.decimation == 0:
-            self.delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad)
+            delay = FUZZY_SLICES - 1 if self.decimation >= FUZZY_SLICES else 0
+            self._pending = (self.outer.step(phi_ref_rad, self.phi_est_rad), self.tick + delay)
+        if self._pending is not None and self.tick >= self._pending[1]:
+            self.delta_ref = self._pending[0]
+            self._pending = None
         self.tick += 1
         u = self.pid.update(self.delta_ref, delta, self.dt)
         return abs(u), (1 if u >= 0 else 0)

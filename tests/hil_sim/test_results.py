@@ -40,10 +40,10 @@ FIGURES = {
     ("case3_sine", "critic"): (0.00, None, 0.669, 0.721),
     ("case3_sine", "lqr"): (0.00, 11.11, 0.611, 0.640),
     # bench: DC motor, MPU6050 + compensated accelerometer roll + Kalman, held start (the firmware twin)
-    ("bench1", "critic"): (0.14, 0.536, 2.722, None),
-    ("bench1", "fis"): (0.18, 0.614, 2.821, None),
-    ("bench2", "critic"): (0.00, None, 1.341, 1.414),
-    ("bench2", "fis"): (0.00, None, 4.319, 4.318),
+    ("bench1", "critic"): (0.16, 0.488, 2.722, None),
+    ("bench1", "fis"): (0.30, 0.562, 2.795, None),
+    ("bench2", "critic"): (0.00, None, 1.931, 2.058),
+    ("bench2", "fis"): (0.00, None, 4.332, 4.327),
 }
 STEP_CASES = ("case1", "case3", "bench1")          # judged on overshoot, settling and RMS
 TRACKING_CASES = ("case2", "case3_sine", "bench2")  # judged on tracking_rms_deg (and RMS)

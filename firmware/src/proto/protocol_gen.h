@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0x757A7350UL
+#define PROTO_SCHEMA_HASH 0xFA4F3D84UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_HEADER_SIZE 2  // msg_id, seq
@@ -950,8 +950,8 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {0.001f, 0.0f, 2000.0f, PROTO_PARAM_FLAG_LIVE},  // 1 pid_ki
     {1.0f, 0.0f, 2000.0f, PROTO_PARAM_FLAG_LIVE},  // 2 pid_kd
     {1.0f, 0.0f, 100.0f, PROTO_PARAM_FLAG_LIVE},  // 3 eta
-    {0.03f, 0.0f, 100.0f, PROTO_PARAM_FLAG_LIVE},  // 4 critic_k1
-    {0.5f, 0.0f, 100.0f, PROTO_PARAM_FLAG_LIVE},  // 5 critic_k2
+    {0.02f, 0.0f, 100.0f, PROTO_PARAM_FLAG_LIVE},  // 4 critic_k1
+    {0.3f, 0.0f, 100.0f, PROTO_PARAM_FLAG_LIVE},  // 5 critic_k2
     {0.2f, 0.0001f, 4.0f, 0},  // 6 mf_e_centre
     {35.0f, 0.5f, 1000.0f, 0},  // 7 mf_e_slope
     {0.05f, 0.001f, 4.0f, 0},  // 8 mf_e_sigma

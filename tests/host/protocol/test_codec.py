@@ -256,12 +256,12 @@ def test_param_ranges_from_schema():
 def test_reference_bench_defaults():
     p = {x.name: x.default for x in SCHEMA.params}
     assert (p["pid_kp"], p["pid_ki"], p["pid_kd"]) == (40.0, 0.001, 1.0)
-    assert (p["critic_k1"], p["critic_k2"], p["eta"]) == (0.03, 0.5, 1.0)
+    assert (p["critic_k1"], p["critic_k2"], p["eta"]) == (0.02, 0.3, 1.0)
     assert (p["loop_rate_hz"], p["outer_decimation"]) == (500, 5)
     from hil_sim.control import fuzzy
     from hil_sim.loop import ControllerConfig
     cfg = ControllerConfig().resolved("motor")
-    assert (cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.k1, cfg.k2, cfg.eta) == (40.0, 0.001, 1.0, 0.03, 0.5, 1.0)
+    assert (cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, cfg.k1, cfg.k2, cfg.eta) == (40.0, 0.001, 1.0, 0.02, 0.3, 1.0)
     # the accelerometer-roll compensation's parameters: the bench's 10 km/h and the paper bike's IMU height
     from hil_sim.bikes import get_bike
     assert p["speed_mps"] == pytest.approx(10 / 3.6, abs=1e-3) and p["imu_height_m"] == get_bike("paper").imu_height_m
