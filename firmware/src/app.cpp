@@ -730,6 +730,14 @@ void setup() {
         safety.raise(PROTO_FAULT_WATCHDOG_RESET);
     if (cause & PROTO_RESET_CAUSE_BROWN_OUT) safety.raise(PROTO_FAULT_BROWNOUT_RESET);
     ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
+    // The bench's initial table (hil_sim/control/fuzzy.py BENCH_CONSEQUENTS, docs/controllers.md "Bench
+    // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A. RESET_ADAPTATION returns here.
+    for (uint8_t j = 0; j < 9; ++j) {
+        ctl.fuzzy.a_init[j][0] = 0;
+        ctl.fuzzy.a_init[j][1] = -8388608L;
+        ctl.fuzzy.a_init[j][2] = -33554432L;
+    }
+    ctl.fuzzy.reset();
     if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(500);
     apply_all();
 #if BIKE_HIL
