@@ -12,7 +12,8 @@
 
 class Params {
 public:
-    Params() : source(PROTO_PARAM_SOURCE_DEFAULTS_BLANK) { load_defaults(); }
+    // No constructor (static instance, zero-initialized): setup() calls load_eeprom() before any use, which
+    // sets every value and source.
     void load_defaults();
     // Reads the EEPROM image: true and source EEPROM if good; else defaults and source says why.
     bool load_eeprom();

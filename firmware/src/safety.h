@@ -15,9 +15,8 @@
 
 class Safety {
 public:
-    Safety() : faults(0), armed(false), consecutive_overruns(0), fault_events(0), counts_changed(false) {
-        for (uint8_t i = 0; i < SAFETY_FAULT_BITS; i++) counts[i] = 0;
-    }
+    // No constructor: the one instance is static, so zero-initialized (disarmed, nothing latched) before
+    // any code runs, without constructor code in flash.
     // Latch fault bits; a blocking one disarms. Returns true if this newly disarmed the bike.
     bool raise(uint16_t bits);
     // 0 if armed now, else the PROTO_ERROR_* to answer (BAD_STATE: fault latched, IMU not ready, roll).
