@@ -230,9 +230,9 @@ GYRO_CAL_SAMPLES = 256   # firmware/src/app.cpp CAL_SAMPLES: the still samples a
 
 
 def mean_counts(values) -> int:
-    """app.cpp's bias average: the sum over n rounded half away from zero (C division truncates)."""
+    """app.cpp's bias average (mean256): floor(sum / n + 1/2), an arithmetic shift for n = 256."""
     n, s = len(values), int(sum(values))
-    return (abs(s) + n // 2) // n * (1 if s >= 0 else -1)
+    return (s + n // 2) // n
 
 
 class FirmwareTwin:
