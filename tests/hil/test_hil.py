@@ -134,9 +134,10 @@ def test_fault_scenario_ends_safe_with_the_bike_build(peripherals, kind):
 
 
 def test_peripherals_case1_runs_the_bike_build(peripherals):
-    """The bike build reads the MPU6050 on its own 500 Hz timer: the same case as the HIL build, one tick of
-    phase apart. Pinned: the same outcome (a fall, FALL latched, the motor off)."""
+    """The bike build reads the MPU6050 on its own 500 Hz timer: the same case as the HIL build, its own tick
+    phase. Pinned: deterministic, and the same outcome (a fall, FALL latched, the motor off)."""
     res = run_hil(BUILTIN["case1"], peripherals(), "critic")
+    assert np.array_equal(res.trajectory["phi_deg"], run_hil(BUILTIN["case1"], peripherals(), "critic").trajectory["phi_deg"])
     assert res.stats["link"].startswith("virtual UNO, uno (bike build)")
     assert not res.metrics.balanced and "FALL" in res.safety["faults"] and res.safety["motor_off_at_end"]
     twin = run_hil(BUILTIN["case1"], TwinHil(), "critic")
