@@ -6,34 +6,9 @@
 namespace fx {
 
 int32_t mul(int32_t a, int32_t b, uint8_t shift) {
-    bool negative = (a ^ b) < 0;
-    uint32_t ua = a < 0 ? (uint32_t)0 - (uint32_t)a : (uint32_t)a;
-    uint32_t ub = b < 0 ? (uint32_t)0 - (uint32_t)b : (uint32_t)b;
-    // the magnitude as little-endian bytes, zero padded so that any 5-byte window is in bounds
-    union { uint32_t w[4]; uint8_t b[16]; } p;
-    umul32x32(ua, ub, &p.w[1], &p.w[0]);
-    p.w[2] = p.w[3] = 0;
-    uint8_t s1 = (uint8_t)(shift - 1), k = s1 >> 3, bits = s1 & 7;
-    // W = floor(|ab| / 2^(shift-1)) as 40 bits (w, g); result = (W + 1) / 2: round to nearest, ties away
-    uint32_t w = (uint32_t)p.b[k] | ((uint32_t)p.b[k + 1] << 8) | ((uint32_t)p.b[k + 2] << 16) |
-                 ((uint32_t)p.b[k + 3] << 24);
-    uint8_t g = p.b[k + 4], above = 0;
-    for (uint8_t i = (uint8_t)(k + 5); i < 8; ++i) above |= p.b[i];
-#ifdef __AVR__
-    for (uint8_t i = 0; i < bits; ++i)
-        __asm__("lsr %[g]\n\tror %D[w]\n\tror %C[w]\n\tror %B[w]\n\tror %A[w]" : [w] "+r"(w), [g] "+r"(g));
-#else
-    if (bits) {
-        w = (w >> bits) | ((uint32_t)g << (32 - bits));
-        g = (uint8_t)(g >> bits);
-    }
-#endif
-    if (g > 1 || above) return negative ? INT32_MIN : INT32_MAX;  // W >= 2^33: |result| >= 2^32
-    if (++w == 0) ++g;  // W + 1
-    if (g > 1) return negative ? INT32_MIN : INT32_MAX;
-    uint32_t r = (w >> 1) | ((uint32_t)g << 31);
-    if (negative) return r > 0x80000000UL ? INT32_MIN : (int32_t)((uint32_t)0 - r);
-    return r > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)r;
+    // plain 64-bit arithmetic: the same result as mulq<shift> (tested), slow on the AVR
+    int64_t p = (int64_t)a * (int64_t)b + ((int64_t)1 << (shift - 1));
+    return sat64(p >> shift);
 }
 
 bool from_real(double v, uint8_t q, int32_t* out) {
@@ -46,43 +21,39 @@ bool from_real(double v, uint8_t q, int32_t* out) {
 }
 
 uint16_t sigmoid(int32_t z) {
-    if (z >= 0) return lut(fx_sig_table, FX_SIG_N, z, FX_SIG_SHIFT);
+    if (z >= 0) return lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, z);
     // sigmoid(-z) = 1 - sigmoid(z); the table's value at |z| is >= 0.5
     int32_t m = (z == INT32_MIN) ? INT32_MAX : -z;
-    return (uint16_t)(65536UL - lut(fx_sig_table, FX_SIG_N, m, FX_SIG_SHIFT));
+    return (uint16_t)(65536UL - lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, m));
 }
 
 uint16_t gauss(int32_t t) {
     int32_t m = t >= 0 ? t : ((t == INT32_MIN) ? INT32_MAX : -t);
-    if (((uint32_t)m >> FX_GAU_SHIFT) >= (uint32_t)(FX_GAU_N - 1)) return 0;
-    return lut(fx_gau_table, FX_GAU_N, m, FX_GAU_SHIFT);
+    if ((uint32_t)m >= ((uint32_t)(FX_GAU_N - 1) << FX_GAU_SHIFT)) return 0;
+    return lut<FX_GAU_SHIFT, FX_GAU_N>(fx_gau_table, m);
 }
 
-// 180/pi in Q22 of (deg per rad) scaled so that rad Q16 * K >> 16 = deg Q22:
-// K = round(180/pi * 2^22) = 240315917 (fits int32).
-static const int32_t DEG_PER_RAD_Q22 = 240315917L;
-// pi/2 and pi in rad Q16
-static const int32_t HALF_PI_Q16 = 102944L;
-static const int32_t PI_Q16 = 205887L;
+// 45, 90 and 180 deg in FXQ_DEG; the atan table is in units of 45 deg (Q16): times 2880 = 45 * 2^6
+static const int32_t DEG45_Q22 = 45L << FXQ_DEG, DEG90_Q22 = 90L << FXQ_DEG, DEG180_Q22 = 180L << FXQ_DEG;
 
 int32_t atan2_deg(int32_t y, int32_t x) {
     uint32_t ax = x >= 0 ? (uint32_t)x : (uint32_t)0 - (uint32_t)x;
     uint32_t ay = y >= 0 ? (uint32_t)y : (uint32_t)0 - (uint32_t)y;
     if (ax == 0 && ay == 0) return 0;
-    // inputs are accelerometer counts (|v| <= 2^15 here, up to 2^16 allowed): keep the ratio's
-    // numerator below 2^31 for udiv_frac
+    // inputs are accelerometer counts (|v| <= 2^15 here, up to 2^16 allowed): keep both below 2^16
     while (ax >= 0x10000UL || ay >= 0x10000UL) { ax >>= 1; ay >>= 1; }
-    int32_t a;  // rad Q16 in [0, pi/2]
-    if (ay <= ax) {
-        int32_t z = udiv_frac(ay, ax, 16);
-        a = lut(fx_atan_table, FX_ATAN_N, z, FX_ATAN_SHIFT);
+    int32_t a;  // deg in [0, 90]
+    if (ay == ax) {
+        a = DEG45_Q22;
     } else {
-        int32_t z = udiv_frac(ax, ay, 16);
-        a = HALF_PI_Q16 - (int32_t)lut(fx_atan_table, FX_ATAN_N, z, FX_ATAN_SHIFT);
+        bool steep = ay > ax;
+        uint16_t z = steep ? udiv_q16(ax, ay) : udiv_q16(ay, ax);  // ratio in [0, 1), Q16
+        a = (int32_t)((uint32_t)lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z) * 2880u);
+        if (steep) a = DEG90_Q22 - a;
     }
-    if (x < 0) a = PI_Q16 - a;
+    if (x < 0) a = DEG180_Q22 - a;
     if (y < 0) a = -a;
-    return mul(a, DEG_PER_RAD_Q22, 16);
+    return a;
 }
 
 }  // namespace fx

@@ -14,7 +14,9 @@
 #include <avr/pgmspace.h>
 #define FX_PROGMEM PROGMEM
 #define FX_READ_U16(p) pgm_read_word(p)
+#define FX_READ_I32(p) ((int32_t)pgm_read_dword(p))
 #else
+#define FX_READ_I32(p) (*(p))
 #define FX_PROGMEM
 #define FX_READ_U16(p) (*(p))
 #endif
@@ -96,6 +98,25 @@ static inline __attribute__((always_inline)) void umul32x32(uint32_t a, uint32_t
 
 
 
+#ifdef __AVR__
+// On signed overflow the 32-bit result has the wrong sign bit: T takes it; MAX when it is set (the
+// true result is positive), else its complement MIN. 6 cycles without overflow (gcc's
+// __builtin_add_overflow sequence is about 25 instructions).
+#define FX_ASM_SAT_TAIL \
+    "brvc 1f\n\t" "bst %D[r], 7\n\t" "clr %A[r]\n\t" "dec %A[r]\n\t" "mov %B[r], %A[r]\n\t" \
+    "mov %C[r], %A[r]\n\t" "mov %D[r], %A[r]\n\t" "lsr %D[r]\n\t" "brts 1f\n\t" \
+    "com %A[r]\n\t" "com %B[r]\n\t" "com %C[r]\n\t" "com %D[r]\n\t" "1:"
+static FX_INLINE int32_t add(int32_t a, int32_t b) {
+    __asm__("add %A[r], %A[b]\n\t" "adc %B[r], %B[b]\n\t" "adc %C[r], %C[b]\n\t" "adc %D[r], %D[b]\n\t"
+            FX_ASM_SAT_TAIL : [r] "+r"(a) : [b] "r"(b));
+    return a;
+}
+static FX_INLINE int32_t sub(int32_t a, int32_t b) {
+    __asm__("sub %A[r], %A[b]\n\t" "sbc %B[r], %B[b]\n\t" "sbc %C[r], %C[b]\n\t" "sbc %D[r], %D[b]\n\t"
+            FX_ASM_SAT_TAIL : [r] "+r"(a) : [b] "r"(b));
+    return a;
+}
+#else
 static inline int32_t add(int32_t a, int32_t b) {
     int32_t r;
     if (__builtin_add_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
@@ -107,6 +128,7 @@ static inline int32_t sub(int32_t a, int32_t b) {
     if (__builtin_sub_overflow(a, b, &r)) return a < 0 ? INT32_MIN : INT32_MAX;
     return r;
 }
+#endif
 
 static inline int32_t neg(int32_t a) { return a == INT32_MIN ? INT32_MAX : -a; }
 
@@ -114,14 +136,85 @@ static inline int32_t clamp(int32_t v, int32_t lo, int32_t hi) {
     return v < lo ? lo : (v > hi ? hi : v);
 }
 
-// round(a * b / 2^shift), saturated; 1 <= shift <= 62; ties away from zero. Out of line (fixed.cpp):
-// the 64-bit magnitude product comes from umul32x32 (16 hardware MULs on the AVR), then a 5-byte
-// window at bit shift-1 is shifted by (shift-1)%8 bits, incremented and halved (the rounding), so the
-// runtime shift costs at most 8 single-bit steps instead of a 64-bit shift. About 200 cycles on the AVR.
+// Signed 64-bit product a*b as (hi, lo) words: the unsigned product of the two bit patterns, minus
+// 2^32*b if a < 0 and 2^32*a if b < 0 (mod 2^64).
+static FX_INLINE void smul32x32(int32_t a, int32_t b, uint32_t* hi, uint32_t* lo) {
+    uint32_t h, l;
+    umul32x32((uint32_t)a, (uint32_t)b, &h, &l);
+    if (a < 0) h -= (uint32_t)b;
+    if (b < 0) h -= (uint32_t)a;
+    *hi = h;
+    *lo = l;
+}
+
+#ifdef __AVR__
+// x >> n for a compile-time n: avr-gcc -Os turns a constant 32-bit shift into a loop of n single-bit
+// steps; whole bytes are register moves, so split n into bytes and at most 7 bits (1 to 4 usually).
+#define FX_ASM_SHR1(w, g) __asm__("asr %[g]\n\tror %D[w]\n\tror %C[w]\n\tror %B[w]\n\tror %A[w]" : [w] "+r"(w), [g] "+r"(g))
+#define FX_ASM_SHL1(w, g) __asm__("lsl %[g]\n\trol %A[w]\n\trol %B[w]\n\trol %C[w]\n\trol %D[w]" : [w] "+r"(w), [g] "+r"(g))
+#endif
+
+// round(a * b / 2^S), saturated, ties toward +infinity: floor((a*b + 2^(S-1)) / 2^S), 1 <= S <= 62,
+// S a compile-time constant. On the AVR: the 64-bit product from 16 hardware MULs (umul32x32) with the
+// sign corrected, the rounding constant added, then the 32-bit result taken at the nearest byte
+// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 130 cycles.
+template <uint8_t S>
+__attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
+    static_assert(S >= 1 && S <= 62, "shift out of range");
+#ifdef __AVR__
+    uint32_t h, l;
+    smul32x32(a, b, &h, &l);
+    // + 2^(S-1)
+    if (S <= 32) {
+        const uint32_t c = 1UL << ((S - 1) & 31);
+        l += c;
+        if (l < c) ++h;
+    } else {
+        h += 1UL << ((S - 33) & 31);
+    }
+    const uint8_t B = (uint8_t)((S + 3) / 8);        // nearest byte boundary, j = S - 8B in [-4, 3]
+    const int8_t j = (int8_t)(S - 8 * B);
+    // W = bytes B..B+3 of the 64-bit value, g = byte B+4 (j >= 0) or byte B-1 (j < 0), top = the rest
+    uint32_t w;
+    uint8_t g;
+    int32_t top;  // (value >> 8(B+5)) as a signed number (j >= 0), or >> 8(B+4) (j < 0)
+    switch (B) {  // constant: only one branch is compiled
+    case 0: w = l; g = (uint8_t)h; top = (int32_t)h >> 8; break;
+    case 1: w = (l >> 8) | (h << 24); g = (j < 0) ? (uint8_t)l : (uint8_t)(h >> 8); top = (int32_t)h >> (j < 0 ? 8 : 16); break;
+    case 2: w = (l >> 16) | (h << 16); g = (j < 0) ? (uint8_t)(l >> 8) : (uint8_t)(h >> 16); top = (int32_t)h >> (j < 0 ? 16 : 24); break;
+    case 3: w = (l >> 24) | (h << 8); g = (j < 0) ? (uint8_t)(l >> 16) : (uint8_t)(h >> 24); top = (j < 0) ? (int32_t)h >> 24 : ((int32_t)h >> 31); break;
+    case 4: w = h; g = (j < 0) ? (uint8_t)(l >> 24) : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    case 5: w = (uint32_t)((int32_t)h >> 8); g = (j < 0) ? (uint8_t)h : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    case 6: w = (uint32_t)((int32_t)h >> 16); g = (j < 0) ? (uint8_t)(h >> 8) : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    case 7: w = (uint32_t)((int32_t)h >> 24); g = (j < 0) ? (uint8_t)(h >> 16) : (uint8_t)((int32_t)h >> 31); top = (int32_t)h >> 31; break;
+    default: w = (uint32_t)((int32_t)h >> 31); g = (uint8_t)(h >> 24); top = (int32_t)h >> 31; break;  // B = 8, j < 0
+    }
+    // the value is negative iff top < 0; it fits int32 iff every bit above the result's bit 31
+    // equals the result's sign
+    if (j >= 0) {
+        // top and g must extend g's sign before the shift, g the result's sign after it
+        bool ok = top == (int32_t)((int8_t)g >> 7);
+        for (int8_t i = 0; i < j; ++i) FX_ASM_SHR1(w, g);
+        ok = ok && (int8_t)g == (int8_t)((int32_t)w >> 31);
+        if (!ok) return top < 0 ? INT32_MIN : INT32_MAX;
+    } else {
+        // the -j bits that leave w at the top and the new sign bit must all equal top
+        int8_t out = (int8_t)((int8_t)(w >> 24) >> ((7 + j) & 7));  // 8-bit: no 32-bit shift loop
+        for (int8_t i = 0; i < -j; ++i) FX_ASM_SHL1(w, g);
+        if ((int32_t)out != top || (top != 0 && top != -1)) return top < 0 ? INT32_MIN : INT32_MAX;
+    }
+    return (int32_t)w;
+#else
+    int64_t p = (int64_t)a * (int64_t)b + ((int64_t)1 << (S - 1));
+    return sat64(p >> S);
+#endif
+}
+
+// The same with the shift at run time (the ctypes API and tests; not used on the AVR's hot paths).
 int32_t mul(int32_t a, int32_t b, uint8_t shift);
 
-// (a * w + c) >> 16 for unsigned a, w and a rounding constant c < 2^16 (the result fits 32 bits).
-static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
+// The 48-bit product a * w + c of unsigned a, w and c < 2^16 as (bits 16..47, bits 0..15).
+static FX_INLINE uint32_t umul32x16_c(uint32_t a, uint16_t w, uint16_t c, uint16_t* low) {
 #ifdef __AVR__
     uint32_t r;
     uint16_t lo = c;  // bytes 0, 1 of the 48-bit sum start as the rounding constant
@@ -142,10 +235,32 @@ static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
         : [r] "=&r"(r), [lo] "+&r"(lo), [z] "=&r"(z)
         : [a] "r"(a), [w] "r"(w)
         : "r0");
+    *low = lo;
     return r;
 #else
-    return (uint32_t)(((uint64_t)a * w + c) >> 16);
+    uint64_t p = (uint64_t)a * w + c;
+    *low = (uint16_t)p;
+    return (uint32_t)(p >> 16);
 #endif
+}
+
+// (a * w + c) >> 16 for unsigned a, w and a rounding constant c < 2^16 (the result fits 32 bits).
+static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
+    uint16_t lo;
+    return umul32x16_c(a, w, c, &lo);
+}
+
+// round(k * x / 2^8) for a 16-bit x, saturated, ties away from zero: the sensor-count conversions
+// (counts times a Q(q+8) scale), 8 hardware MULs instead of 16.
+static inline int32_t mul16_shr8(int32_t k, int16_t x) {
+    bool negative = (k < 0) != (x < 0);
+    uint32_t uk = k < 0 ? (uint32_t)0 - (uint32_t)k : (uint32_t)k;
+    uint16_t ux = x < 0 ? (uint16_t)(0u - (uint16_t)x) : (uint16_t)x;
+    uint16_t lo;
+    uint32_t hi = umul32x16_c(uk, ux, 0x80u, &lo);  // + 2^7: round
+    if (hi >= 0x800000UL) return negative ? INT32_MIN : INT32_MAX;  // |result| >= 2^31
+    uint32_t m = (hi << 8) | (uint8_t)(lo >> 8);
+    return negative ? -(int32_t)m : (int32_t)m;
 }
 
 // round(a * w / 2^16) for a weight w in [0, 1), ties toward +infinity: floor((a w + 2^15) / 2^16).
@@ -157,15 +272,72 @@ static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
     return -(int32_t)umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0x7FFFu);
 }
 
+// round(a * w / 2^24) for a weight-like w: the 32x16 product for Q24 constants (dt). Ties away from 0.
+static FX_INLINE int32_t mulw24(int32_t a, uint16_t w) {
+    // (|a| w + 2^23) >> 24 = (((|a| w) >> 16) + 128) >> 8: the low 16 bits cannot carry into bit 23
+    if (a >= 0) return (int32_t)((umul32x16_hi((uint32_t)a, w, 0) + 128u) >> 8);
+    return -(int32_t)((umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0) + 128u) >> 8);
+}
+
+// round(num * 2^16 / den) for 0 <= num < den <= 2^31 - 1, saturated to 65535: a 16-bit restoring
+// division (about 300 cycles on the AVR, where the 32/32 libgcc division costs 600).
+static inline uint16_t udiv_q16(uint32_t num, uint32_t den) {
+    uint16_t q;
+#ifdef __AVR__
+    uint8_t n = 16;
+    // q collects the inverted quotient bits: the carry of the comparison is 1 when no subtraction
+    __asm__(
+        "1:\n\t"
+        "lsl %A[num]\n\t" "rol %B[num]\n\t" "rol %C[num]\n\t" "rol %D[num]\n\t"
+        "cp %A[num], %A[den]\n\t" "cpc %B[num], %B[den]\n\t" "cpc %C[num], %C[den]\n\t" "cpc %D[num], %D[den]\n\t"
+        "brcs 2f\n\t"
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t" "sbc %C[num], %C[den]\n\t" "sbc %D[num], %D[den]\n\t"
+        "2:\n\t"
+        "rol %A[q]\n\t" "rol %B[q]\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t"
+        "com %A[q]\n\t" "com %B[q]"
+        : [num] "+r"(num), [q] "=&r"(q), [n] "+d"(n)
+        : [den] "r"(den));
+#else
+    uint32_t qq = 0;
+    for (uint8_t i = 0; i < 16; ++i) {
+        num <<= 1;
+        qq <<= 1;
+        if (num >= den) { num -= den; qq |= 1; }
+    }
+    q = (uint16_t)qq;
+#endif
+    if ((num << 1) >= den && q != 0xFFFFu) ++q;  // round to nearest (num < den < 2^31: no bit lost)
+    return q;
+}
+
 // round(w1 * w2 / 2^16) for two weights.
 static inline uint16_t mulww(uint16_t a, uint16_t b) {
     return (uint16_t)(((uint32_t)a * (uint32_t)b + 0x8000UL) >> 16);
+}
+
+// x >> N (arithmetic) for a compile-time N, as whole-byte moves then at most 7 single-bit steps:
+// avr-gcc -Os would run N single-bit iterations of a 32-bit shift (the empty asm keeps the two
+// parts from being folded back into one shift).
+template <uint8_t N>
+static FX_INLINE int32_t asr_c(int32_t x) {
+    if (N >= 8) {
+        x >>= (N & ~7);
+        __asm__("" : "+r"(x));
+    }
+    return x >> (N & 7);
 }
 
 // round(a / 2^n), ties toward +infinity, in 32-bit arithmetic (n >= 1):
 // floor((a + 2^(n-1)) / 2^n) = floor((floor(a / 2^(n-1)) + 1) / 2), which cannot overflow.
 static FX_INLINE int32_t rshift_round(int32_t a, uint8_t n) {
     return ((a >> (n - 1)) + 1) >> 1;
+}
+
+// The same for a compile-time n (no shift loop on the AVR).
+template <uint8_t N>
+static FX_INLINE int32_t rshift_round_c(int32_t a) {
+    return (asr_c<N - 1>(a) + 1) >> 1;
 }
 
 // a << n saturated (0 <= n <= 30).
@@ -206,15 +378,18 @@ static inline int32_t div_frac(int32_t num, int32_t den, uint8_t frac) {
     return -udiv_frac(m, (uint32_t)den, frac);
 }
 
-// Linear interpolation in a Q16 table at a Q16.16 argument x >= 0 (index = x >> shift). Beyond the
-// last entry reads the last entry. Same arithmetic as gen_tables.py's interp().
-static inline uint16_t lut(const uint16_t* tab, uint16_t n, int32_t x, uint8_t shift) {
-    uint32_t idx = (uint32_t)x >> shift;
-    if (idx >= (uint32_t)(n - 1)) return FX_READ_U16(&tab[n - 1]);
-    uint16_t frac = (uint16_t)((uint32_t)x & ((1UL << shift) - 1));
-    int32_t v0 = FX_READ_U16(&tab[idx]);
-    int32_t v1 = FX_READ_U16(&tab[idx + 1]);
-    return (uint16_t)(v0 + (((v1 - v0) * (int32_t)frac + (1L << (shift - 1))) >> shift));
+// Linear interpolation in a Q16 table at a Q16.16 argument x >= 0 (index = x >> SHIFT, SHIFT <= 15).
+// Beyond the last entry reads the last entry. Same arithmetic as gen_tables.py's interp(): a 16x16
+// product of the step and the fraction, rounded, ties up.
+template <uint8_t SHIFT, uint16_t N>
+static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
+    if ((uint32_t)x >= ((uint32_t)(N - 1) << SHIFT)) return FX_READ_U16(&tab[N - 1]);
+    uint16_t idx = (uint16_t)asr_c<SHIFT>(x);  // < N - 1
+    uint16_t frac = (uint16_t)x & (uint16_t)((1u << SHIFT) - 1);
+    uint16_t v0 = FX_READ_U16(&tab[idx]);
+    int16_t d = (int16_t)(FX_READ_U16(&tab[idx + 1]) - v0);  // |step| < 2^15 in every table
+    int32_t p = (int32_t)d * (int32_t)frac + (int32_t)(1L << (SHIFT - 1));
+    return (uint16_t)(v0 + (int16_t)asr_c<SHIFT>(p));
 }
 
 // Conversion used by setters only (parameters arrive as floating point): round to nearest,
