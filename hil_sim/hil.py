@@ -195,10 +195,13 @@ class VunoHil:
         self.tick_start = self.uno.cycles()
         return got[0]
 
-    def request(self, name, **fields):
-        m = self.link.request(name, **fields)
+    def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), **fields):
+        m = self.link.request(name, reply=reply, **fields)
         self.tick_start = self.uno.cycles()
         return m
+
+    def consequents(self):
+        return _read_consequents(self)
 
     def _period_replies(self, start):
         """Run to the end of the period starting at `start`; the HIL_ACTUATORs that came in it, as
@@ -320,6 +323,9 @@ class VunoPeripherals:
             self.tick(-1, self.held_sample() if self.held_sample else self.last_counts, self.last_encoder)
         raise HilError(f"no reply to {name} from the firmware within {max_periods} control periods")
 
+    def consequents(self):
+        return _read_consequents(self)
+
     held_sample = None       # run_hil sets it: the sensor words of the bike held at its start attitude
     last_encoder = 0
 
@@ -374,10 +380,15 @@ class PortHil:
             raise HilError("the board runs the bike build, not uno_hil: flash uno_hil for `bikectl hil --port`")
         return v
 
-    def request(self, name, **fields):
+    def consequents(self):
+        return _read_consequents(self)
+
+    def request(self, name, reply=None, **fields):
         from bikectl.protocol import ProtocolError
+        want = reply[0] if isinstance(reply, tuple) else reply
+        want = want or ("ACK" if name == "COMMAND" else "PARAM_VALUE")
         try:
-            m = self.link.request(name, "ACK" if name == "COMMAND" else "PARAM_VALUE", timeout=0.5, **fields)
+            m = self.link.request(name, want, timeout=0.5, **fields)
         except ProtocolError as exc:
             # the refusal is what the caller reports
             raise HilError(str(exc)) from None
@@ -446,6 +457,17 @@ class PortHil:
                 "late_ticks": self.late_ticks, "ticks": len(self.latencies)}
 
 
+def _read_consequents(fw):
+    """The firmware's current consequents (9 rules x (a0, a1, a2)) through CONSEQUENTS_GET."""
+    table = []
+    for g in range(3):
+        m = fw.request("CONSEQUENTS_GET", reply=("CONSEQUENTS", "ERROR"), group=g)
+        if m.name != "CONSEQUENTS":
+            raise HilError(f"the firmware refused CONSEQUENTS_GET {g}")
+        table += [list(m.a[3 * i:3 * i + 3]) for i in range(3)]
+    return table
+
+
 class _Reply:
     """A reply of the twin, shaped like the protocol's Message where run_hil reads it."""
 
@@ -465,9 +487,13 @@ class TwinHil:
 
     CAL_SAMPLES, CAL_SPREAD_LSB = 256, 262
 
-    def __init__(self, loop_rate_hz: int = 500):
+    def __init__(self, loop_rate_hz: int = 500, consequents=None):
+        """consequents: the initial table of the firmware it stands for (default: the reference's motor-mode
+        table); give a firmware run's `config.consequents` to compare with that run."""
         SCHEMA = _bikectl()[0]
         self.schema = SCHEMA
+        self.table = [list(r) for r in (consequents if consequents is not None
+                                        else ControllerConfig().resolved("motor").consequents)]
         self.rate = loop_rate_hz
         self.params = {p.name: p.default for p in SCHEMA.params}
         self.F = SCHEMA.enums["fault"]
@@ -497,15 +523,19 @@ class TwinHil:
         return ControllerConfig(loop_period_s=1.0 / self.rate,
                                 outer_period_s=p["outer_decimation"] / self.rate, k1=p["critic_k1"],
                                 k2=p["critic_k2"], eta=p["eta"], delta_max_rad=p["delta_max"], pid_kp=p["pid_kp"],
-                                pid_ki=p["pid_ki"], pid_kd=p["pid_kd"])
+                                pid_ki=p["pid_ki"], pid_kd=p["pid_kd"], consequents=self.table)
 
     def _new_twin(self):
         from .loop import FirmwareTwin, make_outer_controller
         cfg = self._config()
         outer = make_outer_controller("critic" if self.params["adaptation"] else "fis", cfg)
-        self.twin = FirmwareTwin(cfg, outer, QuadratureEncoder().counts_per_rad)
+        self.twin = FirmwareTwin(cfg, outer, QuadratureEncoder().counts_per_rad,
+                                 speed_mps=self.params["speed_mps"], imu_height_m=self.params["imu_height_m"])
 
-    def request(self, name, **fields):
+    def consequents(self):
+        return [list(r) for r in self.table]
+
+    def request(self, name, reply=None, **fields):
         if name == "PARAM_SET":
             pname = self.schema.param(fields["param_id"]).name
             self.params[pname] = fields["value"]
@@ -518,6 +548,9 @@ class TwinHil:
                 return _Reply("ERROR", code=self.schema.enums["error"]["BAD_STATE"], detail=0)
             self.armed = True
             self.twin.pid.reset()
+            return _Reply("ACK")
+        if fields.get("command") == "RESET_ADAPTATION":
+            self.twin.outer.reset()
             return _Reply("ACK")
         if fields.get("command") == "SET_MODE":
             self.mode = (fields["mode"], dict(fields), self.tick_no)
@@ -562,20 +595,19 @@ class TwinHil:
                 self.same = 0
             imu_ok = not self.faults & (self.F["IMU_STALE"] | self.F["IMU_ABSENT"])
             self.last = s
-        if imu_ok and not self.calibrated:
-            self.cal.append(s[4])
-            if max(self.cal) - min(self.cal) > self.CAL_SPREAD_LSB:
-                self.cal = []
-            elif len(self.cal) >= self.CAL_SAMPLES:
-                total = sum(self.cal)
-                half = self.CAL_SAMPLES // 2
-                self.bias = int((total + (half if total >= 0 else -half)) / self.CAL_SAMPLES)
-                self.calibrated = True
-                self._new_twin()
         if self.twin is None:
             self._new_twin()
-        gx = max(-32768, min(32767, s[4] - self.bias))
-        u_duty, direction = self.twin.step((s[0], s[1], s[2], s[3], gx, s[5], s[6]), encoder, self._phi_ref_rad())
+        if imu_ok and not self.calibrated:
+            self.cal.append(s)
+            gxs = [c[4] for c in self.cal]
+            if max(gxs) - min(gxs) > self.CAL_SPREAD_LSB:
+                self.cal = []
+            elif len(self.cal) >= self.CAL_SAMPLES:
+                # app.cpp: biases from the 256 samples, ctl.reset(), then this tick's step on this sample
+                self._new_twin()
+                self.twin.calibrate(self.cal)
+                self.calibrated = True
+        u_duty, direction = self.twin.step(tuple(s), encoder, self._phi_ref_rad())
         if self.armed and abs(self.twin.phi_est_rad) > self.params["fall_limit_deg"] * DEG:
             self._latch("FALL")
         run = self.armed and imu_ok
@@ -626,19 +658,21 @@ def reference_run(sc: Scenario, controller: Optional[str] = None) -> RunResult:
     return run_scenario(motor_scenario(sc), controller)
 
 
-def firmware_params(cfg: ControllerConfig, controller: str) -> dict:
-    """The firmware parameters that make it the controller of `cfg` (the reference's motor-mode config)."""
-    if cfg.consequents is not None:
-        raise HilError("the firmware has no parameter for initial consequents: remove 'consequents' from "
-                       "[controller_params] for a HIL run")
+def firmware_params(cfg: ControllerConfig, controller: str, speed_mps: float = 2.778, imu_height_m: float = 0.0) -> dict:
+    """The firmware parameters that make it the controller of `cfg` (the reference's motor-mode config):
+    gains, critic, limits, decimation, adaptation, and the accelerometer-roll compensation's speed and height
+    ("yaw": height 0; "none": both 0, the plain atan2)."""
     rate = 1.0 / cfg.loop_period_s
     if abs(rate - 500.0) > 1e-9:
         raise HilError(f"the firmware in the loop runs at its default 500 Hz; loop_period_s {cfg.loop_period_s} "
                        "would need loop_rate_hz saved to EEPROM and a reset")
+    comp = getattr(cfg, "accel_compensation", "full")
     return {"pid_kp": cfg.pid_kp, "pid_ki": cfg.pid_ki, "pid_kd": cfg.pid_kd, "eta": cfg.eta,
             "critic_k1": cfg.k1, "critic_k2": cfg.k2, "delta_max": cfg.delta_max_rad,
             "outer_decimation": float(int(round(cfg.outer_period_s / cfg.loop_period_s))),
-            "adaptation": 1.0 if controller == "critic" else 0.0}
+            "adaptation": 1.0 if controller == "critic" else 0.0,
+            "speed_mps": speed_mps if comp != "none" else 0.0,
+            "imu_height_m": imu_height_m if comp == "full" else 0.0}
 
 
 def _mode_command(sc: Scenario) -> dict:
@@ -673,12 +707,17 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     sc = motor_scenario(sc)
     base = cfg or ControllerConfig()
     base = replace(base, **sc.controller_params) if sc.controller_params else base
+    if base.consequents is not None:
+        raise HilError("the firmware has no parameter for initial consequents: remove 'consequents' from "
+                       "[controller_params] for a HIL run")
     cfg = base.resolved("motor")
-    params = firmware_params(cfg, sc.controller)
+    bike = scale_mass(get_bike(sc.bike), sc.mass_scale)
+    params = firmware_params(cfg, sc.controller,
+                             speed_mps=cfg.speed_mps if cfg.speed_mps is not None else sc.speed_mps,
+                             imu_height_m=cfg.imu_height_m if cfg.imu_height_m is not None else bike.imu_height_m)
     faults = FaultState(sc.faults)
     if isinstance(fw, VunoPeripherals) and any(f.kind in LINK_KINDS for f in faults.faults):
         raise HilError("link_loss and corrupt_frames act on HIL frames: run them without --peripherals")
-    bike = scale_mass(get_bike(sc.bike), sc.mass_scale)
     plant = Bicycle(bike, sc.speed_mps, phi_rad=sc.phi0_deg * DEG)
     rng = np.random.default_rng(sc.seed)
     dt = cfg.loop_period_s
@@ -698,21 +737,28 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     imu_timeout_ms = int(fw.request("PARAM_GET", param_id=SCHEMA.param("imu_timeout_ms").id).value)
     fall_limit = fw.request("PARAM_GET", param_id=SCHEMA.param("fall_limit_deg").id).value
 
-    # held still at phi0 until the firmware's gyro calibration is done (the bench's held start)
+    # The bench's held start (as hil_sim.loop.held_start): still at phi0 for hold_s, the firmware's gyro
+    # calibration in it (longer if it needs it), the filter settling on the static roll; then released:
+    # RESET_ADAPTATION and ARM.
     k = 0
     calibrated = False
-    while k < CAL_MAX_TICKS:
+    hold_ticks = _steps(sc.hold_s, dt)
+    while k < CAL_MAX_TICKS and not (calibrated and k >= hold_ticks):
         # held: no roll rate, no acceleration (sample() of the held attitude, not the free plant's)
         counts = imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
         rep = fw.tick(k, counts, enc.count(plant.delta_rad))
         k += 1
         if rep is not None and rep.status & S["CALIBRATED"]:
             calibrated = True
-            break
     if not calibrated:
         raise HilError("the firmware did not finish its gyro calibration with the bike held still "
                        "(sensor_noise_scale 0 gives identical samples, which the firmware takes for a stale IMU)")
     fw.telemetry()
+    r = fw.request("COMMAND", command="RESET_ADAPTATION")
+    if r.name != "ACK":
+        raise HilError(f"the firmware refused RESET_ADAPTATION: {SCHEMA.enum_name('error', r.code)}")
+    # the firmware's built-in initial table (no parameter sets it): the run's config says which it was
+    cfg = replace(cfg, consequents=fw.consequents())
     r = fw.request("COMMAND", command="ARM")
     if r.name != "ACK":
         raise HilError(f"the firmware refused ARM: {SCHEMA.enum_name('error', r.code)} "
@@ -824,7 +870,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         off_tick = None                                       # still driving at the end
     traj = log.trajectory()
     m = compute_metrics(traj["t_s"], traj["phi_deg"], traj["phi_ref_deg"], traj["torque_Nm"],
-                        band_deg=sc.settling_band_deg)
+                        band_deg=sc.settling_band_deg, period_s=sc.reference.period_s, duration_s=sc.duration_s)
     faults_named = SCHEMA.bit_names("fault", fault_bits_seen)
     safety = {"armed_at_end": bool(status & S["ARMED"]),
               "fault_latched": bool(status & S["FAULT_LATCHED"]) or bool(fault_bits_seen & _BLOCKING(SCHEMA)),
@@ -845,6 +891,53 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     return HilResult(sc, cfg, traj, m, None, safety=safety, stats=fw.stats())
 
 
+class _Recorder:
+    """Wraps a firmware link and records every tick's inputs and signed duty (open_loop_compare)."""
+
+    def __init__(self, fw, inputs=None):
+        self.fw, self.inputs, self.duties = fw, inputs, []
+        self.recorded = []
+
+    def __getattr__(self, name):
+        return getattr(self.fw, name)
+
+    def __setattr__(self, name, value):
+        if name in ("fw", "inputs", "duties", "recorded"):
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self.fw, name, value)
+
+    def tick(self, k, counts, encoder, fault_bits=0, corrupt=False):
+        if self.inputs is not None and len(self.recorded) < len(self.inputs):
+            # beyond the recording (the replayed run's own plant went on longer) its own inputs go in
+            counts, encoder, fault_bits, corrupt = self.inputs[len(self.recorded)]
+        self.recorded.append((tuple(counts), encoder, fault_bits, corrupt))
+        rep = self.fw.tick(k, counts, encoder, fault_bits, corrupt)
+        if isinstance(rep, list):
+            raise HilError("open-loop comparison runs in lockstep")
+        self.duties.append(None if rep is None else (rep.duty if rep.direction else -rep.duty))
+        return rep
+
+
+def open_loop_compare(sc: Scenario, fw, controller: str, twin: Optional["TwinHil"] = None) -> dict:
+    """The firmware against the double-precision twin with the closed loop's amplification taken out: the
+    twin runs the scenario in the loop, and the firmware is fed the very sensor words the twin got, tick for
+    tick (the same boot, parameters, hold, commands). Returns both signed duty sequences (fractions of full
+    duty) and their largest difference in Timer1 counts."""
+    rec = _Recorder(twin or TwinHil())
+    twin_run = run_hil(sc, rec, controller)
+    rep = _Recorder(fw, inputs=rec.recorded)
+    run_hil(sc, rep, controller, cfg=None)
+    n = min(len(rec.duties), len(rep.duties))
+    a = np.array([np.nan if d is None else d for d in rec.duties[:n]])
+    b = np.array([np.nan if d is None else d for d in rep.duties[:n]])
+    ok = ~(np.isnan(a) | np.isnan(b))
+    diff = np.abs(a[ok] - b[ok]) * MOTOR_TOP
+    return {"twin": a, "firmware": b, "ticks": int(ok.sum()), "max_counts": float(diff.max()) if len(diff) else 0.0,
+            "p99_counts": float(np.percentile(diff, 99)) if len(diff) else 0.0,
+            "mean_counts": float(diff.mean()) if len(diff) else 0.0, "twin_run": twin_run}
+
+
 def open_firmware(port: Optional[str] = None, peripherals: bool = False, elf=None):
     """The firmware to put in the loop: a real board on `port`, else the virtual UNO with the uno_hil build
     (or the bike build with peripherals=True), built on demand unless `elf` is given."""
@@ -857,9 +950,11 @@ def open_firmware(port: Optional[str] = None, peripherals: bool = False, elf=Non
     return VunoHil(elf or firmware_elf("uno_hil"))
 
 
-def trajectory_distance(a, b) -> dict:
+def trajectory_distance(a, b, until_s: Optional[float] = None) -> dict:
     """Largest and RMS |phi_a - phi_b| (deg) over the common time span of two trajectories sampled at the
-    same ticks (both at the loop period), and the span compared."""
+    same ticks (both at the loop period), or its first `until_s` seconds, and the span compared."""
     n = min(len(a["t_s"]), len(b["t_s"]))
+    if until_s is not None:
+        n = min(n, int(np.searchsorted(a["t_s"], until_s, side="right")))
     d = np.abs(a["phi_deg"][:n] - b["phi_deg"][:n])
     return {"max_deg": float(d.max()), "rms_deg": float(np.sqrt(np.mean(d * d))), "span_s": float(a["t_s"][n - 1])}

@@ -1,5 +1,6 @@
 """Fixtures of the HIL tests: the firmware builds (a private copy of the tree, so parallel builds never
 race) and `firmware_in_loop`, which is the virtual UNO by default and the real board with --port."""
+import os
 import shutil
 from pathlib import Path
 
@@ -12,10 +13,12 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def _build(env, dest):
+    # BIKECTL_HIL_FIRMWARE_TREE: a folder with platformio.ini + firmware/ to test instead of this checkout's
+    src = Path(os.environ.get("BIKECTL_HIL_FIRMWARE_TREE", REPO))
     proj = dest / env
     proj.mkdir(parents=True)
-    shutil.copy(REPO / "platformio.ini", proj / "platformio.ini")
-    shutil.copytree(REPO / "firmware", proj / "firmware", ignore=shutil.ignore_patterns(".pio", "bench"))
+    shutil.copy(src / "platformio.ini", proj / "platformio.ini")
+    shutil.copytree(src / "firmware", proj / "firmware", ignore=shutil.ignore_patterns(".pio", "bench"))
     res = build(env, proj)
     assert res.elf is not None, res.output[-2000:]
     return res.elf
