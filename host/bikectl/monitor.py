@@ -74,6 +74,7 @@ class Monitor:
         self.reply_text = ""
         self.pending = {}           # seq -> (what, sent time) of commands sent from the keyboard
         self.replies: List[Message] = []
+        self.quit = False           # set by the q key: run() returns
         self.frames_logged = 0
         self._closed = False
 
@@ -271,6 +272,17 @@ class Monitor:
                                          timeout, c.bytes_in, c.frames_ok, c.rejected))
 
     # -- the loop
+    def attach_keys(self, plot: LivePlot) -> None:
+        """Route the plot's key presses to on_key (q ends run()). Once per plot."""
+        if getattr(plot, "_monitor_keys", None) is self:
+            return
+        plot._monitor_keys = self
+
+        def on_key(event):
+            if event.key and not self.on_key(event.key):
+                self.quit = True
+        plot.canvas.mpl_connect("key_press_event", on_key)
+
     def status(self, fps: Optional[float] = None) -> str:
         extra = []
         if self.log is not None:
@@ -284,19 +296,17 @@ class Monitor:
     def run(self, duration_s: Optional[float] = None, plot: Optional[LivePlot] = None, draw_hz: float = 30.0,
             print_every_s: float = 1.0) -> None:
         """Record (and draw, with a plot) until duration_s, the window closes, q, or Ctrl-C."""
-        stop = {"now": False}
-        if plot is not None and plot.interactive:
-            def on_key(event):
-                if event.key and not self.on_key(event.key):
-                    stop["now"] = True
-            plot.canvas.mpl_connect("key_press_event", on_key)
-            import matplotlib.pyplot as plt
-            plt.show(block=False)
+        if plot is not None:
+            self.attach_keys(plot)
+            if plot.interactive:
+                import matplotlib.pyplot as plt
+                plt.show(block=False)
+        self.quit = False
         t0 = time.monotonic()
         next_draw = next_print = t0
         frames_at, fps_t, fps = plot.frames_drawn if plot else 0, t0, None
         try:
-            while not stop["now"]:
+            while not self.quit:
                 now = time.monotonic()
                 if duration_s is not None and now - t0 >= duration_s:
                     break

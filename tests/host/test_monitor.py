@@ -304,6 +304,24 @@ def test_full_disk_is_named_not_taken_for_a_lost_port(fake, tmp_path):
                 mon.run(duration_s=2)
 
 
+def test_plot_keys_reach_the_firmware(fake, tmp_path):
+    """Key presses on the plot's canvas (matplotlib KeyEvents, as a window delivers them) send COMMANDs."""
+    from matplotlib.backend_bases import KeyEvent
+    fw = fake()
+    plot = LivePlot(TelemetryBuffer(["phi_deg"]))
+    with Link(fw.port) as link, Monitor(link, buffer=plot.buffer) as mon:
+        mon.handshake()
+        mon.attach_keys(plot)
+        for key in ("a", "up"):
+            plot.canvas.callbacks.process("key_press_event", KeyEvent("key_press_event", plot.canvas, key))
+        mon.run(duration_s=0.3, plot=plot)
+        assert mon.reply_text == "TRACK ref 1 deg: ok"
+        plot.canvas.callbacks.process("key_press_event", KeyEvent("key_press_event", plot.canvas, "q"))
+        assert mon.quit
+    got = [(SCHEMA.enum_name("command", m.command), m.ref_deg) for m in fw.got if m.name == "COMMAND"]
+    assert got == [("ARM", 0.0), ("SET_MODE", 1.0)]
+
+
 def test_silent_firmware_errors(fake, tmp_path, capsys):
     fw = fake(stream=False, answer_commands=False)      # answers HELLO, then nothing
     with Link(fw.port) as link, Monitor(link) as mon:
