@@ -172,7 +172,7 @@ class FakeFirmware(threading.Thread):
                     while self.garbage:
                         self.write(self.garbage.pop(0))
                     if self.vanish_after is not None and len(self.sent_tel) >= self.vanish_after:
-                        time.sleep(0.2)     # let the client read what was sent
+                        time.sleep(1.0)     # let the client read what was sent (a hangup drops the rest)
                         os.close(self.master)
                         return
         except OSError:
