@@ -15,6 +15,7 @@ A scenario file is a flat TOML table plus a few sub-tables; every key is checked
     sensors = "ideal"          # ideal: the controller sees the true roll | mpu6050: raw counts -> Kalman filter
     sensor_noise_scale = 1.0
     settling_band_deg = 0.5    # default: 2 % of the initial error
+    hold_s = 1.0               # motor: held still at phi0 before release (gyro calibration, filter settles)
 
     [reference]                # the roll reference
     kind = "sine"              # constant | step | sine
@@ -33,6 +34,10 @@ A scenario file is a flat TOML table plus a few sub-tables; every key is checked
     [[speed_change]]
     at_s = 3.0
     speed_kmh = 8.0
+
+    [[fault]]                  # firmware-in-the-loop events (hil_sim/events.py, docs/hil.md)
+    kind = "imu_frozen"
+    start_s = 0.2
 """
 from __future__ import annotations
 
@@ -64,6 +69,13 @@ class Reference:
     amplitude_deg: float = 0.0    # sine
     frequency_rad_s: float = 0.0  # sine
     start_s: float = 0.0          # step time, or sine start
+
+    @property
+    def period_s(self):
+        """The period of a sine reference (s); None for the others (tracking_rms_deg needs it)."""
+        if self.kind == "sine" and self.frequency_rad_s > 0:
+            return 2 * math.pi / self.frequency_rad_s
+        return None
 
     def at(self, t_s: float) -> float:
         """Reference roll in degrees at time t."""
@@ -104,11 +116,13 @@ class Scenario:
     sensors: str = "ideal"
     sensor_noise_scale: float = 1.0
     settling_band_deg: Optional[float] = None
+    hold_s: float = 1.0        # motor mode: the bike is held still at phi0 this long before release (bench)
     reference: Reference = field(default_factory=Reference)
     controller_params: dict = field(default_factory=dict)
     disturbance: tuple = ()
     speed_change: tuple = ()
     paper: dict = field(default_factory=dict)  # the paper's published figures for this case (built-ins only)
+    faults: tuple = ()  # hil_sim.events.Fault: firmware-side faults, run by `bikectl hil` only
 
     @property
     def speed_mps(self) -> float:
@@ -151,6 +165,11 @@ BUILTIN = {
         name="case3_sine", description="Paper case 3, tracking: mass +20 %, 5 km/h, sine reference 5 deg at pi/3 rad/s",
         speed_kmh=5.0, mass_scale=1.2, phi0_deg=0.0, duration_s=12.0, settling_band_deg=0.5,
         reference=Reference(kind="sine", amplitude_deg=5.0, frequency_rad_s=PI_3),
+        # Holding 5 deg of lean at 5 km/h with +20 % mass needs a steady steer of -K00/K01 * 5 = 43 deg:
+        # the steer limit is raised to 0.8 rad (46 deg) and the critic learns at the paper's bench rates,
+        # since the table holds no steady-turn steer and only the adapted a0 can supply it
+        # (docs/controllers.md, "case3_sine").
+        controller_params={"delta_max_rad": 0.8, "k1": 0.4, "k2": 0.3, "eta": 1.0},
         paper={"critic": {"settling_time_s": 3.2}}),
     "bench1": Scenario(
         name="bench1", description="Paper bench case 1: 10 km/h, phi0 = -18 deg, DC motor, MPU6050 + Kalman",
@@ -197,10 +216,10 @@ def _check_keys(where: str, table: dict, allowed) -> None:
 
 _TOP_FLOATS = {"speed_kmh": {"nonneg": True}, "speed_mps": {"nonneg": True}, "mass_scale": {"positive": True},
                "phi0_deg": {}, "duration_s": {"positive": True}, "sensor_noise_scale": {"nonneg": True},
-               "settling_band_deg": {"positive": True}}
+               "settling_band_deg": {"positive": True}, "hold_s": {"nonneg": True}}
 _TOP_STRS = {"name": None, "description": None, "bike": None, "controller": CONTROLLERS,
              "actuator": ACTUATORS, "sensors": SENSORS}
-_TABLES = ("reference", "controller_params", "disturbance", "speed_change")
+_TABLES = ("reference", "controller_params", "disturbance", "speed_change", "fault")
 
 
 def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
@@ -252,6 +271,8 @@ def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
                 params[key] = _consequents(w, value)
             elif key == "pid_derivative":
                 params[key] = _expect(w, key, value, str, choices=("error", "measurement"))
+            elif key == "accel_compensation":
+                params[key] = _expect(w, key, value, str, choices=("full", "yaw", "none"))
             else:
                 params[key] = _expect(w, key, value, float)
         kw["controller_params"] = params
@@ -274,6 +295,27 @@ def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
                     raise ScenarioError(f"{w}: missing field(s) {', '.join(missing)}")
                 out.append(cls(**{n: _expect(w, n, item[n], float, nonneg=n != "roll_torque_Nm") for n in names}))
             kw[key] = tuple(out)
+    if "fault" in data:
+        # [[fault]]: timed events for firmware-in-the-loop runs (hil_sim/events.py); a push and a speed change
+        # are physics, so they join the disturbances and speed changes that the reference loop runs too.
+        from .events import fault_from_dict
+        items = data["fault"]
+        if isinstance(items, dict):
+            items = [items]
+        if not isinstance(items, list):
+            raise ScenarioError(f"{where}: 'fault' must be an array of tables ([[fault]])")
+        faults = []
+        for i, item in enumerate(items):
+            w = f"{where} [[fault]] #{i + 1}"
+            if not isinstance(item, dict):
+                raise ScenarioError(f"{w}: must be a table")
+            faults.append(fault_from_dict(item, w, _expect))
+        for f in faults:
+            if f.kind == "push":
+                kw["disturbance"] = kw.get("disturbance", ()) + (Disturbance(f.start_s, f.duration_s, f.roll_torque_Nm),)
+            elif f.kind == "speed_change":
+                kw["speed_change"] = kw.get("speed_change", ()) + (SpeedChange(f.start_s, f.speed_kmh),)
+        kw["faults"] = tuple(faults)
     return Scenario(**kw)
 
 
