@@ -142,7 +142,7 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
 
         f = tmp_path / "board.toml"
         r = bikectl("params", "get", "--toml", str(f), *port)
-        assert r.returncode == 0 and f"wrote 29 parameters to {f}" in r.stdout
+        assert r.returncode == 0 and f"wrote {len(SCHEMA.params)} parameters to {f}" in r.stdout
         assert params.read_toml(f)["pid_kp"] == 55.5
 
         r = bikectl("params", "diff", *port)
