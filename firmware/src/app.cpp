@@ -333,10 +333,10 @@ void command(const ProtoMsg* m) {
         mode = c.mode;
         ref.shape = c.shape;
         ref.ref_q = deg_to_rad_q(c.ref_deg);
-        ref.amp_q = c.shape == PROTO_REF_SHAPE_SINE ? deg_to_rad_q(fabsf(c.amplitude_deg)) : 0;
+        ref.amp_q = c.shape == PROTO_REF_SHAPE_SINE ? deg_to_rad_q(c.amplitude_deg) : 0;
         ref.freq_hz = c.freq_hz;
         ref.delay_s = c.delay_s;
-        ref.phase = c.amplitude_deg < 0.0f ? 0x80000000UL : 0;  // -a sin(x) = a sin(x + pi)
+        ref.phase = 0;
         ref.ticks = 0;
         prepare_reference();
         if (mode == PROTO_MODE_MOTOR_OFF) motor_stop();
@@ -470,26 +470,21 @@ void calibrate(int16_t gx, int16_t gz) {
     }
 }
 
-// sin(2 pi phase / 2^32) in Q15: quarter-wave table, 32 segments, linear interpolation (error < 2e-4 of
-// the amplitude: 0.001 deg on a 5 deg sine). round(32767 sin(pi/2 i/32)), i = 0..32.
-const int16_t SIN_Q15[33] PROGMEM = {
-    0, 1608, 3212, 4808, 6393, 7962, 9512, 11039, 12539, 14010, 15446, 16846, 18204, 19519, 20787, 22005,
-    23170, 24279, 25329, 26319, 27245, 28105, 28898, 29621, 30273, 30852, 31356, 31785, 32137, 32412, 32609,
-    32728, 32767};
-
-int16_t sin_q15(uint32_t phase) {
-    uint16_t x = (uint16_t)(phase >> 16);             // 2^16 = one turn
-    bool negative = x & 0x8000u;
-    uint16_t q = x & 0x7FFFu;                          // [0, half turn)
-    if (q > 0x4000u) q = (uint16_t)(0x8000u - q);      // mirror the second quarter: [0, quarter]
-    uint8_t i = (uint8_t)(q >> 9);                     // 32 segments of 512
-    int16_t v0 = (int16_t)pgm_read_word(&SIN_Q15[i]);
-    int16_t v = v0;
-    if (i < 32) {
-        int16_t v1 = (int16_t)pgm_read_word(&SIN_Q15[i + 1]);
-        v = (int16_t)(v0 + (int16_t)(((int32_t)(v1 - v0) * (q & 511) + 256) >> 9));
-    }
-    return negative ? (int16_t)-v : v;
+// sin(2 pi phase / 2^32) in Q29, within 1e-7: the phase folded to [-pi/2, pi/2], then the odd Taylor
+// polynomial to x^11 by Horner in x^2 (Q29 coefficients round(c 2^29): 1, -1/3!, ..., -1/11!). Seven
+// products with the core's run-time-shift fx::mul (about 2,000 cycles, SINE ticks only). A table with
+// linear interpolation (error 3e-4) was not enough: the loop turns a 0.001 deg reference difference into
+// a few duty counts against hil_sim's double twin.
+int32_t sin_q29(uint32_t phase) {
+    static const int32_t C[6] = {-13, 1479, -106522, 4473924, -89478485, 536870912};
+    int32_t p = (int32_t)phase;                      // turns in Q32, [-1/2, 1/2)
+    // beyond a quarter turn: sin(pi - x) = sin x (and sin(-pi - x) for p < 0; the same 32-bit difference)
+    if (p > 0x40000000L || p < -0x40000000L) p = (int32_t)(0x80000000UL - (uint32_t)p);
+    int32_t x = fx::mul(p, 1686629713L, 31);         // x = p * 2 pi / 2^32 in Q29 (round(pi/2 2^30) / 2^31)
+    int32_t x2 = fx::mul(x, x, 29);
+    int32_t t = C[0];
+    for (uint8_t i = 1; i < 6; i++) t = C[i] + fx::mul(x2, t, 29);
+    return fx::mul(x, t, 29);
 }
 
 // phi_ref (and MANUAL's steering angle) on the tick: integers only. Sets the core's public state directly
@@ -497,17 +492,15 @@ int16_t sin_q15(uint32_t phase) {
 void set_reference() {
     int32_t phi_ref = 0;
     if (mode == PROTO_MODE_TRACK) {
+        // t = ref.ticks / rate: the first tick after SET_MODE is t = 1 period (as hil_sim's twin)
         if (ref.ticks != 0xFFFFFFFFUL) ref.ticks++;
+        ref.phase += ref.phase_inc;
         if (ref.shape == PROTO_REF_SHAPE_STEP) {
-            if (ref.ticks > ref.delay_ticks) phi_ref = ref.ref_q;
+            if (ref.ticks >= ref.delay_ticks) phi_ref = ref.ref_q;  // 0 while t < delay_s
         } else {
             phi_ref = ref.ref_q;
             if (ref.shape == PROTO_REF_SHAPE_SINE) {
-                int16_t sn = sin_q15(ref.phase);
-                ref.phase += ref.phase_inc;
-                // |amp| |sin| (amp_q = |amplitude|, its sign folded into the phase at SET_MODE)
-                int32_t p = (int32_t)fx::umul32x16_hi((uint32_t)ref.amp_q, (uint16_t)(2 * (sn < 0 ? -sn : sn)), 0x8000u);
-                phi_ref += sn < 0 ? -p : p;
+                phi_ref += fx::mul(ref.amp_q, sin_q29(ref.phase), 29);
             }
         }
     }

@@ -67,7 +67,7 @@ def test_firmware_equals_the_double_twin_on_the_same_sensor_words(firmware_in_lo
     one tick apart (up to 3.4 % of the ticks with the ideal-mode table's bang-bang loop)."""
     for controller in ("critic", "fis"):
         cmp = open_loop_compare(BUILTIN[case], firmware_in_loop(), controller, TwinHil(consequents=boot_table))
-        d = np.abs(cmp["twin"] - cmp["firmware"]) * 799
+        d = np.round(np.abs(cmp["twin"] - cmp["firmware"]) * 799)   # whole Timer1 counts (no float noise)
         d = d[~np.isnan(d)]
         assert cmp["ticks"] > 400
         assert np.percentile(d, 90) <= OPEN_LOOP_P90_COUNTS, (case, controller, np.percentile(d, [50, 90, 99]))
