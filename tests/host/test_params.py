@@ -152,12 +152,13 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
 
         edited = tmp_path / "edited.toml"
         edited.write_text("pid_kp = 55.5\ncritic_k1 = 0.5\nadaptation = 0\n")
+        k1 = SCHEMA.param("critic_k1").default          # the board still has the default
         r = bikectl("params", "diff", str(edited), "--json", *port)
         assert r.returncode == 1 and json.loads(r.stdout) == [
-            {"name": "critic_k1", "board": 0.4, "other": 0.5}, {"name": "adaptation", "board": 1, "other": 0}]
+            {"name": "critic_k1", "board": k1, "other": 0.5}, {"name": "adaptation", "board": 1, "other": 0}]
         r = bikectl("params", "load", str(edited), "--save", *port)
         assert r.returncode == 0, r.stderr
-        assert r.stdout == (f"critic_k1: 0.4 -> 0.5\nadaptation: 1 -> 0\n2 changed, 1 already as in {edited}\n"
+        assert r.stdout == (f"critic_k1: {k1} -> 0.5\nadaptation: 1 -> 0\n2 changed, 1 already as in {edited}\n"
                             "saved to EEPROM\n")
 
         r = bikectl("params", "defaults", *port)
