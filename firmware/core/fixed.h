@@ -357,7 +357,23 @@ static inline void udiv2_q16(uint32_t n0, uint32_t n1, uint32_t den, uint16_t* q
 
 // round(w1 * w2 / 2^16) for two weights.
 static inline uint16_t mulww(uint16_t a, uint16_t b) {
+#ifdef __AVR__
+    // 4 MULs into a 32-bit sum that starts at the rounding constant 2^15; the high half is the result
+    uint16_t lo = 0x8000u, hi, z;
+    __asm__(
+        "clr %A[z]\n\t" "clr %B[z]\n\t" "clr %A[hi]\n\t" "clr %B[hi]\n\t"
+        "mul %A[a], %A[b]\n\t" "add %A[lo], r0\n\t" "adc %B[lo], r1\n\t" "adc %A[hi], %A[z]\n\t"
+        "mul %A[a], %B[b]\n\t" "add %B[lo], r0\n\t" "adc %A[hi], r1\n\t" "adc %B[hi], %A[z]\n\t"
+        "mul %B[a], %A[b]\n\t" "add %B[lo], r0\n\t" "adc %A[hi], r1\n\t" "adc %B[hi], %A[z]\n\t"
+        "mul %B[a], %B[b]\n\t" "add %A[hi], r0\n\t" "adc %B[hi], r1\n\t"
+        "clr r1"
+        : [hi] "=&r"(hi), [lo] "+&r"(lo), [z] "=&r"(z)
+        : [a] "r"(a), [b] "r"(b)
+        : "r0");
+    return hi;
+#else
     return (uint16_t)(((uint32_t)a * (uint32_t)b + 0x8000UL) >> 16);
+#endif
 }
 
 // x >> N (arithmetic) for a compile-time N, as whole-byte moves then at most 7 single-bit steps:

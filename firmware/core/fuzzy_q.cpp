@@ -131,18 +131,10 @@ void FuzzyQ::adapt_prepare() {
     adapt_on = true;
 }
 
-// One rule's three consequents += gm_m * w (out of line: a short body the compiler keeps in registers)
-static __attribute__((noinline)) void rule_update(int32_t* aj, const int32_t* gm, uint16_t w) {
-    aj[0] = fx::add(aj[0], fx::mulw(gm[0], w));
-    aj[1] = fx::add(aj[1], fx::mulw(gm[1], w));
-    aj[2] = fx::add(aj[2], fx::mulw(gm[2], w));
-}
-
-// A_m += a_mj * w for one rule
-static __attribute__((noinline)) void rule_accumulate(int32_t* A, const int32_t* aj, uint16_t w) {
-    A[0] = fx::add(A[0], fx::mulw(aj[0], w));
-    A[1] = fx::add(A[1], fx::mulw(aj[1], w));
-    A[2] = fx::add(A[2], fx::mulw(aj[2], w));
+// dst[m] += x[m] * w for m = 0..2: a rule's consequents += gm_m w (critic), A_m += a_mj w (inference).
+// Out of line: one short body the compiler keeps in registers, in flash once.
+static __attribute__((noinline)) void add3_mulw(int32_t* dst, const int32_t* x, uint16_t w) {
+    for (uint8_t m = 0; m < 3; ++m) dst[m] = fx::add(dst[m], fx::mulw(x[m], w));
 }
 
 void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
@@ -152,7 +144,7 @@ void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
         uint16_t wj = wn[j];
         if (wj == 0) continue;
         int32_t* aj = a[j];
-        rule_update(aj, gm, wj);
+        add3_mulw(aj, gm, wj);
         if (a_max)
             for (uint8_t m = 0; m < 3; ++m) aj[m] = clamp(aj[m], -a_max, a_max);
     }
@@ -178,14 +170,17 @@ static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) 
 
 void FuzzyQ::weights() {
     using namespace fx;
+    // w_(3i+k) = mu_e[i] mu_de[k], written out (mulww(0, x) = 0: no test for the zero memberships)
+    const uint16_t d0 = mu_de[0], d1 = mu_de[1], d2 = mu_de[2];
     uint32_t sum = 0;
-    for (uint8_t i = 0; i < 3; ++i) {
+    uint16_t* wp = w;
+    for (uint8_t i = 0; i < 3; ++i, wp += 3) {
         uint16_t mi = mu_e[i];
-        for (uint8_t k = 0; k < 3; ++k) {
-            uint16_t v = (mi && mu_de[k]) ? mulww(mi, mu_de[k]) : 0;
-            w[3 * i + k] = v;
-            sum += v;
-        }
+        uint16_t v0 = mulww(mi, d0), v1 = mulww(mi, d1), v2 = mulww(mi, d2);
+        wp[0] = v0;
+        wp[1] = v1;
+        wp[2] = v2;
+        sum += (uint32_t)v0 + v1 + v2;
     }
     wsum = sum;
 }
@@ -214,7 +209,7 @@ void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
         uint16_t wj = w[j];
         wn[j] = wj;
         if (wj == 0) continue;
-        rule_accumulate(A, a[j], wj);
+        add3_mulw(A, a[j], wj);
     }
 }
 
@@ -254,8 +249,9 @@ bool FuzzyQ::run_slice() {
     case 2: weights(); normalize(); break;
     case 3: adapt_prepare(); break;
     case 4: adapt_rules(0, 5); break;
-    case 5: adapt_rules(5, 9); accumulate(0, 4); break;
-    case 6: accumulate(4, 9); output(); finish(); break;
+    case 5: adapt_rules(5, 9); accumulate(0, 3); break;
+    case 6: accumulate(3, 9); break;
+    case 7: output(); finish(); break;
     default: return false;
     }
     ++slice;

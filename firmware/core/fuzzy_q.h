@@ -16,7 +16,7 @@ struct MembershipQ {
 
 // One outer tick of the controller runs as FX_FUZZY_SLICES slices (see FuzzyQ::run_slice), so that
 // ControlStep can spread it over the inner ticks that follow (docs/fixed_point.md).
-#define FX_FUZZY_SLICES 7
+#define FX_FUZZY_SLICES 8
 
 class FuzzyQ {
 public:
@@ -37,8 +37,9 @@ public:
     int32_t step(int32_t phi_ref, int32_t phi);
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
-    // final. Slices: 0 e memberships, 1 de memberships, 2 rule weights normalized, 3 critic r and g,
-    // 4 consequents of rules 0..4, 5 rules 5..8 and A_m of rules 0..3, 6 A_m of rules 4..8, u, delta_ref.
+    // final. Slices: 0 e memberships, 1 de memberships, 2 rule weights, normalized, 3 critic
+    // r and g, 4 consequents of rules 0..4, 5 rules 5..8 and A_m of rules 0..2, 6 A_m of rules 3..8,
+    // 7 u and delta_ref.
     void begin(int32_t phi_ref, int32_t phi);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }

@@ -28,15 +28,16 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
 }
 
 // x * dt: a 32x16 product by dt in Q24 when dt < 3.9 ms (the loop periods in use), else 32x32 in Q31
-static FX_INLINE int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
+static __attribute__((noinline)) int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
     return dt24 ? fx::mulw24(x, dt24) : fx::mul(dt, x, FXQ_DT);
 }
 
-// x * K1 (K1 in Q16, any sign and size)
-static FX_INLINE int32_t times_k1(int32_t x, int32_t k1) {
-    if (k1 >= 0 && k1 <= 0xFFFFL) return fx::mulw(x, (uint16_t)k1);
-    if (k1 < 0 && k1 >= -0xFFFFL) return fx::neg(fx::mulw(x, (uint16_t)(-k1)));
-    return fx::mul(x, k1, 16);
+// x * K1 (K1 in Q16, any sign and size): out of line, called twice per update
+static __attribute__((noinline)) int32_t times_k1(int32_t x, int32_t k1) {
+    uint32_t m = k1 >= 0 ? (uint32_t)k1 : (uint32_t)0 - (uint32_t)k1;
+    if (m > 0xFFFFUL) return fx::mul(x, k1, 16);  // |K1| >= 1: only with extreme parameters
+    int32_t p = fx::mulw(x, (uint16_t)m);
+    return k1 >= 0 ? p : fx::neg(p);
 }
 
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
