@@ -171,6 +171,10 @@ __attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
     static_assert(S >= 1 && S <= 62, "shift out of range");
 #ifdef __AVR__
     smul64(a, b);
+    if (S == 32) {  // the high word plus the rounding bit; |a b| <= 2^62, so no overflow
+        uint8_t round_bit = (uint8_t)(fx_prod[0] >> 31);
+        return (int32_t)(fx_prod[1] + round_bit);
+    }
     uint32_t h = fx_prod[1], l = fx_prod[0];
     // + 2^(S-1)
     if (S <= 32) {
