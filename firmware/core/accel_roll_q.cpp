@@ -49,8 +49,9 @@ __attribute__((noinline)) int32_t AccelRollQ::update(int16_t ay, int16_t az, int
         a_over_g = a;
         // the measured vector rotated back by A, in counts Q8 (atan2_deg rescales). |A| <= 8 (Q28
         // saturates there), so |A az| < 2^26 and the plain sums cannot overflow.
-        y = (int32_t)ay * 256L + mulq<FXQ_RAD - 8>(a, az);
-        z = (int32_t)az * 256L - mulq<FXQ_RAD - 8>(a, ay);
+        // a * az / 2^20 as a * (4 az) / 2^22: the same bits, one mulq<S> instance fewer in flash
+        y = (int32_t)ay * 256L + mulq<FXQ_RAD - 8 + 2>(a, (int32_t)az * 4);
+        z = (int32_t)az * 256L - mulq<FXQ_RAD - 8 + 2>(a, (int32_t)ay * 4);
     }
     return atan2_deg(y, z);
 }

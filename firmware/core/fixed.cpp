@@ -119,7 +119,8 @@ int32_t atan2_deg(int32_t y, int32_t x) {
         a = DEG45_Q22;
     } else {
         bool steep = ay > ax;
-        uint16_t z = steep ? udiv_q16(ax, ay) : udiv_q16(ay, ax);  // ratio in [0, 1), Q16
+        uint32_t lo = steep ? ax : ay, hi = steep ? ay : ax;
+        uint16_t z = udiv_q16(lo, hi);  // ratio in [0, 1), Q16 (one copy of the division loop)
         a = (int32_t)((uint32_t)lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z) * 2880u);
         if (steep) a = DEG90_Q22 - a;
     }

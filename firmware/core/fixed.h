@@ -3,8 +3,9 @@
 // Rules every core file follows:
 // - each quantity has one named Q format (the FXQ_* constants below; docs/fixed_point.md says why);
 // - add/sub/mul saturate to [INT32_MIN, INT32_MAX]: no result ever wraps;
-// - rounding is to nearest: products (mul) round ties away from zero, shifts (rshift_round, lut)
-//   ties toward +infinity; gcc defines >> of a negative value as arithmetic on every target we use;
+// - rounding is to nearest, ties toward +infinity: products (mulq, mul, mulw, mulw24, mul16_shr8),
+//   shifts (rshift_round, lut); the divisions round ties away from zero; gcc defines >> of a
+//   negative value as arithmetic on every target we use;
 // - widths are written explicitly (int32_t, int16_t): int is 16 bits on the AVR.
 #ifndef FX_FIXED_H
 #define FX_FIXED_H
@@ -165,7 +166,8 @@ void smul64(int32_t a, int32_t b);
 // round(a * b / 2^S), saturated, ties toward +infinity: floor((a*b + 2^(S-1)) / 2^S), 1 <= S <= 62,
 // S a compile-time constant. On the AVR: the 64-bit product from 16 hardware MULs (smul64) with the
 // sign corrected, the rounding constant added, then the 32-bit result taken at the nearest byte
-// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 200 cycles.
+// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 150 cycles with the call
+// to smul64 (docs/fixed_point.md).
 template <uint8_t S>
 __attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
     static_assert(S >= 1 && S <= 62, "shift out of range");
@@ -276,8 +278,7 @@ static inline int32_t mul16_shr8(uint32_t k, int16_t x) {
 
 // round(a * w / 2^16) for a weight w in [0, 1), ties toward +infinity: floor((a w + 2^15) / 2^16).
 // Exact, never overflows (|result| <= |a|). The inner-loop product of the fuzzy inference and the
-// critic update: 8 hardware MULs on the AVR. For a < 0, floor((-m w + 2^15) / 2^16) =
-// -floor((m w + 2^15 - 1) / 2^16) with m = |a|.
+// critic update, the Kalman gains: 8 hardware MULs on the AVR.
 static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
     // the unsigned product of a's bit pattern, minus 2^32 w when a < 0 (2^16 w in the >> 16 result):
     // floor((a w + 2^15) / 2^16) for either sign without branches around the product
@@ -286,11 +287,13 @@ static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
     return (int32_t)r;
 }
 
-// round(a * w / 2^24) for a weight-like w: the 32x16 product for Q24 constants (dt). Ties away from 0.
+// round(a * w / 2^24) for a 16-bit w, ties toward +infinity: the 32x16 product for Q24 constants (dt).
+// As mulw: the product of a's bit pattern, minus 2^16 w (in the >> 16 word) when a < 0; then
+// (x + 2^23) >> 24 = ((x >> 16) + 128) >> 8, the low 16 bits cannot carry into bit 23.
 static FX_INLINE int32_t mulw24(int32_t a, uint16_t w) {
-    // (|a| w + 2^23) >> 24 = (((|a| w) >> 16) + 128) >> 8: the low 16 bits cannot carry into bit 23
-    if (a >= 0) return (int32_t)((umul32x16_hi((uint32_t)a, w, 0) + 128u) >> 8);
-    return -(int32_t)((umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0) + 128u) >> 8);
+    uint32_t r = umul32x16_hi((uint32_t)a, w, 0);
+    if (a < 0) r -= (uint32_t)w << 16;
+    return (int32_t)(r + 128u) >> 8;  // a shift by 8 is a byte move
 }
 
 // round(num * 2^16 / den) for 0 <= num < den <= 2^31 - 1, saturated to 65535: a 16-bit restoring
