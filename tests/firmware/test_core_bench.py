@@ -8,6 +8,9 @@ from bikectl import bench_cycles
 # first step (filter seed, cached per-dt constants) within 1 ms.
 STEP_CYCLES_MAX = 8000
 FIRST_STEP_CYCLES_MAX = 16000
+# per-stage ceilings, measured + about 20 %: a slow path taken by mistake shows here (a negative Kalman
+# gain once went to the 32x32 fallback because -0xFFFF is an unsigned 1 with the AVR's 16-bit int)
+STAGE_CYCLES_MAX = {"accel_roll": 750, "kalman": 2250, "pid": 1300}
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +35,13 @@ def test_every_step_within_500_us(cycles):
 
 
 @pytest.mark.vuno
-@pytest.mark.xfail(strict=True, reason="not met yet: worst steps ~5,600 (outer tick) / ~6,200 cycles (see "
+def test_stages_within_their_ceilings(cycles):
+    for stage, limit in STAGE_CYCLES_MAX.items():
+        assert cycles[stage]["fixed"] <= limit, (stage, cycles[stage])
+
+
+@pytest.mark.vuno
+@pytest.mark.xfail(strict=True, reason="not met yet: worst steps ~5,950 (outer tick) / ~6,300 cycles (see "
                                        "docs/fixed_point.md)")
 def test_control_step_within_budget(cycles):
     # issue 3's budget, for every step: the outer tick's work is spread over the steps that follow it
