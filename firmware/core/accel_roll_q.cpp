@@ -30,27 +30,30 @@ int8_t AccelRollQ::set_imu_height(double h) {
     return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
 }
 
+// The products use the shifts the rest of the core already instantiates (mulq<28>, mulq<22>) and the
+// 8-MUL count product (mul16_shr8): no new code for them, and a few hundred cycles each on the AVR.
 __attribute__((noinline)) int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us) {
     using namespace fx;
     int32_t y = ay, z = az;  // compensation off (speed = height = 0): the paper's plain atan2(ay, az)
     if (k_yaw != 0 || k_h != 0) {
         // yaw rate psi' = -gz sec(phi_prev), sec ~ 1 + x^2/2: A_yaw = k_yaw * gz * sec (k_yaw < 0)
         int32_t x = clamp(phi_prev, -SEC_LIMIT_Q28, SEC_LIMIT_Q28);
-        int32_t sec = ONE_Q28 + mul(x, x, FXQ_RAD + 1);  // |x| <= 0.8: 1.32 at most, no overflow
-        int32_t a = mul(mul(gz, sec, FXQ_RAD), k_yaw, FXQ_DEG + 34 - FXQ_RAD);
+        int32_t sec = ONE_Q28 + (mulq<FXQ_RAD>(x, x) >> 1);  // |x| <= 0.8: 1.32 at most, no overflow
+        int32_t a = mulq<FXQ_RAD>(mulq<FXQ_RAD>(gz, sec), k_yaw);  // deg/s Q22 x Q34 -> Q28
         // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
         if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
             k_h_dt = mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);  // 1/dt: Hz, Q8
             dt_us_cached = dt_us;
         }
-        if (primed) a = add(a, mul(sub(gx, gx_prev), k_h_dt, FXQ_DEG));
+        if (primed) a = add(a, mulq<FXQ_DEG>(sub(gx, gx_prev), k_h_dt));
         gx_prev = gx;
         primed = true;
         a_over_g = a;
-        // the measured vector rotated back by A, in counts Q8 (atan2_deg rescales). |A| <= 8 (Q28
-        // saturates there), so |A az| < 2^26 and the plain sums cannot overflow.
-        y = (int32_t)ay * 256L + mul(a, az, FXQ_RAD - 8);
-        z = (int32_t)az * 256L - mul(a, ay, FXQ_RAD - 8);
+        // the measured vector rotated back by A (in Q16 here), in counts Q8 (atan2_deg rescales). |A| <= 8
+        // (Q28 saturates there), so |A az| < 2^26 and the plain sums cannot overflow.
+        int32_t a16 = rshift_round(a, FXQ_RAD - 16);
+        y = (int32_t)ay * 256L + mul16_shr8(a16, az);
+        z = (int32_t)az * 256L - mul16_shr8(a16, ay);
     }
     return atan2_deg(y, z);
 }
