@@ -561,7 +561,7 @@ class TwinHil:
         mode, f, t0 = self.mode
         if mode != "TRACK":
             return 0.0
-        t = (self.tick_no - t0) / self.rate
+        t = (self.tick_no - t0 - 1) / self.rate   # app.cpp: the first tick after SET_MODE takes phase 0
         deg = f.get("ref_deg", 0.0)
         if f.get("shape") == "STEP" and t < f.get("delay_s", 0.0):
             deg = 0.0

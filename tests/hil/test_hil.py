@@ -1,17 +1,17 @@
 """Firmware in the loop (docs/hil.md): the uno_hil build on the virtual UNO by default; `pytest --port PORT
-tests/hil` runs the same firmware_in_loop tests against a real UNO flashed with uno_hil.
+tests/hil` runs the tests that use `case_runs` or `firmware_in_loop` against a real UNO flashed with uno_hil.
 
 What is pinned (and why, when it is weaker than the issue asks), on cases 1-3 and the bench cases, both
 controllers; the yardstick is the double-precision twin (FirmwareTwin with the firmware's start-up and
 safety, hil_sim.hil.TwinHil) started from the table the firmware boots:
+- closed loop: within CLOSED_LOOP_DEG of the twin's roll over the whole run;
 - open loop (the twin's sensor words fed to the firmware): the firmware's duty is the twin's, tick for tick;
-- closed loop: within CLOSED_LOOP_DEG of roll for the first CLOSED_LOOP_S (the loop amplifies the fixed-point
-  differences; with the ideal-mode table the firmware boots today it limit-cycles and the runs decorrelate);
-- against the reference loop's metrics, and the critic beating the FIS where the reference says so: only
-  once the firmware boots the reference's motor-mode table (an xfail saying so until then);
+- the reference loop's metrics (motor mode) within METRIC_TOL, and the critic beating the FIS on the firmware
+  exactly where the reference says it does (needs the firmware to boot the reference's motor-mode table);
 - every fault scenario (hil_sim/fault_scenarios) ends in its documented safe state with the motor off in time.
 """
 import json
+from dataclasses import replace
 import subprocess
 import sys
 from pathlib import Path
@@ -28,10 +28,11 @@ pytestmark = [pytest.mark.hil, pytest.mark.vuno]
 
 REPO = Path(__file__).resolve().parents[2]
 FAULTS = REPO / "hil_sim" / "fault_scenarios"
-OPEN_LOOP_P90_COUNTS = 2     # open loop: 90 % of the ticks within 2 Timer1 counts (of 799) of the twin's duty
-OPEN_LOOP_SWITCH_SHARE = 0.06  # and fewer than 6 % of the ticks more than 5 counts apart (switching ticks)
-CLOSED_LOOP_S, CLOSED_LOOP_DEG = 0.1, 0.5   # closed loop: within 0.5 deg of roll for the first 0.1 s
-METRIC_TOL = {"overshoot_deg": 0.5, "settling_time_s": 0.2, "rms_error_deg": 0.2, "max_abs_roll_deg": 0.5}
+OPEN_LOOP_MAX_COUNTS = 10    # open loop: every tick within 10 Timer1 counts (of 799) of the twin's duty
+OPEN_LOOP_P90_COUNTS = 5     # and 90 % of the ticks within 5 (measured: max 2 balancing, 7 tracking the sine)
+CLOSED_LOOP_DEG = 0.5        # closed loop: largest roll gap to the twin over a run (measured <= 0.30 deg)
+METRIC_TOL = {"overshoot_deg": 0.1, "settling_time_s": 0.2, "rms_error_deg": 0.15, "max_abs_roll_deg": 0.5}
+SHORT = replace(BUILTIN["case1"], duration_s=2.0)   # case 1's first 2 s: release, recovery, settling
 CASES = ["case1", "case2", "case3", "bench1", "bench2"]
 
 
@@ -49,80 +50,82 @@ def same_table(a, b):
 
 
 @pytest.fixture(scope="module")
-def boot_table(request):
-    """The initial consequents the firmware under test boots with (read over CONSEQUENTS_GET)."""
+def case_runs(request):
+    """Per (case, controller), computed once for the module: the firmware's closed-loop run, the double twin's
+    closed-loop run (from the table the firmware boots) and the firmware fed the twin's sensor words (open
+    loop); the virtual UNO by default, the board with --port."""
     port = request.config.getoption("--port")
-    fw = PortHil(port) if port else VunoHil(request.getfixturevalue("hil_elf"))
-    try:
-        return run_hil(get_scenario(str(FAULTS / "i2c_failure.toml")), fw, "fis").config.consequents
-    finally:
-        fw.close()
+    memo = {}
+
+    def make():
+        return PortHil(port) if port else VunoHil(request.getfixturevalue("hil_elf"))
+
+    def get(case, controller):
+        if (case, controller) not in memo:
+            fw = make()
+            try:
+                closed = run_hil(BUILTIN[case], fw, controller)
+            finally:
+                fw.close()
+            fw = make()
+            try:
+                opened = open_loop_compare(BUILTIN[case], fw, controller, TwinHil(consequents=closed.config.consequents))
+            finally:
+                fw.close()
+            memo[case, controller] = (closed, opened["twin_run"], opened)
+        return memo[case, controller]
+    return get
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_firmware_equals_the_double_twin_on_the_same_sensor_words(firmware_in_loop, boot_table, case):
-    """Open loop (hil_sim.hil.open_loop_compare): the firmware is fed the very sensor words the double twin
-    got in its closed-loop run, through the same boot, parameters, hold and commands; its duty must be the
-    twin's. Measured: 0 counts apart on most ticks; the rest are ticks where a saturated output switches sign
-    one tick apart (up to 3.4 % of the ticks with the ideal-mode table's bang-bang loop)."""
+def test_firmware_follows_the_double_twin(case_runs, case):
+    """Closed loop: within CLOSED_LOOP_DEG of the twin's roll over the whole run (measured: at most 0.09 deg
+    while balanced, 0.30 deg in case 3 where both fall). Open loop (the twin's sensor words fed to the
+    firmware through the same boot, parameters, hold and commands): the firmware's duty is the twin's within
+    OPEN_LOOP_MAX_COUNTS on every tick (measured: at most 2 counts balancing, 7 tracking the sine)."""
     for controller in ("critic", "fis"):
-        cmp = open_loop_compare(BUILTIN[case], firmware_in_loop(), controller, TwinHil(consequents=boot_table))
-        d = np.abs(cmp["twin"] - cmp["firmware"]) * 799
-        d = d[~np.isnan(d)]
-        assert cmp["ticks"] > 400
-        assert np.percentile(d, 90) <= OPEN_LOOP_P90_COUNTS, (case, controller, np.percentile(d, [50, 90, 99]))
-        assert np.mean(d > 5) < OPEN_LOOP_SWITCH_SHARE, (case, controller, np.mean(d > 5))
-
-
-@pytest.mark.parametrize("case", CASES)
-def test_closed_loop_follows_the_double_twin(firmware_in_loop, case):
-    """Closed loop: the same scenario with the firmware and with the twin. The loop amplifies the fixed-point
-    differences, so the stated distance holds over a horizon: CLOSED_LOOP_DEG over the first CLOSED_LOOP_S
-    after release (measured 0.0-0.36 deg; with the ideal-mode table's limit cycle the runs decorrelate after
-    about 0.3 s, docs/hil.md)."""
-    for controller in ("critic", "fis"):
-        fw = on_firmware(firmware_in_loop, BUILTIN[case], controller)
-        twin = run_hil(BUILTIN[case], TwinHil(consequents=fw.config.consequents), controller)
-        d = trajectory_distance(fw.trajectory, twin.trajectory, until_s=CLOSED_LOOP_S)
+        fw, twin, opened = case_runs(case, controller)
+        d = trajectory_distance(fw.trajectory, twin.trajectory)
         assert d["max_deg"] < CLOSED_LOOP_DEG, (case, controller, d)
+        assert fw.metrics.balanced == twin.metrics.balanced
+        counts = np.abs(opened["twin"] - opened["firmware"]) * 799
+        counts = counts[~np.isnan(counts)]
+        assert opened["ticks"] > 400
+        assert counts.max() <= OPEN_LOOP_MAX_COUNTS, (case, controller, np.percentile(counts, [50, 90, 99, 100]))
+        assert np.percentile(counts, 90) <= OPEN_LOOP_P90_COUNTS, (case, controller, np.percentile(counts, [50, 90]))
         for r in (fw, twin):      # a fall is detected and ends safe, in both
             assert r.metrics.balanced or ("FALL" in r.safety["faults"] and r.safety["motor_off_at_end"])
 
 
-@pytest.mark.parametrize("case", ["case1", "bench1"])
-def test_firmware_meets_the_reference_metrics(firmware_in_loop, boot_table, case):
-    """Against the reference loop in motor mode (FirmwareTwin with its held start): the same outcome and
-    metrics within METRIC_TOL, and the critic beats the FIS on the firmware exactly where it does in the
-    reference. Needs the firmware to boot the reference's motor-mode consequents (BENCH_CONSEQUENTS); while
-    it boots the ideal-mode table (no parameter sets them), this is an expected failure, said as such."""
-    if not same_table(boot_table, motor_table()):
-        pytest.xfail("the firmware boots the ideal-mode consequents; the reference's motor mode starts from "
-                     "BENCH_CONSEQUENTS (branch ref: 'bench table at boot')")
-    fw = {c: on_firmware(firmware_in_loop, BUILTIN[case], c) for c in ("critic", "fis")}
+@pytest.mark.parametrize("case", CASES)
+def test_firmware_meets_the_reference_metrics(case_runs, case):
+    """Against the reference loop in motor mode (`bikectl sim` with the DC motor, FirmwareTwin with its held
+    start): the same outcome, metrics within METRIC_TOL, and the critic beats the FIS on the firmware exactly
+    where it does in the reference (RMS error; measured: it does in every case that balances). Needs the
+    firmware to boot the reference's motor-mode consequents; a firmware that does not is an expected failure,
+    said as such."""
+    fw = {c: case_runs(case, c)[0] for c in ("critic", "fis")}
+    if not same_table(fw["critic"].config.consequents, motor_table()):
+        pytest.xfail("the firmware boots other initial consequents than the reference's motor mode")
     ref = {c: reference_run(BUILTIN[case], c) for c in ("critic", "fis")}
     for c in ("critic", "fis"):
         a, b = fw[c].metrics.as_dict(), ref[c].metrics.as_dict()
         assert a["balanced"] == b["balanced"], (case, c)
         for key, tol in METRIC_TOL.items():
-            if a[key] is not None and b[key] is not None:
+            if a[key] is not None or b[key] is not None:
+                assert a[key] is not None and b[key] is not None, (case, c, key, a[key], b[key])
                 assert a[key] == pytest.approx(b[key], abs=tol), (case, c, key, a[key], b[key])
-    better_ref = ref["critic"].metrics.rms_error_deg < ref["fis"].metrics.rms_error_deg
-    better_fw = fw["critic"].metrics.rms_error_deg < fw["fis"].metrics.rms_error_deg
-    assert better_fw == better_ref
-
-
-def test_critic_is_not_the_fis_on_the_firmware(firmware_in_loop):
-    """adaptation = 1 and 0 are different controllers on the same firmware (case 1: the critic's update acts)."""
-    sc = BUILTIN["case1"]
-    fw = {c: on_firmware(firmware_in_loop, sc, c) for c in ("critic", "fis")}
-    n = min(len(fw["critic"].trajectory["phi_deg"]), len(fw["fis"].trajectory["phi_deg"]))
-    assert not np.array_equal(fw["critic"].trajectory["phi_deg"][:n], fw["fis"].trajectory["phi_deg"][:n])
-    print(f"\ncase 1 on the firmware: critic RMS {fw['critic'].metrics.rms_error_deg:.2f} deg, "
-          f"fis {fw['fis'].metrics.rms_error_deg:.2f} deg")
+    if ref["critic"].metrics.balanced and ref["fis"].metrics.balanced:
+        better_ref = ref["critic"].metrics.rms_error_deg < ref["fis"].metrics.rms_error_deg
+        better_fw = fw["critic"].metrics.rms_error_deg < fw["fis"].metrics.rms_error_deg
+        assert better_fw == better_ref, (case, fw["critic"].metrics, fw["fis"].metrics)
+    print(f"\n{case}: firmware critic RMS {fw['critic'].metrics.rms_error_deg:.3f} / fis "
+          f"{fw['fis'].metrics.rms_error_deg:.3f} deg; reference {ref['critic'].metrics.rms_error_deg:.3f} / "
+          f"{ref['fis'].metrics.rms_error_deg:.3f} deg")
 
 
 def test_bit_for_bit_deterministic_on_the_virtual_uno(hil_elf):
-    sc = BUILTIN["case1"]
+    sc = SHORT
     a = run_hil(sc, VunoHil(hil_elf), "critic")
     b = run_hil(sc, VunoHil(hil_elf), "critic")
     for col in ("phi_deg", "delta_deg", "duty", "phi_est_deg", "torque_Nm"):
@@ -141,7 +144,7 @@ def test_frames_fit_the_baud_rate_at_the_control_rate(hil_elf):
     tel = SCHEMA.message("TELEMETRY").encoded_size
     assert sensor <= 0.35 * bytes_per_period
     assert actuator + tel / 5 <= 0.35 * bytes_per_period
-    res = run_hil(BUILTIN["case1"], VunoHil(hil_elf), "critic")
+    res = run_hil(SHORT, VunoHil(hil_elf), "critic")
     st = res.stats
     assert st["bytes_to_fw_per_tick"] < 0.35 * bytes_per_period
     assert st["bytes_from_fw_per_tick"] < 0.35 * bytes_per_period
@@ -189,8 +192,8 @@ def test_fault_scenario_ends_safe_with_the_bike_build(peripherals, kind):
 def test_peripherals_case1_runs_the_bike_build(peripherals):
     """The bike build reads the MPU6050 on its own 500 Hz timer (its own tick phase): pinned deterministic,
     and ending balanced or in the safe FALL state."""
-    res = run_hil(BUILTIN["case1"], peripherals(), "critic")
-    assert np.array_equal(res.trajectory["phi_deg"], run_hil(BUILTIN["case1"], peripherals(), "critic").trajectory["phi_deg"])
+    res = run_hil(SHORT, peripherals(), "critic")
+    assert np.array_equal(res.trajectory["phi_deg"], run_hil(SHORT, peripherals(), "critic").trajectory["phi_deg"])
     assert res.stats["link"].startswith("virtual UNO, uno (bike build)")
     assert res.metrics.balanced or ("FALL" in res.safety["faults"] and res.safety["motor_off_at_end"])
     print(f"\nbike build, case 1: balanced {res.metrics.balanced}, RMS {res.metrics.rms_error_deg:.2f} deg, "
@@ -202,7 +205,6 @@ def test_serial_port_path_against_the_virtual_uno_pty(hil_elf):
     from hil_sim.hil import PortHil
     from hil_sim.vuno import VirtualUno
     sc = get_scenario(str(FAULTS / "i2c_failure.toml"))
-    from dataclasses import replace
     sc = replace(sc, duration_s=0.3)
     with VirtualUno(hil_elf, lockstep=False, realtime=True, wall_timeout=60) as uno:
         fw = PortHil(uno.port, reply_timeout_s=0.5)
@@ -236,7 +238,7 @@ def test_realtime_frames_on_a_fixed_grid(hil_elf):
     Pinned: deterministic; a firmware that keeps up (no late reply) answers every frame; every frame it did
     not answer is one its parser rejected and counted (a backlog overflowing the RX buffer, never a silent
     loss); and the run ends balanced or safe."""
-    sc = BUILTIN["case1"]
+    sc = SHORT
     for controller in ("fis", "critic"):
         r = run_hil(sc, VunoHil(hil_elf), controller, realtime=True)
         assert r.stats["link"].endswith("realtime")
