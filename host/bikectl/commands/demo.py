@@ -84,7 +84,7 @@ def hil_part(sc, out: Path, show: bool) -> None:
         print_metrics(res)
         print_hil(res)
         res.trajectory.write_csv(out / f"case1_hil_{name}.csv")
-    fig = comparison_figure(runs, f"{sc.description} (firmware in the loop)", interactive=show)
+    fig = comparison_figure(runs, "case 1, uno_hil firmware on the virtual UNO", interactive=show)
     png = out / "case1_hil.png"
     fig.savefig(png, dpi=120)
     print(f"figure: {png}   trajectories: {out}/case1_hil_<controller>.csv   ({time.monotonic() - t0:.1f} s)")

@@ -94,7 +94,7 @@ def run(args) -> int:
         for name in ("critic", "fis"):
             if name not in runs:
                 runs[name] = _run_one(sc, args, name)
-        fig = comparison_figure({k: runs[k] for k in ("critic", "fis")}, f"{sc.description or sc.name} (firmware in the loop)")
+        fig = comparison_figure({k: runs[k] for k in ("critic", "fis")}, f"{sc.name}, firmware in the loop")
         try:
             fig.savefig(args.plot, dpi=120)
         except OSError as exc:
@@ -124,8 +124,11 @@ def print_hil(res) -> None:
     state = "armed" if sf["armed_at_end"] else "disarmed"
     faults = ", ".join(sf["faults"]) or "none"
     off = sf["motor_off_tick"]
-    print(f"  safety         {state} at the end, faults: {faults}; motor "
-          + ("still driving" if off is None else f"off from tick {off} ({off * 2} ms after release)"))
+    if off is None:
+        motor = "balancing, motor on" if sf["armed_at_end"] else "motor on"
+    else:
+        motor = f"motor off from tick {off} ({off * 2} ms after release)"
+    print(f"  safety         {state} at the end, faults: {faults}; {motor}")
     for kind, e in sf.get("expected", {}).items():
         onset = sf["fault_onset_tick"]
         if e["fault"]:
