@@ -20,6 +20,12 @@ def bikectl(*args, timeout=120):
                           timeout=timeout)
 
 
+def default_text(name):
+    """A default as the commands print it (the schema's defaults change as the controller is tuned)."""
+    pd = SCHEMA.param(name)
+    return params.format_value(pd, params.f32(pd.default))
+
+
 # ------------------------------------------------------------------ host checks (nothing sent)
 @pytest.mark.parametrize("name,value,code", [
     ("pid_kp", 2000.5, "OUT_OF_RANGE"), ("pid_kp", -1, "OUT_OF_RANGE"), ("mf_e_centre", 0.0, "OUT_OF_RANGE"),
@@ -68,13 +74,16 @@ def test_toml_round_trip_and_diff(tmp_path):
     values["telemetry_divider"] = 10.0
     f = params.write_toml(tmp_path / "p.toml", values, header=["test"])
     text = f.read_text()
-    assert text.startswith("# test\n") and "pid_kp = 55.5  # 1/rad, [0.0, 2000.0], default 40.0\n" in text
-    assert "telemetry_divider = 10  #" in text and "kalman_r = 0.03  # deg^2, [1e-06, 1.0], default 0.03, not while armed" in text
+    kp, kr = SCHEMA.param("pid_kp"), SCHEMA.param("kalman_r")
+    assert text.startswith("# test\n")
+    assert f"pid_kp = 55.5  # 1/rad, [{float(kp.min)}, {float(kp.max)}], default {default_text('pid_kp')}\n" in text
+    assert f"kalman_r = {default_text('kalman_r')}  # deg^2, [{kr.min}, {float(kr.max)}], default " \
+           f"{default_text('kalman_r')}, not while armed\n" in text and "telemetry_divider = 10  #" in text
     back = params.read_toml(f)
     assert list(back) == [p.name for p in SCHEMA.params]
     assert params.diff(back, values) == []
-    assert params.diff(back, params.defaults()) == [("pid_kp", 55.5, params.f32(40)),
-                                                    ("telemetry_divider", 10.0, 5.0)]
+    assert params.diff(back, params.defaults()) == [("pid_kp", 55.5, params.defaults()["pid_kp"]),
+                                                    ("telemetry_divider", 10.0, params.defaults()["telemetry_divider"])]
     assert params.diff({"pid_kp": 1.0}, {}) == [("pid_kp", 1.0, None)]
 
 
@@ -119,6 +128,9 @@ def fw(tmp_path_factory):
 
 @pytest.mark.vuno
 def test_params_commands_on_the_virtual_uno(fw, tmp_path):
+    # the values this test sets must differ from the defaults
+    assert (default_text("pid_kp"), default_text("telemetry_divider")) != (55.5, 10)
+    assert default_text("critic_k1") != 0.5 and default_text("adaptation") == 1
     ee = tmp_path / "eeprom.bin"
     with free_running(fw.elf, eeprom_file=ee) as uno:
         port = ["--port", uno.port]
@@ -136,28 +148,30 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         # every connection resets the board: only what was saved to EEPROM survives it
         r = bikectl("params", "set", "pid_kp", "55.5", *port)
         assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\n"
-        assert bikectl("params", "get", "pid_kp", *port).stdout.split()[:2] == ["pid_kp", "40.0"]
+        assert bikectl("params", "get", "pid_kp", *port).stdout.split()[:2] == ["pid_kp", str(default_text("pid_kp"))]
         r = bikectl("params", "set", "pid_kp=55.5", "telemetry_divider=10", "--save", *port)
         assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\ntelemetry_divider = 10\nsaved to EEPROM\n"
 
         f = tmp_path / "board.toml"
         r = bikectl("params", "get", "--toml", str(f), *port)
-        assert r.returncode == 0 and f"wrote 29 parameters to {f}" in r.stdout
+        assert r.returncode == 0 and f"wrote {len(SCHEMA.params)} parameters to {f}" in r.stdout
         assert params.read_toml(f)["pid_kp"] == 55.5
 
         r = bikectl("params", "diff", *port)
         assert r.returncode == 1
         assert [ln.split() for ln in r.stdout.splitlines()] == [
-            ["parameter", "board", "defaults"], ["pid_kp", "55.5", "40.0"], ["telemetry_divider", "10", "5"]]
+            ["parameter", "board", "defaults"], ["pid_kp", "55.5", str(default_text("pid_kp"))],
+            ["telemetry_divider", "10", str(default_text("telemetry_divider"))]]
 
         edited = tmp_path / "edited.toml"
         edited.write_text("pid_kp = 55.5\ncritic_k1 = 0.5\nadaptation = 0\n")
         r = bikectl("params", "diff", str(edited), "--json", *port)
         assert r.returncode == 1 and json.loads(r.stdout) == [
-            {"name": "critic_k1", "board": 0.4, "other": 0.5}, {"name": "adaptation", "board": 1, "other": 0}]
+            {"name": "critic_k1", "board": default_text("critic_k1"), "other": 0.5},
+            {"name": "adaptation", "board": 1, "other": 0}]
         r = bikectl("params", "load", str(edited), "--save", *port)
         assert r.returncode == 0, r.stderr
-        assert r.stdout == (f"critic_k1: 0.4 -> 0.5\nadaptation: 1 -> 0\n2 changed, 1 already as in {edited}\n"
+        assert r.stdout == (f"critic_k1: {default_text('critic_k1')} -> 0.5\nadaptation: 1 -> 0\n2 changed, 1 already as in {edited}\n"
                             "saved to EEPROM\n")
 
         r = bikectl("params", "defaults", *port)
@@ -171,17 +185,20 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
 @pytest.mark.vuno
 def test_library_on_one_connection(fw):
     with free_running(fw.elf) as uno, connect(uno.port) as link:
-        assert params.set_param(link, "mf_e_slope", 40) == 40.0
-        assert params.get(link, "mf_e_slope") == 40.0
-        changes, same = params.apply(link, {"mf_e_slope": 40, "pid_kd": 2.0})
-        assert [(c.name, c.old, c.new) for c in changes] == [("pid_kd", 1.0, 2.0)] and same == ["mf_e_slope"]
+        slope, kd = params.f32(SCHEMA.param("mf_e_slope").default + 5), params.f32(SCHEMA.param("pid_kd").default + 1)
+        assert params.set_param(link, "mf_e_slope", slope) == slope
+        assert params.get(link, "mf_e_slope") == slope
+        changes, same = params.apply(link, {"mf_e_slope": slope, "pid_kd": kd})
+        assert [(c.name, c.old, c.new) for c in changes] == [("pid_kd", params.f32(SCHEMA.param("pid_kd").default), kd)]
+        assert same == ["mf_e_slope"]
         params.load_defaults(link)
         assert params.get_all(link) == params.defaults()
         with pytest.raises(params.PartialApply) as e:
-            params.apply(link, {"pid_kp": 41, "steer_counts_per_rev": 8, "pid_ki": 0.5})
+            params.apply(link, {"pid_kp": SCHEMA.param("pid_kp").default + 1, "steer_counts_per_rev": 8,
+                                "pid_ki": SCHEMA.param("pid_ki").default + 0.5})
         assert [c.name for c in e.value.done] == ["pid_kp"]
         assert "set before it: pid_kp; not set: steer_counts_per_rev and the 1 after it" in str(e.value)
-        assert params.get(link, "pid_ki") == params.f32(0.001)
+        assert params.get(link, "pid_ki") == params.f32(SCHEMA.param("pid_ki").default)
 
 
 @pytest.mark.vuno
@@ -201,7 +218,8 @@ def test_armed_firmware_refuses_non_live_parameters_and_save(fw):
             params.set_param(link, "mf_e_centre", 0.3)
         with pytest.raises(FirmwareRefused, match=r"refused PARAM_SAVE: BAD_STATE — disarm first"):
             params.save(link)
-        assert params.set_param(link, "pid_kp", 41) == 41.0          # a live parameter changes while armed
+        kp = params.f32(SCHEMA.param("pid_kp").default + 1)
+        assert params.set_param(link, "pid_kp", kp) == kp              # a live parameter changes while armed
         link.request("COMMAND", "ACK", command="DISARM")
         params.save(link)
 
