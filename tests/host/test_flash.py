@@ -182,3 +182,13 @@ def test_flash_a_real_uno(request, fw):
     """pytest --port /dev/ttyACM0 tests/host -m board: builds, flashes and checks the `uno` firmware."""
     res = build_and_upload("uno", request.config.getoption("--port"), project_dir=fw.project_dir)
     assert res.upload.bytes_verified == fw.flash_used and res.version.schema_hash == SCHEMA.schema_hash
+
+
+def test_no_build_uses_the_last_build_or_says_there_is_none(fw, tmp_path):
+    from bikectl.flash import built_hex
+    assert built_hex("uno", fw.project_dir) == fw.hex
+    shutil.copy(fw.project_dir / "platformio.ini", tmp_path / "platformio.ini")
+    with pytest.raises(FlashError, match=r"no built firmware for uno_hil at .*: build it \(drop --no-build\)"):
+        built_hex("uno_hil", tmp_path)
+    with pytest.raises(FlashError, match="unknown firmware environment 'mega': one of uno, uno_hil"):
+        build_and_upload("mega", "/dev/null")
