@@ -45,7 +45,8 @@ class _Bar:
         self.done = frac >= 1.0
         if self.tty or self.done:
             n = int(frac * 30)
-            self.stream.write(f"\r{phase:<10} [{'#' * n}{'.' * (30 - n)}] {frac * 100:3.0f}%")
+            start = "\r" if self.tty else ""
+            self.stream.write(f"{start}{phase:<10} [{'#' * n}{'.' * (30 - n)}] {frac * 100:3.0f}%")
             if not self.tty:
                 self.stream.write("\n")
             self.stream.flush()
