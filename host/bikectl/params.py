@@ -33,7 +33,7 @@ except ModuleNotFoundError:  # Python < 3.11
     import tomli as tomllib
 
 ALL = 255            # PARAM_GET param_id for every parameter
-REPLY_TIMEOUT_S = 1.0
+REPLY_TIMEOUT_S = 2.0      # the firmware answers within a control tick; slack for a loaded host (virtual UNO)
 
 
 class ParamError(BikectlError):
@@ -185,8 +185,9 @@ def _simple(link, request: str, timeout: float) -> None:
            timeout)
 
 
-def save(link, timeout: float = 2.0) -> None:
-    """PARAM_SAVE: the firmware writes every parameter to its EEPROM (about 3.4 ms per byte written)."""
+def save(link, timeout: float = 5.0) -> None:
+    """PARAM_SAVE: the firmware writes every parameter to its EEPROM (3.4 ms per byte that changes: up to
+    about 0.5 s for 31 parameters, more on a loaded host running the virtual UNO)."""
     _simple(link, "PARAM_SAVE", timeout)
 
 
