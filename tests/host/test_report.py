@@ -87,3 +87,49 @@ def test_report_errors(tmp_path, capsys):
                         faults=0, rx_rejected=0, overruns=0)[:-1])
     r = make_report(flat, with_figures=False)
     assert r["segments"][0]["metrics"] is None and "give --band DEG" in r["segments"][0]["note"]
+
+
+def write_sine_log(path, seconds=6.0, rate_hz=100, refused_too=True):
+    """TRACK of a 4 deg, 0.5 Hz sine set by an ACKed SET_MODE (and a later SET_MODE the firmware refused)."""
+    import math
+    with LogWriter(path) as w:
+        t0 = w.t_start
+        w.tx(encode("COMMAND", seq=3, command="SET_MODE", mode="TRACK", shape="SINE", amplitude_deg=4.0, freq_hz=0.5),
+             t_host=t0 + 0.01)
+        w.rx(encode("ACK", seq=9, request_id=13, request_seq=3)[:-1], t_host=t0 + 0.02)
+        if refused_too:
+            w.tx(encode("COMMAND", seq=4, command="SET_MODE", mode="TRACK", shape="SINE", amplitude_deg=40.0,
+                        freq_hz=2.0), t_host=t0 + 0.03)
+            w.rx(encode("ERROR", seq=10, request_id=13, request_seq=4, code="BAD_ARGUMENT", detail=3)[:-1],
+                 t_host=t0 + 0.04)
+        for k in range(int(seconds * rate_hz)):
+            t = k / rate_hz
+            ref = 4.0 * math.sin(math.pi * t)
+            phi = 4.0 * math.sin(math.pi * (t - 0.1)) * (1 - math.exp(-t))
+            w.rx(encode("TELEMETRY", seq=(11 + k) & 255, time_ms=10 * k, phi_deg=phi, phi_ref_deg=ref, gyro_rate_dps=0,
+                        gyro_bias_dps=0, delta_deg=0, delta_ref_deg=0, motor_cmd=0, critic_r=0, loop_load_pct=10,
+                        status=1 | 8 | 16, mode="TRACK", faults=0, rx_rejected=0, overruns=0)[:-1],
+                 t_host=t0 + 0.05 + t)
+
+
+def test_sine_tracking_uses_the_logged_reference(tmp_path, capsys):
+    log = tmp_path / "sine.bikelog"
+    write_sine_log(log)
+    r = make_report(log, with_figures=False, band_deg=0.5)
+    (seg,) = r["segments"]
+    assert seg["reference"] == {"mode": "TRACK", "shape": "SINE", "ref_deg": 0.0, "amplitude_deg": 4.0, "freq_hz": 0.5}
+    tel = [rec.message for rec in LogReader(log).messages("TELEMETRY")]
+    t = np.array([m.time_ms for m in tel]) / 1000.0
+    want = compute_metrics(t, [m.phi_deg for m in tel], [m.phi_ref_deg for m in tel], band_deg=0.5,
+                           fall_limit_deg=35.0, period_s=2.0)
+    assert seg["metrics"]["tracking_rms_deg"] == pytest.approx(want.tracking_rms_deg) and want.tracking_rms_deg > 0
+    # --period overrides (a reference set outside the log); and its error
+    r2 = make_report(log, with_figures=False, band_deg=0.5, period_s=1.0)
+    assert r2["segments"][0]["metrics"]["tracking_rms_deg"] == pytest.approx(
+        compute_metrics(t, [m.phi_deg for m in tel], [m.phi_ref_deg for m in tel], band_deg=0.5, fall_limit_deg=35.0,
+                        period_s=1.0).tracking_rms_deg)
+    assert cli.main(["report", str(log), "--no-figures", "--band", "0.5"]) == 0
+    out = capsys.readouterr().out
+    assert "sine 4 deg at 0.5 Hz around 0 deg" in out and "tracking RMS" in out
+    assert cli.main(["report", str(log), "--period", "0"]) == 2
+    assert "--period must be > 0 s" in capsys.readouterr().err
