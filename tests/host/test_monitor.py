@@ -233,6 +233,37 @@ def test_cli_port_vanishing_is_a_clear_error(fake, tmp_path, capsys):
     assert sum(1 for _ in LogReader(log).messages("TELEMETRY")) == 60
 
 
+def test_ctrl_c_ends_a_recording_cleanly(fake, tmp_path):
+    """SIGINT (Ctrl-C) to a real `bikectl monitor --headless --record` process: exit 0, the log complete
+    (every frame in order, the end event with the counters)."""
+    import signal
+    import subprocess
+    fw = fake()
+    log = tmp_path / "i.bikelog"
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo / "host"), str(repo)]))
+    proc = subprocess.Popen([sys.executable, "-m", "bikectl.cli", "monitor", "--headless", "--port", fw.port,
+                             "--record", str(log)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            if log.exists() and sum(1 for _ in LogReader(log).messages("TELEMETRY")) >= 100:
+                break
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "frames " in out and "lost 0" in out
+    recs = list(LogReader(log))
+    seqs = [r.message.seq for r in recs if r.kind == RX and r.message is not None and r.message.name == "TELEMETRY"]
+    assert len(seqs) >= 100 and all((b - a) & 255 == 1 for a, b in zip(seqs, seqs[1:]))
+    assert recs[-1].kind == EVENT and recs[-1].event["event"] == "end" and "error" not in recs[-1].event
+    assert recs[-1].event["counters"]["seq_gaps"] == 0
+
+
 def test_garbage_and_crc_errors_are_counted_on_screen_and_logged(fake, tmp_path):
     fw = fake()
     log = tmp_path / "g.bikelog"
