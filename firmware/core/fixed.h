@@ -154,16 +154,24 @@ static FX_INLINE void smul32x32(int32_t a, int32_t b, uint32_t* hi, uint32_t* lo
 #define FX_ASM_SHL1(w, g) __asm__("lsl %[g]\n\trol %A[w]\n\trol %B[w]\n\trol %C[w]\n\trol %D[w]" : [w] "+r"(w), [g] "+r"(g))
 #endif
 
+#ifdef __AVR__
+// The signed 64-bit product, out of line and shared by every mulq<S> so that the 16-MUL body is in
+// flash once: it leaves the product in fx_prod (avr-gcc would pass a 64-bit value through the
+// stack). Not reentrant: the core is not called from interrupts.
+extern uint32_t fx_prod[2];  // lo, hi
+void smul64(int32_t a, int32_t b);
+#endif
+
 // round(a * b / 2^S), saturated, ties toward +infinity: floor((a*b + 2^(S-1)) / 2^S), 1 <= S <= 62,
-// S a compile-time constant. On the AVR: the 64-bit product from 16 hardware MULs (umul32x32) with the
+// S a compile-time constant. On the AVR: the 64-bit product from 16 hardware MULs (smul64) with the
 // sign corrected, the rounding constant added, then the 32-bit result taken at the nearest byte
-// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 130 cycles.
+// boundary and moved by at most 4 single bits (S = 8B + j: j in [-3, 4]). About 200 cycles.
 template <uint8_t S>
 __attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
     static_assert(S >= 1 && S <= 62, "shift out of range");
 #ifdef __AVR__
-    uint32_t h, l;
-    smul32x32(a, b, &h, &l);
+    smul64(a, b);
+    uint32_t h = fx_prod[1], l = fx_prod[0];
     // + 2^(S-1)
     if (S <= 32) {
         const uint32_t c = 1UL << ((S - 1) & 31);
@@ -250,17 +258,16 @@ static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
     return umul32x16_c(a, w, c, &lo);
 }
 
-// round(k * x / 2^8) for a 16-bit x, saturated, ties away from zero: the sensor-count conversions
-// (counts times a Q(q+8) scale), 8 hardware MULs instead of 16.
-static inline int32_t mul16_shr8(int32_t k, int16_t x) {
-    bool negative = (k < 0) != (x < 0);
-    uint32_t uk = k < 0 ? (uint32_t)0 - (uint32_t)k : (uint32_t)k;
-    uint16_t ux = x < 0 ? (uint16_t)(0u - (uint16_t)x) : (uint16_t)x;
+// round(k * x / 2^8) for a scale k >= 0 and a signed 16-bit x, saturated, ties toward +infinity:
+// the sensor-count conversions (counts times a Q(q+8) scale). 8 hardware MULs on x's bit pattern,
+// then minus 2^16 k when x < 0 (as mulw), no branches around the product.
+static inline int32_t mul16_shr8(uint32_t k, int16_t x) {
     uint16_t lo;
-    uint32_t hi = umul32x16_c(uk, ux, 0x80u, &lo);  // + 2^7: round
-    if (hi >= 0x800000UL) return negative ? INT32_MIN : INT32_MAX;  // |result| >= 2^31
-    uint32_t m = (hi << 8) | (uint8_t)(lo >> 8);
-    return negative ? -(int32_t)m : (int32_t)m;
+    int32_t h = (int32_t)umul32x16_c(k, (uint16_t)x, 0x80u, &lo);  // bits 16..47 of k x + 2^7
+    if (x < 0) h -= (int32_t)k;
+    if (h >= 0x800000L) return INT32_MAX;   // result >= 2^31
+    if (h < -0x800000L) return INT32_MIN;
+    return (int32_t)(((uint32_t)h << 8) | (uint8_t)(lo >> 8));
 }
 
 // round(a * w / 2^16) for a weight w in [0, 1), ties toward +infinity: floor((a w + 2^15) / 2^16).
@@ -268,8 +275,11 @@ static inline int32_t mul16_shr8(int32_t k, int16_t x) {
 // critic update: 8 hardware MULs on the AVR. For a < 0, floor((-m w + 2^15) / 2^16) =
 // -floor((m w + 2^15 - 1) / 2^16) with m = |a|.
 static FX_INLINE int32_t mulw(int32_t a, uint16_t w) {
-    if (a >= 0) return (int32_t)umul32x16_hi((uint32_t)a, w, 0x8000u);
-    return -(int32_t)umul32x16_hi((uint32_t)0 - (uint32_t)a, w, 0x7FFFu);
+    // the unsigned product of a's bit pattern, minus 2^32 w when a < 0 (2^16 w in the >> 16 result):
+    // floor((a w + 2^15) / 2^16) for either sign without branches around the product
+    uint32_t r = umul32x16_hi((uint32_t)a, w, 0x8000u);
+    if (a < 0) r -= (uint32_t)w << 16;
+    return (int32_t)r;
 }
 
 // round(a * w / 2^24) for a weight-like w: the 32x16 product for Q24 constants (dt). Ties away from 0.
@@ -309,6 +319,40 @@ static inline uint16_t udiv_q16(uint32_t num, uint32_t den) {
 #endif
     if ((num << 1) >= den && q != 0xFFFFu) ++q;  // round to nearest (num < den < 2^31: no bit lost)
     return q;
+}
+
+// udiv_q16 of two numerators by one denominator in one loop (the Kalman gains P00/S and |P01|/S):
+// the shared loop control and operand loads save about 130 cycles on the AVR.
+static inline void udiv2_q16(uint32_t n0, uint32_t n1, uint32_t den, uint16_t* q0, uint16_t* q1) {
+#ifdef __AVR__
+    uint16_t a, b;
+    uint8_t n = 16;
+    __asm__(
+        "1:\n\t"
+        "lsl %A[n0]\n\t" "rol %B[n0]\n\t" "rol %C[n0]\n\t" "rol %D[n0]\n\t"
+        "cp %A[n0], %A[den]\n\t" "cpc %B[n0], %B[den]\n\t" "cpc %C[n0], %C[den]\n\t" "cpc %D[n0], %D[den]\n\t"
+        "brcs 2f\n\t"
+        "sub %A[n0], %A[den]\n\t" "sbc %B[n0], %B[den]\n\t" "sbc %C[n0], %C[den]\n\t" "sbc %D[n0], %D[den]\n\t"
+        "2:\n\t"
+        "rol %A[a]\n\t" "rol %B[a]\n\t"
+        "lsl %A[n1]\n\t" "rol %B[n1]\n\t" "rol %C[n1]\n\t" "rol %D[n1]\n\t"
+        "cp %A[n1], %A[den]\n\t" "cpc %B[n1], %B[den]\n\t" "cpc %C[n1], %C[den]\n\t" "cpc %D[n1], %D[den]\n\t"
+        "brcs 3f\n\t"
+        "sub %A[n1], %A[den]\n\t" "sbc %B[n1], %B[den]\n\t" "sbc %C[n1], %C[den]\n\t" "sbc %D[n1], %D[den]\n\t"
+        "3:\n\t"
+        "rol %A[b]\n\t" "rol %B[b]\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t"
+        "com %A[a]\n\t" "com %B[a]\n\t" "com %A[b]\n\t" "com %B[b]"
+        : [n0] "+r"(n0), [n1] "+r"(n1), [a] "=&r"(a), [b] "=&r"(b), [n] "+d"(n)
+        : [den] "r"(den));
+    if ((n0 << 1) >= den && a != 0xFFFFu) ++a;
+    if ((n1 << 1) >= den && b != 0xFFFFu) ++b;
+    *q0 = a;
+    *q1 = b;
+#else
+    *q0 = udiv_q16(n0, den);
+    *q1 = udiv_q16(n1, den);
+#endif
 }
 
 // round(w1 * w2 / 2^16) for two weights.
