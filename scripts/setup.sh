@@ -9,11 +9,13 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 
 # Debian packages: compilers for the host build of the firmware core, the AVR toolchain and Arduino core
-# for the offline PlatformIO build, simavr for the virtual UNO, avrdude for flashing.
+# for the offline PlatformIO build, simavr for the virtual UNO, avrdude for flashing; Tk for the live plot's
+# window (bikectl monitor/replay) and Xvfb, the X server the window tests draw on.
 DEB_PACKAGES=(
   python3 python3-venv python3-dev gcc g++ make pkg-config
   gcc-avr avr-libc binutils-avr arduino-core-avr avrdude
   simavr libsimavr-dev libsimavrparts1 libsimavr-examples libelf-dev
+  python3-tk xvfb
 )
 missing=()
 for p in "${DEB_PACKAGES[@]}"; do

@@ -63,7 +63,8 @@ def synthetic_frame(k: int, rate_hz: float, rng: random.Random) -> bytes:
 
 
 def bench_monitor(seconds: float = 5.0, n_channels: int = 8, rate_hz: float = 500.0,
-                  window_s: float = 10.0) -> dict:
+                  window_s: float = 10.0, gui: bool = False) -> dict:
+    """gui: draw in a real window (TkAgg: Agg rendering plus the blit to the screen; needs a display)."""
     channels = PLOTTABLE[:n_channels]
     rng = random.Random(1)
     # pre-encode so the encoder's cost is not charged to the plot (the firmware encodes on the bike)
@@ -71,7 +72,11 @@ def bench_monitor(seconds: float = 5.0, n_channels: int = 8, rate_hz: float = 50
     frames = [synthetic_frame(k, rate_hz, rng) for k in range(n_frames)]
     src = _Source()
     buf = TelemetryBuffer(channels, window_s=window_s, rate_hz=rate_hz)
-    plot = LivePlot(buf)
+    plot = LivePlot(buf, interactive=gui, title="bikectl bench monitor")
+    if gui:
+        import matplotlib.pyplot as plt
+        plt.show(block=False)
+        plot.canvas.flush_events()
     fd, log_path = tempfile.mkstemp(suffix=".bikelog")
     os.close(fd)
     os.unlink(log_path)
@@ -118,14 +123,16 @@ def bench_monitor(seconds: float = 5.0, n_channels: int = 8, rate_hz: float = 50
             "telemetry_rate_hz": rate_hz, "telemetry_frames": k - k0, "window_s": window_s,
             "samples_per_line": len(buf.window()[0]), "pixel_columns": int(plot.axes[0].bbox.width), "full_redraws": plot.full_redraws - full0 - 5,
             "full_redraw_ms": full_ms,
-            "log_bytes_per_s": log_bytes / (wall + window_s), "required_fps": REQUIRED_FPS}
+            "log_bytes_per_s": log_bytes / (wall + window_s), "required_fps": REQUIRED_FPS,
+            "backend": "TkAgg window" if gui else "Agg"}
 
 
 def format_result(r: dict) -> str:
     ok = "met" if r["fps"] >= r["required_fps"] else "NOT met"
     return (f"live plot: {r['fps']:.1f} frames drawn/s with {r['telemetry_rate_hz']:.0f} Hz TELEMETRY, "
             f"{len(r['channels'])} channels ({', '.join(r['channels'])}), {r['window_s']:g} s window "
-            f"({r['samples_per_line']} samples per line, drawn as min/max over {r['pixel_columns']} pixel columns), Agg, blitting; {r['telemetry_frames']} frames decoded "
+            f"({r['samples_per_line']} samples per line, drawn as min/max over {r['pixel_columns']} pixel columns), "
+            f"{r['backend']}, blitting; {r['telemetry_frames']} frames decoded "
             f"and logged in {r['wall_s']:.1f} s, {r['full_redraws']} full redraws (one costs "
             f"{r['full_redraw_ms']:.0f} ms); required "
             f">= {r['required_fps']:.0f} fps: {ok}")

@@ -12,6 +12,7 @@ background and draws only the lines and the status text. The x axis is "seconds 
 from __future__ import annotations
 
 import math
+import os
 import time
 from typing import Dict, List, Optional, Sequence
 
@@ -29,6 +30,7 @@ DEFAULT_CHANNELS = ["phi_deg", "phi_ref_deg", "delta_deg", "delta_ref_deg", "mot
 Y_RANGE = {"phi_deg": 20.0, "phi_ref_deg": 20.0, "delta_deg": 35.0, "delta_ref_deg": 35.0,
            "gyro_rate_dps": 100.0, "gyro_bias_dps": 5.0, "motor_cmd": 1.0, "critic_r": 0.5}
 TELEMETRY_MAX_HZ = 500
+FIG_DPI = 80
 STATUS_HZ = 4          # status text redraws per second (text costs more to render than 8 lines)
 
 
@@ -111,8 +113,9 @@ def require_display() -> None:
     if matplotlib.get_backend().lower() == "agg":
         try:
             matplotlib.use("TkAgg")
-        except ImportError:
-            raise BikectlError("matplotlib has no GUI backend here (install python3-tk), or use --headless") from None
+        except ImportError as e:
+            raise BikectlError(f"cannot open a plot window on display {os.environ.get('DISPLAY') or os.environ.get('WAYLAND_DISPLAY')}: "
+                               f"{e} (is the display reachable? is python3-tk installed?); or use --headless") from None
 
 
 def envelope(x, ys, columns: int):
@@ -150,12 +153,12 @@ class LivePlot:
             require_display()
             _strip_keymaps(set(control_keys))
             import matplotlib.pyplot as plt
-            self.fig = plt.figure(figsize=(10, 1.6 * self._n_axes() + 1.0))
+            self.fig = plt.figure(figsize=self._figsize(), dpi=FIG_DPI)
             self.fig.canvas.manager.set_window_title(title)
         else:
             from matplotlib.backends.backend_agg import FigureCanvasAgg
             from matplotlib.figure import Figure
-            self.fig = Figure(figsize=(10, 1.6 * self._n_axes() + 1.0), dpi=80)
+            self.fig = Figure(figsize=self._figsize(), dpi=FIG_DPI)
             FigureCanvasAgg(self.fig)
         self.canvas = self.fig.canvas
         groups = self._groups()
@@ -184,11 +187,16 @@ class LivePlot:
         self.status = self.fig.text(0.01, 1 - 0.12 / self.fig.get_figheight(), "", fontsize=8, va="top",
                                     family="monospace", animated=True)
         self._bg = None
+        self._status_wanted = ""
         self._need_full = True
         self.frames_drawn = 0
         self.full_redraws = 0
         self.canvas.mpl_connect("draw_event", self._on_draw)
         self.canvas.mpl_connect("resize_event", lambda e: self._invalidate())
+
+    def _figsize(self):
+        """10 x at most 9 inches at FIG_DPI (800 x 720 px): fits a laptop screen; fewer pixels to blit."""
+        return (10.0, min(1.6 * self._n_axes(), 8.0) + 1.0)
 
     def _n_axes(self) -> int:
         return len(self._groups())
@@ -211,9 +219,11 @@ class LivePlot:
         from matplotlib.transforms import Bbox
         w, h = self.fig.bbox.width, self.fig.bbox.height
         top = max(ax.bbox.y1 for ax in self.axes) + 1
-        self._plot_bbox = Bbox.from_extents(0, 0, w, top)
         self._status_bbox = Bbox.from_extents(0, top, w, h)
-        self._bg = self.canvas.copy_from_bbox(self._plot_bbox)
+        # one background per axes (its inside: the lines are clipped to it), so each frame restores and
+        # blits only the data areas, not the ticks and labels between them
+        self._boxes = [ax.bbox.expanded(1.0, 1.0).padded(1) for ax in self.axes]
+        self._bg = [self.canvas.copy_from_bbox(b) for b in self._boxes]
         self._bg_status = self.canvas.copy_from_bbox(self._status_bbox)
         self._need_full = False
         for _, line, ax in self.lines:
@@ -234,8 +244,10 @@ class LivePlot:
                 ax.set_ylim(min(lo, ymin - 0.1 * span), max(hi, ymax + 0.1 * span))
                 self._need_full = True
 
-    def draw(self, status: str = "") -> None:
-        """Draw the newest window: lines and status only, unless a full redraw is due."""
+    def draw(self, status: str = "", force_status: bool = False) -> None:
+        """Draw the newest window: lines and status only, unless a full redraw is due. The status text is
+        redrawn at most STATUS_HZ times a second, unless force_status (a last frame)."""
+        self._status_wanted = status
         x, ys = self.buffer.window()
         x, ys = envelope(x, ys, int(self.axes[0].bbox.width))
         for k, line, _ in self.lines:
@@ -247,12 +259,14 @@ class LivePlot:
             self.full_redraws += 1
             self.canvas.blit(self.fig.bbox)
         else:
-            self.canvas.restore_region(self._bg)
+            for bg in self._bg:
+                self.canvas.restore_region(bg)
             for _, line, ax in self.lines:
                 ax.draw_artist(line)
-            self.canvas.blit(self._plot_bbox)
+            for box in self._boxes:
+                self.canvas.blit(box)
             now = time.monotonic()
-            if status != self.status.get_text() and now - self._status_t >= 1.0 / STATUS_HZ:
+            if status != self.status.get_text() and (force_status or now - self._status_t >= 1.0 / STATUS_HZ):
                 self.status.set_text(status)
                 self.canvas.restore_region(self._bg_status)
                 self.fig.draw_artist(self.status)
@@ -267,7 +281,7 @@ class LivePlot:
         for _, line, _ax in self.lines:
             line.set_animated(False)
         self.status.set_animated(False)
-        self.status.set_text(status if status is not None else self.status.get_text())
+        self.status.set_text(status if status is not None else self._status_wanted)
         try:
             self.fig.savefig(path, dpi=100)
         except OSError as e:

@@ -373,6 +373,6 @@ def replay(path, channels: Sequence[str], speed: float = 1.0, plot: Optional[Liv
     except KeyboardInterrupt:
         pass
     if plot is not None:
-        plot.draw(status_line(last_tel, reader.counters.as_dict(), "replay: end of log"))
+        plot.draw(status_line(last_tel, reader.counters.as_dict(), "replay: end of log"), force_status=True)
     return {"telemetry_frames": n, "counters": reader.counters.as_dict(), "truncated_bytes": reader.truncated_bytes,
             "wall_s": time.monotonic() - wall0}

@@ -518,3 +518,81 @@ def test_envelope_keeps_spikes_and_the_newest_sample():
     assert ye[0].max() == 7.0 and ye[1].min() == -3.0 and xe[-1] == 0.0 and xe[0] == -10.0
     assert np.all(np.diff(xe) >= 0)
     assert envelope(x[:100], ys[:, :100], 700)[0] is not None and len(envelope(x[:100], ys[:, :100], 700)[0]) == 100
+
+
+# ------------------------------------------------------------------ the window, on a virtual X display
+@pytest.fixture(scope="module")
+def xdisplay():
+    """A private X server (Xvfb; scripts/setup.sh installs it with python3-tk): the display's name."""
+    import shutil
+    import subprocess
+    if shutil.which("Xvfb") is None:
+        pytest.fail("Xvfb is needed for the window tests: run scripts/setup.sh (Debian packages xvfb, python3-tk)")
+    r, w = os.pipe()
+    proc = subprocess.Popen(["Xvfb", "-displayfd", str(w), "-screen", "0", "1280x900x24", "-nolisten", "tcp"],
+                            pass_fds=(w,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(w)
+    try:
+        number = os.read(r, 16).decode().strip()    # r stays open: a write to a closed pipe kills Xvfb
+        assert number.isdigit(), "Xvfb did not report its display"
+        wait_for_display(f":{number}")
+        yield f":{number}"
+    finally:
+        proc.terminate()
+        proc.wait(10)
+        os.close(r)
+
+
+def wait_for_display(display, timeout=15.0):
+    """Until a client can open the display (Xvfb reports its number before it accepts clients)."""
+    import subprocess
+    probe = "from matplotlib import _c_internal_utils as u; raise SystemExit(0 if u.display_is_valid() else 1)"
+    deadline = time.monotonic() + timeout
+    while subprocess.run([sys.executable, "-c", probe], env=dict(os.environ, DISPLAY=display)).returncode:
+        if time.monotonic() > deadline:
+            pytest.fail(f"the X server on {display} never accepted a client")
+        time.sleep(0.2)
+
+
+def run_bikectl(args, display, **kw):
+    import subprocess
+    repo = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, DISPLAY=display, PYTHONPATH=os.pathsep.join([str(repo / "host"), str(repo)]))
+    env.pop("MPLBACKEND", None)
+    return subprocess.Popen([sys.executable, "-m", "bikectl.cli"] + args, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_monitor_window_draws_and_records(fake, tmp_path, xdisplay):
+    """The interactive monitor (TkAgg, blitting) on a real X server, against the fake firmware."""
+    fw = fake()
+    log, png = tmp_path / "w.bikelog", tmp_path / "w.png"
+    proc = run_bikectl(["monitor", "--port", fw.port, "--record", str(log), "--duration", "2", "--png", str(png),
+                        "--channels", "phi_deg,phi_ref_deg,delta_deg,motor_cmd"], xdisplay)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    drawn = int(out.split("plot: ")[1].split(" frames drawn")[0])
+    assert drawn >= 5                                   # the loop draws (about 30/s when idle)
+    assert png.stat().st_size > 10_000
+    assert sum(1 for _ in LogReader(log).messages("TELEMETRY")) > 100
+
+
+def test_replay_window_stays_until_closed(tmp_path, xdisplay):
+    import signal
+    from test_export import write_step_log
+    log, png = tmp_path / "r.bikelog", tmp_path / "r.png"
+    write_step_log(log, seconds=1.0)
+    proc = run_bikectl(["replay", str(log), "--speed", "0", "--png", str(png)], xdisplay)
+    try:
+        deadline = time.monotonic() + 30
+        while not png.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        time.sleep(0.3)
+        assert proc.poll() is None                      # the last picture stays up
+        proc.send_signal(signal.SIGINT)                 # as Ctrl-C in its terminal
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "replayed 100 TELEMETRY frames" in out and png.stat().st_size > 10_000
+    assert proc.returncode == 130 and "interrupted" in err

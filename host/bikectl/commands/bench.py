@@ -41,7 +41,7 @@ def _codec(args):
 
 def _monitor(args):
     from bikectl.bench_monitor import bench_monitor, format_result
-    res = bench_monitor(seconds=args.seconds, n_channels=args.channels, rate_hz=args.rate)
+    res = bench_monitor(seconds=args.seconds, n_channels=args.channels, rate_hz=args.rate, gui=args.gui)
     print(json.dumps(res, indent=2) if args.json else format_result(res))
     return 0
 
@@ -51,6 +51,7 @@ def _monitor_args(p):
     p.add_argument("--channels", type=int, default=8, choices=range(1, 10), metavar="N",
                    help="TELEMETRY channels plotted (1-9, default 8)")
     p.add_argument("--rate", type=float, default=500.0, help="telemetry rate in Hz (default 500)")
+    p.add_argument("--gui", action="store_true", help="draw in a window (TkAgg, needs a display) instead of Agg")
     p.add_argument("--json", action="store_true", help="print JSON")
 
 

@@ -112,12 +112,13 @@ def run(args) -> int:
                 print(f"{command}{args_text}: ok", file=sys.stderr)
             mon.run(args.duration, plot=plot, draw_hz=30.0 if not args.headless else 2.0)
             if plot is not None and args.png:
-                plot.draw(mon.status())
-                plot.save(args.png, status=mon.status())
+                plot.draw(mon.status(), force_status=True)
+                plot.save(args.png)
             c = link.counters
             print(f"frames {c['frames_ok']}, lost {c['seq_gaps']}, CRC errors {c['crc_errors']}, rejected "
                   f"{c['cobs_errors'] + c['bad_length'] + c['unknown_id'] + c['oversized']}, sent {c['frames_sent']}"
                   + (f"; log {args.record} ({mon.log.records} records)" if args.record else "")
+                  + (f"; plot: {plot.frames_drawn} frames drawn" if plot is not None else "")
                   + (f"; figure {args.png}" if args.png else ""))
     finally:
         link.close()

@@ -1,6 +1,9 @@
 """`bikectl replay LOG`: plot a log as if live, with the monitor's plotting code."""
 from __future__ import annotations
 
+import sys
+import time
+
 HELP = "plot a recorded log as if live (the monitor's plot), at --speed times the recorded pace"
 
 
@@ -31,7 +34,9 @@ def run(args) -> int:
     c = r["counters"]
     print(f"replayed {r['telemetry_frames']} TELEMETRY frames in {r['wall_s']:.1f} s; log: frames {c['frames_ok']}, "
           f"lost {c['seq_gaps']}, CRC errors {c['crc_errors']}" + (f"; figure: {args.png}" if args.png else ""))
-    if not args.headless and not plot.closed:
-        import matplotlib.pyplot as plt
-        plt.show()    # keep the last picture until the window is closed
+    if not args.headless:
+        print("end of the log: close the window (or q, Ctrl-C) to quit", file=sys.stderr)
+        while not plot.closed:       # keep the last picture up; a Python loop, so Ctrl-C works at once
+            plot.canvas.flush_events()
+            time.sleep(0.05)
     return 0
