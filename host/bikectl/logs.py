@@ -16,6 +16,7 @@ import json
 import os
 import select
 import struct
+import threading
 import time
 from dataclasses import dataclass
 from typing import Iterator, List, Optional
@@ -90,6 +91,7 @@ class LogWriter:
         except OSError as e:
             raise LogError(f"cannot create log {self.path}: {e.strerror}") from None
         self._failed = False
+        self._lock = threading.Lock()
         self.t_start = time.time()
         self.header = {"format": FORMAT_VERSION, "bikectl": __version__,
                        "protocol_version": SCHEMA.version, "schema_hash": SCHEMA.schema_hash,
@@ -101,8 +103,9 @@ class LogWriter:
 
     def _write(self, data: bytes) -> None:
         try:
-            self._f.write(data)
-            self._f.flush()
+            with self._lock:      # the monitor's port reader and its sender write from two threads
+                self._f.write(data)
+                self._f.flush()
         except OSError as e:
             self._failed = True
             raise LogError(f"cannot write log {self.path}: {e.strerror}") from None

@@ -14,11 +14,14 @@ up/down reference +-1 deg, right/left +-0.1 deg, 0 reference 0, q close.
 from __future__ import annotations
 
 import os
+import queue
 import sys
+import threading
 import time
 from typing import List, Optional, Sequence
 
 from .errors import BikectlError
+from .link import LinkError
 from .liveplot import LivePlot, TelemetryBuffer
 from .logs import RX, FrameTap, LogError, LogWriter, Record, version_info
 from .protocol.codec import SCHEMA, Message
@@ -35,6 +38,46 @@ REPLY_TIMEOUT_S = 1.0
 
 class MonitorError(BikectlError):
     """The monitor could not do what was asked (refused command, lost port, no firmware)."""
+
+
+class PortReader:
+    """A thread that reads the port through a FrameTap (splitting, decoding, logging) and queues the
+    records for the monitor's thread, which only draws and sends. It ends on stop() or at the first
+    error (kept in `error`: LinkError when the port vanished, LogError when the log cannot be written)."""
+
+    def __init__(self, tap: FrameTap):
+        self.tap = tap
+        self.queue: "queue.Queue[List[Record]]" = queue.Queue()
+        self.error: Optional[BaseException] = None
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="bikectl-port-reader", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                recs = self.tap.read(0.02)
+                if recs:
+                    self.queue.put(recs)
+        except BikectlError as e:
+            self.error = e
+        finally:
+            self.queue.put([])     # wakes a waiting take()
+
+    def take(self, timeout: float = 0.0) -> List[Record]:
+        """Everything queued, waiting up to timeout for the first batch."""
+        out: List[Record] = []
+        try:
+            out += self.queue.get(timeout=timeout) if timeout > 0 else self.queue.get_nowait()
+            while True:
+                out += self.queue.get_nowait()
+        except queue.Empty:
+            pass
+        return out
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(5)
 
 
 def status_line(tel: Optional[Message], counters: dict, extra: str = "") -> str:
@@ -77,6 +120,8 @@ class Monitor:
         self.quit = False           # set by the q key: run() returns
         self.frames_logged = 0
         self._closed = False
+        self._reader: Optional[PortReader] = None
+        self._lost_logged = False
 
     # -- lifecycle
     def __enter__(self):
@@ -89,6 +134,8 @@ class Monitor:
         if self._closed:
             return
         self._closed = True
+        if self._reader is not None:
+            self._reader.stop()
         if self.log is not None:
             info = {"counters": self.link.counters}
             if error is not None and not isinstance(error, KeyboardInterrupt):
@@ -103,12 +150,18 @@ class Monitor:
 
     # -- receiving
     def poll(self, timeout: float = 0.0) -> List[Record]:
-        """Read the port (waiting up to timeout for the first byte), log, update state; returns the records."""
-        from .link import LinkError
-        try:
-            recs = self.tap.read(timeout)
-        except LinkError as e:
-            if self.log is not None:
+        """The frames read (and logged) since the last poll, waiting up to timeout for one; updates the
+        state (telemetry window, replies). The port is read by a thread of its own (PortReader), so a slow
+        redraw never leaves bytes waiting in the OS buffer."""
+        if self._reader is None:
+            self._reader = PortReader(self.tap)
+        recs = self._reader.take(timeout)
+        if self._reader.error is not None and not recs:
+            e = self._reader.error
+            if not isinstance(e, LinkError):
+                raise e       # a LogError (disk full ...) says what it is
+            if self.log is not None and not self._lost_logged:
+                self._lost_logged = True
                 self.log.event("port_lost", error=str(e))
             where = f"; the log {self.record_path} holds every frame received until then" if self.log else ""
             raise MonitorError(f"{e}{where}. Check the cable / that the port still exists, then start again") from None
