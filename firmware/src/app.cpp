@@ -470,21 +470,21 @@ void calibrate(int16_t gx, int16_t gz) {
     }
 }
 
-// sin(2 pi phase / 2^32) in Q29, within 1e-7: the phase folded to [-pi/2, pi/2], then the odd Taylor
-// polynomial to x^11 by Horner in x^2 (Q29 coefficients round(c 2^29): 1, -1/3!, ..., -1/11!). Seven
-// products with the core's run-time-shift fx::mul (about 2,000 cycles, SINE ticks only). A table with
-// linear interpolation (error 3e-4) was not enough: the loop turns a 0.001 deg reference difference into
-// a few duty counts against hil_sim's double twin.
-int32_t sin_q29(uint32_t phase) {
-    static const int32_t C[6] = {-13, 1479, -106522, 4473924, -89478485, 536870912};
+// sin(2 pi phase / 2^32) in Q28 (FXQ_RAD's format), within 3e-7: the phase folded to [-pi/2, pi/2], then
+// the odd Taylor polynomial to x^11 by Horner in x^2 (coefficients round(c 2^28): 1, -1/3!, ..., -1/11!).
+// Seven products on the core's mulq<28> / mulq<32> (instances the core already has: no flash for new
+// ones), about 1,000 cycles, on SINE ticks only. A table with linear interpolation (error 3e-4) was not
+// enough: the loop turns a 0.001 deg reference difference into a few duty counts against hil_sim's twin.
+int32_t sin_q28(uint32_t phase) {
+    static const int32_t C[6] = {-7, 740, -53261, 2236962, -44739243, 268435456};
     int32_t p = (int32_t)phase;                      // turns in Q32, [-1/2, 1/2)
     // beyond a quarter turn: sin(pi - x) = sin x (and sin(-pi - x) for p < 0; the same 32-bit difference)
     if (p > 0x40000000L || p < -0x40000000L) p = (int32_t)(0x80000000UL - (uint32_t)p);
-    int32_t x = fx::mul(p, 1686629713L, 31);         // x = p * 2 pi / 2^32 in Q29 (round(pi/2 2^30) / 2^31)
-    int32_t x2 = fx::mul(x, x, 29);
+    int32_t x = fx::mulq<32>(p, 1686629713L);        // x = p * 2 pi / 2^32 in Q28 = p * (pi/2 2^30) / 2^32
+    int32_t x2 = fx::mulq<28>(x, x);
     int32_t t = C[0];
-    for (uint8_t i = 1; i < 6; i++) t = C[i] + fx::mul(x2, t, 29);
-    return fx::mul(x, t, 29);
+    for (uint8_t i = 1; i < 6; i++) t = C[i] + fx::mulq<28>(x2, t);
+    return fx::mulq<28>(x, t);
 }
 
 // phi_ref (and MANUAL's steering angle) on the tick: integers only. Sets the core's public state directly
@@ -492,15 +492,15 @@ int32_t sin_q29(uint32_t phase) {
 void set_reference() {
     int32_t phi_ref = 0;
     if (mode == PROTO_MODE_TRACK) {
-        // t = ref.ticks / rate: the first tick after SET_MODE is t = 1 period (as hil_sim's twin)
+        // t = (ref.ticks - 1) / rate: the first tick after SET_MODE is t = 0 (phase 0; hil_sim's twin the same)
         if (ref.ticks != 0xFFFFFFFFUL) ref.ticks++;
-        ref.phase += ref.phase_inc;
         if (ref.shape == PROTO_REF_SHAPE_STEP) {
-            if (ref.ticks >= ref.delay_ticks) phi_ref = ref.ref_q;  // 0 while t < delay_s
+            if (ref.ticks > ref.delay_ticks) phi_ref = ref.ref_q;  // 0 while t < delay_s
         } else {
             phi_ref = ref.ref_q;
             if (ref.shape == PROTO_REF_SHAPE_SINE) {
-                phi_ref += fx::mul(ref.amp_q, sin_q29(ref.phase), 29);
+                phi_ref += fx::mulq<28>(ref.amp_q, sin_q28(ref.phase));
+                ref.phase += ref.phase_inc;
             }
         }
     }

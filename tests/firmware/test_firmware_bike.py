@@ -311,7 +311,7 @@ def test_track_references(bike):
     refs = [t.phi_ref_deg for t in bike.telemetry() if t.mode == SCHEMA.enums["mode"]["TRACK"]]
     assert len(refs) > 100
     # frame k is tick n0 + 5 k since the command (n0 unknown: the first frames may still be in flight);
-    # the first tick after SET_MODE is t = 1 period, as hil_sim's twin
+    # the first tick after SET_MODE is t = 0, as hil_sim's twin
     def err(n0):
         return max(abs(v - (1.0 + 5.0 * math.sin(2 * math.pi * 2.0 * (n0 + 5 * k) / 500))) for k, v in enumerate(refs))
     assert min(err(n0) for n0 in range(500)) < 0.0051       # TELEMETRY's rounding (0.005 deg); sine within 1e-7
