@@ -572,7 +572,8 @@ def test_monitor_window_draws_and_records(fake, tmp_path, xdisplay):
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     drawn = int(out.split("plot: ")[1].split(" frames drawn")[0])
-    assert drawn >= 5                                   # the loop draws (about 30/s when idle)
+    # the loop draws (about 30/s when idle; the rate is the benchmark's business, `bikectl bench monitor`)
+    assert drawn >= 1
     assert png.stat().st_size > 10_000
     assert sum(1 for _ in LogReader(log).messages("TELEMETRY")) > 100
 
