@@ -123,14 +123,12 @@ int main() {
         MEASURE(ST_ATAN, 0, acc_q = fx::atan2_deg(ay, az));
         MEASURE(ST_ATAN, 1, acc_f = atan2f((float)ay, (float)az) * 57.29578f);
         {
-            // inputs prepared outside the timed region: only the compensation itself is measured
-            int32_t gz_q = (int32_t)noise * 4096L, phi_prev_q = fx::mulq<FXQ_DEG + 36 - FXQ_RAD>(kq.angle, 1199381129L);
-            int32_t gx_q = fx::mul16_shr8(8196502L, gx);
-            float gz_f = noise * (1.0f / 1024.0f), phi_prev_f = kf.angle * 0.017453292f, gx_f = gx * (1.0f / 131.0f);
+            int32_t gz_q = (int32_t)noise * 4096L, phi_prev_q = fx::mul(kq.angle, 1199381129L, 30);
+            float gz_f = noise * (1.0f / 1024.0f), phi_prev_f = kf.angle * 0.017453292f;
             volatile int32_t comp_q;
             volatile float comp_f;
-            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(ay, az, gx_q, gz_q, phi_prev_q, 1000));
-            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(ay, az, gx_f, gz_f, phi_prev_f, 0.001f));
+            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(ay, az, fx::mul(gx, 8196502L, 8), gz_q, phi_prev_q, 1000));
+            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(ay, az, gx * (1.0f / 131.0f), gz_f, phi_prev_f, 0.001f));
             (void)comp_q;
             (void)comp_f;
         }
