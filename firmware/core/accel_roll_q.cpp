@@ -30,14 +30,8 @@ int8_t AccelRollQ::set_imu_height(double h) {
     return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
 }
 
-// round(a * x / 2^8) for a signed a: fx::mul16_shr8 takes an unsigned scale, so the sign goes outside.
-static inline int32_t mul_signed_shr8(int32_t a, int16_t x) {
-    int32_t m = fx::mul16_shr8(a < 0 ? (uint32_t)0 - (uint32_t)a : (uint32_t)a, x);
-    return a < 0 ? -m : m;
-}
-
-// The products use the shifts the rest of the core already instantiates (mulq<28>, mulq<22>) and the
-// 8-MUL count product (mul16_shr8): no new code for them, and a few hundred cycles each on the AVR.
+// The products use the shifts the rest of the core already instantiates (mulq<28>, mulq<22>):
+// no new code for them, and a few hundred cycles each on the AVR.
 __attribute__((noinline)) int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us) {
     using namespace fx;
     int32_t y = ay, z = az;  // compensation off (speed = height = 0): the paper's plain atan2(ay, az)
@@ -55,11 +49,11 @@ __attribute__((noinline)) int32_t AccelRollQ::update(int16_t ay, int16_t az, int
         gx_prev = gx;
         primed = true;
         a_over_g = a;
-        // the measured vector rotated back by A (in Q16 here), in counts Q8 (atan2_deg rescales). |A| <= 8
-        // (Q28 saturates there), so |A az| < 2^26 and the plain sums cannot overflow.
-        int32_t a16 = rshift_round(a, FXQ_RAD - 16);
-        y = (int32_t)ay * 256L + mul_signed_shr8(a16, az);
-        z = (int32_t)az * 256L - mul_signed_shr8(a16, ay);
+        // the measured vector rotated back by A, in counts Q8 (atan2_deg rescales). |A| <= 8 (Q28
+        // saturates there), so |A az| < 2^26 and the plain sums cannot overflow.
+        // a * az / 2^20 as a * (4 az) / 2^22: the same bits, one mulq<S> instance fewer in flash
+        y = (int32_t)ay * 256L + mulq<FXQ_RAD - 8 + 2>(a, (int32_t)az * 4);
+        z = (int32_t)az * 256L - mulq<FXQ_RAD - 8 + 2>(a, (int32_t)ay * 4);
     }
     return atan2_deg(y, z);
 }
