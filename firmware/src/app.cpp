@@ -41,6 +41,7 @@ struct Reference {
 } ref;
 
 bool imu_init_ok, imu_ok, calibrated;
+bool adaptation_param = true;  // the `adaptation` parameter; the critic learns only when adapting() too
 int16_t gyro_bias_lsb;
 int16_t gyro_z_bias_lsb;  // yaw gyro bias, for the accelerometer-roll compensation (same still window)
 int32_t cal_sum_z;
@@ -142,6 +143,13 @@ const uint16_t TEL_DEG_CENTI = 51200u, TEL_DEG_MILLI = 64000u, TEL_RAD_CENTIDEG 
 // The start-up gyro bias (MPU6050 LSB at 131 LSB/(deg/s)) in FXQ_DEG: round(2^22 / 131)
 const int32_t GYRO_LSB_TO_DEG_Q = 32018;
 
+// The critic tunes the consequents only while its output steers the bike: armed, in BALANCE or TRACK.
+// Disarmed (e.g. the bike held before release), in MANUAL or MOTOR_OFF it would learn from a loop that
+// is not closed. The status bit ADAPTING says exactly this.
+bool adapting() {
+    return adaptation_param && safety.armed && (mode == PROTO_MODE_BALANCE || mode == PROTO_MODE_TRACK);
+}
+
 uint8_t status_bits() {
     uint8_t s = 0;
     if (safety.armed) s |= PROTO_STATUS_ARMED;
@@ -150,8 +158,7 @@ uint8_t status_bits() {
     if (imu_ok) s |= PROTO_STATUS_IMU_OK;
     if (calibrated) s |= PROTO_STATUS_CALIBRATED;
     if (params.source != PROTO_PARAM_SOURCE_EEPROM) s |= PROTO_STATUS_PARAMS_DEFAULTS;
-    if (ctl.fuzzy.critic && safety.armed && (mode == PROTO_MODE_BALANCE || mode == PROTO_MODE_TRACK))
-        s |= PROTO_STATUS_ADAPTING;
+    if (adapting()) s |= PROTO_STATUS_ADAPTING;
     return s;
 }
 
@@ -230,7 +237,7 @@ int8_t apply(uint8_t id) {
         return ctl.fuzzy.set_membership(FX_INPUT_DE, params.get(PROTO_PARAM_MF_DE_SLOPE),
                                         params.get(PROTO_PARAM_MF_DE_CENTRE), params.get(PROTO_PARAM_MF_DE_SIGMA));
     case PROTO_PARAM_DELTA_MAX: return ctl.fuzzy.set_delta_max(v);
-    case PROTO_PARAM_ADAPTATION: ctl.fuzzy.set_critic_enabled(v != 0.0f); return FX_OK;
+    case PROTO_PARAM_ADAPTATION: adaptation_param = v != 0.0f; return FX_OK;
     case PROTO_PARAM_LOOP_RATE_HZ:
         if (!hal::tick_init((uint16_t)v)) return FX_ERR_RANGE;
         last_tick = hal::tick_count();
@@ -589,6 +596,7 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
     if (gz < -32768) gz = -32768;
     set_reference();
     bool fuzzy_was_busy = ctl.fuzzy.busy();
+    ctl.fuzzy.set_critic_enabled(adapting());
     MARK_OPEN(REGION_CORE);
     ctl.step(s.accel[1], s.accel[2], (int16_t)gx, (int16_t)gz, enc, dt_us);
     MARK_CLOSE(REGION_CORE);

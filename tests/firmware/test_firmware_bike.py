@@ -299,6 +299,25 @@ def test_manual_mode_bypasses_the_outer_loop(bike):
     assert consequents(bike) != before
 
 
+def test_no_adaptation_while_disarmed(bike):
+    """The bike held before release: a roll error the critic would learn from, but the loop is not closed
+    (disarmed), so the consequents stay; armed in BALANCE they adapt."""
+    bike.calibrate()
+    bike.phi_deg = 5.0
+    before = consequents(bike)
+    bike.take()
+    bike.seconds(1.0)
+    bike.drain(0.2)
+    tel = bike.telemetry()
+    assert tel and all(not t.status & ARMED and not t.status & ADAPTING for t in tel)
+    assert consequents(bike) == before
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+    t = bike.until(lambda t: t.status & ARMED)
+    assert t.status & ADAPTING
+    bike.seconds(0.5)
+    assert consequents(bike) != before
+
+
 def test_track_references(bike):
     """TRACK's sine and step, computed on the tick in integers: checked against the formula."""
     bike.calibrate()
