@@ -373,7 +373,7 @@ class Monitor:
                     if now - fps_t >= 1.0:
                         fps = (plot.frames_drawn - frames_at) / (now - fps_t)
                         frames_at, fps_t = plot.frames_drawn, now
-                if plot is None and print_every_s and now >= next_print:
+                if (plot is None or not plot.interactive) and print_every_s and now >= next_print:
                     print(self.status().replace("\n", " | "), file=self.out, flush=True)
                     next_print = now + print_every_s
         except KeyboardInterrupt:
@@ -381,7 +381,7 @@ class Monitor:
 
 
 def replay(path, channels: Sequence[str], speed: float = 1.0, plot: Optional[LivePlot] = None,
-           draw_hz: float = 30.0, buffer: Optional[TelemetryBuffer] = None, out=None) -> dict:
+           draw_hz: float = 30.0, buffer: Optional[TelemetryBuffer] = None) -> dict:
     """Feed a log's TELEMETRY to the plot at `speed` x the recorded pace (host receive times);
     speed 0 = as fast as possible. Returns what was replayed (frames, counters, duration)."""
     from .logs import LogReader
@@ -389,7 +389,6 @@ def replay(path, channels: Sequence[str], speed: float = 1.0, plot: Optional[Liv
         raise BikectlError(f"--speed must be >= 0 (0 = as fast as possible), got {speed}")
     reader = LogReader(path)
     buf = buffer if buffer is not None else (plot.buffer if plot is not None else TelemetryBuffer(channels))
-    out = out if out is not None else sys.stderr
     stop = {"now": False}
     if plot is not None and plot.interactive:
         plot.canvas.mpl_connect("key_press_event", lambda e: stop.update(now=e.key == "q"))
