@@ -80,6 +80,19 @@ class PortReader:
         self.thread.join(5)
 
 
+def fault_counts_text(m: Optional[Message]) -> str:
+    """'latched: IMU_STALE 2, ...; TWI timeouts 1' from a FAULT_COUNTS message ('' when all are zero)."""
+    if m is None:
+        return ""
+    names = list(SCHEMA.enums["fault"])        # bit order, as FAULT_COUNTS.counts
+    parts = [f"{n} {c}" for n, c in zip(names, m.counts) if c]
+    low = [f"{label} {m.fields[k]}" for k, label in (("twi_timeouts", "TWI timeouts"),
+                                                    ("encoder_errors", "encoder errors"),
+                                                    ("rx_overflows", "rx overflows")) if m.fields[k]]
+    text = ("latched: " + ", ".join(parts)) if parts else ""
+    return "; ".join(t for t in (text, ", ".join(low)) if t)
+
+
 def status_line(tel: Optional[Message], counters: dict, extra: str = "") -> str:
     """The status shown above the plot: flags and faults by name, mode, link health (host and firmware)."""
     if tel is None:
@@ -118,6 +131,7 @@ class Monitor:
         self.pending = {}           # seq -> (what, sent time) of commands sent from the keyboard
         self.replies: List[Message] = []
         self.quit = False           # set by the q key: run() returns
+        self.fault_counts: Optional[Message] = None   # the newest FAULT_COUNTS (sent after each new latch)
         self.frames_logged = 0
         self._closed = False
         self._reader: Optional[PortReader] = None
@@ -177,6 +191,8 @@ class Monitor:
                 self._note_reply(m)
             elif m.name == "VERSION":
                 self.version = m
+            elif m.name == "FAULT_COUNTS":
+                self.fault_counts = m
         self.frames_logged += len(recs)
         return recs
 
@@ -338,6 +354,9 @@ class Monitor:
 
     def status(self, fps: Optional[float] = None) -> str:
         extra = []
+        counts = fault_counts_text(self.fault_counts)
+        if counts:
+            extra.append(counts)
         if self.log is not None:
             extra.append(f"recording {os.path.basename(os.fspath(self.record_path))}")
         if fps is not None:

@@ -363,6 +363,20 @@ def test_silent_firmware_errors(fake, tmp_path, capsys):
             mon.wait_reply(mon.send("COMMAND", command="DISARM"), timeout=0.3)
 
 
+def test_fault_counts_are_shown_by_name(fake):
+    fw = fake()
+    with Link(fw.port) as link, Monitor(link) as mon:
+        mon.handshake()
+        mon.run(duration_s=0.1)
+        assert "latched" not in mon.status()
+        counts = [0] * 10
+        counts[2] = 3                                   # IMU_STALE latched three times
+        fw.garbage.append(encode("FAULT_COUNTS", seq=99, counts=counts, twi_timeouts=1, encoder_errors=0,
+                                 rx_overflows=0))
+        mon.run(duration_s=0.3)
+        assert "latched: IMU_STALE 3; TWI timeouts 1" in mon.status()
+
+
 def test_keyboard_sends_commands(fake, tmp_path):
     fw = fake()
     log = tmp_path / "k.bikelog"
