@@ -122,6 +122,9 @@ def _paper() -> BikeParams:
 
 _FACTORIES = {"paper": _paper, "benchmark": _benchmark}
 BIKE_NAMES: tuple[str, ...] = tuple(_FACTORIES)
+# The speed range `bikectl model` scans by default (m/s, start:stop:step). Here rather than in modelplot
+# so that the command line can show it without importing the plant (scipy) at start-up.
+DEFAULT_SPEEDS = "0:10:0.5"
 
 
 def get_bike(name: str) -> BikeParams:

@@ -5,11 +5,10 @@ import math
 
 import numpy as np
 
-from .bikes import BikeParams
+from .bikes import DEFAULT_SPEEDS, BikeParams  # noqa: F401  (DEFAULT_SPEEDS re-exported)
 from .plant import capsize_speed, eigenvalues, weave_speed
 
 MAX_SPEEDS = 100_000
-DEFAULT_SPEEDS = "0:10:0.5"
 
 
 def parse_speeds(text: str) -> list[float]:

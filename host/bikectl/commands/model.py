@@ -9,8 +9,7 @@ HELP = "eigenvalues against speed, weave and capsize speeds, and the eigenvalue 
 
 
 def register(sub):
-    from hil_sim.bikes import BIKE_NAMES
-    from hil_sim.modelplot import DEFAULT_SPEEDS
+    from hil_sim.bikes import BIKE_NAMES, DEFAULT_SPEEDS  # not modelplot: it imports scipy (0.3 s)
 
     p = sub.add_parser("model", help=HELP, description=HELP)
     p.add_argument("--bike", default="paper", metavar="NAME",
