@@ -15,10 +15,14 @@ sensor and motor stepping is the reference loop's motor mode (hil_sim/loop.py); 
 
 Commands (ARM, SET_MODE, PARAM_SET) travel over the same serial link as on the bike.
 
-Timing model: the duty the firmware answers for tick k acts on the plant over tick k (as FirmwareTwin's
-does), so the two loops are comparable tick for tick. The firmware's real latency (frame in, compute,
-frame out) is measured per tick and reported; a reply later than the period is a late tick (counted), and
-the next tick then starts when it came (the firmware is behind its real-time schedule by that much).
+Timing model (lockstep, the default): the duty the firmware answers for tick k acts on the plant over tick k
+(as FirmwareTwin's does), so the two loops are comparable tick for tick. The firmware's real latency (frame
+in, compute, frame out) is measured per tick and reported; a reply later than the period is a late tick
+(counted), and the next tick then starts when it came. `realtime=True`: frames on a fixed 500 Hz grid of AVR
+time, each reply acting from the cycle it came (the plant sees the latency; lost frames are counted).
+
+Yardsticks: `TwinHil` is the double-precision FirmwareTwin with the firmware's start-up and safety around it,
+behind the same interface; `open_loop_compare` feeds the firmware the twin's own sensor words.
 """
 from __future__ import annotations
 
@@ -743,7 +747,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     k = 0
     calibrated = False
     hold_ticks = _steps(sc.hold_s, dt)
-    while k < CAL_MAX_TICKS and not (calibrated and k >= hold_ticks):
+    while k < max(CAL_MAX_TICKS, hold_ticks) and not (calibrated and k >= hold_ticks):
         # held: no roll rate, no acceleration (sample() of the held attitude, not the free plant's)
         counts = imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
         rep = fw.tick(k, counts, enc.count(plant.delta_rad))
