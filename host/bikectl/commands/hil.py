@@ -77,37 +77,28 @@ def result_json(res) -> dict:
 
 
 def run(args) -> int:
-    from .sim import load, print_metrics
+    from .sim import load, print_metrics, print_outputs, save_figure, write_csv
     if args.firmware and not Path(args.firmware).is_file():
         raise BikectlError(f"no firmware at {args.firmware}: build it with `python -m bikectl.build uno_hil`")
     sc = load(args.scenario)
     live, _fig = _live_plot() if args.live else (None, None)
     res = _run_one(sc, args, args.controller, live)
     if args.csv:
-        try:
-            res.trajectory.write_csv(args.csv)
-        except OSError as exc:
-            raise BikectlError(f"cannot write {args.csv}: {exc.strerror}") from None
+        write_csv(res, args.csv)
     if args.plot:
         from hil_sim.figures import comparison_figure
         runs = {res.scenario.controller: res}
         for name in ("critic", "fis"):
             if name not in runs:
                 runs[name] = _run_one(sc, args, name)
-        fig = comparison_figure({k: runs[k] for k in ("critic", "fis")}, f"{sc.name}, firmware in the loop")
-        try:
-            fig.savefig(args.plot, dpi=120)
-        except OSError as exc:
-            raise BikectlError(f"cannot write {args.plot}: {exc.strerror}") from None
+        save_figure(comparison_figure({k: runs[k] for k in ("critic", "fis")}, f"{sc.name}, firmware in the loop"),
+                    args.plot)
     if args.json:
         print(json.dumps(result_json(res)))
     else:
         print_metrics(res)
         print_hil(res)
-        if args.csv:
-            print(f"trajectory: {args.csv}")
-        if args.plot:
-            print(f"figure: {args.plot}")
+        print_outputs(args)
     return 0
 
 

@@ -73,23 +73,35 @@ def run(args) -> int:
     sc = load(args.scenario)
     res = run_checked(sc, args.controller)
     if args.csv:
-        try:
-            res.trajectory.write_csv(args.csv)
-        except OSError as exc:
-            raise BikectlError(f"cannot write {args.csv}: {exc.strerror}") from None
+        write_csv(res, args.csv)
     if args.plot:
         from hil_sim.figures import comparison_figure
-        fig = comparison_figure(comparison(sc, res), sc.description or sc.name)
-        try:
-            fig.savefig(args.plot, dpi=120)
-        except OSError as exc:
-            raise BikectlError(f"cannot write {args.plot}: {exc.strerror}") from None
+        save_figure(comparison_figure(comparison(sc, res), sc.description or sc.name), args.plot)
     if args.json:
         print(json.dumps(metrics_json(res)))
     else:
         print_metrics(res)
-        if args.csv:
-            print(f"trajectory: {args.csv}")
-        if args.plot:
-            print(f"figure: {args.plot}")
+        print_outputs(args)
     return 0
+
+
+# --- shared with `bikectl hil` (same --csv / --plot / output lines)
+def write_csv(res, path) -> None:
+    try:
+        res.trajectory.write_csv(path)
+    except OSError as exc:
+        raise BikectlError(f"cannot write {path}: {exc.strerror}") from None
+
+
+def save_figure(fig, path) -> None:
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as exc:
+        raise BikectlError(f"cannot write {path}: {exc.strerror}") from None
+
+
+def print_outputs(args) -> None:
+    if args.csv:
+        print(f"trajectory: {args.csv}")
+    if args.plot:
+        print(f"figure: {args.plot}")
