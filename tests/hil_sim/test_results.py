@@ -111,3 +111,51 @@ def test_bench_cases_fall_with_the_uncompensated_accelerometer(case):
     m = run_scenario(replace(sc, controller_params={**sc.controller_params, "accel_compensation": "none"}),
                      "critic").metrics
     assert not m.balanced
+
+
+# Case 3 in motor mode (the way the firmware runs it: DC motor, MPU6050, BENCH_CONSEQUENTS, bench PID, held
+# start) falls for both controllers; docs/controllers.md, "Case 3 in motor mode", has the numbers. The cause
+# is the bench table's proportional gain at case 3's SPEED: to hold a lean phi the steer must exceed
+# -K00/K01 * phi (roll stiffness K1 + v^2 K2), and kp = 2 is above that ratio at 10 km/h (1.16) but far
+# below it at 5 km/h (8.55 with +20 % mass, 8.14 without), so the loop has negative roll stiffness there.
+def _motor(sc, ctrl, **params):
+    from hil_sim.hil import motor_scenario
+    return run_scenario(motor_scenario(replace(sc, controller_params={**sc.controller_params, **params})), ctrl)
+
+
+def _static_steer_per_lean(mass_scale, speed_kmh):
+    from hil_sim.bikes import get_bike, scale_mass
+    b = scale_mass(get_bike("paper"), mass_scale)
+    v = speed_kmh / 3.6
+    k = b.K1 + v * v * b.K2
+    return -k[0, 0] / k[0, 1]
+
+
+def test_the_bench_table_gain_is_below_the_static_steer_per_lean_at_5_kmh():
+    from hil_sim.control.fuzzy import BENCH_CONSEQUENTS
+    kp = -BENCH_CONSEQUENTS[4][1]
+    assert kp == pytest.approx(2.0)
+    for mass, kmh, ratio in ((1.2, 10.0, 1.16), (1.2, 5.0, 8.55), (1.0, 5.0, 8.14)):
+        assert _static_steer_per_lean(mass, kmh) == pytest.approx(ratio, abs=0.01)
+    assert _static_steer_per_lean(1.2, 10.0) < kp < _static_steer_per_lean(1.2, 5.0)
+
+
+@pytest.mark.parametrize("ctrl, fell_at_s", [("critic", 0.80), ("fis", 0.74)])
+def test_case3_falls_in_motor_mode(ctrl, fell_at_s):
+    r = _motor(BUILTIN["case3"], ctrl)
+    assert not r.metrics.balanced
+    assert r.trajectory["t_s"][-1] == pytest.approx(fell_at_s, abs=0.02)
+    # the steer reference sits at the 0.6 rad limit while the bike goes down
+    assert abs(r.trajectory["delta_ref_deg"][-1]) == pytest.approx(34.38, abs=0.01)
+
+
+def test_case3_in_motor_mode_falls_because_of_the_speed_not_the_mass_or_the_start():
+    sc = replace(BUILTIN["case3"], duration_s=4.0)
+    # +20 % mass at 10 km/h: the same table balances
+    assert _motor(replace(sc, speed_kmh=10.0), "critic").metrics.balanced
+    # nominal mass at 5 km/h, or a 5 deg start instead of 15: still falls
+    assert not _motor(replace(sc, mass_scale=1.0), "critic").metrics.balanced
+    assert not _motor(replace(sc, phi0_deg=-5.0), "critic").metrics.balanced
+    # neither a wider steer limit nor a motor of twice the torque saves it
+    assert not _motor(sc, "critic", delta_max_rad=1.2).metrics.balanced
+    assert not _motor(sc, "critic", supply_V=48.0).metrics.balanced
