@@ -159,3 +159,13 @@ def test_case3_in_motor_mode_falls_because_of_the_speed_not_the_mass_or_the_star
     # neither a wider steer limit nor a motor of twice the torque saves it
     assert not _motor(sc, "critic", delta_max_rad=1.2).metrics.balanced
     assert not _motor(sc, "critic", supply_V=48.0).metrics.balanced
+
+
+def test_a_table_with_enough_gain_needs_more_torque_than_the_bench_motor_in_case3():
+    # The ideal-mode table (kp 10 / 13.5, above the 8.55 ratio) falls with the 2.5 N m motor at 24 V too;
+    # with the motor driven from 36 V (1.5x the torque) it balances case 3. It is no fix for the firmware:
+    # the supply is hardware, and that table oscillates in motor mode at 10 km/h (docs/controllers.md).
+    from hil_sim.control.fuzzy import DEFAULT_CONSEQUENTS
+    sc = replace(BUILTIN["case3"], duration_s=4.0)
+    assert not _motor(sc, "fis", consequents=DEFAULT_CONSEQUENTS).metrics.balanced
+    assert _motor(sc, "fis", consequents=DEFAULT_CONSEQUENTS, supply_V=36.0).metrics.balanced
