@@ -5,7 +5,9 @@
 // The first step is reported on its own (control_step_first): it seeds the filter and computes every
 // constant cached per loop period (dt), which the later steps reuse; the worst cases of every stage
 // are over the other 399 steps. An outer tick's step starts the fuzzy tick, whose slices run on the
-// steps that follow (control_step_inner).
+// steps that follow (control_step_inner). Then "phase <k> <cycles>": the fixed step's worst case at
+// each step k of the outer period (k = 0: the outer tick), and "stack_margin <bytes>": RAM the stack
+// never reached (the host rejects a run without margin: its figures would be corrupt).
 #include <math.h>
 #include "avr_io.h"
 #include "float_twin.h"
@@ -21,16 +23,6 @@ static void timer_init() { TCCR1A = 0; TCCR1B = (1 << CS10); }
 static void timer_init() {}
 #endif
 
-static ControlStep cs;
-static ControlStepF csf;
-static KalmanQ kq;
-static KalmanF kf;
-static FuzzyQ fq;
-static FuzzyF ff;
-static PidQ pq;
-static PidF pf;
-
-static AccelRollQ arq;   // the compensated accelerometer roll (accel_roll_q.h), on at the bench's 10 km/h
 static float ar_gx_prev_f;
 
 // The same in float (accel_roll.py's formula): A = (v psi' + h phi'') / g, atan2(ay + A az, az - A ay).
@@ -43,8 +35,7 @@ static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_
 }
 
 enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_STEP_FIRST, ST_N };
-// Stage names in flash: the bench's RAM is tight (all the fixed and float objects at once), and a stack
-// that runs into .bss corrupts the figures silently.
+// Stage names in flash: a stack that runs into .bss corrupts the figures silently (see run_fixed).
 #ifdef __AVR__
 #define NAME_READ_CHAR(p) ((char)pgm_read_byte(p))
 #define NAME_READ_PTR(p) ((const char*)pgm_read_word(p))
@@ -68,6 +59,8 @@ static void puts_flash(const char* p) {
 }
 static uint16_t worst[ST_N][2];
 static uint16_t overhead;
+static uint16_t phase_worst[10];  // fixed control step, worst per step of the outer period (phase 0: outer tick)
+static uint8_t cur_phase;
 
 static bool first;  // the first step: the whole step goes to ST_STEP_FIRST, the stages are not counted
 
@@ -79,11 +72,136 @@ static bool first;  // the first step: the whole step goes to ST_STEP_FIRST, the
         uint8_t st_ = (uint8_t)(stage);                   \
         if (first) { st_ = ST_STEP_FIRST; if ((stage) != ST_STEP) t_ = 0; } \
         if (t_ > worst[st_][which]) worst[st_][which] = t_; \
+        if (!first && (which) == 0 && ((stage) == ST_STEP || (stage) == ST_STEP_INNER) && t_ > phase_worst[cur_phase]) \
+            phase_worst[cur_phase] = t_; \
     } while (0)
 
 // a tilted bike falling back: deterministic synthetic sensor words around phi0 = -15 deg
+struct Inputs {
+    int16_t ay, az, gx, noise;
+    int32_t enc;
+};
 static volatile int16_t in_ay, in_az, in_gx;
 static volatile int32_t in_enc;
+static void make_inputs(uint16_t i, uint32_t* lcg, Inputs* in) {
+    *lcg = *lcg * 1103515245UL + 12345UL;
+    int16_t noise = (int16_t)((*lcg >> 16) & 0x1FF) - 256;
+    // roll sweeps between -15 and +5 deg: ay = g sin(phi), az = g cos(phi) in 16384 LSB/g
+    int32_t phi_centi = -1500 + (int32_t)(i % 200) * 10;
+    float ph = phi_centi * 0.01f * 0.0174533f;
+    in_ay = (int16_t)(16384.0f * sinf(ph)) + noise;
+    in_az = (int16_t)(16384.0f * cosf(ph)) - noise / 2;
+    in_gx = (int16_t)(1310 + noise);
+    in_enc = (int32_t)(i % 50) - 25;
+    in->ay = in_ay; in->az = in_az; in->gx = in_gx; in->enc = in_enc; in->noise = noise;
+}
+
+// The fixed and the float objects together (1,830 B of .data/.bss) left the stack ~200 B of the 2 KiB:
+// it ran into the ControlStep and overwrote its gyro and encoder scales (and at times its cached dt)
+// on every step, so the step ran on garbage constants. Each pass now owns its objects as locals: the
+// two sets use the same RAM in turn (margin ~600 B). Both passes see the same inputs (the generator
+// restarts), and each chain feeds only itself.
+static __attribute__((noinline)) void run_fixed() {
+    ControlStep cs;
+    KalmanQ kq;
+    FuzzyQ fq;
+    PidQ pq;
+    AccelRollQ arq;  // the compensated accelerometer roll (accel_roll_q.h), on at the bench's 10 km/h
+    arq.set_speed(2.778);
+    arq.set_imu_height(0.4);
+    uint32_t lcg = 12345;
+    int32_t phase_q = 0;
+    int32_t delta_ref_q = 0;
+    Inputs in;
+    for (uint16_t i = 0; i < 400; ++i) {
+        make_inputs(i, &lcg, &in);
+        bool outer = (phase_q == 0);
+        first = (i == 0);
+        cur_phase = (uint8_t)phase_q;
+        MEASURE(outer ? ST_STEP : ST_STEP_INNER, 0, cs.step(in.ay, in.az, in.gx, in.enc, 1000));
+        int32_t acc_q = 0;
+        MEASURE(ST_ATAN, 0, acc_q = fx::atan2_deg(in.ay, in.az));
+        {
+            int32_t gz_q = (int32_t)in.noise * 4096L, phi_prev_q = fx::mul(kq.angle, 1199381129L, 30);
+            volatile int32_t comp_q;
+            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(in.ay, in.az, fx::mul(in.gx, 8196502L, 8), gz_q, phi_prev_q, 1000));
+            (void)comp_q;
+        }
+        int32_t rate_q = fx::mul(in.gx, 8196502L, 8);
+        if (i == 0) kq.set_angle(acc_q);
+        MEASURE(ST_KALMAN, 0, kq.update(acc_q, rate_q, 2147484L));
+        if (outer) {
+            int32_t phi_q = fx::mul(kq.angle, 1199381129L, 30);
+            fq.errors(0, phi_q);
+            MEASURE(ST_CRITIC, 0, fq.adapt());
+            MEASURE(ST_INFER, 0, delta_ref_q = fq.infer());
+            fq.finish();
+        }
+        int32_t delta_q = fx::mul(in.enc, 539721508L, 8);
+        MEASURE(ST_PID, 0, pq.update(delta_ref_q, delta_q, 2147484L));
+        if (++phase_q >= 10) phase_q = 0;
+    }
+}
+
+static __attribute__((noinline)) void run_float() {
+    ControlStepF csf;
+    KalmanF kf;
+    FuzzyF ff;
+    PidF pf;
+    csf.init(); kf.init(); ff.init(); pf.init();
+    ar_gx_prev_f = 0;
+    uint32_t lcg = 12345;
+    int32_t phase_q = 0;
+    float delta_ref_f = 0;
+    Inputs in;
+    for (uint16_t i = 0; i < 400; ++i) {
+        make_inputs(i, &lcg, &in);
+        bool outer = (phase_q == 0);
+        first = (i == 0);
+        MEASURE(outer ? ST_STEP : ST_STEP_INNER, 1, csf.step(in.ay, in.az, in.gx, in.enc, 1000));
+        float acc_f = 0;
+        MEASURE(ST_ATAN, 1, acc_f = atan2f((float)in.ay, (float)in.az) * 57.29578f);
+        {
+            float gz_f = in.noise * (1.0f / 1024.0f), phi_prev_f = kf.angle * 0.017453292f;
+            volatile float comp_f;
+            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(in.ay, in.az, in.gx * (1.0f / 131.0f), gz_f, phi_prev_f, 0.001f));
+            (void)comp_f;
+        }
+        float rate_f = in.gx * (1.0f / 131.0f);
+        if (i == 0) kf.angle = acc_f;
+        MEASURE(ST_KALMAN, 1, kf.update(acc_f, rate_f, 0.001f));
+        if (outer) {
+            float phi_f = kf.angle * 0.017453292f;
+            ff.errors(0.0f, phi_f);
+            MEASURE(ST_CRITIC, 1, ff.adapt());
+            MEASURE(ST_INFER, 1, delta_ref_f = ff.infer());
+            ff.finish();
+        }
+        float delta_f = in.enc * (6.2831853f / 800.0f);
+        MEASURE(ST_PID, 1, pf.update(delta_ref_f, delta_f, 0.001f));
+        if (++phase_q >= 10) phase_q = 0;
+    }
+}
+
+#ifdef __AVR__
+// Stack guard: the free RAM between the end of .bss and the stack is painted before the passes; the
+// bytes still painted afterwards are the stack's margin, reported so that the host rejects a run
+// whose stack reached the data (bench_cycles.py).
+extern uint8_t __heap_start;
+static const uint8_t PAINT = 0xA5;
+static void paint_free_ram() {
+    uint8_t* sp = (uint8_t*)SP;
+    for (uint8_t* p = &__heap_start; p < sp - 16; ++p) *p = PAINT;
+}
+static uint16_t stack_margin() {
+    uint16_t n = 0;
+    for (const uint8_t* p = &__heap_start; *p == PAINT && p < (const uint8_t*)RAMEND; ++p) ++n;
+    return n;
+}
+#else
+static void paint_free_ram() {}
+static uint16_t stack_margin() { return 0xFFFF; }
+#endif
 
 int main() {
     io_init();
@@ -93,68 +211,19 @@ int main() {
         uint16_t t = T_READ();
         overhead = t;
     }
-    csf.init(); kf.init(); ff.init(); pf.init();
-    arq.set_speed(2.778);
-    arq.set_imu_height(0.4);
-    uint32_t lcg = 12345;
-    int32_t phase_q = 0;
-    float delta_ref_f = 0;
-    int32_t delta_ref_q = 0;
-    for (uint16_t i = 0; i < 400; ++i) {
-        lcg = lcg * 1103515245UL + 12345UL;
-        int16_t noise = (int16_t)((lcg >> 16) & 0x1FF) - 256;
-        // roll sweeps between -15 and +5 deg: ay = g sin(phi), az = g cos(phi) in 16384 LSB/g
-        int32_t phi_centi = -1500 + (int32_t)(i % 200) * 10;
-        float ph = phi_centi * 0.01f * 0.0174533f;
-        in_ay = (int16_t)(16384.0f * sinf(ph)) + noise;
-        in_az = (int16_t)(16384.0f * cosf(ph)) - noise / 2;
-        in_gx = (int16_t)(1310 + noise);
-        in_enc = (int32_t)(i % 50) - 25;
-        int16_t ay = in_ay, az = in_az, gx = in_gx;
-        int32_t enc = in_enc;
-        bool outer = (phase_q == 0);
-        first = (i == 0);
-
-        MEASURE(outer ? ST_STEP : ST_STEP_INNER, 0, cs.step(ay, az, gx, enc, 1000));
-        MEASURE(outer ? ST_STEP : ST_STEP_INNER, 1, csf.step(ay, az, gx, enc, 1000));
-
-        int32_t acc_q = 0;
-        float acc_f = 0;
-        MEASURE(ST_ATAN, 0, acc_q = fx::atan2_deg(ay, az));
-        MEASURE(ST_ATAN, 1, acc_f = atan2f((float)ay, (float)az) * 57.29578f);
-        {
-            int32_t gz_q = (int32_t)noise * 4096L, phi_prev_q = fx::mul(kq.angle, 1199381129L, 30);
-            float gz_f = noise * (1.0f / 1024.0f), phi_prev_f = kf.angle * 0.017453292f;
-            volatile int32_t comp_q;
-            volatile float comp_f;
-            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(ay, az, fx::mul(gx, 8196502L, 8), gz_q, phi_prev_q, 1000));
-            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(ay, az, gx * (1.0f / 131.0f), gz_f, phi_prev_f, 0.001f));
-            (void)comp_q;
-            (void)comp_f;
-        }
-        int32_t rate_q = fx::mul(gx, 8196502L, 8);
-        float rate_f = gx * (1.0f / 131.0f);
-        if (i == 0) { kq.set_angle(acc_q); kf.angle = acc_f; }
-        MEASURE(ST_KALMAN, 0, kq.update(acc_q, rate_q, 2147484L));
-        MEASURE(ST_KALMAN, 1, kf.update(acc_f, rate_f, 0.001f));
-        if (outer) {
-            int32_t phi_q = fx::mul(kq.angle, 1199381129L, 30);
-            float phi_f = kf.angle * 0.017453292f;
-            fq.errors(0, phi_q);
-            ff.errors(0.0f, phi_f);
-            MEASURE(ST_CRITIC, 0, fq.adapt());
-            MEASURE(ST_CRITIC, 1, ff.adapt());
-            MEASURE(ST_INFER, 0, delta_ref_q = fq.infer());
-            MEASURE(ST_INFER, 1, delta_ref_f = ff.infer());
-            fq.finish();
-            ff.finish();
-        }
-        int32_t delta_q = fx::mul(enc, 539721508L, 8);
-        float delta_f = enc * (6.2831853f / 800.0f);
-        MEASURE(ST_PID, 0, pq.update(delta_ref_q, delta_q, 2147484L));
-        MEASURE(ST_PID, 1, pf.update(delta_ref_f, delta_f, 0.001f));
-        if (++phase_q >= 10) phase_q = 0;
+    paint_free_ram();
+    run_fixed();
+    run_float();
+    for (uint8_t k = 0; k < 10; ++k) {
+        io_puts("phase ");
+        io_putl(k);
+        io_putc(' ');
+        io_putl(phase_worst[k]);
+        io_putc('\n');
     }
+    io_puts("stack_margin ");
+    io_putl(stack_margin());
+    io_putc('\n');
     io_puts("overhead ");
     io_putl(overhead);
     io_putc('\n');

@@ -65,11 +65,35 @@ def run_simavr(elf: Path, timeout: float = 300.0) -> list[str]:
     return lines
 
 
-def measure_cycles(work_dir: str | Path | None = None) -> dict:
-    """{stage: {"fixed": cycles, "float": cycles}} including "control_step" (an outer-loop tick)."""
+# RAM the benchmark's stack must never have reached (bytes): below it the run's figures are suspect
+STACK_MARGIN_MIN = 32
+
+
+def check_stack_margin(lines: list[str]) -> int:
+    """The "stack_margin <bytes>" the benchmark reports; BikectlError if missing or below the minimum."""
+    for s in lines:
+        parts = s.split()
+        if len(parts) == 2 and parts[0] == "stack_margin" and parts[1].isdigit():
+            margin = int(parts[1])
+            if margin < STACK_MARGIN_MIN:
+                raise BikectlError(f"the benchmark's stack came within {margin} B of its data (minimum "
+                                   f"{STACK_MARGIN_MIN} B): its figures are unreliable; reduce the RAM of "
+                                   "firmware/bench/bench.cpp")
+            return margin
+    raise BikectlError("the benchmark reported no stack_margin line: rebuild firmware/bench/bench.cpp")
+
+
+def _run_bench(work_dir: str | Path | None) -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         elf = build_avr("bench", Path(work_dir or tmp), [FIRMWARE / "bench" / "float_twin.cpp"])
         lines = run_simavr(elf)
+    check_stack_margin(lines)
+    return lines
+
+
+def measure_cycles(work_dir: str | Path | None = None) -> dict:
+    """{stage: {"fixed": cycles, "float": cycles}} including "control_step" (an outer-loop tick)."""
+    lines = _run_bench(work_dir)
     out = {}
     for s in lines:
         parts = s.split()
@@ -78,6 +102,18 @@ def measure_cycles(work_dir: str | Path | None = None) -> dict:
     if "control_step" not in out:
         raise BikectlError("the benchmark printed no control_step figure")
     return out
+
+
+def measure_step_phases(work_dir: str | Path | None = None) -> list[int]:
+    """The fixed control step's worst cycles at each step of the outer period (index 0: the outer tick)."""
+    phases = {}
+    for s in _run_bench(work_dir):
+        parts = s.split()
+        if len(parts) == 3 and parts[0] == "phase":
+            phases[int(parts[1])] = int(parts[2])
+    if not phases:
+        raise BikectlError("the benchmark printed no per-phase figures")
+    return [phases[k] for k in sorted(phases)]
 
 
 def format_table(res: dict) -> str:

@@ -2,6 +2,7 @@
 import pytest
 
 from bikectl import bench_cycles
+from bikectl.errors import BikectlError
 
 # What the core guarantees today (docs/fixed_point.md): every step of the 400-step run, outer tick or
 # not, within 500 us at 16 MHz (half of a 1 kHz period, a quarter of the bike firmware's 2 ms); the
@@ -47,3 +48,23 @@ def test_control_step_within_budget(cycles):
     # issue 3's budget, for every step: the outer tick's work is spread over the steps that follow it
     assert cycles["control_step"]["fixed"] <= bench_cycles.BUDGET_CYCLES
     assert cycles["control_step_inner"]["fixed"] <= bench_cycles.BUDGET_CYCLES
+
+
+def test_a_run_whose_stack_reached_its_data_is_rejected():
+    # the benchmark's figures are only worth something if its stack stayed clear of .bss (it once
+    # overwrote the ControlStep's scales on every step)
+    assert bench_cycles.check_stack_margin(["cycles x 1 2", "stack_margin 600", "done"]) == 600
+    with pytest.raises(BikectlError, match="stack came within 4 B"):
+        bench_cycles.check_stack_margin(["stack_margin 4", "done"])
+    with pytest.raises(BikectlError, match="no stack_margin"):
+        bench_cycles.check_stack_margin(["cycles x 1 2", "done"])
+
+
+@pytest.mark.vuno
+def test_step_phases_reported_and_consistent_with_the_worst_steps(cycles):
+    phases = bench_cycles.measure_step_phases()
+    assert len(phases) == 10  # the bench's decimation
+    assert phases[0] == cycles["control_step"]["fixed"]  # the outer tick
+    assert max(phases[1:]) == cycles["control_step_inner"]["fixed"]
+    # the last two steps of the outer period carry no fuzzy slice: the per-step base
+    assert max(phases[8:]) < min(phases[:8])
