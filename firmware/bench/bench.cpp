@@ -34,7 +34,7 @@ static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_
     return atan2f(ay + a * az, az - a * ay) * 57.29578f;
 }
 
-enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_STEP_FIRST, ST_N };
+enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_KALMAN_STEADY, ST_STEP_FIRST, ST_N };
 // Stage names in flash: a stack that runs into .bss corrupts the figures silently (see run_fixed).
 #ifdef __AVR__
 #define NAME_READ_CHAR(p) ((char)pgm_read_byte(p))
@@ -51,8 +51,9 @@ static const char N_PID[] FX_PROGMEM = "pid";
 static const char N_STEP[] FX_PROGMEM = "control_step";
 static const char N_INNER[] FX_PROGMEM = "control_step_inner";
 static const char N_COMP[] FX_PROGMEM = "accel_roll_compensated";
+static const char N_KSTEADY[] FX_PROGMEM = "kalman_steady";
 static const char N_FIRST[] FX_PROGMEM = "control_step_first";
-static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP,
+static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP, N_KSTEADY,
                                                    N_FIRST};
 static void puts_flash(const char* p) {
     for (char c = NAME_READ_CHAR(p); c; c = NAME_READ_CHAR(++p)) io_putc(c);
@@ -101,6 +102,22 @@ static void make_inputs(uint16_t i, uint32_t* lcg, Inputs* in) {
 // on every step, so the step ran on garbage constants. Each pass now owns its objects as locals: the
 // two sets use the same RAM in turn (margin ~600 B). Both passes see the same inputs (the generator
 // restarts), and each chain feeds only itself.
+// The Kalman filter once its covariance has reached its fixed point (about 2,600 steps of 1 ms with
+// the default parameters: KalmanQ skips the covariance and the gains from then on): worst of the
+// last 100 of 2,600 more steps, on the same noisy inputs.
+template <class K, class T>
+static void kalman_steady(K& k, T dt, uint8_t which) {
+    uint32_t lcg = 12345;
+    Inputs in;
+    first = false;
+    for (uint16_t i = 0; i < 2600; ++i) {
+        make_inputs(i, &lcg, &in);
+        T ang = (T)k.angle + (T)(in.noise / 64), rate = (T)in.noise;
+        if (i < 2500) k.update(ang, rate, dt);
+        else MEASURE(ST_KALMAN_STEADY, which, k.update(ang, rate, dt));
+    }
+}
+
 static __attribute__((noinline)) void run_fixed() {
     ControlStep cs;
     KalmanQ kq;
@@ -141,6 +158,7 @@ static __attribute__((noinline)) void run_fixed() {
         MEASURE(ST_PID, 0, pq.update(delta_ref_q, delta_q, 2147484L));
         if (++phase_q >= 10) phase_q = 0;
     }
+    kalman_steady(kq, (int32_t)2147484L, 0);
 }
 
 static __attribute__((noinline)) void run_float() {
@@ -181,6 +199,7 @@ static __attribute__((noinline)) void run_float() {
         MEASURE(ST_PID, 1, pf.update(delta_ref_f, delta_f, 0.001f));
         if (++phase_q >= 10) phase_q = 0;
     }
+    kalman_steady(kf, 0.001f, 1);
 }
 
 #ifdef __AVR__

@@ -2,7 +2,7 @@
 
 // Defaults of the paper (eq 28-29): q_angle 0.001, q_bias 0.003, r 0.03, in FXQ_P (Q30).
 // round(0.001 * 2^30) = 1073742, round(0.003 * 2^30) = 3221225, round(0.03 * 2^30) = 32212255.
-KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0) {
+KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0), p_steady(false) {
     reset();
 }
 
@@ -11,6 +11,7 @@ void KalmanQ::reset() {
     P[0][0] = P[0][1] = P[1][0] = P[1][1] = 0;
     K0 = 0;
     K1 = 0;
+    p_steady = false;
 }
 
 void KalmanQ::set_angle(int32_t a) { angle = a; }
@@ -40,19 +41,12 @@ static __attribute__((noinline)) int32_t times_k1(int32_t x, int32_t k1) {
     return k1 >= 0 ? p : fx::neg(p);
 }
 
-int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
+// The covariance and the gains (predict + update of P): they depend on P, dt and the parameters only,
+// never on the measurements. Sets p_steady when P comes out unchanged.
+void KalmanQ::update_covariance(int32_t dt, uint16_t d24) {
     using namespace fx;
-    if (dt != dt_cached) {  // the loop period is constant in practice: once per change
-        qb_dt = mul(q_bias, dt, FXQ_DT);
-        dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
-        dt_cached = dt;
-    }
-    const uint16_t d24 = dt24;
     // predict (P01 and P10 are equal: same start, same updates, kept as one value)
     int32_t P00 = P[0][0], P01 = P[0][1], P11 = P[1][1];
-    int32_t rt = sub(new_rate, bias);
-    rate = rt;
-    int32_t ang = add(angle, times_dt(rt, dt, d24));
     int32_t dtP11 = times_dt(P11, dt, d24);
     P00 = add(P00, times_dt(add(sub(sub(dtP11, P01), P01), q_angle), dt, d24));
     P01 = sub(P01, dtP11);
@@ -71,13 +65,37 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         k0 = udiv_q16(m00, (uint32_t)S);
         k1 = div_frac(P01, S, 16);  // |K1| >= 1: only with extreme parameters
     }
-    int32_t y = sub(new_angle, ang);
-    angle = add(ang, mulw(y, k0));
-    bias = add(bias, times_k1(y, k1));
-    P[0][0] = sub(P00, mulw(P00, k0));
-    P[0][1] = P[1][0] = sub(P01, mulw(P01, k0));  // = P01 - K1 P00 in exact arithmetic
-    P[1][1] = sub(P11, times_k1(P01, k1));
+    // each new P against the old one still in memory: one flag live across the products, no copies
+    int32_t n = sub(P00, mulw(P00, k0));
+    bool same = n == P[0][0];
+    P[0][0] = n;
+    n = sub(P01, mulw(P01, k0));  // = P01 - K1 P00 in exact arithmetic
+    same = same && n == P[0][1];
+    P[0][1] = P[1][0] = n;
+    n = sub(P11, times_k1(P01, k1));
+    same = same && n == P[1][1];
+    P[1][1] = n;
     K0 = k0;
     K1 = k1;
+    p_steady = same;
+}
+
+int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
+    using namespace fx;
+    if (dt != dt_cached) {  // the loop period is constant in practice: once per change
+        qb_dt = mul(q_bias, dt, FXQ_DT);
+        dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
+        dt_cached = dt;
+        p_steady = false;
+    }
+    const uint16_t d24 = dt24;
+    // once P has reached its fixed point, the same P and gains as the last update (~1,300 cycles less)
+    if (!p_steady) update_covariance(dt, d24);
+    int32_t rt = sub(new_rate, bias);
+    rate = rt;
+    int32_t ang = add(angle, times_dt(rt, dt, d24));
+    int32_t y = sub(new_angle, ang);
+    angle = add(ang, mulw(y, K0));
+    bias = add(bias, times_k1(y, K1));
     return angle;
 }

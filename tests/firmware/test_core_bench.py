@@ -42,8 +42,8 @@ def test_stages_within_their_ceilings(cycles):
 
 
 @pytest.mark.vuno
-@pytest.mark.xfail(strict=True, reason="not met yet: worst steps ~5,950 (outer tick) / ~6,300 cycles (see "
-                                       "docs/fixed_point.md)")
+@pytest.mark.xfail(strict=True, reason="not met yet: worst steps ~6,070 (outer tick) / ~6,430 cycles, per-step "
+                                       "base ~4,570 (see docs/fixed_point.md)")
 def test_control_step_within_budget(cycles):
     # issue 3's budget, for every step: the outer tick's work is spread over the steps that follow it
     assert cycles["control_step"]["fixed"] <= bench_cycles.BUDGET_CYCLES
@@ -68,3 +68,9 @@ def test_step_phases_reported_and_consistent_with_the_worst_steps(cycles):
     assert max(phases[1:]) == cycles["control_step_inner"]["fixed"]
     # the last two steps of the outer period carry no fuzzy slice: the per-step base
     assert max(phases[8:]) < min(phases[:8])
+
+
+@pytest.mark.vuno
+def test_kalman_skips_its_steady_covariance(cycles):
+    # after ~2,600 steps P is at its fixed point: the update is the state part only (measured ~520)
+    assert cycles["kalman_steady"]["fixed"] * 3 < cycles["kalman"]["fixed"], cycles["kalman_steady"]

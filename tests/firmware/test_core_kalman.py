@@ -78,3 +78,18 @@ def test_saturates_never_wraps(fxlib, angle, rate, dt):
             assert out > 0
         if angle < -600 and rate < -600:
             assert out < 0
+
+
+def test_steady_covariance_shortcut_is_bit_exact(fxlib):
+    # Once P reaches its fixed point (~2,600 steps of 1 ms with the defaults) KalmanQ skips the covariance
+    # and the gains. A twin that re-applies the same parameters every step (which forces the full update)
+    # must agree to the bit, state and P, before and long after that point.
+    rng = np.random.default_rng(11)
+    fast, full = fc.FixedKalman(fxlib), fc.FixedKalman(fxlib)
+    for k in range(4000):
+        acc, gyro = -5.0 + rng.normal(0, 1.0), 0.7 + rng.normal(0, 0.3)
+        full.set_params(0.001, 0.003, 0.03)
+        fast.step(acc, gyro, 0.001)
+        full.step(acc, gyro, 0.001)
+        assert fast.state_q() == full.state_q(), k
+    assert fast.state_q()[3:] != [0, 0, 0, 0]
