@@ -1,5 +1,5 @@
-// hal.h on the ATmega328P (Arduino UNO, 16 MHz). Register-level: no Arduino library but the core's
-// Timer0 (millis) is left alone.
+// hal.h on the ATmega328P (Arduino UNO, 16 MHz). Register-level, no Arduino library; Timer0 is unused
+// (main.cpp skips the core's init(), millis_now() counts control ticks).
 #include "hal.h"
 #include "pins.h"
 #include <avr/eeprom.h>
