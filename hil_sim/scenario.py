@@ -207,6 +207,23 @@ def _expect(where: str, key: str, value, kind, choices=None, positive=False, non
     raise AssertionError(kind)
 
 
+def _tables(where: str, data: dict, key: str):
+    """The tables of an array of tables [[key]] (one [key] table is accepted as one), each with the place
+    that error messages name: [(where [[key]] #n, table), ...]."""
+    items = data[key]
+    if isinstance(items, dict):
+        items = [items]
+    if not isinstance(items, list):
+        raise ScenarioError(f"{where}: '{key}' must be an array of tables ([[{key}]])")
+    out = []
+    for i, item in enumerate(items):
+        w = f"{where} [[{key}]] #{i + 1}"
+        if not isinstance(item, dict):
+            raise ScenarioError(f"{w}: must be a table")
+        out.append((w, item))
+    return out
+
+
 def _check_keys(where: str, table: dict, allowed) -> None:
     unknown = sorted(set(table) - set(allowed))
     if unknown:
@@ -278,16 +295,8 @@ def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
         kw["controller_params"] = params
     for key, cls in (("disturbance", Disturbance), ("speed_change", SpeedChange)):
         if key in data:
-            items = data[key]
-            if isinstance(items, dict):
-                items = [items]
-            if not isinstance(items, list):
-                raise ScenarioError(f"{where}: '{key}' must be an array of tables ([[{key}]])")
             out = []
-            for i, item in enumerate(items):
-                w = f"{where} [[{key}]] #{i + 1}"
-                if not isinstance(item, dict):
-                    raise ScenarioError(f"{w}: must be a table")
+            for w, item in _tables(where, data, key):
                 names = [f.name for f in fields(cls)]
                 _check_keys(w, item, names)
                 missing = [n for n in names if n not in item]
@@ -299,17 +308,7 @@ def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
         # [[fault]]: timed events for firmware-in-the-loop runs (hil_sim/events.py); a push and a speed change
         # are physics, so they join the disturbances and speed changes that the reference loop runs too.
         from .events import fault_from_dict
-        items = data["fault"]
-        if isinstance(items, dict):
-            items = [items]
-        if not isinstance(items, list):
-            raise ScenarioError(f"{where}: 'fault' must be an array of tables ([[fault]])")
-        faults = []
-        for i, item in enumerate(items):
-            w = f"{where} [[fault]] #{i + 1}"
-            if not isinstance(item, dict):
-                raise ScenarioError(f"{w}: must be a table")
-            faults.append(fault_from_dict(item, w, _expect))
+        faults = [fault_from_dict(item, w, _expect) for w, item in _tables(where, data, "fault")]
         for f in faults:
             if f.kind == "push":
                 kw["disturbance"] = kw.get("disturbance", ()) + (Disturbance(f.start_s, f.duration_s, f.roll_torque_Nm),)
