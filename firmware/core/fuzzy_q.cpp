@@ -131,23 +131,81 @@ void FuzzyQ::adapt_prepare() {
     adapt_on = true;
 }
 
-// dst[m] += x[m] * w for m = 0..2: a rule's consequents += gm_m w (critic), A_m += a_mj w (inference).
-// Out of line: one short body the compiler keeps in registers, in flash once.
-static __attribute__((noinline)) void add3_mulw(int32_t* dst, const int32_t* x, uint16_t w) {
-    for (uint8_t m = 0; m < 3; ++m) dst[m] = fx::add(dst[m], fx::mulw(x[m], w));
+// *d = add(*d, mulw(*x, w)), then d and x step to the next int32: the multiply-accumulate of the critic
+// update and the inference (54 per tick). On the AVR in one asm block: the 32x16 product with the
+// rounding constant 2^15 (as fx::umul32x16_c; byte 0 of the sum never carries, so only byte 1 is
+// kept), the sign correction of mulw, the saturating add (as fx::add), the pointers post-incremented.
+static FX_INLINE void mac1(int32_t*& d, const int32_t*& x, uint16_t w) {
+#ifdef __AVR__
+    uint32_t v, r;
+    uint8_t lo, z;
+    __asm__ volatile(
+        "ld %A[v], Z+\n\t" "ld %B[v], Z+\n\t" "ld %C[v], Z+\n\t" "ld %D[v], Z+\n\t"
+        "ldi %[lo], 0x80\n\t" "clr %[z]\n\t"
+        "clr %A[r]\n\t" "clr %B[r]\n\t" "clr %C[r]\n\t" "clr %D[r]\n\t"
+        "mul %A[v], %A[w]\n\t" "add %[lo], r1\n\t" "adc %A[r], %[z]\n\t"
+        "mul %B[v], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %A[v], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %C[v], %A[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %B[v], %B[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %D[v], %A[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %C[v], %B[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %D[v], %B[w]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
+        "clr r1\n\t"
+        // x < 0: the product of its bit pattern is 2^32 w too large (2^16 w after the >> 16)
+        "sbrs %D[v], 7\n\t" "rjmp 1f\n\t" "sub %C[r], %A[w]\n\t" "sbc %D[r], %B[w]\n\t"
+        "1:\n\t"
+        "ld %A[v], X+\n\t" "ld %B[v], X+\n\t" "ld %C[v], X+\n\t" "ld %D[v], X\n\t"
+        "add %A[v], %A[r]\n\t" "adc %B[v], %B[r]\n\t" "adc %C[v], %C[r]\n\t" "adc %D[v], %D[r]\n\t"
+        // signed overflow: the sign bit is wrong; MAX when it is set, else MIN (as FX_ASM_SAT_TAIL)
+        "brvc 2f\n\t" "bst %D[v], 7\n\t" "ldi %[lo], 0xFF\n\t" "mov %A[v], %[lo]\n\t" "mov %B[v], %[lo]\n\t"
+        "mov %C[v], %[lo]\n\t" "ldi %[lo], 0x7F\n\t" "mov %D[v], %[lo]\n\t" "brts 2f\n\t"
+        "com %A[v]\n\t" "com %B[v]\n\t" "com %C[v]\n\t" "com %D[v]\n\t"
+        "2:\n\t"
+        "st X, %D[v]\n\t" "st -X, %C[v]\n\t" "st -X, %B[v]\n\t" "st -X, %A[v]\n\t" "adiw r26, 4"
+        : [v] "=&r"(v), [r] "=&r"(r), [lo] "=&d"(lo), [z] "=&r"(z), "+x"(d), "+z"(x)
+        : [w] "r"(w)
+        : "r0", "memory");
+#else
+    *d = fx::add(*d, fx::mulw(*x, w));
+    ++d;
+    ++x;
+#endif
+}
+
+// The critic update of rules j = 0..n-1 (from a[j0], wn[j0]): a_mj += gm_m wn_j where wn_j != 0.
+static __attribute__((noinline)) void mac_critic(int32_t* a, const int32_t* gm, const uint16_t* w, uint8_t n) {
+    do {
+        uint16_t wj = *w++;
+        if (wj) {
+            const int32_t* x = gm;
+            mac1(a, x, wj); mac1(a, x, wj); mac1(a, x, wj);
+        } else {
+            a += 3;
+        }
+    } while (--n);
+}
+
+// The inference's sums over rules j = 0..n-1 (from a[j0], w[j0]): A_m += a_mj w_j where w_j != 0.
+static __attribute__((noinline)) void mac_infer(int32_t* A, const int32_t* a, const uint16_t* w, uint8_t n) {
+    do {
+        uint16_t wj = *w++;
+        if (wj) {
+            int32_t* d = A;
+            mac1(d, a, wj); mac1(d, a, wj); mac1(d, a, wj);
+        } else {
+            a += 3;
+        }
+    } while (--n);
 }
 
 void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
     using namespace fx;
     if (!adapt_on) return;
-    for (uint8_t j = j0; j < j1; ++j) {
-        uint16_t wj = wn[j];
-        if (wj == 0) continue;
-        int32_t* aj = a[j];
-        add3_mulw(aj, gm, wj);
-        if (a_max)
-            for (uint8_t m = 0; m < 3; ++m) aj[m] = clamp(aj[m], -a_max, a_max);
-    }
+    mac_critic(a[j0], gm, &wn[j0], (uint8_t)(j1 - j0));
+    if (a_max)
+        for (uint8_t j = j0; j < j1; ++j)
+            for (uint8_t m = 0; m < 3; ++m) a[j][m] = clamp(a[j][m], -a_max, a_max);
 }
 
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
@@ -203,14 +261,9 @@ void FuzzyQ::normalize() {
 
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
 void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
-    using namespace fx;
     if (j0 == 0) A[0] = A[1] = A[2] = 0;
-    for (uint8_t j = j0; j < j1; ++j) {
-        uint16_t wj = w[j];
-        wn[j] = wj;
-        if (wj == 0) continue;
-        add3_mulw(A, a[j], wj);
-    }
+    mac_infer(A, a[j0], &w[j0], (uint8_t)(j1 - j0));
+    for (uint8_t j = j0; j < j1; ++j) wn[j] = w[j];
 }
 
 // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de
