@@ -131,17 +131,20 @@ void FuzzyQ::adapt_prepare() {
     adapt_on = true;
 }
 
-// *d = add(*d, mulw(*x, w)), then d and x step to the next int32: the multiply-accumulate of the critic
-// update and the inference (54 per tick). On the AVR in one asm block: the 32x16 product with the
-// rounding constant 2^15 (as fx::umul32x16_c; byte 0 of the sum never carries, so only byte 1 is
-// kept), the sign correction of mulw, the saturating add (as fx::add), the pointers post-incremented.
-static FX_INLINE void mac1(int32_t*& d, const int32_t*& x, uint16_t w) {
+// d[m] = add(d[m], mulw(x[m], w)) for m = 0..2: one rule's multiply-accumulate in the critic update
+// (d = a[j], x = gm) and in the inference (d = A, x = a[j]), 54 per tick. On the AVR one asm loop: the
+// 32x16 product with the rounding constant 2^15 (as fx::umul32x16_c; byte 0 of the sum never carries,
+// so only byte 1 is kept), the sign correction of mulw, the saturating add (as fx::add). Out of line
+// (in flash once) and without register saves: the call costs ~15 cycles, not the ~80 of a C body.
+static __attribute__((noinline)) void mac3(int32_t* d, const int32_t* x, uint16_t w) {
 #ifdef __AVR__
     uint32_t v, r;
-    uint8_t lo, z;
+    uint8_t lo, z, n = 3;
     __asm__ volatile(
+        "clr %[z]\n\t"
+        "1:\n\t"
         "ld %A[v], Z+\n\t" "ld %B[v], Z+\n\t" "ld %C[v], Z+\n\t" "ld %D[v], Z+\n\t"
-        "ldi %[lo], 0x80\n\t" "clr %[z]\n\t"
+        "ldi %[lo], 0x80\n\t"
         "clr %A[r]\n\t" "clr %B[r]\n\t" "clr %C[r]\n\t" "clr %D[r]\n\t"
         "mul %A[v], %A[w]\n\t" "add %[lo], r1\n\t" "adc %A[r], %[z]\n\t"
         "mul %B[v], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
@@ -151,58 +154,32 @@ static FX_INLINE void mac1(int32_t*& d, const int32_t*& x, uint16_t w) {
         "mul %D[v], %A[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
         "mul %C[v], %B[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
         "mul %D[v], %B[w]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
-        "clr r1\n\t"
         // x < 0: the product of its bit pattern is 2^32 w too large (2^16 w after the >> 16)
-        "sbrs %D[v], 7\n\t" "rjmp 1f\n\t" "sub %C[r], %A[w]\n\t" "sbc %D[r], %B[w]\n\t"
-        "1:\n\t"
+        "sbrs %D[v], 7\n\t" "rjmp 2f\n\t" "sub %C[r], %A[w]\n\t" "sbc %D[r], %B[w]\n\t"
+        "2:\n\t"
         "ld %A[v], X+\n\t" "ld %B[v], X+\n\t" "ld %C[v], X+\n\t" "ld %D[v], X\n\t"
         "add %A[v], %A[r]\n\t" "adc %B[v], %B[r]\n\t" "adc %C[v], %C[r]\n\t" "adc %D[v], %D[r]\n\t"
         // signed overflow: the sign bit is wrong; MAX when it is set, else MIN (as FX_ASM_SAT_TAIL)
-        "brvc 2f\n\t" "bst %D[v], 7\n\t" "ldi %[lo], 0xFF\n\t" "mov %A[v], %[lo]\n\t" "mov %B[v], %[lo]\n\t"
-        "mov %C[v], %[lo]\n\t" "ldi %[lo], 0x7F\n\t" "mov %D[v], %[lo]\n\t" "brts 2f\n\t"
+        "brvc 3f\n\t" "bst %D[v], 7\n\t" "ldi %[lo], 0xFF\n\t" "mov %A[v], %[lo]\n\t" "mov %B[v], %[lo]\n\t"
+        "mov %C[v], %[lo]\n\t" "ldi %[lo], 0x7F\n\t" "mov %D[v], %[lo]\n\t" "brts 3f\n\t"
         "com %A[v]\n\t" "com %B[v]\n\t" "com %C[v]\n\t" "com %D[v]\n\t"
-        "2:\n\t"
-        "st X, %D[v]\n\t" "st -X, %C[v]\n\t" "st -X, %B[v]\n\t" "st -X, %A[v]\n\t" "adiw r26, 4"
-        : [v] "=&r"(v), [r] "=&r"(r), [lo] "=&d"(lo), [z] "=&r"(z), "+x"(d), "+z"(x)
+        "3:\n\t"
+        "st X, %D[v]\n\t" "st -X, %C[v]\n\t" "st -X, %B[v]\n\t" "st -X, %A[v]\n\t" "adiw r26, 4\n\t"
+        "dec %[n]\n\t" "breq 4f\n\t" "rjmp 1b\n\t"  // brne cannot reach back over the body
+        "4:\n\t" "clr r1"
+        : [v] "=&r"(v), [r] "=&r"(r), [lo] "=&d"(lo), [z] "=&r"(z), [n] "+r"(n), "+x"(d), "+z"(x)
         : [w] "r"(w)
         : "r0", "memory");
 #else
-    *d = fx::add(*d, fx::mulw(*x, w));
-    ++d;
-    ++x;
+    for (uint8_t m = 0; m < 3; ++m) d[m] = fx::add(d[m], fx::mulw(x[m], w));
 #endif
-}
-
-// The critic update of rules j = 0..n-1 (from a[j0], wn[j0]): a_mj += gm_m wn_j where wn_j != 0.
-static __attribute__((noinline)) void mac_critic(int32_t* a, const int32_t* gm, const uint16_t* w, uint8_t n) {
-    do {
-        uint16_t wj = *w++;
-        if (wj) {
-            const int32_t* x = gm;
-            mac1(a, x, wj); mac1(a, x, wj); mac1(a, x, wj);
-        } else {
-            a += 3;
-        }
-    } while (--n);
-}
-
-// The inference's sums over rules j = 0..n-1 (from a[j0], w[j0]): A_m += a_mj w_j where w_j != 0.
-static __attribute__((noinline)) void mac_infer(int32_t* A, const int32_t* a, const uint16_t* w, uint8_t n) {
-    do {
-        uint16_t wj = *w++;
-        if (wj) {
-            int32_t* d = A;
-            mac1(d, a, wj); mac1(d, a, wj); mac1(d, a, wj);
-        } else {
-            a += 3;
-        }
-    } while (--n);
 }
 
 void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
     using namespace fx;
     if (!adapt_on) return;
-    mac_critic(a[j0], gm, &wn[j0], (uint8_t)(j1 - j0));
+    for (uint8_t j = j0; j < j1; ++j)
+        if (wn[j]) mac3(a[j], gm, wn[j]);
     if (a_max)
         for (uint8_t j = j0; j < j1; ++j)
             for (uint8_t m = 0; m < 3; ++m) a[j][m] = clamp(a[j][m], -a_max, a_max);
@@ -226,31 +203,81 @@ static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) 
     mu[2] = sigmoid(sub(z, p.zc));
 }
 
-void FuzzyQ::weights() {
+// flatten: avr-gcc -Os would call fx::mulww out of line (9 calls with their register saves)
+__attribute__((flatten)) void FuzzyQ::weights() {
     using namespace fx;
-    // w_(3i+k) = mu_e[i] mu_de[k], written out (mulww(0, x) = 0: no test for the zero memberships)
-    const uint16_t d0 = mu_de[0], d1 = mu_de[1], d2 = mu_de[2];
+    // w_(3i+k) = mu_e[i] mu_de[k] (mulww(0, x) = 0: no test for the zero memberships)
     uint32_t sum = 0;
     uint16_t* wp = w;
-    for (uint8_t i = 0; i < 3; ++i, wp += 3) {
+    for (uint8_t i = 0; i < 3; ++i) {
         uint16_t mi = mu_e[i];
-        uint16_t v0 = mulww(mi, d0), v1 = mulww(mi, d1), v2 = mulww(mi, d2);
-        wp[0] = v0;
-        wp[1] = v1;
-        wp[2] = v2;
-        sum += (uint32_t)v0 + v1 + v2;
+        for (uint8_t k = 0; k < 3; ++k) {
+            uint16_t v = mulww(mi, mu_de[k]);
+            *wp++ = v;
+            sum += v;
+        }
     }
     wsum = sum;
 }
 
-void FuzzyQ::normalize() {
+// floor((2^32 - 1) / sum) for 0 < sum < 2^20 (9 weights < 2^16). The long division's leading quotient
+// bits are zero while the bits taken from the numerator (all ones) stay below sum, so it starts from
+// N >> t = 2^(32-t) - 1 < sum with t = 32 - floor(log2 sum) and runs t steps only (16 when sum >= 2^16,
+// the usual case; libgcc's 32/32 division runs 32). The partial remainder stays below 2^21: 3 bytes.
+static uint32_t recip_sum(uint32_t sum) {
+    uint16_t top = 0xFFFFu;  // N >> 16
+    uint8_t t = 16;
+    while (top >= sum) {  // sum < 2^16: fewer leading bits (no step when sum >= 2^16)
+        top >>= 1;
+        ++t;
+    }
+    uint32_t rem = top;
+#ifdef __AVR__
+    uint32_t q = 0xFFFFFFFFUL;  // the 32 - t leading bits that are not shifted in end as 0
+    // q collects the inverted quotient bits (as fx::udiv_q16): the carry of the comparison is 1
+    // when sum does not fit
+    __asm__(
+        "1:\n\t"
+        "sec\n\t" "rol %A[rem]\n\t" "rol %B[rem]\n\t" "rol %C[rem]\n\t"
+        "cp %A[rem], %A[sum]\n\t" "cpc %B[rem], %B[sum]\n\t" "cpc %C[rem], %C[sum]\n\t"
+        "brcs 2f\n\t"
+        "sub %A[rem], %A[sum]\n\t" "sbc %B[rem], %B[sum]\n\t" "sbc %C[rem], %C[sum]\n\t"
+        "2:\n\t"
+        "rol %A[q]\n\t" "rol %B[q]\n\t" "rol %C[q]\n\t" "rol %D[q]\n\t"
+        "dec %[t]\n\t" "brne 1b\n\t"
+        "com %A[q]\n\t" "com %B[q]\n\t" "com %C[q]\n\t" "com %D[q]"
+        : [rem] "+r"(rem), [q] "+r"(q), [t] "+d"(t)
+        : [sum] "r"(sum));
+    return q;
+#else
+    uint32_t q = 0;
+    for (; t; --t) {
+        rem = (rem << 1) | 1u;
+        q <<= 1;
+        if (rem >= sum) { rem -= sum; q |= 1u; }
+    }
+    return q;
+#endif
+}
+
+__attribute__((flatten)) void FuzzyQ::normalize() {
     uint32_t sum = wsum;
     if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
         for (uint8_t j = 0; j < 9; ++j) w[j] = UNIFORM_W;
         return;
     }
-    // one division per tick: inv = 2^32 / sum, so wn = w * inv / 2^16 (Q16)
-    uint32_t inv = 0xFFFFFFFFUL / sum;
+    // one division per tick: inv = 2^32 / sum, so wn = round(w inv / 2^16) (Q16), saturated
+    uint32_t inv = recip_sum(sum);
+    if (inv < 0x20000UL) {  // sum >= 2^15 (the usual case): w inv_hi 2^16 + w inv_lo, inv_hi 0 or 1
+        uint16_t lo = (uint16_t)inv;
+        bool hi = inv >= 0x10000UL;
+        for (uint8_t j = 0; j < 9; ++j) {
+            uint16_t wj = w[j];
+            uint32_t v = (uint32_t)fx::mulww(wj, lo) + (hi ? wj : 0u);
+            w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
+        }
+        return;
+    }
     for (uint8_t j = 0; j < 9; ++j) {
         uint16_t wj = w[j];
         if (wj == 0) continue;
@@ -262,8 +289,11 @@ void FuzzyQ::normalize() {
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
 void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     if (j0 == 0) A[0] = A[1] = A[2] = 0;
-    mac_infer(A, a[j0], &w[j0], (uint8_t)(j1 - j0));
-    for (uint8_t j = j0; j < j1; ++j) wn[j] = w[j];
+    for (uint8_t j = j0; j < j1; ++j) {
+        uint16_t wj = w[j];
+        wn[j] = wj;
+        if (wj) mac3(A, a[j], wj);
+    }
 }
 
 // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de
