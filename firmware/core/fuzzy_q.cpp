@@ -17,13 +17,13 @@ static const uint16_t UNIFORM_W = 7282;  // round(65536 / 9)
 FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
     for (uint8_t j = 0; j < 9; ++j)
         for (uint8_t m = 0; m < 3; ++m) a_init[j][m] = FX_READ_I32(&DEFAULT_A[j][m]);
-    mf[FX_INPUT_E].slope = 2293760L;      // 35
+    mf[FX_INPUT_E].slope = 143360L;       // 35 in FXQ_MF
     mf[FX_INPUT_E].centre = 53687091L;    // 0.2 rad
-    mf[FX_INPUT_E].inv_sigma = 1310720L;  // 1/0.05
-    mf[FX_INPUT_DE].slope = 2293760L;     // 35
+    mf[FX_INPUT_E].inv_sigma = 81920L;    // 1/0.05
+    mf[FX_INPUT_DE].slope = 143360L;      // 35
     mf[FX_INPUT_DE].centre = 93952410L;   // 0.35 rad/tick
-    mf[FX_INPUT_DE].inv_sigma = 436907L;  // 1/0.15
-    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mul(mf[i].slope, mf[i].centre, FXQ_RAD);
+    mf[FX_INPUT_DE].inv_sigma = 27307L;   // 1/0.15
+    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mul(mf[i].slope, mf[i].centre, FXQ_MF + FXQ_RAD - FXQ_Z);
     k1 = 838861L;    // 0.05 (paper, simulation)
     k2 = 167772L;    // 0.01
     eta = 8388608L;  // 0.5
@@ -58,10 +58,10 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
         !finite_in(sigma, 1e-3, 4.0, &err))
         return err;
     MembershipQ m;
-    fx::from_real(slope, FXQ_Z, &m.slope);
+    fx::from_real(slope, FXQ_MF, &m.slope);
     fx::from_real(centre, FXQ_RAD, &m.centre);
-    fx::from_real(1.0 / sigma, FXQ_Z, &m.inv_sigma);
-    m.zc = fx::mul(m.slope, m.centre, FXQ_RAD);
+    fx::from_real(1.0 / sigma, FXQ_MF, &m.inv_sigma);
+    m.zc = fx::mul(m.slope, m.centre, FXQ_MF + FXQ_RAD - FXQ_Z);
     mf[input] = m;
     return FX_OK;
 }
@@ -110,25 +110,89 @@ void FuzzyQ::errors(int32_t phi_ref, int32_t phi) {
     de = ticks ? fx::sub(e, e_prev) : 0;
 }
 
+// round(a * b / 2^24), saturated, ties toward +infinity (= fx::mulq<24>, bit for bit). On the AVR one asm
+// body with the whole product in registers (fx::mulq<S> goes through fx_prod in RAM and a generic
+// byte window: ~250 cycles; this ~110): columns of the 16 MULs (column k adds into bytes k, k+1, k+2;
+// byte 0 is never needed, byte 2 starts at 0x80, the rounding constant 2^23), the signed correction of
+// bytes 4..7 (as fx::smul32x32), then bytes 3..6 are the result if byte 7 is their sign extension.
+static __attribute__((noinline)) int32_t mulq24(int32_t a, int32_t b) {
+#ifdef __AVR__
+    uint32_t w;  // bytes 3..6
+    uint8_t b1, b2, b7, z;
+    __asm__(
+        "ldi %[b2], 0x80\n\t" "clr %[z]\n\t"
+        "clr %A[w]\n\t" "clr %B[w]\n\t" "clr %C[w]\n\t" "clr %D[w]\n\t" "clr %[b7]\n\t"
+        // column 0: only its high byte (byte 1) matters
+        "mul %A[a], %A[b]\n\t" "mov %[b1], r1\n\t"
+        // column 1: bytes 1, 2, 3
+        "mul %A[a], %B[b]\n\t" "add %[b1], r0\n\t" "adc %[b2], r1\n\t" "adc %A[w], %[z]\n\t"
+        "mul %B[a], %A[b]\n\t" "add %[b1], r0\n\t" "adc %[b2], r1\n\t" "adc %A[w], %[z]\n\t"
+        // column 2: bytes 2, 3, 4
+        "mul %A[a], %C[b]\n\t" "add %[b2], r0\n\t" "adc %A[w], r1\n\t" "adc %B[w], %[z]\n\t"
+        "mul %B[a], %B[b]\n\t" "add %[b2], r0\n\t" "adc %A[w], r1\n\t" "adc %B[w], %[z]\n\t"
+        "mul %C[a], %A[b]\n\t" "add %[b2], r0\n\t" "adc %A[w], r1\n\t" "adc %B[w], %[z]\n\t"
+        // column 3: bytes 3, 4, 5
+        "mul %A[a], %D[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        "mul %B[a], %C[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        "mul %C[a], %B[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        "mul %D[a], %A[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        // column 4: bytes 4, 5, 6
+        "mul %B[a], %D[b]\n\t" "add %B[w], r0\n\t" "adc %C[w], r1\n\t" "adc %D[w], %[z]\n\t"
+        "mul %C[a], %C[b]\n\t" "add %B[w], r0\n\t" "adc %C[w], r1\n\t" "adc %D[w], %[z]\n\t"
+        "mul %D[a], %B[b]\n\t" "add %B[w], r0\n\t" "adc %C[w], r1\n\t" "adc %D[w], %[z]\n\t"
+        // column 5: bytes 5, 6, 7
+        "mul %C[a], %D[b]\n\t" "add %C[w], r0\n\t" "adc %D[w], r1\n\t" "adc %[b7], %[z]\n\t"
+        "mul %D[a], %C[b]\n\t" "add %C[w], r0\n\t" "adc %D[w], r1\n\t" "adc %[b7], %[z]\n\t"
+        // column 6: bytes 6, 7
+        "mul %D[a], %D[b]\n\t" "add %D[w], r0\n\t" "adc %[b7], r1\n\t"
+        "clr r1\n\t"
+        // signed: minus 2^32 b if a < 0, minus 2^32 a if b < 0 (bytes 4..7)
+        "sbrs %D[a], 7\n\t" "rjmp 1f\n\t"
+        "sub %B[w], %A[b]\n\t" "sbc %C[w], %B[b]\n\t" "sbc %D[w], %C[b]\n\t" "sbc %[b7], %D[b]\n\t"
+        "1:\n\t"
+        "sbrs %D[b], 7\n\t" "rjmp 2f\n\t"
+        "sub %B[w], %A[a]\n\t" "sbc %C[w], %B[a]\n\t" "sbc %D[w], %C[a]\n\t" "sbc %[b7], %D[a]\n\t"
+        "2:\n\t"
+        // fits int32 iff byte 7 = the sign extension of byte 6; else MAX (byte 7 >= 0) or MIN
+        "mov %[z], %D[w]\n\t" "lsl %[z]\n\t" "sbc %[z], %[z]\n\t" "cp %[z], %[b7]\n\t" "breq 3f\n\t"
+        "ldi %[b2], 0xFF\n\t" "mov %A[w], %[b2]\n\t" "mov %B[w], %[b2]\n\t" "mov %C[w], %[b2]\n\t"
+        "ldi %[b2], 0x7F\n\t" "mov %D[w], %[b2]\n\t" "sbrs %[b7], 7\n\t" "rjmp 3f\n\t"
+        "com %A[w]\n\t" "com %B[w]\n\t" "com %C[w]\n\t" "com %D[w]\n\t"
+        "3:"
+        : [w] "=&r"(w), [b1] "=&r"(b1), [b2] "=&d"(b2), [b7] "=&r"(b7), [z] "=&r"(z)
+        : [a] "r"(a), [b] "r"(b)
+        : "r0");
+    return (int32_t)w;
+#else
+    return fx::mulq<24>(a, b);
+#endif
+}
+
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
 // terms are exactly 0 (mulw(x, 0) = 0 and the rounded shift of 0 is 0), so skipping changes no bit.
 // A consequent outside a_max is still clamped: set_a_max clamps the table when the limit shrinks.
-void FuzzyQ::adapt_prepare() {
+void FuzzyQ::critic_r() {
     using namespace fx;
     adapt_on = false;
     if (!critic) { r = 0; return; }  // the fixed FIS has no critic (as the reference: r = 0)
     // r = k1 e + k2 de (eq 15), FXQ_RAD
-    r = add(mulq<FXQ_K>(k1, e), mulq<FXQ_K>(k2, de));
-    if (ticks == 0) return;  // no previous action to judge yet
+    r = add(mulq24(k1, e), mulq24(k2, de));  // FXQ_K = 24
+    adapt_on = ticks != 0;  // on the first tick there is no previous action to judge yet
+}
+
+void FuzzyQ::critic_g() {
+    using namespace fx;
+    if (!adapt_on) return;
     // g = s * eta * r, then a[j][m] += g * x_prev[m] * wn_prev[j] with x_prev = (1, e_prev, de_prev)
-    int32_t g = mulq<FXQ_K>(eta, r);
+    int32_t g = mulq24(eta, r);
     if (s < 0) g = neg(g);
     // g_m in FXQ_RAD (rad of delta per unit of coefficient), then rounded to the consequents' FXQ_A
     // once, so that each rule's increment is one 32x16 product by its weight
     gm[0] = rshift_round_c<FXQ_RAD - FXQ_A>(g);
-    gm[1] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq<FXQ_RAD>(g, e_prev));
-    gm[2] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq<FXQ_RAD>(g, de_prev));
-    adapt_on = true;
+    // g x_prev / 2^28 as g (x_prev / 2^4) / 2^24: x_prev in Q24 (6e-8 rad) for the fast product,
+    // saturating where the Q28 product did
+    gm[1] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq24(g, asr_c<4>(e_prev)));
+    gm[2] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq24(g, asr_c<4>(de_prev)));
 }
 
 // d[m] = add(d[m], mulw(x[m], w)) for m = 0..2: one rule's multiply-accumulate in the critic update
@@ -189,22 +253,27 @@ void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
 // terms are exactly 0 (mulw(x, 0) = 0), so skipping changes no bit. A consequent outside a_max is
 // still clamped: set_a_max clamps the table when the limit shrinks.
 void FuzzyQ::adapt() {
-    adapt_prepare();
+    critic_r();
+    critic_g();
     adapt_rules(0, 9);
 }
 
-static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
+// N(x) = sigmoid(-slope (x + c)), P(x) = sigmoid(slope (x - c)): one product slope*x for both
+// sigmoids, slope*c is cached
+static void memberships_np(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
     using namespace fx;
-    // N(x) = sigmoid(-slope (x + c)), Z(x) = exp(-(x/sigma)^2 / 2), P(x) = sigmoid(slope (x - c)):
-    // one product slope*x for both sigmoids, slope*c is cached
-    int32_t z = mulq<FXQ_RAD>(p.slope, x);
+    int32_t z = mulq24(p.slope, x);  // FXQ_MF + FXQ_RAD - 24 = FXQ_Z
     mu[0] = sigmoid(neg(add(z, p.zc)));
-    mu[1] = gauss(mulq<FXQ_RAD>(p.inv_sigma, x));
     mu[2] = sigmoid(sub(z, p.zc));
 }
 
+// Z(x) = exp(-(x/sigma)^2 / 2)
+static void membership_z(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
+    mu[1] = fx::gauss(mulq24(p.inv_sigma, x));
+}
+
 // flatten: avr-gcc -Os would call fx::mulww out of line (9 calls with their register saves)
-__attribute__((flatten)) void FuzzyQ::weights() {
+__attribute__((noinline)) __attribute__((flatten)) void FuzzyQ::weights() {
     using namespace fx;
     // w_(3i+k) = mu_e[i] mu_de[k] (mulww(0, x) = 0: no test for the zero memberships)
     uint32_t sum = 0;
@@ -287,7 +356,7 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
 }
 
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
-void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
+__attribute__((noinline)) void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     if (j0 == 0) A[0] = A[1] = A[2] = 0;
     for (uint8_t j = j0; j < j1; ++j) {
         uint16_t wj = w[j];
@@ -296,17 +365,21 @@ void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     }
 }
 
-// u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de
+// u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de, summed in Q26 (the products A_m x / 2^24
+// of the fast mulq24: +-32 rad before the sum saturates), then saturated to FXQ_RAD
 int32_t FuzzyQ::output() {
     using namespace fx;
-    u = add(add(lshift_sat(A[0], FXQ_RAD - FXQ_A), mulq<FXQ_A>(A[1], e)), mulq<FXQ_A>(A[2], de));
+    int32_t u26 = add(add(lshift_sat(A[0], FXQ_RAD - 2 - FXQ_A), mulq24(A[1], e)), mulq24(A[2], de));
+    u = lshift_sat(u26, 2);
     delta_ref = clamp(u, neg(delta_max), delta_max);
     return delta_ref;
 }
 
 int32_t FuzzyQ::infer() {
-    memberships(e, mf[FX_INPUT_E], mu_e);
-    memberships(de, mf[FX_INPUT_DE], mu_de);
+    memberships_np(e, mf[FX_INPUT_E], mu_e);
+    membership_z(e, mf[FX_INPUT_E], mu_e);
+    memberships_np(de, mf[FX_INPUT_DE], mu_de);
+    membership_z(de, mf[FX_INPUT_DE], mu_de);
     weights();
     normalize();
     accumulate(0, 9);
@@ -325,16 +398,20 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
     slice = 0;
 }
 
+// The critic's part first: it needs e, de and the previous tick's weights only, and it must update rule
+// j before the inference reads a[j] and replaces wn[j].
 bool FuzzyQ::run_slice() {
     switch (slice) {
-    case 0: memberships(e, mf[FX_INPUT_E], mu_e); break;
-    case 1: memberships(de, mf[FX_INPUT_DE], mu_de); break;
-    case 2: weights(); normalize(); break;
-    case 3: adapt_prepare(); break;
-    case 4: adapt_rules(0, 5); break;
-    case 5: adapt_rules(5, 9); accumulate(0, 3); break;
-    case 6: accumulate(3, 9); break;
-    case 7: output(); finish(); break;
+    case 0: critic_r(); break;
+    case 1: critic_g(); break;
+    case 2: adapt_rules(0, 5); break;
+    case 3: adapt_rules(5, 9); break;
+    case 4: memberships_np(e, mf[FX_INPUT_E], mu_e); break;
+    case 5: membership_z(e, mf[FX_INPUT_E], mu_e); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
+    case 6: memberships_np(de, mf[FX_INPUT_DE], mu_de); break;
+    case 7: weights(); normalize(); break;
+    case 8: accumulate(0, 5); break;
+    case 9: accumulate(5, 9); output(); finish(); break;
     default: return false;
     }
     ++slice;

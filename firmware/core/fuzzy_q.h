@@ -7,16 +7,20 @@
 #define FX_INPUT_E 0
 #define FX_INPUT_DE 1
 
+// Membership slopes and 1/sigma (1/rad, <= 1000): Q12, so that slope * x (FXQ_RAD) is FXQ_Z after a
+// shift by 24, the one product shift the fuzzy tick's fast mulq24 has (fuzzy_q.cpp).
+#define FXQ_MF 12
+
 struct MembershipQ {
-    int32_t slope;      // FXQ_Z (1/rad)
+    int32_t slope;      // FXQ_MF (1/rad)
     int32_t centre;     // FXQ_RAD
-    int32_t inv_sigma;  // FXQ_Z (1/rad)
+    int32_t inv_sigma;  // FXQ_MF (1/rad)
     int32_t zc;         // slope * centre, FXQ_Z: N = sigmoid(-(slope x + zc)), P = sigmoid(slope x - zc)
 };
 
 // One outer tick of the controller runs as FX_FUZZY_SLICES slices (see FuzzyQ::run_slice), so that
 // ControlStep can spread it over the inner ticks that follow (docs/fixed_point.md).
-#define FX_FUZZY_SLICES 8
+#define FX_FUZZY_SLICES 10
 
 class FuzzyQ {
 public:
@@ -68,7 +72,8 @@ private:
     bool adapt_on;                  // this tick updates the consequents
     void weights();
     void normalize();
-    void adapt_prepare();
+    void critic_r();
+    void critic_g();
     void adapt_rules(uint8_t j0, uint8_t j1);
     void accumulate(uint8_t j0, uint8_t j1);
     int32_t output();
