@@ -272,19 +272,42 @@ static void membership_z(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
     mu[1] = fx::gauss(mulq24(p.inv_sigma, x));
 }
 
-// flatten: avr-gcc -Os would call fx::mulww out of line (9 calls with their register saves)
-__attribute__((noinline)) __attribute__((flatten)) void FuzzyQ::weights() {
-    using namespace fx;
-    // w_(3i+k) = mu_e[i] mu_de[k] (mulww(0, x) = 0: no test for the zero memberships)
+// w_(3i+k) = mulww(mu_e[i], mu_de[k]) and their sum (< 2^20). On the AVR one asm loop per i over the
+// three mu_de: the 16x16 product with the rounding constant 2^15 (as fx::mulww: byte 0 never carries,
+// so byte 1 starts at 0x80), stored, added to the 3-byte sum: ~32 cycles a weight (~65 in C).
+__attribute__((noinline)) void FuzzyQ::weights() {
     uint32_t sum = 0;
     uint16_t* wp = w;
     for (uint8_t i = 0; i < 3; ++i) {
         uint16_t mi = mu_e[i];
+#ifdef __AVR__
+        const uint16_t* dp = mu_de;
+        uint8_t n = 3, b1, z;
+        uint16_t b, v;
+        __asm__ volatile(
+            "clr %[z]\n\t"
+            "1:\n\t"
+            "ld %A[b], Z+\n\t" "ld %B[b], Z+\n\t"
+            "ldi %[b1], 0x80\n\t" "clr %A[v]\n\t" "clr %B[v]\n\t"
+            "mul %A[m], %A[b]\n\t" "add %[b1], r1\n\t" "adc %A[v], %[z]\n\t"
+            "mul %A[m], %B[b]\n\t" "add %[b1], r0\n\t" "adc %A[v], r1\n\t" "adc %B[v], %[z]\n\t"
+            "mul %B[m], %A[b]\n\t" "add %[b1], r0\n\t" "adc %A[v], r1\n\t" "adc %B[v], %[z]\n\t"
+            "mul %B[m], %B[b]\n\t" "add %A[v], r0\n\t" "adc %B[v], r1\n\t"
+            "st X+, %A[v]\n\t" "st X+, %B[v]\n\t"
+            "add %A[s], %A[v]\n\t" "adc %B[s], %B[v]\n\t" "adc %C[s], %[z]\n\t"
+            "dec %[n]\n\t" "brne 1b\n\t"
+            "clr r1"
+            : [s] "+r"(sum), [b] "=&r"(b), [v] "=&r"(v), [b1] "=&d"(b1), [z] "=&r"(z), [n] "+r"(n),
+              "+z"(dp), "+x"(wp)
+            : [m] "r"(mi)
+            : "r0", "memory");
+#else
         for (uint8_t k = 0; k < 3; ++k) {
-            uint16_t v = mulww(mi, mu_de[k]);
+            uint16_t v = fx::mulww(mi, mu_de[k]);
             *wp++ = v;
             sum += v;
         }
+#endif
     }
     wsum = sum;
 }
