@@ -312,20 +312,19 @@ __attribute__((noinline)) void FuzzyQ::weights() {
     wsum = sum;
 }
 
-// floor((2^32 - 1) / sum) for 0 < sum < 2^20 (9 weights < 2^16). The long division's leading quotient
-// bits are zero while the bits taken from the numerator (all ones) stay below sum, so it starts from
-// N >> t = 2^(32-t) - 1 < sum with t = 32 - floor(log2 sum) and runs t steps only (16 when sum >= 2^16,
-// the usual case; libgcc's 32/32 division runs 32). The partial remainder stays below 2^21: 3 bytes.
+// floor((2^32 - 1) / sum) for 2^15 <= sum < 2^20 (normalize scales a smaller sum up). The long
+// division's leading quotient bits are zero while the bits taken from the numerator (all ones) stay below
+// sum, so it starts from N >> t = 2^(32-t) - 1 < sum: t = 16 for sum >= 2^16, else 17 (libgcc's 32/32
+// division runs 32 steps). The quotient is below 2^17 and the partial remainder below 2^21: 3 bytes each.
 static uint32_t recip_sum(uint32_t sum) {
-    uint16_t top = 0xFFFFu;  // N >> 16
+    uint32_t rem = 0xFFFFu;  // N >> 16
     uint8_t t = 16;
-    while (top >= sum) {  // sum < 2^16: fewer leading bits (no step when sum >= 2^16)
-        top >>= 1;
-        ++t;
+    if (sum <= 0xFFFFu) {
+        rem = 0x7FFFu;
+        t = 17;
     }
-    uint32_t rem = top;
 #ifdef __AVR__
-    uint32_t q = 0xFFFFFFFFUL;  // the 32 - t leading bits that are not shifted in end as 0
+    uint32_t q = 0xFFFFFFFFUL;  // the leading bits that are not shifted in end as 0
     // q collects the inverted quotient bits (as fx::udiv_q16): the carry of the comparison is 1
     // when sum does not fit
     __asm__(
@@ -335,9 +334,9 @@ static uint32_t recip_sum(uint32_t sum) {
         "brcs 2f\n\t"
         "sub %A[rem], %A[sum]\n\t" "sbc %B[rem], %B[sum]\n\t" "sbc %C[rem], %C[sum]\n\t"
         "2:\n\t"
-        "rol %A[q]\n\t" "rol %B[q]\n\t" "rol %C[q]\n\t" "rol %D[q]\n\t"
+        "rol %A[q]\n\t" "rol %B[q]\n\t" "rol %C[q]\n\t"
         "dec %[t]\n\t" "brne 1b\n\t"
-        "com %A[q]\n\t" "com %B[q]\n\t" "com %C[q]\n\t" "com %D[q]"
+        "com %A[q]\n\t" "com %B[q]\n\t" "com %C[q]\n\t" "clr %D[q]"
         : [rem] "+r"(rem), [q] "+r"(q), [t] "+d"(t)
         : [sum] "r"(sum));
     return q;
@@ -352,28 +351,29 @@ static uint32_t recip_sum(uint32_t sum) {
 #endif
 }
 
+// wn_j = round(w_j 2^16 / sum) through one reciprocal: inv = floor((2^32 - 1) / sum), wn = round(w inv /
+// 2^16), saturated. A sum below 2^15 (firing strength below 0.5) is first scaled by 2^k into [2^15, 2^16)
+// together with the weights (w_j <= sum, so they stay below 2^16): the quotient is then always below
+// 2^17, w inv = w inv_lo + 2^16 w inv_hi with inv_hi 0 or 1, one 16x16 product a weight. (The error
+// stays below one LSB of wn: |w 2^k| < 2^16.)
 __attribute__((flatten)) void FuzzyQ::normalize() {
     uint32_t sum = wsum;
     if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
         for (uint8_t j = 0; j < 9; ++j) w[j] = UNIFORM_W;
         return;
     }
-    // one division per tick: inv = 2^32 / sum, so wn = round(w inv / 2^16) (Q16), saturated
-    uint32_t inv = recip_sum(sum);
-    if (inv < 0x20000UL) {  // sum >= 2^15 (the usual case): w inv_hi 2^16 + w inv_lo, inv_hi 0 or 1
-        uint16_t lo = (uint16_t)inv;
-        bool hi = inv >= 0x10000UL;
-        for (uint8_t j = 0; j < 9; ++j) {
-            uint16_t wj = w[j];
-            uint32_t v = (uint32_t)fx::mulww(wj, lo) + (hi ? wj : 0u);
-            w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
-        }
-        return;
+    uint8_t k = 0;
+    while (sum < 0x8000u) {
+        sum <<= 1;
+        ++k;
     }
+    uint32_t inv = recip_sum(sum);
+    uint16_t lo = (uint16_t)inv;
+    bool hi = inv >= 0x10000UL;
     for (uint8_t j = 0; j < 9; ++j) {
-        uint16_t wj = w[j];
-        if (wj == 0) continue;
-        uint32_t v = fx::umul32x16_hi(inv, wj, 0x8000u);  // round(w inv / 2^16)
+        if (w[j] == 0) continue;  // often most of them (an input near one membership's centre)
+        uint16_t wj = (uint16_t)(w[j] << k);
+        uint32_t v = (uint32_t)fx::mulww(wj, lo) + (hi ? wj : 0u);
         w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
     }
 }
