@@ -248,7 +248,7 @@ class FirmwareTwin:
     an outer tick applies from the step FUZZY_SLICES - 1 after it (at once if an outer period has fewer
     steps than that)."""
 
-    FUZZY_SLICES = 8  # firmware/core/fuzzy_q.h FX_FUZZY_SLICES (a test checks they agree)
+    FUZZY_SLICES = 10  # firmware/core/fuzzy_q.h FX_FUZZY_SLICES (a test checks they agree)
 
     def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float, speed_mps: float = 0.0,
                  imu_height_m: float = 0.0):

@@ -425,16 +425,16 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
 // j before the inference reads a[j] and replaces wn[j].
 bool FuzzyQ::run_slice() {
     switch (slice) {
-    case 0: critic_r(); break;
+    case 0: critic_r(); membership_z(e, mf[FX_INPUT_E], mu_e); break;
     case 1: critic_g(); break;
-    case 2: adapt_rules(0, 5); break;
-    case 3: adapt_rules(5, 9); break;
-    case 4: memberships_np(e, mf[FX_INPUT_E], mu_e); break;
-    case 5: membership_z(e, mf[FX_INPUT_E], mu_e); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
-    case 6: memberships_np(de, mf[FX_INPUT_DE], mu_de); break;
-    case 7: weights(); normalize(); break;
-    case 8: accumulate(0, 5); break;
-    case 9: accumulate(5, 9); output(); finish(); break;
+    case 2: adapt_rules(0, 6); break;
+    case 3: adapt_rules(6, 9); break;
+    case 4: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
+    case 5: memberships_np(de, mf[FX_INPUT_DE], mu_de); weights(); break;
+    case 6: normalize(); break;
+    case 7: accumulate(0, 6); break;
+    case 8: accumulate(6, 9); break;
+    case 9: output(); finish(); break;
     default: return false;
     }
     ++slice;

@@ -41,9 +41,10 @@ public:
     int32_t step(int32_t phi_ref, int32_t phi);
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
-    // final. Slices: 0 e memberships, 1 de memberships, 2 rule weights, normalized, 3 critic
-    // r and g, 4 consequents of rules 0..4, 5 rules 5..8 and A_m of rules 0..2, 6 A_m of rules 3..8,
-    // 7 u and delta_ref.
+    // final. Slices (the critic first: it needs the previous tick's weights only): 0 critic r and the
+    // e Gaussian, 1 critic g and its three increments, 2 consequents of rules 0..5, 3 rules 6..8,
+    // 4 e sigmoids and the de Gaussian, 5 de sigmoids and the rule weights, 6 their normalization,
+    // 7 A_m of rules 0..5, 8 rules 6..8, 9 u and delta_ref.
     void begin(int32_t phi_ref, int32_t phi);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }
