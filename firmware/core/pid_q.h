@@ -22,10 +22,13 @@ public:
     int32_t integral, output;     // FXQ_OUT
     int32_t prev_meas;            // FXQ_RAD
     bool have_prev, manual;
-private:
+    // the cache for the last dt (set by update; public only so that the class is standard-layout
+    // and the AVR update's asm can address the fields by offsetof)
     int32_t dt_cached;
     int32_t ki_dt;                // ki*dt for the cached dt, PID_Q_KIDT (+-2048, LSB 9.5e-7)
     int32_t kd_dt;                // kd/dt for the cached dt, PID_Q_KDDT (+-1.3e8, LSB 0.06)
+private:
+    __attribute__((noinline)) void cache_dt(int32_t dt);
 };
 
 #endif
