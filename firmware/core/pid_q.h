@@ -15,7 +15,8 @@ public:
     void reset();
     void set_manual(int32_t output);                        // FXQ_OUT, clamped
     void set_auto();                                        // bumpless
-    int32_t update(int32_t sp, int32_t meas, int32_t dt);
+    // out of line: the AVR body needs Y for the object, which a caller inlining it may not spare
+    __attribute__((noinline)) int32_t update(int32_t sp, int32_t meas, int32_t dt);
 
     int32_t kp, ki, kd;           // FXQ_G
     int32_t out_min, out_max;     // FXQ_OUT
