@@ -34,7 +34,7 @@ static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_
     return atan2f(ay + a * az, az - a * ay) * 57.29578f;
 }
 
-enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_KALMAN_STEADY, ST_STEP_FIRST, ST_N };
+enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_KALMAN_STEADY, ST_STEP_FIRST, ST_STEP_COMP, ST_N };
 // Stage names in flash: a stack that runs into .bss corrupts the figures silently (see run_fixed).
 #ifdef __AVR__
 #define NAME_READ_CHAR(p) ((char)pgm_read_byte(p))
@@ -53,8 +53,9 @@ static const char N_INNER[] FX_PROGMEM = "control_step_inner";
 static const char N_COMP[] FX_PROGMEM = "accel_roll_compensated";
 static const char N_KSTEADY[] FX_PROGMEM = "kalman_steady";
 static const char N_FIRST[] FX_PROGMEM = "control_step_first";
+static const char N_STEP_COMP[] FX_PROGMEM = "control_step_compensated";
 static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP, N_KSTEADY,
-                                                   N_FIRST};
+                                                   N_FIRST, N_STEP_COMP};
 static void puts_flash(const char* p) {
     for (char c = NAME_READ_CHAR(p); c; c = NAME_READ_CHAR(++p)) io_putc(c);
 }
@@ -161,6 +162,38 @@ static __attribute__((noinline)) void run_fixed() {
     kalman_steady(kq, (int32_t)2147484L, 0);
 }
 
+// The whole step as a bike runs it: the accelerometer roll compensated for the lateral acceleration
+// (speed 10 km/h, IMU 0.4 m high, a small yaw rate), worst of every step but the first (outer tick
+// or not). Its own pass, so that its objects reuse the RAM of the others.
+template <class C>
+static void run_compensated(C& c, uint8_t which) {
+    c.set_speed_height(2.778, 0.4);
+    uint32_t lcg = 12345;
+    Inputs in;
+    for (uint16_t i = 0; i < 400; ++i) {
+        make_inputs(i, &lcg, &in);
+        first = false;
+        int16_t gz = (int16_t)(in.noise / 4);
+        if (i == 0) c.step(in.ay, in.az, in.gx, gz, in.enc, 1000);
+        else MEASURE(ST_STEP_COMP, which, c.step(in.ay, in.az, in.gx, gz, in.enc, 1000));
+    }
+}
+struct FixedComp : ControlStep {
+    void set_speed_height(double v, double h) { set_speed(v); set_imu_height(h); }
+};
+struct FloatComp : ControlStepF {
+    void set_speed_height(float v, float h) { speed = v; imu_height = h; }
+};
+static __attribute__((noinline)) void run_fixed_compensated() {
+    FixedComp c;
+    run_compensated(c, 0);
+}
+static __attribute__((noinline)) void run_float_compensated() {
+    FloatComp c;
+    c.init();
+    run_compensated(c, 1);
+}
+
 static __attribute__((noinline)) void run_float() {
     ControlStepF csf;
     KalmanF kf;
@@ -233,6 +266,8 @@ int main() {
     paint_free_ram();
     run_fixed();
     run_float();
+    run_fixed_compensated();
+    run_float_compensated();
     for (uint8_t k = 0; k < 10; ++k) {
         io_puts("phase ");
         io_putl(k);

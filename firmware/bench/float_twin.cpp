@@ -97,15 +97,31 @@ float PidF::update(float sp, float meas, float dt) {
 
 void ControlStepF::init() {
     kalman.init(); fuzzy.init(); pid.init();
-    phi_ref = delta_ref = out = 0; decimation = 10; phase = 0; seeded = false;
+    phi_ref = delta_ref = out = phi = 0; decimation = 10; phase = 0; seeded = false;
+    speed = imu_height = gx_prev = 0; primed = false;
 }
 
 float ControlStepF::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us) {
+    return step(ay, az, gx, 0, enc, dt_us);
+}
+
+float ControlStepF::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
     float dt = dt_us * 1e-6f;
-    float acc = atan2f((float)ay, (float)az) * 57.29578f;
     float rate = gx * (1.0f / 131.0f);
+    float acc;
+    if (speed != 0 || imu_height != 0) {  // accel_roll.py: A = (v psi' + h phi'') / g, psi' = -gz sec(phi)
+        float sec = 1.0f + 0.5f * phi * phi;
+        float a = -speed * gz * (1.0f / 131.0f) * sec;
+        if (primed) a += imu_height * (rate - gx_prev) / dt;
+        gx_prev = rate;
+        primed = true;
+        a *= 0.017453292f / 9.80665f;
+        acc = atan2f(ay + a * az, az - a * ay) * 57.29578f;
+    } else {
+        acc = atan2f((float)ay, (float)az) * 57.29578f;
+    }
     if (!seeded) { kalman.angle = acc; seeded = true; }
-    float phi = kalman.update(acc, rate, dt) * 0.017453292f;
+    phi = kalman.update(acc, rate, dt) * 0.017453292f;
     if (phase == 0) {
         fuzzy.errors(phi_ref, phi); fuzzy.adapt(); fuzzy.infer(); fuzzy.finish();
         delta_ref = fuzzy.delta_ref;

@@ -32,11 +32,13 @@ struct ControlStepF {
     KalmanF kalman;
     FuzzyF fuzzy;
     PidF pid;
-    float phi_ref, delta_ref, out;
+    float phi_ref, delta_ref, out, phi;
+    float speed, imu_height, gx_prev;  // the compensated accelerometer roll (off while both are 0)
     uint8_t decimation, phase;
-    bool seeded;
+    bool seeded, primed;
     void init();
     float step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us);
+    float step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us);
 };
 
 #endif

@@ -117,11 +117,15 @@ def measure_step_phases(work_dir: str | Path | None = None) -> list[int]:
 
 
 def format_table(res: dict) -> str:
-    rows = [f"{'stage':<22}{'fixed':>10}{'float':>10}   (cycles at 16 MHz, worst of a 400-step run)"]
+    rows = [f"{'stage':<26}{'fixed':>8}{'float':>8}   (cycles at 16 MHz, worst of a 400-step run)"]
     for k, v in res.items():
-        rows.append(f"{k:<22}{v['fixed']:>10}{v['float']:>10}")
+        rows.append(f"{k:<26}{v['fixed']:>8}{v['float']:>8}")
     # the budget holds for every step: an outer tick's fuzzy work runs on the steps after it
     fx = max(res["control_step"]["fixed"], res.get("control_step_inner", {"fixed": 0})["fixed"])
     rows.append(f"budget for every control step (fixed): {BUDGET_CYCLES} -> "
                 f"{'OK' if fx <= BUDGET_CYCLES else 'OVER'} (worst {fx}, {fx / 16:.0f} us)")
+    if "control_step_compensated" in res:  # the same step with the lateral-acceleration compensation on
+        fc = res["control_step_compensated"]["fixed"]
+        rows.append(f"  with the compensated accelerometer roll (speed, IMU height set): "
+                    f"{'OK' if fc <= BUDGET_CYCLES else 'OVER'} (worst {fc}, {fc / 16:.0f} us)")
     return "\n".join(rows)
