@@ -87,6 +87,10 @@ __asm__(
     "2:\n\t"
     "ldi r22, 0xFF\n\t" "ldi r23, 0xFF\n\t" "ldi r24, 0xFF\n\t" "ldi r25, 0x7F\n\t" "sbrs r27, 7\n\t" "ret\n\t"
     "ldi r22, 0\n\t" "ldi r23, 0\n\t" "ldi r24, 0\n\t" "ldi r25, 0x80\n\t" "ret\n"
+    ".global pid_q_gain_q32_trunc\n"
+    "pid_q_gain_q32_trunc:\n\t"  // c = 2^31, columns 0..2 left out
+    "ldi r23, 0x80\n\t" "clr r24\n\t" "clr r25\n\t" "clr r26\n\t" "clr r27\n\t" "clr r31\n\t"
+    "rjmp pid_q_gain_col3\n"
     "pid_q_gain_body:\n\t"
     "clr r24\n\t" "clr r25\n\t" "clr r26\n\t" "clr r27\n\t" "clr r31\n\t"
     // column 0 (p1, p2): g0 x0
@@ -96,6 +100,7 @@ __asm__(
     // column 2 (p2, p3, p4)
     GP_MAC(18, 16, r22, r23, r24) GP_MAC(19, 15, r22, r23, r24) GP_MAC(20, 14, r22, r23, r24)
     // column 3 (p3, p4, p5)
+    "pid_q_gain_col3:\n\t"
     GP_MAC(18, 17, r23, r24, r25) GP_MAC(19, 16, r23, r24, r25) GP_MAC(20, 15, r23, r24, r25)
     GP_MAC(21, 14, r23, r24, r25)
     // column 4 (p4, p5, p6)
@@ -111,33 +116,31 @@ __asm__(
     "ret\n\t"
     ".text\n");
 #undef GP_MAC
-#endif
+#else
+// The host's C of the same three products (the AVR update calls the asm entries above directly).
 
 // round(g x / 2^32): exact and within int32 for g < 2^31 (|g x| < 2^62).
-static FX_INLINE int32_t gain_mul_q32(uint32_t g, int32_t x) {
-#ifdef __AVR__
-    register uint32_t rg __asm__("r18") = g;
-    register int32_t rx __asm__("r14") = x;
-    register int32_t res __asm__("r24");
-    __asm__("call pid_q_gain_q32" : "=r"(res) : "r"(rg), "r"(rx) : "r0", "r22", "r23", "r30", "r31");
-    return res;
-#else
+static inline int32_t gain_mul_q32(uint32_t g, int32_t x) {
     return (int32_t)(((int64_t)g * x + ((int64_t)1 << 31)) >> 32);
-#endif
+}
+
+// The same without the partial products of bytes 0..2 (columns 0..2: 6 of the 16 MULs), for the
+// proportional term only: they sum to less than 3.01 * 2^32, so the result is round(g x / 2^32)
+// minus 0..3 (4.6e-5 in FXQ_OUT). Not for the integral, where a one-sided error would add up.
+static inline int32_t gain_mul_q32_trunc(uint32_t g, int32_t x) {
+    uint32_t ux = (uint32_t)x;
+    uint64_t low = 0;  // the columns left out: g_i x_j with i + j <= 2, at their weights
+    for (uint8_t i = 0; i < 3; ++i)
+        for (uint8_t j = 0; i + j < 3; ++j)
+            low += ((uint64_t)((g >> (8 * i)) & 0xFFu) * ((ux >> (8 * j)) & 0xFFu)) << (8 * (i + j));
+    return (int32_t)(((int64_t)g * x - (int64_t)low + ((int64_t)1 << 31)) >> 32);
 }
 
 // round(g x / 2^16), saturated.
-static FX_INLINE int32_t gain_mul_q16(uint32_t g, int32_t x) {
-#ifdef __AVR__
-    register uint32_t rg __asm__("r18") = g;
-    register int32_t rx __asm__("r14") = x;
-    register int32_t w __asm__("r22");
-    __asm__("call pid_q_gain_q16" : "=r"(w) : "r"(rg), "r"(rx) : "r0", "r26", "r27", "r30", "r31");
-    return w;
-#else
+static inline int32_t gain_mul_q16(uint32_t g, int32_t x) {
     return fx::sat64(((int64_t)g * x + ((int64_t)1 << 15)) >> 16);
-#endif
 }
+#endif
 
 // The products' factors for a new dt (out of line: once per change of dt or gains).
 void PidQ::cache_dt(int32_t dt) {
@@ -195,9 +198,9 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
         PID_CLAMP("r24", "r25", "r26", "r27", "3", "4")
         PID_ST4("%[integ]", "r24", "r25", "r26", "r27")
         "mov %A[o], r24\n\t" "mov %B[o], r25\n\t" "mov %C[o], r26\n\t" "mov %D[o], r27\n\t"
-        // o = add(gain_mul_q32(kp, err), integral)
+        // o = add(gain_mul_q32_trunc(kp, err), integral)
         PID_LD4("r18", "r19", "r20", "r21", "%[kp]")
-        "call pid_q_gain_q32\n\t"
+        "call pid_q_gain_q32_trunc\n\t"
         "add r24, %A[o]\n\t" "adc r25, %B[o]\n\t" "adc r26, %C[o]\n\t" "adc r27, %D[o]\n\t"
         PID_SAT("r24", "r25", "r26", "r27", "5")
         "mov %A[o], r24\n\t" "mov %B[o], r25\n\t" "mov %C[o], r26\n\t" "mov %D[o], r27\n\t"
@@ -228,7 +231,7 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
 #else
     int32_t err = sub(sp, meas);
     integral = clamp(add(integral, gain_mul_q32((uint32_t)ki_dt, err)), out_min, out_max);
-    int32_t o = add(gain_mul_q32((uint32_t)kp, err), integral);
+    int32_t o = add(gain_mul_q32_trunc((uint32_t)kp, err), integral);
     if (have_prev) o = add(o, gain_mul_q16((uint32_t)kd_dt, sub(prev_meas, meas)));
     output = clamp(o, out_min, out_max);
     prev_meas = meas;
