@@ -93,6 +93,17 @@ __asm__(
     "rjmp pid_q_gain_col3\n"
     "pid_q_gain_body:\n\t"
     "clr r24\n\t" "clr r25\n\t" "clr r26\n\t" "clr r27\n\t" "clr r31\n\t"
+    "tst r21\n\t" "brne pid_q_gain_full\n\t"
+    // g < 2^24 (ki*dt < 16; kd/dt < 2^20 / s): the 12 products of g's low 3 bytes are the whole
+    // product, bit for bit
+    "mul r18, r14\n\t" "add r30, r1\n\t" "adc r22, r31\n\t"
+    GP_MAC(18, 15, r30, r22, r23) GP_MAC(19, 14, r30, r22, r23)
+    GP_MAC(18, 16, r22, r23, r24) GP_MAC(19, 15, r22, r23, r24) GP_MAC(20, 14, r22, r23, r24)
+    GP_MAC(18, 17, r23, r24, r25) GP_MAC(19, 16, r23, r24, r25) GP_MAC(20, 15, r23, r24, r25)
+    GP_MAC(19, 17, r24, r25, r26) GP_MAC(20, 16, r24, r25, r26)
+    GP_MAC(20, 17, r25, r26, r27)
+    "rjmp pid_q_gain_sign\n"
+    "pid_q_gain_full:\n\t"
     // column 0 (p1, p2): g0 x0
     "mul r18, r14\n\t" "add r30, r1\n\t" "adc r22, r31\n\t"
     // column 1 (p1, p2, p3)
@@ -108,7 +119,8 @@ __asm__(
     // column 5 (p5, p6, p7)
     GP_MAC(20, 17, r25, r26, r27) GP_MAC(21, 16, r25, r26, r27)
     // column 6 (p6, p7): the sum is below 2^64
-    "mul r21, r17\n\t" "add r26, r0\n\t" "adc r27, r1\n\t"
+    "mul r21, r17\n\t" "add r26, r0\n\t" "adc r27, r1\n"
+    "pid_q_gain_sign:\n\t"
     "sbrs r17, 7\n\t" "rjmp 1f\n\t"
     "sub r24, r18\n\t" "sbc r25, r19\n\t" "sbc r26, r20\n\t" "sbc r27, r21\n"
     "1:\n\t"
