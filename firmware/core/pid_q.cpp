@@ -62,67 +62,69 @@ void PidQ::set_auto() {
 
 // The PID's three products: a gain g (kp, ki*dt, kd/dt: set-time values, 0 <= g < 2^31) times a
 // signed Q28 value x, rounded to nearest (ties toward +infinity) at a byte boundary: bits 32..63
-// (gain_mul_q32) or 16..47 (gain_mul_q16, saturated) of g x. On the AVR one out-of-line asm body
-// (flash: one copy of the 16 MULs) with two entries that preload the rounding constant; it keeps
-// every byte in registers (no 64-bit temporaries, no stack, no shift loop).
+// (gain_mul_q32) or 16..47 (gain_mul_q16, saturated) of g x; the proportional term's product leaves
+// out the lowest columns (gain_mul_q32_trunc). On the AVR one out-of-line asm body (flash: the MULs
+// once) with entries that preload the rounding constant; every byte stays in registers (no 64-bit
+// temporaries, no stack, no shift loop).
 #ifdef __AVR__
-// Register convention (own, called from the inline asm below): g in r18..r21, x in r14..r17, both
-// kept; the sum g*x + c in bytes p1..p7 = r30, r22..r27 (p0 never matters: c's byte 0 is 0, so the
-// low byte of column 0 carries nothing; r31 is the zero register). Column k adds into bytes k, k+1,
-// k+2; byte k+2 starts at 0 or 0x80 and gathers at most 4 carries, so no carry is lost. Then
-// x < 0 (x = its bit pattern - 2^32): subtract 2^32 g. Out: bytes p4..p7 = r24..r27 (q32), bytes
-// p2..p5 = r22..r25 saturated (q16). Clobbers r0, r30, r31 (r1 back to 0), r22..r27.
+// Register convention (own, called from the update's asm below; it leaves r16..r23 alone, where
+// the update's arguments arrive): g in r6..r9, x in r12..r15, both kept; the sum g*x + c in bytes
+// p1..p7 = r30, r10, r11, r24..r27 (p0 never matters: c's byte 0 is 0, so the low byte of column 0
+// carries nothing; r31 is the zero register). Column k adds into bytes k, k+1, k+2; byte k+2
+// starts at 0 or 0x80 and gathers at most 4 carries, so no carry is lost. Then x < 0 (x = its bit
+// pattern - 2^32): subtract 2^32 g. Out: bytes p4..p7 = r24..r27 (q32), bytes p2..p5 = r10, r11,
+// r24, r25 saturated (q16). Clobbers r0, r10, r11, r24..r27, r30, r31 (r1 back to 0).
 #define GP_MAC(i, j, X, Y, Z) "mul r" #i ", r" #j "\n\t" "add " #X ", r0\n\t" "adc " #Y ", r1\n\t" "adc " #Z ", r31\n\t"
 __asm__(
     ".section .text.pid_q_gain_product,\"ax\",@progbits\n"
     ".global pid_q_gain_q32\n"
     "pid_q_gain_q32:\n\t"  // c = 2^31: byte p3 = 0x80
-    "ldi r30, 0\n\t" "ldi r22, 0\n\t" "ldi r23, 0x80\n\t" "rjmp pid_q_gain_body\n"
+    "clr r30\n\t" "clr r10\n\t" "ldi r31, 0x80\n\t" "mov r11, r31\n\t" "rjmp pid_q_gain_body\n"
     ".global pid_q_gain_q16\n"
     "pid_q_gain_q16:\n\t"  // c = 2^15: byte p1 = 0x80; then saturate bits 16..47 to int32
-    "ldi r30, 0x80\n\t" "ldi r22, 0\n\t" "ldi r23, 0\n\t" "rcall pid_q_gain_body\n\t"
+    "ldi r30, 0x80\n\t" "clr r10\n\t" "clr r11\n\t" "rcall pid_q_gain_body\n\t"
     // it fits iff bytes p6, p7 both extend p5's sign; else MAX (p7 >= 0) or MIN
     "mov r30, r25\n\t" "lsl r30\n\t" "sbc r30, r30\n\t"
     "cp r26, r30\n\t" "cpc r27, r30\n\t" "brne 2f\n\t" "ret\n"
     "2:\n\t"
-    "ldi r22, 0xFF\n\t" "ldi r23, 0xFF\n\t" "ldi r24, 0xFF\n\t" "ldi r25, 0x7F\n\t" "sbrs r27, 7\n\t" "ret\n\t"
-    "ldi r22, 0\n\t" "ldi r23, 0\n\t" "ldi r24, 0\n\t" "ldi r25, 0x80\n\t" "ret\n"
+    "ldi r24, 0xFF\n\t" "mov r10, r24\n\t" "mov r11, r24\n\t" "ldi r25, 0x7F\n\t" "sbrs r27, 7\n\t" "ret\n\t"
+    "clr r10\n\t" "clr r11\n\t" "clr r24\n\t" "ldi r25, 0x80\n\t" "ret\n"
     ".global pid_q_gain_q32_trunc\n"
     "pid_q_gain_q32_trunc:\n\t"  // c = 2^31, columns 0..2 left out
-    "ldi r23, 0x80\n\t" "clr r24\n\t" "clr r25\n\t" "clr r26\n\t" "clr r27\n\t" "clr r31\n\t"
+    "ldi r31, 0x80\n\t" "mov r11, r31\n\t" "clr r24\n\t" "clr r25\n\t" "clr r26\n\t" "clr r27\n\t" "clr r31\n\t"
     "rjmp pid_q_gain_col3\n"
     "pid_q_gain_body:\n\t"
     "clr r24\n\t" "clr r25\n\t" "clr r26\n\t" "clr r27\n\t" "clr r31\n\t"
-    "tst r21\n\t" "brne pid_q_gain_full\n\t"
+    "tst r9\n\t" "brne pid_q_gain_full\n\t"
     // g < 2^24 (ki*dt < 16; kd/dt < 2^20 / s): the 12 products of g's low 3 bytes are the whole
     // product, bit for bit
-    "mul r18, r14\n\t" "add r30, r1\n\t" "adc r22, r31\n\t"
-    GP_MAC(18, 15, r30, r22, r23) GP_MAC(19, 14, r30, r22, r23)
-    GP_MAC(18, 16, r22, r23, r24) GP_MAC(19, 15, r22, r23, r24) GP_MAC(20, 14, r22, r23, r24)
-    GP_MAC(18, 17, r23, r24, r25) GP_MAC(19, 16, r23, r24, r25) GP_MAC(20, 15, r23, r24, r25)
-    GP_MAC(19, 17, r24, r25, r26) GP_MAC(20, 16, r24, r25, r26)
-    GP_MAC(20, 17, r25, r26, r27)
+    "mul r6, r12\n\t" "add r30, r1\n\t" "adc r10, r31\n\t"
+    GP_MAC(6, 13, r30, r10, r11) GP_MAC(7, 12, r30, r10, r11)
+    GP_MAC(6, 14, r10, r11, r24) GP_MAC(7, 13, r10, r11, r24) GP_MAC(8, 12, r10, r11, r24)
+    GP_MAC(6, 15, r11, r24, r25) GP_MAC(7, 14, r11, r24, r25) GP_MAC(8, 13, r11, r24, r25)
+    GP_MAC(7, 15, r24, r25, r26) GP_MAC(8, 14, r24, r25, r26)
+    GP_MAC(8, 15, r25, r26, r27)
     "rjmp pid_q_gain_sign\n"
     "pid_q_gain_full:\n\t"
     // column 0 (p1, p2): g0 x0
-    "mul r18, r14\n\t" "add r30, r1\n\t" "adc r22, r31\n\t"
+    "mul r6, r12\n\t" "add r30, r1\n\t" "adc r10, r31\n\t"
     // column 1 (p1, p2, p3)
-    GP_MAC(18, 15, r30, r22, r23) GP_MAC(19, 14, r30, r22, r23)
+    GP_MAC(6, 13, r30, r10, r11) GP_MAC(7, 12, r30, r10, r11)
     // column 2 (p2, p3, p4)
-    GP_MAC(18, 16, r22, r23, r24) GP_MAC(19, 15, r22, r23, r24) GP_MAC(20, 14, r22, r23, r24)
+    GP_MAC(6, 14, r10, r11, r24) GP_MAC(7, 13, r10, r11, r24) GP_MAC(8, 12, r10, r11, r24)
     // column 3 (p3, p4, p5)
     "pid_q_gain_col3:\n\t"
-    GP_MAC(18, 17, r23, r24, r25) GP_MAC(19, 16, r23, r24, r25) GP_MAC(20, 15, r23, r24, r25)
-    GP_MAC(21, 14, r23, r24, r25)
+    GP_MAC(6, 15, r11, r24, r25) GP_MAC(7, 14, r11, r24, r25) GP_MAC(8, 13, r11, r24, r25)
+    GP_MAC(9, 12, r11, r24, r25)
     // column 4 (p4, p5, p6)
-    GP_MAC(19, 17, r24, r25, r26) GP_MAC(20, 16, r24, r25, r26) GP_MAC(21, 15, r24, r25, r26)
+    GP_MAC(7, 15, r24, r25, r26) GP_MAC(8, 14, r24, r25, r26) GP_MAC(9, 13, r24, r25, r26)
     // column 5 (p5, p6, p7)
-    GP_MAC(20, 17, r25, r26, r27) GP_MAC(21, 16, r25, r26, r27)
+    GP_MAC(8, 15, r25, r26, r27) GP_MAC(9, 14, r25, r26, r27)
     // column 6 (p6, p7): the sum is below 2^64
-    "mul r21, r17\n\t" "add r26, r0\n\t" "adc r27, r1\n"
+    "mul r9, r15\n\t" "add r26, r0\n\t" "adc r27, r1\n"
     "pid_q_gain_sign:\n\t"
-    "sbrs r17, 7\n\t" "rjmp 1f\n\t"
-    "sub r24, r18\n\t" "sbc r25, r19\n\t" "sbc r26, r20\n\t" "sbc r27, r21\n"
+    "sbrs r15, 7\n\t" "rjmp 1f\n\t"
+    "sub r24, r6\n\t" "sbc r25, r7\n\t" "sbc r26, r8\n\t" "sbc r27, r9\n"
     "1:\n\t"
     "clr r1\n\t"
     "ret\n\t"
@@ -174,14 +176,21 @@ void PidQ::cache_dt(int32_t dt) {
 #define PID_SAT(a, b, c, d, L) "brvc " L "f\n\t" "bst " d ", 7\n\t" "clr " a "\n\t" "dec " a "\n\t" \
     "mov " b ", " a "\n\t" "mov " c ", " a "\n\t" "mov " d ", " a "\n\t" "lsr " d "\n\t" "brts " L "f\n\t" \
     "com " a "\n\t" "com " b "\n\t" "com " c "\n\t" "com " d "\n" L ":\n\t"
-// fx::clamp(v, out_min, out_max): v < lo ? lo : (v > hi ? hi : v); r18..r21 scratch
-#define PID_CLAMP(a, b, c, d, L0, L1) PID_LD4("r18", "r19", "r20", "r21", "%[omin]") \
-    "cp " a ", r18\n\t" "cpc " b ", r19\n\t" "cpc " c ", r20\n\t" "cpc " d ", r21\n\t" "brge " L0 "f\n\t" \
-    "mov " a ", r18\n\t" "mov " b ", r19\n\t" "mov " c ", r20\n\t" "mov " d ", r21\n\t" "rjmp " L1 "f\n" \
-    L0 ":\n\t" PID_LD4("r18", "r19", "r20", "r21", "%[omax]") \
-    "cp r18, " a "\n\t" "cpc r19, " b "\n\t" "cpc r20, " c "\n\t" "cpc r21, " d "\n\t" "brge " L1 "f\n\t" \
-    "mov " a ", r18\n\t" "mov " b ", r19\n\t" "mov " c ", r20\n\t" "mov " d ", r21\n" L1 ":\n\t"
+// fx::clamp(v, out_min, out_max): v < lo ? lo : (v > hi ? hi : v); r6..r9 (g) scratch
+#define PID_CLAMP(a, b, c, d, L0, L1) PID_LD4("r6", "r7", "r8", "r9", "%[omin]") \
+    "cp " a ", r6\n\t" "cpc " b ", r7\n\t" "cpc " c ", r8\n\t" "cpc " d ", r9\n\t" "brge " L0 "f\n\t" \
+    "mov " a ", r6\n\t" "mov " b ", r7\n\t" "mov " c ", r8\n\t" "mov " d ", r9\n\t" "rjmp " L1 "f\n" \
+    L0 ":\n\t" PID_LD4("r6", "r7", "r8", "r9", "%[omax]") \
+    "cp r6, " a "\n\t" "cpc r7, " b "\n\t" "cpc r8, " c "\n\t" "cpc r9, " d "\n\t" "brge " L1 "f\n\t" \
+    "mov " a ", r6\n\t" "mov " b ", r7\n\t" "mov " c ", r8\n\t" "mov " d ", r9\n" L1 ":\n\t"
 #endif
+
+// A new dt: the products' factors first, then the update (out of line, so that the update itself
+// makes no call after which its arguments would have to survive).
+int32_t PidQ::update_new_dt(int32_t sp, int32_t meas, int32_t dt) {
+    cache_dt(dt);
+    return update(sp, meas, dt);
+}
 
 int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
     using namespace fx;
@@ -190,60 +199,61 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
         have_prev = true;
         return output;
     }
-    if (dt != dt_cached) cache_dt(dt);  // the loop period is constant in practice
+    if (dt != dt_cached) return update_new_dt(sp, meas, dt);  // the loop period is constant in practice
     // three products per step: (ki dt)*err, kp*err, (kd/dt)*(prev_meas - meas)
 #ifdef __AVR__
-    // The same steps as the C below, in registers: err in r14..r17 (the products' x) for both
-    // products by err, the sum P + I (+ D) in o, one load or store per field.
-    int32_t o = sp;
+    // The same steps as the C below, in registers: sp and meas where they arrive (r20..r23,
+    // r16..r19), err in x (r12..r15) for both products by err, the sum I + P (+ D) in o (sp's
+    // registers once err is formed), one load or store per field.
+    register int32_t o __asm__("r20") = sp;
+    register int32_t m __asm__("r16") = meas;
     __asm__ volatile(
         // err = sub(sp, meas)
-        "mov r14, %A[o]\n\t" "mov r15, %B[o]\n\t" "mov r16, %C[o]\n\t" "mov r17, %D[o]\n\t"
-        "sub r14, %A[m]\n\t" "sbc r15, %B[m]\n\t" "sbc r16, %C[m]\n\t" "sbc r17, %D[m]\n\t"
-        PID_SAT("r14", "r15", "r16", "r17", "1")
+        "mov r12, %A[o]\n\t" "mov r13, %B[o]\n\t" "mov r14, %C[o]\n\t" "mov r15, %D[o]\n\t"
+        "sub r12, %A[m]\n\t" "sbc r13, %B[m]\n\t" "sbc r14, %C[m]\n\t" "sbc r15, %D[m]\n\t"
+        PID_SAT("r12", "r13", "r14", "r15", "1")
         // integral = clamp(add(integral, gain_mul_q32(ki_dt, err)), out_min, out_max)
-        PID_LD4("r18", "r19", "r20", "r21", "%[kidt]")
+        PID_LD4("r6", "r7", "r8", "r9", "%[kidt]")
         "call pid_q_gain_q32\n\t"
-        PID_LD4("r18", "r19", "r20", "r21", "%[integ]")
-        "add r24, r18\n\t" "adc r25, r19\n\t" "adc r26, r20\n\t" "adc r27, r21\n\t"
+        PID_LD4("r6", "r7", "r8", "r9", "%[integ]")
+        "add r24, r6\n\t" "adc r25, r7\n\t" "adc r26, r8\n\t" "adc r27, r9\n\t"
         PID_SAT("r24", "r25", "r26", "r27", "2")
         PID_CLAMP("r24", "r25", "r26", "r27", "3", "4")
         PID_ST4("%[integ]", "r24", "r25", "r26", "r27")
         "mov %A[o], r24\n\t" "mov %B[o], r25\n\t" "mov %C[o], r26\n\t" "mov %D[o], r27\n\t"
-        // o = add(gain_mul_q32_trunc(kp, err), integral)
-        PID_LD4("r18", "r19", "r20", "r21", "%[kp]")
+        // o = add(integral, gain_mul_q32_trunc(kp, err))
+        PID_LD4("r6", "r7", "r8", "r9", "%[kp]")
         "call pid_q_gain_q32_trunc\n\t"
-        "add r24, %A[o]\n\t" "adc r25, %B[o]\n\t" "adc r26, %C[o]\n\t" "adc r27, %D[o]\n\t"
-        PID_SAT("r24", "r25", "r26", "r27", "5")
-        "mov %A[o], r24\n\t" "mov %B[o], r25\n\t" "mov %C[o], r26\n\t" "mov %D[o], r27\n\t"
+        "add %A[o], r24\n\t" "adc %B[o], r25\n\t" "adc %C[o], r26\n\t" "adc %D[o], r27\n\t"
+        PID_SAT("%A[o]", "%B[o]", "%C[o]", "%D[o]", "5")
         // if have_prev: o = add(o, gain_mul_q16(kd_dt, sub(prev_meas, meas)))
-        "ldd r18, Y+%[hp]\n\t" "tst r18\n\t" "breq 8f\n\t"
-        PID_LD4("r14", "r15", "r16", "r17", "%[prev]")
-        "sub r14, %A[m]\n\t" "sbc r15, %B[m]\n\t" "sbc r16, %C[m]\n\t" "sbc r17, %D[m]\n\t"
-        PID_SAT("r14", "r15", "r16", "r17", "6")
-        PID_LD4("r18", "r19", "r20", "r21", "%[kddt]")
+        "ldd r24, Y+%[hp]\n\t" "tst r24\n\t" "breq 8f\n\t"
+        PID_LD4("r12", "r13", "r14", "r15", "%[prev]")
+        "sub r12, %A[m]\n\t" "sbc r13, %B[m]\n\t" "sbc r14, %C[m]\n\t" "sbc r15, %D[m]\n\t"
+        PID_SAT("r12", "r13", "r14", "r15", "6")
+        PID_LD4("r6", "r7", "r8", "r9", "%[kddt]")
         "call pid_q_gain_q16\n\t"
-        "add %A[o], r22\n\t" "adc %B[o], r23\n\t" "adc %C[o], r24\n\t" "adc %D[o], r25\n\t"
+        "add %A[o], r10\n\t" "adc %B[o], r11\n\t" "adc %C[o], r24\n\t" "adc %D[o], r25\n\t"
         PID_SAT("%A[o]", "%B[o]", "%C[o]", "%D[o]", "7")
         "8:\n\t"
         // output = clamp(o, out_min, out_max); prev_meas = meas; have_prev = true
         PID_CLAMP("%A[o]", "%B[o]", "%C[o]", "%D[o]", "3", "4")
         PID_ST4("%[out]", "%A[o]", "%B[o]", "%C[o]", "%D[o]")
         PID_ST4("%[prev]", "%A[m]", "%B[m]", "%C[m]", "%D[m]")
-        "ldi r18, 1\n\t" "std Y+%[hp], r18"
+        "ldi r24, 1\n\t" "std Y+%[hp], r24"
         : [o] "+r"(o)
-        : [m] "r"(meas), [self] "y"(this), [kp] "n"(offsetof(PidQ, kp)), [kidt] "n"(offsetof(PidQ, ki_dt)),
+        : [m] "r"(m), [self] "y"(this), [kp] "n"(offsetof(PidQ, kp)), [kidt] "n"(offsetof(PidQ, ki_dt)),
           [kddt] "n"(offsetof(PidQ, kd_dt)), [omin] "n"(offsetof(PidQ, out_min)),
           [omax] "n"(offsetof(PidQ, out_max)), [integ] "n"(offsetof(PidQ, integral)),
           [out] "n"(offsetof(PidQ, output)), [prev] "n"(offsetof(PidQ, prev_meas)),
           [hp] "n"(offsetof(PidQ, have_prev))
-        : "r0", "r14", "r15", "r16", "r17", "r18", "r19", "r20", "r21", "r22", "r23", "r24", "r25", "r26",
+        : "r0", "r6", "r7", "r8", "r9", "r10", "r11", "r12", "r13", "r14", "r15", "r24", "r25", "r26",
           "r27", "r30", "r31", "memory");
     return o;
 #else
     int32_t err = sub(sp, meas);
     integral = clamp(add(integral, gain_mul_q32((uint32_t)ki_dt, err)), out_min, out_max);
-    int32_t o = add(gain_mul_q32_trunc((uint32_t)kp, err), integral);
+    int32_t o = add(integral, gain_mul_q32_trunc((uint32_t)kp, err));
     if (have_prev) o = add(o, gain_mul_q16((uint32_t)kd_dt, sub(prev_meas, meas)));
     output = clamp(o, out_min, out_max);
     prev_meas = meas;
