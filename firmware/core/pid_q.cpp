@@ -156,16 +156,6 @@ static inline int32_t gain_mul_q16(uint32_t g, int32_t x) {
 }
 #endif
 
-// The products' factors for a new dt (out of line: once per change of dt or gains).
-void PidQ::cache_dt(int32_t dt) {
-    using namespace fx;
-    // dt <= 0 (no time passed): no integral and no derivative; the gains stay >= 0 for the products
-    int32_t inv_dt = dt > 0 ? udiv_frac(1UL << 16, (uint32_t)dt, FXQ_DT) : 0;  // (1/dt) in FXQ_Z
-    ki_dt = dt > 0 ? mul(ki, dt, FXQ_G + FXQ_DT - PID_Q_KIDT) : 0;
-    kd_dt = mul(kd, inv_dt, FXQ_G + FXQ_Z - PID_Q_KDDT);
-    dt_cached = dt;
-}
-
 #ifdef __AVR__
 // Building blocks of the automatic update's asm (fixed registers; the PidQ in Y, offsets as operands).
 #define PID_LD4(a, b, c, d, off) "ldd " a ", Y+" off "\n\t" "ldd " b ", Y+" off "+1\n\t" \
@@ -185,10 +175,15 @@ void PidQ::cache_dt(int32_t dt) {
     "mov " a ", r6\n\t" "mov " b ", r7\n\t" "mov " c ", r8\n\t" "mov " d ", r9\n" L1 ":\n\t"
 #endif
 
-// A new dt: the products' factors first, then the update (out of line, so that the update itself
-// makes no call after which its arguments would have to survive).
+// A new dt (or new gains): the products' factors for it, then the update. Out of line, so that
+// the update itself makes no call after which its arguments would have to survive.
 int32_t PidQ::update_new_dt(int32_t sp, int32_t meas, int32_t dt) {
-    cache_dt(dt);
+    using namespace fx;
+    // dt <= 0 (no time passed): no integral and no derivative; the gains stay >= 0 for the products
+    int32_t inv_dt = dt > 0 ? udiv_frac(1UL << 16, (uint32_t)dt, FXQ_DT) : 0;  // (1/dt) in FXQ_Z
+    ki_dt = dt > 0 ? mul(ki, dt, FXQ_G + FXQ_DT - PID_Q_KIDT) : 0;
+    kd_dt = mul(kd, inv_dt, FXQ_G + FXQ_Z - PID_Q_KDDT);
+    dt_cached = dt;
     return update(sp, meas, dt);
 }
 

@@ -29,7 +29,6 @@ public:
     int32_t ki_dt;                // ki*dt for the cached dt, PID_Q_KIDT (+-2048, LSB 9.5e-7)
     int32_t kd_dt;                // kd/dt for the cached dt, PID_Q_KDDT (+-1.3e8, LSB 0.06)
 private:
-    __attribute__((noinline)) void cache_dt(int32_t dt);
     __attribute__((noinline)) int32_t update_new_dt(int32_t sp, int32_t meas, int32_t dt);
 };
 
