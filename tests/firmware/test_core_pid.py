@@ -75,3 +75,22 @@ def test_avr_update_matches_host_bit_for_bit(tmp_path):
     # the vectors reach both saturations of the output
     outs = {int(s.split()[1]) for s in host}
     assert 1966080000 in outs and -1966080000 in outs
+
+
+@pytest.mark.parametrize("kp", [300.0, 40.0, 2000.0, 0.37])
+def test_proportional_product_is_within_3_lsb_below_round_to_nearest(fxlib, kp):
+    # the proportional product leaves out columns 0..2 (pid_q.cpp): 0..3 LSB of FXQ_OUT below
+    # round(kp err / 2^32), never above; ki = kd = 0 isolates it
+    f = fc.FixedPID(kp, 0, 0, -30000, 30000, lib=fxlib)
+    kp_q = int(math.floor(kp * 2**20 + 0.5))
+    rng = np.random.default_rng(3)
+    errs = [int(v) for v in rng.integers(-2**31, 2**31, 400)] + [2**31 - 1, -2**31, 1, -1, 0, 255, -256]
+    below = set()
+    for e in errs:
+        out = fxlib.fxc_pid_update(f.ptr, e, 0, 2147484)
+        exact = (kp_q * e + 2**31) >> 32
+        exact = max(-30000 * 2**16, min(30000 * 2**16, exact))
+        assert exact - 3 <= out <= exact, (e, out, exact)
+        below.add(exact - out)
+    # the left-out products involve kp's low 3 bytes: 2000 (0x7D000000 in Q20) has none, so it is exact
+    assert below == {0} if kp_q & 0xFFFFFF == 0 else below >= {0, 1}
