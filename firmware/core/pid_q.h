@@ -15,17 +15,21 @@ public:
     void reset();
     void set_manual(int32_t output);                        // FXQ_OUT, clamped
     void set_auto();                                        // bumpless
-    int32_t update(int32_t sp, int32_t meas, int32_t dt);
+    // out of line: the AVR body needs Y for the object, which a caller inlining it may not spare
+    __attribute__((noinline)) int32_t update(int32_t sp, int32_t meas, int32_t dt);
 
     int32_t kp, ki, kd;           // FXQ_G
     int32_t out_min, out_max;     // FXQ_OUT
     int32_t integral, output;     // FXQ_OUT
     int32_t prev_meas;            // FXQ_RAD
     bool have_prev, manual;
-private:
+    // the cache for the last dt (set by update; public only so that the class is standard-layout
+    // and the AVR update's asm can address the fields by offsetof)
     int32_t dt_cached;
     int32_t ki_dt;                // ki*dt for the cached dt, PID_Q_KIDT (+-2048, LSB 9.5e-7)
     int32_t kd_dt;                // kd/dt for the cached dt, PID_Q_KDDT (+-1.3e8, LSB 0.06)
+private:
+    __attribute__((noinline)) int32_t update_new_dt(int32_t sp, int32_t meas, int32_t dt);
 };
 
 #endif
