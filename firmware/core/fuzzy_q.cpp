@@ -240,13 +240,15 @@ static __attribute__((noinline)) void mac3(int32_t* d, const int32_t* x, uint16_
 }
 
 void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
-    using namespace fx;
     if (!adapt_on) return;
-    for (uint8_t j = j0; j < j1; ++j)
-        if (wn[j]) mac3(a[j], gm, wn[j]);
+    int32_t* aj = a[j0];
+    const uint16_t* wp = &wn[j0];
+    for (uint8_t n = (uint8_t)(j1 - j0); n; --n, aj += 3) {
+        uint16_t wj = *wp++;
+        if (wj) mac3(aj, gm, wj);
+    }
     if (a_max)
-        for (uint8_t j = j0; j < j1; ++j)
-            for (uint8_t m = 0; m < 3; ++m) a[j][m] = clamp(a[j][m], -a_max, a_max);
+        for (int32_t* p = a[j0]; p < aj; ++p) *p = fx::clamp(*p, -a_max, a_max);
 }
 
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
@@ -381,10 +383,13 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
 __attribute__((noinline)) void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     if (j0 == 0) A[0] = A[1] = A[2] = 0;
-    for (uint8_t j = j0; j < j1; ++j) {
-        uint16_t wj = w[j];
-        wn[j] = wj;
-        if (wj) mac3(A, a[j], wj);
+    const int32_t* aj = a[j0];
+    const uint16_t* wp = &w[j0];
+    uint16_t* wnp = &wn[j0];
+    for (uint8_t n = (uint8_t)(j1 - j0); n; --n, aj += 3) {
+        uint16_t wj = *wp++;
+        *wnp++ = wj;
+        if (wj) mac3(A, aj, wj);
     }
 }
 
