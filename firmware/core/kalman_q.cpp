@@ -52,57 +52,61 @@ __attribute__((noinline)) void KalmanQ::set_dt(int32_t dt) {
     p_steady = false;
 }
 
+// Saturating add/sub out of line: the portable update is the AVR's cold path, kept small in flash
+static __attribute__((noinline)) int32_t add_c(int32_t a, int32_t b) { return fx::add(a, b); }
+static __attribute__((noinline)) int32_t sub_c(int32_t a, int32_t b) { return fx::sub(a, b); }
+
+// round(n * 2^16 / S) as a gain, ties away from zero, from the one general division routine: saturated
+// to 0xFFFF if sat (= fx::udiv_q16 for n <= S), else unsaturated (|K1| >= 1: extreme parameters only)
+static __attribute__((noinline)) int32_t gain_q16(uint32_t n, uint32_t S, bool sat) {
+    int32_t q = fx::udiv_frac(n, S, 16);
+    return (sat && q > 0xFFFF) ? 0xFFFF : q;
+}
+
 // The update in portable C, every case: the host's only form, the AVR's for dt >= 2^-8 s and |K1| >= 1.
 // The covariance and the gains (predict + update of P) depend on P, dt and the parameters only, never on
 // the measurements; p_steady is set when P comes out unchanged, and from then on they are skipped.
-__attribute__((noinline)) int32_t KalmanQ::update_generic(int32_t new_angle, int32_t new_rate) {
-    using namespace fx;
+__attribute__((noinline, noclone)) int32_t KalmanQ::update_generic(int32_t new_angle, int32_t new_rate) {
     const int32_t dt = dt_cached;
     const uint16_t d24 = dt24;
     if (!p_steady) {
         // predict (P01 and P10 are equal: same start, same updates, kept as one value)
         int32_t P00 = P[0][0], P01 = P[0][1], P11 = P[1][1];
         int32_t dtP11 = times_dt(P11, dt, d24);
-        P00 = add(P00, times_dt(add(sub(sub(dtP11, P01), P01), q_angle), dt, d24));
-        P01 = sub(P01, dtP11);
-        P11 = add(P11, qb_dt);
-        // update: S = P00 + R >= R > 0; gains in Q16 (K0 in [0, 1)), two 16-bit divisions
-        int32_t S = add(P00, r);
-        uint32_t m00 = P00 > 0 ? (uint32_t)P00 : 0;
-        uint32_t m01 = P01 >= 0 ? (uint32_t)P01 : (uint32_t)0 - (uint32_t)P01;
-        uint16_t k0, q1 = 0;
-        int32_t k1;
-        bool small = m01 < (uint32_t)S;
-        if (small) {
-            udiv2_q16(m00, m01, (uint32_t)S, &k0, &q1);
-            k1 = P01 >= 0 ? (int32_t)q1 : -(int32_t)q1;
-        } else {
-            k0 = udiv_q16(m00, (uint32_t)S);
-            k1 = div_frac(P01, S, 16);  // |K1| >= 1: only with extreme parameters
-        }
+        P00 = add_c(P00, times_dt(add_c(sub_c(sub_c(dtP11, P01), P01), q_angle), dt, d24));
+        P01 = sub_c(P01, dtP11);
+        P11 = add_c(P11, qb_dt);
+        // update: S = P00 + R >= R > 0; gains in Q16 (K0 in [0, 1)), rounded 16-bit divisions
+        uint32_t S = (uint32_t)add_c(P00, r);
+        bool neg = P01 < 0;
+        uint32_t m01 = neg ? (uint32_t)0 - (uint32_t)P01 : (uint32_t)P01;
+        uint16_t k0 = (uint16_t)gain_q16(P00 > 0 ? (uint32_t)P00 : 0, S, true);  // P00 <= S
+        bool small = m01 < S;
+        int32_t k1 = gain_q16(m01, S, small);
+        k1_mag = small ? (uint16_t)k1 : 0;
+        if (neg) k1 = -k1;
         // each new P against the old one still in memory: one flag live across the products, no copies
-        int32_t n = sub(P00, mulw(P00, k0));
+        int32_t n = sub_c(P00, times_k1(P00, k0));  // times_k1 by K0 < 1: mulw(P00, K0)
         bool same = n == P[0][0];
         P[0][0] = n;
-        n = sub(P01, mulw(P01, k0));  // = P01 - K1 P00 in exact arithmetic
+        n = sub_c(P01, times_k1(P01, k0));  // = P01 - K1 P00 in exact arithmetic
         same = same && n == P[0][1];
         P[0][1] = P[1][0] = n;
-        n = sub(P11, times_k1(P01, k1));
+        n = sub_c(P11, times_k1(P01, k1));
         same = same && n == P[1][1];
         P[1][1] = n;
         K0 = k0;
         K1 = k1;
-        k1_mag = q1;
-        k1_neg = P01 < 0;
+        k1_neg = neg;
         k1_small = small;
         p_steady = same;
     }
-    int32_t rt = sub(new_rate, bias);
+    int32_t rt = sub_c(new_rate, bias);
     rate = rt;
-    int32_t ang = add(angle, times_dt(rt, dt, d24));
-    int32_t y = sub(new_angle, ang);
-    angle = add(ang, mulw(y, K0));
-    bias = add(bias, times_k1(y, K1));
+    int32_t ang = add_c(angle, times_dt(rt, dt, d24));
+    int32_t y = sub_c(new_angle, ang);
+    angle = add_c(ang, times_k1(y, K0));
+    bias = add_c(bias, times_k1(y, K1));
     return angle;
 }
 
