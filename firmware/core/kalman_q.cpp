@@ -2,7 +2,7 @@
 
 // Defaults of the paper (eq 28-29): q_angle 0.001, q_bias 0.003, r 0.03, in FXQ_P (Q30).
 // round(0.001 * 2^30) = 1073742, round(0.003 * 2^30) = 3221225, round(0.03 * 2^30) = 32212255.
-KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0), k1_mag(0), k1_neg(false), k1_small(true), p_steady(false) {
+KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0), p_steady(false) {
     reset();
 }
 
@@ -11,9 +11,6 @@ void KalmanQ::reset() {
     P[0][0] = P[0][1] = P[1][0] = P[1][1] = 0;
     K0 = 0;
     K1 = 0;
-    k1_mag = 0;
-    k1_neg = false;
-    k1_small = true;
     p_steady = false;
 }
 
@@ -44,330 +41,61 @@ static __attribute__((noinline)) int32_t times_k1(int32_t x, int32_t k1) {
     return k1 >= 0 ? p : fx::neg(p);
 }
 
-// A new loop period: the cached products of dt (the loop period is constant in practice: once per change)
-__attribute__((noinline)) void KalmanQ::set_dt(int32_t dt) {
-    qb_dt = fx::mul(q_bias, dt, FXQ_DT);
-    dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
-    dt_cached = dt;
-    p_steady = false;
-}
-
-// Saturating add/sub out of line: the portable update is the AVR's cold path, kept small in flash
-static __attribute__((noinline)) int32_t add_c(int32_t a, int32_t b) { return fx::add(a, b); }
-static __attribute__((noinline)) int32_t sub_c(int32_t a, int32_t b) { return fx::sub(a, b); }
-
-// round(n * 2^16 / S) as a gain, ties away from zero, from the one general division routine: saturated
-// to 0xFFFF if sat (= fx::udiv_q16 for n <= S), else unsaturated (|K1| >= 1: extreme parameters only)
-static __attribute__((noinline)) int32_t gain_q16(uint32_t n, uint32_t S, bool sat) {
-    int32_t q = fx::udiv_frac(n, S, 16);
-    return (sat && q > 0xFFFF) ? 0xFFFF : q;
-}
-
-// The update in portable C, every case: the host's only form, the AVR's for dt >= 2^-8 s and |K1| >= 1.
-// The covariance and the gains (predict + update of P) depend on P, dt and the parameters only, never on
-// the measurements; p_steady is set when P comes out unchanged, and from then on they are skipped.
-__attribute__((noinline, noclone)) int32_t KalmanQ::update_generic(int32_t new_angle, int32_t new_rate) {
-    const int32_t dt = dt_cached;
-    const uint16_t d24 = dt24;
-    if (!p_steady) {
-        // predict (P01 and P10 are equal: same start, same updates, kept as one value)
-        int32_t P00 = P[0][0], P01 = P[0][1], P11 = P[1][1];
-        int32_t dtP11 = times_dt(P11, dt, d24);
-        P00 = add_c(P00, times_dt(add_c(sub_c(sub_c(dtP11, P01), P01), q_angle), dt, d24));
-        P01 = sub_c(P01, dtP11);
-        P11 = add_c(P11, qb_dt);
-        // update: S = P00 + R >= R > 0; gains in Q16 (K0 in [0, 1)), rounded 16-bit divisions
-        uint32_t S = (uint32_t)add_c(P00, r);
-        bool neg = P01 < 0;
-        uint32_t m01 = neg ? (uint32_t)0 - (uint32_t)P01 : (uint32_t)P01;
-        uint16_t k0 = (uint16_t)gain_q16(P00 > 0 ? (uint32_t)P00 : 0, S, true);  // P00 <= S
-        bool small = m01 < S;
-        int32_t k1 = gain_q16(m01, S, small);
-        k1_mag = small ? (uint16_t)k1 : 0;
-        if (neg) k1 = -k1;
-        // each new P against the old one still in memory: one flag live across the products, no copies
-        int32_t n = sub_c(P00, times_k1(P00, k0));  // times_k1 by K0 < 1: mulw(P00, K0)
-        bool same = n == P[0][0];
-        P[0][0] = n;
-        n = sub_c(P01, times_k1(P01, k0));  // = P01 - K1 P00 in exact arithmetic
-        same = same && n == P[0][1];
-        P[0][1] = P[1][0] = n;
-        n = sub_c(P11, times_k1(P01, k1));
-        same = same && n == P[1][1];
-        P[1][1] = n;
-        K0 = k0;
-        K1 = k1;
-        k1_neg = neg;
-        k1_small = small;
-        p_steady = same;
+// The covariance and the gains (predict + update of P): they depend on P, dt and the parameters only,
+// never on the measurements. Sets p_steady when P comes out unchanged.
+void KalmanQ::update_covariance(int32_t dt, uint16_t d24) {
+    using namespace fx;
+    // predict (P01 and P10 are equal: same start, same updates, kept as one value)
+    int32_t P00 = P[0][0], P01 = P[0][1], P11 = P[1][1];
+    int32_t dtP11 = times_dt(P11, dt, d24);
+    P00 = add(P00, times_dt(add(sub(sub(dtP11, P01), P01), q_angle), dt, d24));
+    P01 = sub(P01, dtP11);
+    P11 = add(P11, qb_dt);
+    // update: S = P00 + R >= R > 0; gains in Q16 (K0 in [0, 1)), two 16-bit divisions
+    int32_t S = add(P00, r);
+    uint32_t m00 = P00 > 0 ? (uint32_t)P00 : 0;
+    uint32_t m01 = P01 >= 0 ? (uint32_t)P01 : (uint32_t)0 - (uint32_t)P01;
+    uint16_t k0;
+    int32_t k1;
+    if (m01 < (uint32_t)S) {
+        uint16_t q1;
+        udiv2_q16(m00, m01, (uint32_t)S, &k0, &q1);
+        k1 = P01 >= 0 ? (int32_t)q1 : -(int32_t)q1;
+    } else {
+        k0 = udiv_q16(m00, (uint32_t)S);
+        k1 = div_frac(P01, S, 16);  // |K1| >= 1: only with extreme parameters
     }
-    int32_t rt = sub_c(new_rate, bias);
-    rate = rt;
-    int32_t ang = add_c(angle, times_dt(rt, dt, d24));
-    int32_t y = sub_c(new_angle, ang);
-    angle = add_c(ang, times_k1(y, K0));
-    bias = add_c(bias, times_k1(y, K1));
-    return angle;
+    // each new P against the old one still in memory: one flag live across the products, no copies
+    int32_t n = sub(P00, mulw(P00, k0));
+    bool same = n == P[0][0];
+    P[0][0] = n;
+    n = sub(P01, mulw(P01, k0));  // = P01 - K1 P00 in exact arithmetic
+    same = same && n == P[0][1];
+    P[0][1] = P[1][0] = n;
+    n = sub(P11, times_k1(P01, k1));
+    same = same && n == P[1][1];
+    P[1][1] = n;
+    K0 = k0;
+    K1 = k1;
+    p_steady = same;
 }
-
-#ifdef __AVR__
-// update_generic for dt24 != 0 and |K1| < 1 (the loop periods in use, any sane parameters) as one asm
-// block, the same bits: the values stay in registers (the predicted P on the stack across the
-// division), one 32x16 product subroutine serves the 8 products and one saturation subroutine the
-// 13 additions (gcc -Os spilled the values around calls). Returns false, having changed nothing, when
-// the new |K1| would be >= 1: update_generic takes that step.
-bool KalmanQ::update_fast(int32_t new_angle, int32_t new_rate) {
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
-    int32_t x, p;
-    uint16_t w;
-    uint8_t lo, z, f, d;
-// field access off `this` (every offset < 64: ldd/std reach it)
-#define KQ_LD32(r, off) "ldd %A[" r "], %a[t]+%[" off "]\n\t" "ldd %B[" r "], %a[t]+%[" off "]+1\n\t" \
-    "ldd %C[" r "], %a[t]+%[" off "]+2\n\t" "ldd %D[" r "], %a[t]+%[" off "]+3\n\t"
-#define KQ_ST32(r, off) "std %a[t]+%[" off "], %A[" r "]\n\t" "std %a[t]+%[" off "]+1, %B[" r "]\n\t" \
-    "std %a[t]+%[" off "]+2, %C[" r "]\n\t" "std %a[t]+%[" off "]+3, %D[" r "]\n\t"
-#define KQ_LD16(r, off) "ldd %A[" r "], %a[t]+%[" off "]\n\t" "ldd %B[" r "], %a[t]+%[" off "]+1\n\t"
-#define KQ_ST16(r, off) "std %a[t]+%[" off "], %A[" r "]\n\t" "std %a[t]+%[" off "]+1, %B[" r "]\n\t"
-#define KQ_MOV32(d, s) "movw %A[" d "], %A[" s "]\n\t" "movw %C[" d "], %C[" s "]\n\t"
-#define KQ_PUSH32(r) "push %A[" r "]\n\t" "push %B[" r "]\n\t" "push %C[" r "]\n\t" "push %D[" r "]\n\t"
-#define KQ_POP32(r) "pop %D[" r "]\n\t" "pop %C[" r "]\n\t" "pop %B[" r "]\n\t" "pop %A[" r "]\n\t"
-// g = g op s, saturated (subroutine 7 runs only on overflow)
-#define KQ_OPG(op, opc, s) op " %A[g], %A[" s "]\n\t" opc " %B[g], %B[" s "]\n\t" \
-    opc " %C[g], %C[" s "]\n\t" opc " %D[g], %D[" s "]\n\t" "brvc .+2\n\t" "rcall 7b\n\t"
-// p = mulw's rounding of the product: + bit 15 (floor((x w + 2^15) / 2^16))
-#define KQ_R16 "lsl %[lo]\n\t" "adc %A[p], %[z]\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
-// x = mulw24's rounding, (p + 2^7) >> 8: bytes 1..3 of p, its sign byte, plus bit 7 of byte 0
-#define KQ_R24X "mov %A[x], %B[p]\n\t" "mov %B[x], %C[p]\n\t" "mov %C[x], %D[p]\n\t" "clr %D[x]\n\t" \
-    "sbrc %D[p], 7\n\t" "com %D[x]\n\t" \
-    "lsl %A[p]\n\t" "adc %A[x], %[z]\n\t" "adc %B[x], %[z]\n\t" "adc %C[x], %[z]\n\t" "adc %D[x], %[z]\n\t"
-// g compared with the old value at off (d collects the differing bits), then stored there
-#define KQ_CMPST(off) \
-    "ldd %[lo], %a[t]+%[" off "]\n\t" "eor %[lo], %A[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+%[" off "]+1\n\t" "eor %[lo], %B[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+%[" off "]+2\n\t" "eor %[lo], %C[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+%[" off "]+3\n\t" "eor %[lo], %D[g]\n\t" "or %[d], %[lo]\n\t" KQ_ST32("g", off)
-// one restoring division step of n by den (x) into the inverted quotient q (as fx::udiv2_q16)
-#define KQ_DIVSTEP(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
-    "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
-    "brcs " L "f\n\t" \
-    "sub %A[" n "], %A[x]\n\t" "sbc %B[" n "], %B[x]\n\t" "sbc %C[" n "], %C[x]\n\t" "sbc %D[" n "], %D[x]\n\t" \
-    L ":\n\t" "rol %A[" q "]\n\t" "rol %B[" q "]\n\t"
-// round to nearest: ++q unless 2 rem < den or q = 0xFFFF (the increment's carry is borrowed back)
-#define KQ_DIVROUND(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
-    "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
-    "brcs " L "f\n\t" \
-    "sec\n\t" "adc %A[" q "], %[z]\n\t" "adc %B[" q "], %[z]\n\t" "sbc %A[" q "], %[z]\n\t" "sbc %B[" q "], %[z]\n\t" \
-    L ":\n\t"
-    __asm__ volatile(
-        "rjmp 9f\n\t"
-        // subroutine 8: p = floor(x w / 2^16) and lo = bits 8..15 of x w, signed x, unsigned w: as
-        // fx::umul32x16_c column by column, then minus 2^16 w when x < 0 (as mulw, mulw24). z = 0.
-        "8:\n\t"
-        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
-        "mul %A[x], %A[w]\n\t" "mov %[lo], r1\n\t"
-        "mul %B[x], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
-        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
-        "mul %C[x], %A[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
-        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
-        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
-        "mul %C[x], %B[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
-        "mul %D[x], %B[w]\n\t" "add %C[p], r0\n\t" "adc %D[p], r1\n\t"
-        "clr r1\n\t"
-        "sbrs %D[x], 7\n\t" "ret\n\t"
-        "sub %C[p], %A[w]\n\t" "sbc %D[p], %B[w]\n\t"
-        "ret\n\t"
-        // subroutine 7: g after a signed overflow (its sign bit is wrong): INT32_MAX if that bit is
-        // set, else INT32_MIN (as FX_ASM_SAT_TAIL)
-        "7:\n\t"
-        "bst %D[g], 7\n\t" "clr %A[g]\n\t" "dec %A[g]\n\t" "mov %B[g], %A[g]\n\t" "mov %C[g], %A[g]\n\t"
-        "mov %D[g], %A[g]\n\t" "lsr %D[g]\n\t" "brts 6f\n\t"
-        "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t"
-        "6:\n\t" "ret\n\t"
-        "9:\n\t"
-        "clr %[z]\n\t"
-        KQ_PUSH32("a") KQ_PUSH32("g")  // the measurements: a and g are scratch until the state update
-        "ldd %[f], %a[t]+%[ops]\n\t"
-        "tst %[f]\n\t"
-        "breq .+2\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
-        // ---- predict. P11p = P11 + qb_dt, kept on the stack
-        KQ_LD32("g", "op11") KQ_LD32("x", "oqb")
-        KQ_OPG("add", "adc", "x")
-        KQ_PUSH32("g")
-        // a = dtP11 = mulw24(P11, dt24)
-        KQ_LD32("x", "op11") KQ_LD16("w", "od")
-        "rcall 8b\n\t"
-        KQ_R24X
-        KQ_MOV32("a", "x")
-        // g = P00p = P00 + mulw24(dtP11 - P01 - P01 + q_angle, dt24), kept on the stack; p = P00p
-        KQ_MOV32("g", "a")
-        KQ_LD32("x", "op01")
-        KQ_OPG("sub", "sbc", "x") KQ_OPG("sub", "sbc", "x")
-        KQ_LD32("x", "oqa")
-        KQ_OPG("add", "adc", "x")
-        KQ_MOV32("x", "g")
-        "rcall 8b\n\t"
-        KQ_R24X
-        KQ_LD32("g", "op00")
-        KQ_OPG("add", "adc", "x")
-        KQ_PUSH32("g")
-        KQ_MOV32("p", "g")
-        // x = S = P00p + r
-        KQ_LD32("x", "or_")
-        KQ_OPG("add", "adc", "x")
-        KQ_MOV32("x", "g")
-        // p = m00 = max(P00p, 0)
-        "sbrs %D[p], 7\n\t" "rjmp 1f\n\t"
-        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
-        "1:\n\t"
-        // g = P01p = P01 - dtP11, kept on the stack; a = m01 = |P01p|, f = (P01p < 0)
-        KQ_LD32("g", "op01")
-        KQ_OPG("sub", "sbc", "a")
-        KQ_PUSH32("g")
-        KQ_MOV32("a", "g")
-        "clr %[f]\n\t"
-        "sbrs %D[g], 7\n\t" "rjmp 2f\n\t"
-        "inc %[f]\n\t"
-        "clr %A[a]\n\t" "clr %B[a]\n\t" "clr %C[a]\n\t" "clr %D[a]\n\t"
-        "sub %A[a], %A[g]\n\t" "sbc %B[a], %B[g]\n\t" "sbc %C[a], %C[g]\n\t" "sbc %D[a], %D[g]\n\t"
-        "2:\n\t"
-        // |K1| >= 1 (m01 >= S, unsigned as update_generic): drop the stack, leave everything as it was
-        "cp %A[a], %A[x]\n\t" "cpc %B[a], %B[x]\n\t" "cpc %C[a], %C[x]\n\t" "cpc %D[a], %D[x]\n\t"
-        "brcs 3f\n\t"
-        "ldi %[lo], 12\n\t" "20:\n\t" "pop %[f]\n\t" "dec %[lo]\n\t" "brne 20b\n\t"
-        KQ_POP32("g") KQ_POP32("a")
-        "clr %[f]\n\t" "rjmp 19f\n\t"
-        "3:\n\t"
-        // ---- gains: w = K0 = m00 / S, g.lo = |K1| = m01 / S, 16 quotient bits each, rounded
-        "ldi %[lo], 16\n\t"
-        "4:\n\t"
-        KQ_DIVSTEP("p", "w", "11") KQ_DIVSTEP("a", "g", "12")
-        "dec %[lo]\n\t" "brne 4b\n\t"
-        "com %A[w]\n\t" "com %B[w]\n\t" "com %A[g]\n\t" "com %B[g]\n\t"
-        KQ_DIVROUND("p", "w", "13") KQ_DIVROUND("a", "g", "14")
-        KQ_ST16("w", "ok0") KQ_ST16("g", "om")
-        "std %a[t]+%[on], %[f]\n\t"
-        // K1 = f ? -|K1| : |K1|, sign-extended
-        "clr %C[g]\n\t" "clr %D[g]\n\t"
-        "sbrs %[f], 0\n\t" "rjmp 5f\n\t"
-        "clr %A[x]\n\t" "clr %B[x]\n\t" "clr %C[x]\n\t" "clr %D[x]\n\t"
-        "sub %A[x], %A[g]\n\t" "sbc %B[x], %B[g]\n\t" "sbc %C[x], %C[g]\n\t" "sbc %D[x], %D[g]\n\t"
-        KQ_MOV32("g", "x")
-        "5:\n\t"
-        KQ_ST32("g", "ok1")
-        // ---- update P, each new value compared with the old one before it is stored
-        "clr %[d]\n\t"
-        KQ_POP32("x")  // P01p
-        KQ_POP32("a")  // P00p
-        KQ_POP32("g")  // P11p
-        // P11 = P11p - K1 P01p: minus mulw(P01p, |K1|), plus when K1 < 0 (times_k1's rounding)
-        KQ_LD16("w", "om")
-        "rcall 8b\n\t"
-        KQ_R16
-        "sbrs %[f], 0\n\t" "rjmp 15f\n\t"
-        KQ_OPG("add", "adc", "p")
-        "rjmp 16f\n\t"
-        "15:\n\t"
-        KQ_OPG("sub", "sbc", "p")
-        "16:\n\t"
-        KQ_CMPST("op11")
-        // P01 = P10 = P01p - mulw(P01p, K0)
-        KQ_LD16("w", "ok0")
-        "rcall 8b\n\t"
-        KQ_R16
-        KQ_MOV32("g", "x")
-        KQ_OPG("sub", "sbc", "p")
-        KQ_CMPST("op01")
-        KQ_ST32("g", "op10")
-        // P00 = P00p - mulw(P00p, K0)
-        KQ_MOV32("x", "a")
-        "rcall 8b\n\t"
-        KQ_R16
-        KQ_MOV32("g", "a")
-        KQ_OPG("sub", "sbc", "p")
-        KQ_CMPST("op00")
-        // p_steady = no bit changed; k1_small
-        "clr %[lo]\n\t" "tst %[d]\n\t" "brne .+2\n\t" "inc %[lo]\n\t"
-        "std %a[t]+%[ops], %[lo]\n\t"
-        "clr %[lo]\n\t" "inc %[lo]\n\t"
-        "std %a[t]+%[osm], %[lo]\n\t"
-        // ---- state update
-        "50:\n\t"
-        KQ_POP32("g") KQ_POP32("a")
-        // g = rate = new_rate - bias
-        KQ_LD32("x", "ob")
-        KQ_OPG("sub", "sbc", "x")
-        KQ_ST32("g", "orate")
-        // x = mulw24(rate, dt24)
-        KQ_MOV32("x", "g")
-        KQ_LD16("w", "od")
-        "rcall 8b\n\t"
-        KQ_R24X
-        // g = ang = angle + x, kept in p; g = y = new_angle - ang, kept in x; a = ang
-        KQ_LD32("g", "oa")
-        KQ_OPG("add", "adc", "x")
-        KQ_MOV32("p", "g")
-        KQ_MOV32("g", "a")
-        KQ_OPG("sub", "sbc", "p")
-        KQ_MOV32("a", "p")
-        KQ_MOV32("x", "g")
-        // angle = ang + mulw(y, K0)
-        KQ_LD16("w", "ok0")
-        "rcall 8b\n\t"
-        KQ_R16
-        KQ_MOV32("g", "a")
-        KQ_OPG("add", "adc", "p")
-        KQ_ST32("g", "oa")
-        // bias = bias + mulw(y, |K1|), minus it when K1 < 0 (times_k1: sub(b, p) = add(b, -p))
-        KQ_LD16("w", "om")
-        "rcall 8b\n\t"
-        KQ_R16
-        KQ_LD32("g", "ob")
-        "ldd %[f], %a[t]+%[on]\n\t"
-        "tst %[f]\n\t"
-        "brne 17f\n\t"
-        KQ_OPG("add", "adc", "p")
-        "rjmp 18f\n\t"
-        "17:\n\t"
-        KQ_OPG("sub", "sbc", "p")
-        "18:\n\t"
-        KQ_ST32("g", "ob")
-        "clr %[f]\n\t" "inc %[f]\n\t"
-        "19:\n\t"
-        : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "=&r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
-          [z] "=&r"(z), [f] "=&r"(f), [d] "=&r"(d)
-        : [t] "b"(this), [oa] "n"(__builtin_offsetof(KalmanQ, angle)), [ob] "n"(__builtin_offsetof(KalmanQ, bias)),
-          [orate] "n"(__builtin_offsetof(KalmanQ, rate)), [od] "n"(__builtin_offsetof(KalmanQ, dt24)),
-          [op00] "n"(__builtin_offsetof(KalmanQ, P)), [op01] "n"(__builtin_offsetof(KalmanQ, P) + 4),
-          [op10] "n"(__builtin_offsetof(KalmanQ, P) + 8), [op11] "n"(__builtin_offsetof(KalmanQ, P) + 12),
-          [oqa] "n"(__builtin_offsetof(KalmanQ, q_angle)), [or_] "n"(__builtin_offsetof(KalmanQ, r)),
-          [oqb] "n"(__builtin_offsetof(KalmanQ, qb_dt)), [ok0] "n"(__builtin_offsetof(KalmanQ, K0)),
-          [ok1] "n"(__builtin_offsetof(KalmanQ, K1)), [om] "n"(__builtin_offsetof(KalmanQ, k1_mag)),
-          [on] "n"(__builtin_offsetof(KalmanQ, k1_neg)), [osm] "n"(__builtin_offsetof(KalmanQ, k1_small)),
-          [ops] "n"(__builtin_offsetof(KalmanQ, p_steady))
-        : "r0", "memory");
-#undef KQ_LD32
-#undef KQ_ST32
-#undef KQ_LD16
-#undef KQ_ST16
-#undef KQ_MOV32
-#undef KQ_PUSH32
-#undef KQ_POP32
-#undef KQ_OPG
-#undef KQ_R16
-#undef KQ_R24X
-#undef KQ_CMPST
-#undef KQ_DIVSTEP
-#undef KQ_DIVROUND
-#pragma GCC diagnostic pop
-    return f != 0;
-}
-#endif
 
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
-    if (dt != dt_cached) set_dt(dt);
-#ifdef __AVR__
-    if (dt24 != 0 && (!p_steady || k1_small) && update_fast(new_angle, new_rate)) return angle;
-#endif
-    return update_generic(new_angle, new_rate);
+    using namespace fx;
+    if (dt != dt_cached) {  // the loop period is constant in practice: once per change
+        qb_dt = mul(q_bias, dt, FXQ_DT);
+        dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
+        dt_cached = dt;
+        p_steady = false;
+    }
+    const uint16_t d24 = dt24;
+    // once P has reached its fixed point, the same P and gains as the last update (~1,300 cycles less)
+    if (!p_steady) update_covariance(dt, d24);
+    int32_t rt = sub(new_rate, bias);
+    rate = rt;
+    int32_t ang = add(angle, times_dt(rt, dt, d24));
+    int32_t y = sub(new_angle, ang);
+    angle = add(ang, mulw(y, K0));
+    bias = add(bias, times_k1(y, K1));
+    return angle;
 }
