@@ -2,7 +2,7 @@
 
 // Defaults of the paper (eq 28-29): q_angle 0.001, q_bias 0.003, r 0.03, in FXQ_P (Q30).
 // round(0.001 * 2^30) = 1073742, round(0.003 * 2^30) = 3221225, round(0.03 * 2^30) = 32212255.
-KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0), p_steady(false) {
+KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0), k1_mag(0), k1_neg(false), k1_small(true), p_steady(false) {
     reset();
 }
 
@@ -11,6 +11,9 @@ void KalmanQ::reset() {
     P[0][0] = P[0][1] = P[1][0] = P[1][1] = 0;
     K0 = 0;
     K1 = 0;
+    k1_mag = 0;
+    k1_neg = false;
+    k1_small = true;
     p_steady = false;
 }
 
@@ -28,9 +31,12 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
     return FX_OK;
 }
 
-// x * dt: a 32x16 product by dt in Q24 when dt < 3.9 ms (the loop periods in use), else 32x32 in Q31
-static __attribute__((noinline)) int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
-    return dt24 ? fx::mulw24(x, dt24) : fx::mul(dt, x, FXQ_DT);
+// A new loop period: the cached products of dt (the loop period is constant in practice: once per change)
+__attribute__((noinline)) void KalmanQ::set_dt(int32_t dt) {
+    qb_dt = fx::mul(q_bias, dt, FXQ_DT);
+    dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
+    dt_cached = dt;
+    p_steady = false;
 }
 
 // x * K1 (K1 in Q16, any sign and size): out of line, called twice per update
@@ -39,6 +45,25 @@ static __attribute__((noinline)) int32_t times_k1(int32_t x, int32_t k1) {
     if (m > 0xFFFFUL) return fx::mul(x, k1, 16);  // |K1| >= 1: only with extreme parameters
     int32_t p = fx::mulw(x, (uint16_t)m);
     return k1 >= 0 ? p : fx::neg(p);
+}
+
+#ifdef __AVR__
+// The cold cases of the AVR's update, called from its asm block: 0: x * dt with the Q31 dt (dt >=
+// 2^-8 s), 1: x * K1 for |K1| >= 1, 2: K0 = udiv_q16(x, y), 3: |K1| = round(x 2^16 / y) when >= 1
+// (update_covariance's div_frac on the magnitude)
+static __attribute__((noinline, used)) int32_t kq_cold(int32_t x, int32_t y, uint8_t sel) {
+    switch (sel) {
+    case 0: return fx::mul(y, x, FXQ_DT);
+    case 1: return times_k1(x, y);
+    case 2: return fx::udiv_q16((uint32_t)x, (uint32_t)y);
+    default: return fx::udiv_frac((uint32_t)x, (uint32_t)y, 16);
+    }
+}
+static uint8_t kq_scratch[4];  // kq_cold's result while the asm block restores its registers
+#else
+// x * dt: a 32x16 product by dt in Q24 when dt < 3.9 ms (the loop periods in use), else 32x32 in Q31
+static __attribute__((noinline)) int32_t times_dt(int32_t x, int32_t dt, uint16_t dt24) {
+    return dt24 ? fx::mulw24(x, dt24) : fx::mul(dt, x, FXQ_DT);
 }
 
 // The covariance and the gains (predict + update of P): they depend on P, dt and the parameters only,
@@ -80,14 +105,290 @@ void KalmanQ::update_covariance(int32_t dt, uint16_t d24) {
     p_steady = same;
 }
 
+#endif
+
+// One predict + update. The AVR runs it as one asm block, the same bits as the portable form in
+// update_covariance and below (tests/firmware/test_core_kalman.py runs both): the values stay in
+// registers (the predicted P on the stack across the division), one 32x16 product subroutine serves
+// the 8 products and one saturation subroutine the 13 additions; the cold cases (dt >= 2^-8 s, |K1|
+// >= 1) call kq_cold. gcc -Os spilled the values around calls: 1,950 cycles in the transient before.
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
+    if (dt != dt_cached) set_dt(dt);
+#ifdef __AVR__
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
+    int32_t x, p;
+    uint16_t w;
+    uint8_t lo, z, f, d;
+// field access off `this` (every offset < 64: ldd/std reach it)
+#define KQ_LD32(r, off) "ldd %A[" r "], %a[t]+" off "\n\t" "ldd %B[" r "], %a[t]+" off "+1\n\t" \
+    "ldd %C[" r "], %a[t]+" off "+2\n\t" "ldd %D[" r "], %a[t]+" off "+3\n\t"
+#define KQ_ST32(r, off) "std %a[t]+" off ", %A[" r "]\n\t" "std %a[t]+" off "+1, %B[" r "]\n\t" \
+    "std %a[t]+" off "+2, %C[" r "]\n\t" "std %a[t]+" off "+3, %D[" r "]\n\t"
+#define KQ_LD16(r, off) "ldd %A[" r "], %a[t]+" off "\n\t" "ldd %B[" r "], %a[t]+" off "+1\n\t"
+#define KQ_ST16(r, off) "std %a[t]+" off ", %A[" r "]\n\t" "std %a[t]+" off "+1, %B[" r "]\n\t"
+#define KQ_MOV32(d, s) "movw %A[" d "], %A[" s "]\n\t" "movw %C[" d "], %C[" s "]\n\t"
+#define KQ_PUSH32(r) "push %A[" r "]\n\t" "push %B[" r "]\n\t" "push %C[" r "]\n\t" "push %D[" r "]\n\t"
+#define KQ_POP32(r) "pop %D[" r "]\n\t" "pop %C[" r "]\n\t" "pop %B[" r "]\n\t" "pop %A[" r "]\n\t"
+#define KQ_NEG32(r) "com %A[" r "]\n\t" "com %B[" r "]\n\t" "com %C[" r "]\n\t" "com %D[" r "]\n\t" "sec\n\t" \
+    "adc %A[" r "], %[z]\n\t" "adc %B[" r "], %[z]\n\t" "adc %C[" r "], %[z]\n\t" "adc %D[" r "], %[z]\n\t"
+// g = g op s, saturated (subroutine 7 runs only on overflow)
+#define KQ_OPG(op, opc, s) op " %A[g], %A[" s "]\n\t" opc " %B[g], %B[" s "]\n\t" \
+    opc " %C[g], %C[" s "]\n\t" opc " %D[g], %D[" s "]\n\t" "brvc .+2\n\t" "rcall 7b\n\t"
+// p = mulw's rounding of the product: + bit 15 (floor((x w + 2^15) / 2^16))
+#define KQ_R16 "lsl %[lo]\n\t" "adc %A[p], %[z]\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
+// g compared with the old value at off (d collects the differing bits), then stored there
+#define KQ_CMPST(off) \
+    "ldd %[lo], %a[t]+" off "\n\t" "eor %[lo], %A[g]\n\t" "or %[d], %[lo]\n\t" \
+    "ldd %[lo], %a[t]+" off "+1\n\t" "eor %[lo], %B[g]\n\t" "or %[d], %[lo]\n\t" \
+    "ldd %[lo], %a[t]+" off "+2\n\t" "eor %[lo], %C[g]\n\t" "or %[d], %[lo]\n\t" \
+    "ldd %[lo], %a[t]+" off "+3\n\t" "eor %[lo], %D[g]\n\t" "or %[d], %[lo]\n\t" KQ_ST32("g", off)
+// one restoring division step of n by den (x) into the inverted quotient q (as fx::udiv2_q16)
+#define KQ_DIVSTEP(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
+    "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
+    "brcs " L "f\n\t" \
+    "sub %A[" n "], %A[x]\n\t" "sbc %B[" n "], %B[x]\n\t" "sbc %C[" n "], %C[x]\n\t" "sbc %D[" n "], %D[x]\n\t" \
+    L ":\n\t" "rol %A[" q "]\n\t" "rol %B[" q "]\n\t"
+// round to nearest: ++q unless 2 rem < den or q = 0xFFFF (the increment's carry is borrowed back)
+#define KQ_DIVROUND(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
+    "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
+    "brcs " L "f\n\t" \
+    "sec\n\t" "adc %A[" q "], %[z]\n\t" "adc %B[" q "], %[z]\n\t" "sbc %A[" q "], %[z]\n\t" "sbc %B[" q "], %[z]\n\t" \
+    L ":\n\t"
+    __asm__ volatile(
+        "rjmp 9f\n\t"
+        // subroutine 8: p = floor(x w / 2^16) and lo = bits 8..15 of x w, signed x, unsigned w: as
+        // fx::umul32x16_c column by column, then minus 2^16 w when x < 0 (as mulw, mulw24). z = 0.
+        "8:\n\t"
+        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
+        "mul %A[x], %A[w]\n\t" "mov %[lo], r1\n\t"
+        "mul %B[x], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
+        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
+        "mul %C[x], %A[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
+        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
+        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
+        "mul %C[x], %B[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
+        "mul %D[x], %B[w]\n\t" "add %C[p], r0\n\t" "adc %D[p], r1\n\t"
+        "clr r1\n\t"
+        "sbrs %D[x], 7\n\t" "ret\n\t"
+        "sub %C[p], %A[w]\n\t" "sbc %D[p], %B[w]\n\t"
+        "ret\n\t"
+        // subroutine 7: g after a signed overflow (its sign bit is wrong): INT32_MAX if that bit is
+        // set, else INT32_MIN (as FX_ASM_SAT_TAIL)
+        "7:\n\t"
+        "bst %D[g], 7\n\t" "clr %A[g]\n\t" "dec %A[g]\n\t" "mov %B[g], %A[g]\n\t" "mov %C[g], %A[g]\n\t"
+        "mov %D[g], %A[g]\n\t" "lsr %D[g]\n\t" "brts 1f\n\t"
+        "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t"
+        "1:\n\t" "ret\n\t"
+        // subroutine 6: p = kq_cold(x, p, lo) through the C calling convention; every other register kept
+        "6:\n\t"
+        "push r16\n\t" "push r18\n\t" "push r19\n\t" "push r20\n\t" "push r21\n\t" "push r22\n\t" "push r23\n\t"
+        "push r24\n\t" "push r25\n\t" "push r26\n\t" "push r27\n\t" "push r30\n\t" "push r31\n\t"
+        "mov r0, %[lo]\n\t"
+        KQ_PUSH32("x") KQ_PUSH32("p")
+        "pop r21\n\t" "pop r20\n\t" "pop r19\n\t" "pop r18\n\t" "pop r25\n\t" "pop r24\n\t" "pop r23\n\t" "pop r22\n\t"
+        "mov r16, r0\n\t"
+        "call %x[cold]\n\t"
+        "sts %[scr], r22\n\t" "sts %[scr]+1, r23\n\t" "sts %[scr]+2, r24\n\t" "sts %[scr]+3, r25\n\t"
+        "pop r31\n\t" "pop r30\n\t" "pop r27\n\t" "pop r26\n\t" "pop r25\n\t" "pop r24\n\t" "pop r23\n\t"
+        "pop r22\n\t" "pop r21\n\t" "pop r20\n\t" "pop r19\n\t" "pop r18\n\t" "pop r16\n\t"
+        "lds %A[p], %[scr]\n\t" "lds %B[p], %[scr]+1\n\t" "lds %C[p], %[scr]+2\n\t" "lds %D[p], %[scr]+3\n\t"
+        "ret\n\t"
+        // subroutine 5: x = times_dt(x): mulw24(x, dt24), or the Q31 product when dt24 = 0
+        "5:\n\t"
+        KQ_LD16("w", "%[od]")
+        "cp %A[w], %[z]\n\t" "cpc %B[w], %[z]\n\t" "breq 1f\n\t"
+        "rcall 8b\n\t"
+        // (p + 2^7) >> 8: bytes 1..3 of p, its sign byte, plus bit 7 of byte 0
+        "mov %A[x], %B[p]\n\t" "mov %B[x], %C[p]\n\t" "mov %C[x], %D[p]\n\t" "clr %D[x]\n\t"
+        "sbrc %D[p], 7\n\t" "com %D[x]\n\t"
+        "lsl %A[p]\n\t" "adc %A[x], %[z]\n\t" "adc %B[x], %[z]\n\t" "adc %C[x], %[z]\n\t" "adc %D[x], %[z]\n\t"
+        "ret\n\t"
+        "1:\n\t"
+        KQ_LD32("p", "%[odt]")
+        "ldi %[lo], 0\n\t" "rcall 6b\n\t"
+        KQ_MOV32("x", "p")
+        "ret\n\t"
+        // subroutine 4: p = times_k1(x, K1): mulw(x, |K1|), negated when K1 < 0; kq_cold when |K1| >= 1
+        "4:\n\t"
+        "ldd %[lo], %a[t]+%[osm]\n\t" "tst %[lo]\n\t" "breq 1f\n\t"
+        KQ_LD16("w", "%[om]")
+        "rcall 8b\n\t"
+        KQ_R16
+        "ldd %[lo], %a[t]+%[on]\n\t" "tst %[lo]\n\t" "breq 2f\n\t"
+        KQ_NEG32("p")
+        "2:\n\t" "ret\n\t"
+        "1:\n\t"
+        KQ_LD32("p", "%[ok1]")
+        "ldi %[lo], 1\n\t" "rcall 6b\n\t"
+        "ret\n\t"
+        "9:\n\t"
+        "clr %[z]\n\t"
+        "ldd %[f], %a[t]+%[ops]\n\t"
+        "tst %[f]\n\t"
+        "breq .+2\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
+        KQ_PUSH32("a") KQ_PUSH32("g")  // the measurements: a and g are scratch until the state update
+        // ---- predict. P11p = P11 + qb_dt, kept on the stack
+        KQ_LD32("g", "%[op00]+12") KQ_LD32("x", "%[oqb]")
+        KQ_OPG("add", "adc", "x")
+        KQ_PUSH32("g")
+        // a = dtP11 = times_dt(P11)
+        KQ_LD32("x", "%[op00]+12")
+        "rcall 5b\n\t"
+        KQ_MOV32("a", "x")
+        // g = P00p = P00 + times_dt(dtP11 - P01 - P01 + q_angle), kept on the stack; p = P00p
+        KQ_MOV32("g", "a")
+        KQ_LD32("x", "%[op00]+4")
+        KQ_OPG("sub", "sbc", "x") KQ_OPG("sub", "sbc", "x")
+        KQ_LD32("x", "%[oqa]")
+        KQ_OPG("add", "adc", "x")
+        KQ_MOV32("x", "g")
+        "rcall 5b\n\t"
+        KQ_LD32("g", "%[op00]")
+        KQ_OPG("add", "adc", "x")
+        KQ_PUSH32("g")
+        KQ_MOV32("p", "g")
+        // x = S = P00p + r
+        KQ_LD32("x", "%[or_]")
+        KQ_OPG("add", "adc", "x")
+        KQ_MOV32("x", "g")
+        // p = m00 = max(P00p, 0)
+        "sbrs %D[p], 7\n\t" "rjmp 1f\n\t"
+        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
+        "1:\n\t"
+        // g = P01p = P01 - dtP11, kept on the stack; a = m01 = |P01p|, f = (P01p < 0)
+        KQ_LD32("g", "%[op00]+4")
+        KQ_OPG("sub", "sbc", "a")
+        KQ_PUSH32("g")
+        KQ_MOV32("a", "g")
+        "clr %[f]\n\t"
+        "sbrs %D[g], 7\n\t" "rjmp 2f\n\t"
+        "inc %[f]\n\t"
+        "clr %A[a]\n\t" "clr %B[a]\n\t" "clr %C[a]\n\t" "clr %D[a]\n\t"
+        "sub %A[a], %A[g]\n\t" "sbc %B[a], %B[g]\n\t" "sbc %C[a], %C[g]\n\t" "sbc %D[a], %D[g]\n\t"
+        "2:\n\t"
+        // ---- gains. |K1| >= 1 (m01 >= S, unsigned as update_covariance): kq_cold
+        "cp %A[a], %A[x]\n\t" "cpc %B[a], %B[x]\n\t" "cpc %C[a], %C[x]\n\t" "cpc %D[a], %D[x]\n\t"
+        "brcs .+2\n\t" "rjmp 40f\n\t"
+        // w = K0 = m00 / S, g.lo = |K1| = m01 / S: 16 quotient bits each in one loop, rounded
+        "ldi %[lo], 16\n\t"
+        "30:\n\t"
+        KQ_DIVSTEP("p", "w", "11") KQ_DIVSTEP("a", "g", "12")
+        "dec %[lo]\n\t" "brne 30b\n\t"
+        "com %A[w]\n\t" "com %B[w]\n\t" "com %A[g]\n\t" "com %B[g]\n\t"
+        KQ_DIVROUND("p", "w", "13") KQ_DIVROUND("a", "g", "14")
+        KQ_ST16("w", "%[ok0]") KQ_ST16("g", "%[om]")
+        // K1 = f ? -|K1| : |K1|
+        "clr %C[g]\n\t" "clr %D[g]\n\t"
+        "sbrc %[f], 0\n\t" "rcall 3f\n\t"
+        KQ_ST32("g", "%[ok1]")
+        "ldi %[lo], 1\n\t"
+        "rjmp 41f\n\t"
+        "3:\n\t"  // (a local subroutine: g = -g)
+        "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t" "sec\n\t"
+        "adc %A[g], %[z]\n\t" "adc %B[g], %[z]\n\t" "adc %C[g], %[z]\n\t" "adc %D[g], %[z]\n\t"
+        "ret\n\t"
+        "40:\n\t"  // cold: x = S, p = m00, a = m01
+        KQ_PUSH32("x") KQ_MOV32("x", "p") KQ_POP32("p") KQ_PUSH32("p")
+        "ldi %[lo], 2\n\t" "rcall 6b\n\t"
+        KQ_ST16("p", "%[ok0]")
+        KQ_POP32("p")
+        KQ_MOV32("x", "a")
+        "ldi %[lo], 3\n\t" "rcall 6b\n\t"
+        "sbrs %[f], 0\n\t" "rjmp 1f\n\t"
+        KQ_NEG32("p")
+        "1:\n\t"
+        KQ_ST32("p", "%[ok1]")
+        "ldi %[lo], 0\n\t"
+        "std %a[t]+%[om], %[lo]\n\t" "std %a[t]+%[om]+1, %[lo]\n\t"
+        "41:\n\t"
+        "std %a[t]+%[osm], %[lo]\n\t"
+        "std %a[t]+%[on], %[f]\n\t"
+        // ---- update P, each new value compared with the old one before it is stored
+        "clr %[d]\n\t"
+        KQ_POP32("x")  // P01p
+        KQ_POP32("a")  // P00p
+        KQ_POP32("g")  // P11p
+        // P11 = P11p - times_k1(P01p, K1)
+        "rcall 4b\n\t"
+        KQ_OPG("sub", "sbc", "p")
+        KQ_CMPST("%[op00]+12")
+        // P01 = P10 = P01p - mulw(P01p, K0)
+        KQ_LD16("w", "%[ok0]")
+        "rcall 8b\n\t"
+        KQ_R16
+        KQ_MOV32("g", "x")
+        KQ_OPG("sub", "sbc", "p")
+        KQ_CMPST("%[op00]+4")
+        KQ_ST32("g", "%[op00]+8")
+        // P00 = P00p - mulw(P00p, K0)
+        KQ_MOV32("x", "a")
+        "rcall 8b\n\t"
+        KQ_R16
+        KQ_MOV32("g", "a")
+        KQ_OPG("sub", "sbc", "p")
+        KQ_CMPST("%[op00]")
+        // p_steady = no bit changed
+        "clr %[lo]\n\t" "tst %[d]\n\t" "brne .+2\n\t" "inc %[lo]\n\t"
+        "std %a[t]+%[ops], %[lo]\n\t"
+        KQ_POP32("g") KQ_POP32("a")
+        // ---- state update
+        "50:\n\t"
+        // g = rate = new_rate - bias
+        KQ_LD32("x", "%[ob]")
+        KQ_OPG("sub", "sbc", "x")
+        KQ_ST32("g", "%[orate]")
+        // x = times_dt(rate)
+        KQ_MOV32("x", "g")
+        "rcall 5b\n\t"
+        // g = ang = angle + x, kept in p; g = y = new_angle - ang, kept in x; a = ang
+        KQ_LD32("g", "%[oa]")
+        KQ_OPG("add", "adc", "x")
+        KQ_MOV32("p", "g")
+        KQ_MOV32("g", "a")
+        KQ_OPG("sub", "sbc", "p")
+        KQ_MOV32("a", "p")
+        KQ_MOV32("x", "g")
+        // angle = ang + mulw(y, K0)
+        KQ_LD16("w", "%[ok0]")
+        "rcall 8b\n\t"
+        KQ_R16
+        KQ_MOV32("g", "a")
+        KQ_OPG("add", "adc", "p")
+        KQ_ST32("g", "%[oa]")
+        // bias = bias + times_k1(y, K1)
+        "rcall 4b\n\t"
+        KQ_LD32("g", "%[ob]")
+        KQ_OPG("add", "adc", "p")
+        KQ_ST32("g", "%[ob]")
+        : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "=&r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
+          [z] "=&r"(z), [f] "=&r"(f), [d] "=&r"(d)
+        : [t] "b"(this), [oa] "n"(__builtin_offsetof(KalmanQ, angle)), [ob] "n"(__builtin_offsetof(KalmanQ, bias)),
+          [orate] "n"(__builtin_offsetof(KalmanQ, rate)), [od] "n"(__builtin_offsetof(KalmanQ, dt24)),
+          [odt] "n"(__builtin_offsetof(KalmanQ, dt_cached)),
+          [op00] "n"(__builtin_offsetof(KalmanQ, P)), [oqa] "n"(__builtin_offsetof(KalmanQ, q_angle)), [or_] "n"(__builtin_offsetof(KalmanQ, r)),
+          [oqb] "n"(__builtin_offsetof(KalmanQ, qb_dt)), [ok0] "n"(__builtin_offsetof(KalmanQ, K0)),
+          [ok1] "n"(__builtin_offsetof(KalmanQ, K1)), [om] "n"(__builtin_offsetof(KalmanQ, k1_mag)),
+          [on] "n"(__builtin_offsetof(KalmanQ, k1_neg)), [osm] "n"(__builtin_offsetof(KalmanQ, k1_small)),
+          [ops] "n"(__builtin_offsetof(KalmanQ, p_steady)), [cold] "i"(kq_cold), [scr] "i"(kq_scratch)
+        : "r0", "memory");
+#undef KQ_LD32
+#undef KQ_ST32
+#undef KQ_LD16
+#undef KQ_ST16
+#undef KQ_MOV32
+#undef KQ_PUSH32
+#undef KQ_POP32
+#undef KQ_NEG32
+#undef KQ_OPG
+#undef KQ_R16
+#undef KQ_CMPST
+#undef KQ_DIVSTEP
+#undef KQ_DIVROUND
+#pragma GCC diagnostic pop
+    return angle;
+#else
     using namespace fx;
-    if (dt != dt_cached) {  // the loop period is constant in practice: once per change
-        qb_dt = mul(q_bias, dt, FXQ_DT);
-        dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
-        dt_cached = dt;
-        p_steady = false;
-    }
     const uint16_t d24 = dt24;
     // once P has reached its fixed point, the same P and gains as the last update (~1,300 cycles less)
     if (!p_steady) update_covariance(dt, d24);
@@ -98,4 +399,5 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     angle = add(ang, mulw(y, K0));
     bias = add(bias, times_k1(y, K1));
     return angle;
+#endif
 }

@@ -20,9 +20,13 @@ public:
     uint16_t K0;                 // gain of the last update, Q16 in [0, 1)
     int32_t K1;                  // Q16
 private:
-    void update_covariance(int32_t dt, uint16_t dt24);
+    void update_covariance(int32_t dt, uint16_t dt24);  // portable form (the host's)
+    void set_dt(int32_t dt);
     int32_t dt_cached, qb_dt;    // q_bias*dt for the cached dt
     uint16_t dt24;               // the cached dt in Q24 if below 2^-8 s, else 0
+    uint16_t k1_mag;             // |K1| when below 1, else 0 (the AVR's 32x16 product)
+    bool k1_neg;                 // K1 < 0
+    bool k1_small;               // |K1| < 1
     // P reached its fixed point for the cached dt and parameters (an update left it unchanged): P and
     // the gains depend on nothing else, so every later update would compute the same ones again
     bool p_steady;
