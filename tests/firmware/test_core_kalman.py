@@ -1,11 +1,17 @@
 """KalmanQ and the accelerometer roll against the double reference, step by step."""
 import math
+import subprocess
 
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 
+from bikectl import bench_cycles
 from hil_sim import fixed_core as fc
 from hil_sim.control.kalman import KalmanRoll
+
+CORE = fc.CORE_DIR
+BENCH = CORE.parent / "bench"
 
 
 def test_roll_within_0p01_deg_over_60s_noisy_run(fxlib):
@@ -93,3 +99,76 @@ def test_steady_covariance_shortcut_is_bit_exact(fxlib):
         full.step(acc, gyro, 0.001)
         assert fast.state_q() == full.state_q(), k
     assert fast.state_q()[3:] != [0, 0, 0, 0]
+
+
+# The AVR runs KalmanQ::update as one asm block, the host the portable C: the same bits in every case,
+# the cold ones included (dt >= 2^-8 s and dt 0 with the Q31 dt, |K1| >= 1, saturated inputs, parameter
+# and dt changes, the steady-state shortcut). Each segment prints a hash of every step's state.
+KALMAN_VECTORS = r"""
+// KalmanQ on the AVR (asm) and on the host (portable C): every step's state folded into a hash
+#include "avr_io.h"
+#include "kalman_q.h"
+
+static uint32_t rng = 0x9E3779B9UL;
+static uint32_t next() { rng ^= rng << 13; rng ^= rng >> 17; rng ^= rng << 5; return rng; }
+static uint32_t h = 2166136261UL;
+static void fold(uint32_t v) { for (uint8_t i = 0; i < 4; ++i) { h ^= (uint8_t)v; h *= 16777619UL; v >>= 8; } }
+static KalmanQ k;
+static uint16_t big_k1;
+
+static void run(uint16_t n, int32_t dt, uint8_t extreme_every) {
+    for (uint16_t i = 0; i < n; ++i) {
+        uint32_t r1 = next(), r2 = next();
+        int32_t ang = (int32_t)(r1 % 167772160UL) - 83886080L;   // +-20 deg
+        int32_t rate = (int32_t)(r2 % 419430400UL) - 209715200L;  // +-50 deg/s
+        if (extreme_every && i % extreme_every == (uint16_t)(extreme_every - 1)) {
+            ang = (r1 & 1) ? 2147483647L : -2147483647L - 1;
+            rate = (r2 & 1) ? 2147483647L : -2147483647L - 1;
+        }
+        int32_t out = k.update(ang, rate, dt);
+        fold((uint32_t)out); fold((uint32_t)k.bias); fold((uint32_t)k.rate);
+        fold((uint32_t)k.P[0][0]); fold((uint32_t)k.P[0][1]); fold((uint32_t)k.P[1][0]); fold((uint32_t)k.P[1][1]);
+        fold(k.K0); fold((uint32_t)k.K1);
+        if (k.K1 >= 65536L || k.K1 <= -65536L) ++big_k1;
+    }
+    io_puts("seg "); io_putl((int32_t)h); io_putc(' '); io_putl(k.angle); io_putc(' '); io_putl(k.P[1][1]);
+    io_putc(' '); io_putl(big_k1); io_putc('\n');
+}
+
+int main() {
+    io_init();
+    run(3000, 2147484L, 97);             // 1 ms: the transient, the steady shortcut, saturation
+    run(300, 10737418L, 0);               // 5 ms: the Q31 dt
+    k.reset(); k.set_angle(-62914560L);
+    run(300, 0, 0);                       // dt 0
+    k.set_params(0.001, 1.0, 2e-6);       // r tiny, q_bias large: |K1| >= 1
+    k.reset();
+    run(400, 2147484L, 0);
+    run(200, 8589935L, 31);               // 4 ms: just above the Q24 range
+    k.set_params(1.0, 1e-6, 1.0);
+    for (uint8_t j = 0; j < 6; ++j) run(60, (j & 1) ? 4294967L : 2147484L, 13);  // dt changing
+    k.set_params(0.001, 0.003, 0.03);
+    run(1000, 2147484L, 0);
+    io_puts("done\n");
+    io_end();
+    return 0;
+}
+"""
+
+
+@pytest.mark.vuno
+def test_avr_update_matches_the_portable_form_bit_for_bit(tmp_path):
+    src = tmp_path / "kalman_vectors.cpp"
+    src.write_text(KALMAN_VECTORS)
+    srcs = [*map(str, sorted(CORE.glob("*.cpp"))), str(src)]
+    inc = ["-I", str(CORE), "-I", str(BENCH)]
+    elf = tmp_path / "kalman_vectors.elf"
+    subprocess.run(["avr-g++", "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-Werror", "-ffunction-sections",
+                    "-fdata-sections", "-Wl,--gc-sections", *inc, *srcs, "-o", str(elf), "-lm"], check=True)
+    avr = [s for s in bench_cycles.run_simavr(elf) if s.startswith(("seg", "done"))]
+    host_exe = tmp_path / "kalman_vectors_host"
+    subprocess.run(["g++", "-std=gnu++11", "-O2", *inc, *srcs, "-o", str(host_exe)], check=True)
+    host = subprocess.run([str(host_exe)], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert len(host) == 13 and host[-1] == "done"
+    assert int(host[3].split()[4]) > 0  # the |K1| >= 1 case was reached
+    assert avr == host
