@@ -1,4 +1,6 @@
 """Cycle counts of the fixed-point control step on the simulated ATmega328P (deterministic)."""
+import re
+
 import pytest
 
 from bikectl import bench_cycles
@@ -66,8 +68,11 @@ def test_step_phases_reported_and_consistent_with_the_worst_steps(cycles):
     assert len(phases) == 10  # the bench's decimation
     assert phases[0] == cycles["control_step"]["fixed"]  # the outer tick
     assert max(phases[1:]) == cycles["control_step_inner"]["fixed"]
-    # the last two steps of the outer period carry no fuzzy slice: the per-step base
-    assert max(phases[8:]) < min(phases[:8])
+    # steps past the fuzzy tick's slices carry none: the per-step base, below every step with a slice
+    header = (bench_cycles.FIRMWARE / "core" / "fuzzy_q.h").read_text()
+    slices = int(re.search(r"#define FX_FUZZY_SLICES (\d+)", header).group(1))
+    if slices < len(phases):
+        assert max(phases[slices:]) < min(phases[:slices])
 
 
 @pytest.mark.vuno
