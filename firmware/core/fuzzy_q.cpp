@@ -371,13 +371,50 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
     }
     uint32_t inv = recip_sum(sum);
     uint16_t lo = (uint16_t)inv;
-    bool hi = inv >= 0x10000UL;
+    uint8_t hi = inv >= 0x10000UL;
+#ifdef __AVR__
+    // One asm loop over the 9 weights (~40 cycles a weight; ~80 in C): w << k, the 16x16 product with
+    // the rounding constant 2^15 (as fx::mulww: byte 0 never carries, byte 1 starts at 0x80), + w when
+    // inv >= 2^16, saturated to 0xFFFF; zero weights skipped. Z reads, X writes the same array.
+    uint16_t* rp = w;
+    uint16_t* wp = w;
+    uint16_t v, q;
+    uint8_t b1, t, z, n = 9;
+    __asm__ volatile(
+        "clr %[z]\n\t"
+        "1:\n\t"
+        "ld %A[v], Z+\n\t" "ld %B[v], Z+\n\t"
+        "cp %A[v], %[z]\n\t" "cpc %B[v], %[z]\n\t" "breq 5f\n\t"
+        "mov %[t], %[k]\n\t" "tst %[t]\n\t" "breq 3f\n\t"
+        "2:\n\t" "lsl %A[v]\n\t" "rol %B[v]\n\t" "dec %[t]\n\t" "brne 2b\n\t"
+        "3:\n\t"
+        "ldi %[b1], 0x80\n\t" "clr %A[q]\n\t" "clr %B[q]\n\t"
+        "mul %A[v], %A[lo]\n\t" "add %[b1], r1\n\t" "adc %A[q], %[z]\n\t"
+        "mul %A[v], %B[lo]\n\t" "add %[b1], r0\n\t" "adc %A[q], r1\n\t" "adc %B[q], %[z]\n\t"
+        "mul %B[v], %A[lo]\n\t" "add %[b1], r0\n\t" "adc %A[q], r1\n\t" "adc %B[q], %[z]\n\t"
+        "mul %B[v], %B[lo]\n\t" "add %A[q], r0\n\t" "adc %B[q], r1\n\t"
+        "sbrs %[hi], 0\n\t" "rjmp 4f\n\t"
+        "add %A[q], %A[v]\n\t" "adc %B[q], %B[v]\n\t" "brcc 4f\n\t"
+        "clr %A[q]\n\t" "dec %A[q]\n\t" "mov %B[q], %A[q]\n\t"  // above 0xFFFF: 0xFFFF
+        "4:\n\t"
+        "st X+, %A[q]\n\t" "st X+, %B[q]\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t" "rjmp 6f\n\t"
+        "5:\n\t"
+        "adiw r26, 2\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t"
+        "6:\n\t" "clr r1"
+        : [v] "=&r"(v), [q] "=&r"(q), [b1] "=&d"(b1), [t] "=&r"(t), [z] "=&r"(z), [n] "+r"(n),
+          "+z"(rp), "+x"(wp)
+        : [k] "r"(k), [lo] "r"(lo), [hi] "r"(hi)
+        : "r0", "memory");
+#else
     for (uint8_t j = 0; j < 9; ++j) {
         if (w[j] == 0) continue;  // often most of them (an input near one membership's centre)
         uint16_t wj = (uint16_t)(w[j] << k);
         uint32_t v = (uint32_t)fx::mulww(wj, lo) + (hi ? wj : 0u);
         w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
     }
+#endif
 }
 
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
