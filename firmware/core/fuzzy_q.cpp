@@ -168,6 +168,39 @@ static __attribute__((noinline)) int32_t mulq24(int32_t a, int32_t b) {
 #endif
 }
 
+// fx::rshift_round_c<6> and x >> 4 without gcc's loop of single-bit 32-bit shifts (~7 cycles a bit): the
+// rounded shift by 6 as (x >> 8) << 2 with x's bits 7, 6 shifted in and bit 5 added (~20 cycles, ~45 in C).
+static FX_INLINE int32_t round_shr6(int32_t x) {
+#ifdef __AVR__
+    int32_t r;
+    uint8_t lo = (uint8_t)x;
+    __asm__("mov %A[r], %B[x]\n\t" "mov %B[r], %C[x]\n\t" "mov %C[r], %D[x]\n\t"
+            "mov %D[r], %D[x]\n\t" "lsl %D[r]\n\t" "sbc %D[r], %D[r]\n\t"  // x >> 8
+            "lsl %[lo]\n\t" "rol %A[r]\n\t" "rol %B[r]\n\t" "rol %C[r]\n\t" "rol %D[r]\n\t"
+            "lsl %[lo]\n\t" "rol %A[r]\n\t" "rol %B[r]\n\t" "rol %C[r]\n\t" "rol %D[r]\n\t"
+            "lsl %[lo]\n\t" "adc %A[r], __zero_reg__\n\t" "adc %B[r], __zero_reg__\n\t"
+            "adc %C[r], __zero_reg__\n\t" "adc %D[r], __zero_reg__"
+            : [r] "=&r"(r), [lo] "+r"(lo)
+            : [x] "r"(x));
+    return r;
+#else
+    return fx::rshift_round_c<6>(x);
+#endif
+}
+static FX_INLINE int32_t asr4(int32_t x) {
+#ifdef __AVR__
+    __asm__("asr %D[x]\n\t" "ror %C[x]\n\t" "ror %B[x]\n\t" "ror %A[x]\n\t"
+            "asr %D[x]\n\t" "ror %C[x]\n\t" "ror %B[x]\n\t" "ror %A[x]\n\t"
+            "asr %D[x]\n\t" "ror %C[x]\n\t" "ror %B[x]\n\t" "ror %A[x]\n\t"
+            "asr %D[x]\n\t" "ror %C[x]\n\t" "ror %B[x]\n\t" "ror %A[x]"
+            : [x] "+r"(x));
+    return x;
+#else
+    return x >> 4;
+#endif
+}
+static_assert(FXQ_RAD - FXQ_A == 6, "round_shr6 is the FXQ_RAD -> FXQ_A rounding");
+
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
 // terms are exactly 0 (mulw(x, 0) = 0 and the rounded shift of 0 is 0), so skipping changes no bit.
 // A consequent outside a_max is still clamped: set_a_max clamps the table when the limit shrinks.
@@ -188,11 +221,11 @@ void FuzzyQ::critic_g() {
     if (s < 0) g = neg(g);
     // g_m in FXQ_RAD (rad of delta per unit of coefficient), then rounded to the consequents' FXQ_A
     // once, so that each rule's increment is one 32x16 product by its weight
-    gm[0] = rshift_round_c<FXQ_RAD - FXQ_A>(g);
+    gm[0] = round_shr6(g);
     // g x_prev / 2^28 as g (x_prev / 2^4) / 2^24: x_prev in Q24 (6e-8 rad) for the fast product,
     // saturating where the Q28 product did
-    gm[1] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq24(g, asr_c<4>(e_prev)));
-    gm[2] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq24(g, asr_c<4>(de_prev)));
+    gm[1] = round_shr6(mulq24(g, asr4(e_prev)));
+    gm[2] = round_shr6(mulq24(g, asr4(de_prev)));
 }
 
 // d[m] = add(d[m], mulw(x[m], w)) for m = 0..2: one rule's multiply-accumulate in the critic update
