@@ -1,10 +1,13 @@
 """FuzzyQ (critic neuro-fuzzy and fixed FIS) against hil_sim.control.fuzzy, step by step."""
 import math
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from bikectl import bench_cycles
 from hil_sim import fixed_core as fc
 from hil_sim.control import fuzzy as ref
 
@@ -95,3 +98,28 @@ def test_tunable_membership_widths_match(fxlib):
     f.set_membership(0, 20.0, 0.3, 0.1)
     for phi in _decay(200):
         assert abs(r.step(0, phi) - f.step(0, phi)) < 6e-4
+
+
+@pytest.mark.vuno
+def test_avr_tick_matches_host_bit_for_bit(tmp_path):
+    # the AVR's products, weight and normalization loops are asm (fuzzy_q.cpp), the host's C: the same
+    # ticks (default, narrow and wide memberships; inputs up to the Q limits; a_max on) must print the
+    # same delta_ref, r and hash of the consequents and weights
+    core, bench = fc.CORE_DIR, fc.CORE_DIR.parent / "bench"
+    prog = Path(__file__).parent / "fixtures" / "fuzzy_vectors.cpp"
+    srcs = [str(core / "fuzzy_q.cpp"), str(core / "fixed.cpp"), str(core / "tables.cpp"), str(prog)]
+    elf = tmp_path / "fuzzy_vectors.elf"
+    subprocess.run(["avr-g++", "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-Werror", "-ffunction-sections",
+                    "-fdata-sections", "-Wl,--gc-sections", "-I", str(core), "-I", str(bench), *srcs, "-o", str(elf)],
+                   check=True)
+    avr = [s for s in bench_cycles.run_simavr(elf) if s.startswith("fz ")]
+    exe = tmp_path / "fuzzy_vectors_host"
+    subprocess.run(["g++", "-std=gnu++11", "-O2", "-Wall", "-Werror", "-I", str(core), "-I", str(bench), *srcs,
+                    "-o", str(exe)], check=True)
+    host = [s for s in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
+            if s.startswith("fz ")]
+    assert len(host) == 3 * 3 * 60
+    assert avr == host
+    # the ticks reach both limits of delta_ref (0.6 rad) and vary
+    outs = {int(s.split()[1]) for s in host}
+    assert 161061274 in outs and -161061274 in outs and len(outs) > 100
