@@ -18,6 +18,8 @@ public:
     // filtered roll of the previous step (FXQ_RAD); dt_us: the time step.
     // Returns the roll in FXQ_DEG.
     int32_t update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
+    // speed or height set: update() compensates (else it is the plain atan2_deg(ay, az))
+    bool enabled() const { return (k_yaw | k_h) != 0; }
 
     int32_t k_yaw;      // -v * (pi/180) / g: A per deg/s of gz, Q34 (psi' = -gz sec(phi))
     int32_t k_h;        // h * (pi/180) / g: A per deg/s^2 of roll acceleration, Q38

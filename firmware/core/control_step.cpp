@@ -2,13 +2,13 @@
 
 // deg Q22 -> rad Q28: x * pi/180 * 2^6 = x + x * 0.1170107..., the fraction as round(0.1170107 * 2^18) =
 // 30674 (relative error of the whole factor 1.2e-6): one 32x16 product instead of a 32x32 one
-static int32_t deg_to_rad(int32_t x) {
+static FX_INLINE int32_t deg_to_rad(int32_t x) {
     int32_t f = fx::mulw(x, 30674u);  // x * 30674 / 2^16, then / 4 (rounded) below
     return fx::add(x, (f + 2) >> 2);
 }
 
 ControlStep::ControlStep()
-    : phi_ref(0), decimation(10), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L) {
+    : phi_ref(0), dt_q(0), decimation(10), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L) {
     reset();
 }
 
@@ -60,25 +60,35 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
 int8_t ControlStep::set_speed(double v) { return accel.set_speed(v); }
 int8_t ControlStep::set_imu_height(double h) { return accel.set_imu_height(h); }
 
-int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us) {
-    return step(ay, az, gx, 0, enc, dt_us);
+// dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19, once per change of the loop period (out of line:
+// the step's hot path keeps only the comparison)
+__attribute__((noinline)) void ControlStep::set_dt(uint16_t dt_us) {
+    dt_q = fx::mul((int32_t)dt_us, 1125899907L, 19);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
+    dt_us_cached = dt_us;
 }
 
+// The compensated accelerometer roll, out of line (the plain one is a call of atan2_deg), with the
+// previous step's filtered roll (phi).
+__attribute__((noinline)) int32_t ControlStep::accel_compensated(int16_t ay, int16_t az, int16_t gx, int16_t gz,
+                                                                 uint16_t dt_us) {
+    return accel.update(ay, az, fx::mul16_shr8(gyro_k, gx), fx::mul16_shr8(gyro_k, gz), phi, dt_us);
+}
+
+// The order keeps few values alive across the calls (each one held costs a push and a pop on the AVR):
+// the encoder conversion first (stored), the accelerometer roll (ay, az), then the gyro rate.
 int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
     using namespace fx;
-    if (dt_us != dt_us_cached) {  // dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19: once per change
-        dt_q = mul((int32_t)dt_us, 1125899907L, 19);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
-        dt_us_cached = dt_us;
-    }
-    int32_t rate = mul16_shr8(gyro_k, gx);
-    // compensated with the previous step's filtered roll (phi); the plain atan2 when speed = height = 0
-    phi_acc = accel.update(ay, az, rate, mul16_shr8(gyro_k, gz), phi, dt_us);
+    if (dt_us != dt_us_cached) set_dt(dt_us);
+    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
+    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mul(enc, enc_k, 8);
+    // off (speed = height = 0, the default): the paper's plain atan2(ay, az)
+    phi_acc = accel.enabled() ? accel_compensated(ay, az, gx, gz, dt_us) : atan2_deg(ay, az);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;
     }
-    int32_t angle = kalman.update(phi_acc, rate, dt_q);
-    phi = deg_to_rad(angle);
+    int32_t rate = mul16_shr8(gyro_k, gx);
+    phi = deg_to_rad(kalman.update(phi_acc, rate, dt_q));
     // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
     // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
     // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than
@@ -96,8 +106,6 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_
         if (done) delta_ref = fuzzy.delta_ref;
     }
     if (++phase >= decimation) phase = 0;
-    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
-    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mul(enc, enc_k, 8);
     out = pid.update(delta_ref, delta, dt_q);
     return out;
 }

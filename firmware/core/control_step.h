@@ -25,28 +25,35 @@ public:
 
     // ay, az: accelerometer Y (left), Z (up); gx: gyro X (forward) = roll rate; enc: steering counts;
     // dt_us: time since the previous step (1..65535 us). Returns the PID output (FXQ_OUT).
-    int32_t step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us);
+    int32_t step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us) {
+        return step(ay, az, gx, 0, enc, dt_us);
+    }
     // The same with the Z gyro (yaw rate; chip Z up), which the compensation needs.
     int32_t step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us);
 
-    KalmanQ kalman;
-    FuzzyQ fuzzy;
-    PidQ pid;
-    AccelRollQ accel;
+    // The step's own scalars first: on the AVR they are then within reach of displacement addressing
+    // (offsets below 64 from the object), which saves a pointer computation per access.
     int32_t phi_ref;        // FXQ_RAD
     int32_t phi_acc;        // FXQ_DEG: accelerometer roll of the last step
     int32_t phi;            // FXQ_RAD: filtered roll of the last step
     int32_t delta;          // FXQ_RAD: steering angle of the last step
     int32_t delta_ref;      // FXQ_RAD: held between outer ticks (updated when the fuzzy tick completes)
     int32_t out;            // FXQ_OUT
+    int32_t dt_q;           // FXQ_DT for dt_us_cached
     uint8_t decimation, phase;
     bool outer_tick;        // whether the last step started an outer tick (sampled phi for the fuzzy)
     bool seeded;            // first step seeds the filter with the accelerometer roll (TKJ practice)
-    int32_t dt_q;           // FXQ_DT for dt_us_cached
 private:
     uint16_t dt_us_cached;
     int32_t gyro_k;         // deg/s per LSB in Q30 (FXQ_DEG + 8 bits)
     int32_t enc_k;          // rad per count in Q36 (FXQ_RAD + 8 bits)
+    void set_dt(uint16_t dt_us);
+    int32_t accel_compensated(int16_t ay, int16_t az, int16_t gx, int16_t gz, uint16_t dt_us);
+public:
+    KalmanQ kalman;
+    FuzzyQ fuzzy;
+    PidQ pid;
+    AccelRollQ accel;
 };
 
 #endif

@@ -108,20 +108,108 @@ uint16_t gauss(int32_t t) {
 // 45, 90 and 180 deg in FXQ_DEG; the atan table is in units of 45 deg (Q16): times 2880 = 45 * 2^6
 static const int32_t DEG45_Q22 = 45L << FXQ_DEG, DEG90_Q22 = 90L << FXQ_DEG, DEG180_Q22 = 180L << FXQ_DEG;
 
+// round(num * 2^16 / den) for num < den < 2^16: the same bits as udiv_q16(num, den), with a 16-bit
+// partial remainder (its 17th bit is the carry of the shift), about 200 cycles on the AVR instead of
+// 300. No saturation: num <= den - 1 gives at most 65534 before rounding.
+static inline uint16_t udiv16_q16(uint16_t num, uint16_t den) {
+#ifdef __AVR__
+    uint16_t q;
+    uint8_t n = 16;
+    // q collects the inverted quotient bits (the carry of the comparison is 1 when no subtraction)
+    __asm__(
+        "1:\n\t"
+        "lsl %A[num]\n\t" "rol %B[num]\n\t"
+        "brcs 3f\n\t"                                      // bit 16 set: above den, subtract
+        "cp %A[num], %A[den]\n\t" "cpc %B[num], %B[den]\n\t"
+        "brcs 2f\n\t"
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t"  // no borrow: C = 0
+        "2:\n\t"
+        "rol %A[q]\n\t" "rol %B[q]\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t"
+        "rjmp 4f\n\t"
+        "3:\n\t"  // the 16-bit difference is exact (2 num - den < den); its borrow is not a quotient bit
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t" "clc\n\t" "rjmp 2b\n\t"
+        "4:\n\t"
+        "com %A[q]\n\t" "com %B[q]\n\t"
+        // round to nearest: + 1 if 2 num >= den
+        "lsl %A[num]\n\t" "rol %B[num]\n\t"
+        "brcs 5f\n\t"
+        "cp %A[num], %A[den]\n\t" "cpc %B[num], %B[den]\n\t"
+        "brcs 6f\n\t"
+        "5:\n\t"
+        "subi %A[q], 0xFF\n\t" "sbci %B[q], 0xFF\n\t"
+        "6:"
+        : [num] "+r"(num), [q] "=&d"(q), [n] "+r"(n)
+        : [den] "r"(den));
+    return q;
+#else
+    return udiv_q16(num, den);
+#endif
+}
+
+// atan(z) in units of 45 deg, Q16, for z = lo/hi in Q16: lut<FX_ATAN_SHIFT, FX_ATAN_N> bit for bit
+// (z < 2^16 never reaches the last entry) with the step times fraction as a 16x8 product.
+static inline uint16_t atan_lut(uint16_t z) {
+    uint8_t idx = (uint8_t)(z >> 8), frac = (uint8_t)z;
+    uint16_t v0 = FX_READ_U16(&fx_atan_table[idx]);
+    uint16_t d = (uint16_t)(FX_READ_U16(&fx_atan_table[idx + 1]) - v0);  // >= 0: atan increases
+#ifdef __AVR__
+    uint16_t r;  // (d frac + 2^7) >> 8: the low byte's bit 7 is the rounding carry
+    __asm__(
+        "mul %A[d], %[f]\n\t" "lsl r0\n\t" "mov %A[r], r1\n\t" "clr %B[r]\n\t"
+        "adc %A[r], %B[r]\n\t" "adc %B[r], %B[r]\n\t"
+        "mul %B[d], %[f]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t"
+        "clr r1"
+        : [r] "=&r"(r)
+        : [d] "r"(d), [f] "r"(frac)
+        : "r0");
+    return (uint16_t)(v0 + r);
+#else
+    return (uint16_t)(v0 + (uint16_t)(((uint32_t)d * frac + 128u) >> 8));
+#endif
+}
+
+// v * 2880 (degrees in FXQ_DEG from the table's units of 45 deg): 4 MULs instead of libgcc's call
+static inline int32_t times_2880(uint16_t v) {
+#ifdef __AVR__
+    uint32_t r;
+    uint8_t k;
+    __asm__(
+        "ldi %[k], 0x40\n\t"
+        "mul %A[v], %[k]\n\t" "movw %A[r], r0\n\t"
+        "mul %B[v], %[k]\n\t" "clr %D[r]\n\t" "add %B[r], r0\n\t" "mov %C[r], r1\n\t" "adc %C[r], %D[r]\n\t"
+        "ldi %[k], 0x0B\n\t"
+        "mul %A[v], %[k]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %D[r]\n\t"
+        "mul %B[v], %[k]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
+        "clr r1"
+        : [r] "=&r"(r), [k] "=&d"(k)
+        : [v] "r"(v)
+        : "r0");
+    return (int32_t)r;
+#else
+    return (int32_t)((uint32_t)v * 2880u);
+#endif
+}
+
 int32_t atan2_deg(int32_t y, int32_t x) {
     uint32_t ax = x >= 0 ? (uint32_t)x : (uint32_t)0 - (uint32_t)x;
     uint32_t ay = y >= 0 ? (uint32_t)y : (uint32_t)0 - (uint32_t)y;
-    if (ax == 0 && ay == 0) return 0;
-    // inputs are accelerometer counts (|v| <= 2^15 here, up to 2^16 allowed): keep both below 2^16
-    while (ax >= 0x10000UL || ay >= 0x10000UL) { ax >>= 1; ay >>= 1; }
+    uint32_t m = ax | ay;
+    if (m == 0) return 0;
+    if (m >= 0x10000UL) {
+        // keep both below 2^16: shifted together until neither reaches 2^16, i.e. until m does
+        // (floor shifts compose, so a whole byte first gives the same bits as eight single steps)
+        if (m >= 0x1000000UL) { ax >>= 8; ay >>= 8; m >>= 8; }
+        while (m >= 0x10000UL) { ax >>= 1; ay >>= 1; m >>= 1; }
+    }
+    uint16_t ux = (uint16_t)ax, uy = (uint16_t)ay;
     int32_t a;  // deg in [0, 90]
-    if (ay == ax) {
+    if (uy == ux) {
         a = DEG45_Q22;
     } else {
-        bool steep = ay > ax;
-        uint32_t lo = steep ? ax : ay, hi = steep ? ay : ax;
-        uint16_t z = udiv_q16(lo, hi);  // ratio in [0, 1), Q16 (one copy of the division loop)
-        a = (int32_t)((uint32_t)lut<FX_ATAN_SHIFT, FX_ATAN_N>(fx_atan_table, z) * 2880u);
+        bool steep = uy > ux;
+        uint16_t lo = steep ? ux : uy, hi = steep ? uy : ux;
+        a = times_2880(atan_lut(udiv16_q16(lo, hi)));  // ratio in [0, 1), Q16
         if (steep) a = DEG90_Q22 - a;
     }
     if (x < 0) a = DEG180_Q22 - a;

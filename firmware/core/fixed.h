@@ -266,14 +266,46 @@ static FX_INLINE uint32_t umul32x16_hi(uint32_t a, uint16_t w, uint16_t c) {
 
 // round(k * x / 2^8) for a scale k >= 0 and a signed 16-bit x, saturated, ties toward +infinity:
 // the sensor-count conversions (counts times a Q(q+8) scale). 8 hardware MULs on x's bit pattern,
-// then minus 2^16 k when x < 0 (as mulw), no branches around the product.
-static inline int32_t mul16_shr8(uint32_t k, int16_t x) {
+// then minus 2^16 k when x < 0 (as mulw). On the AVR all in registers (about 55 cycles; the C form
+// compiled to an out-of-line call of about 100): bytes 1..4 of the 48-bit product are the result,
+// byte 5 must be byte 4's sign extension, else it saturates toward byte 5's sign (the true one).
+static FX_INLINE int32_t mul16_shr8(uint32_t k, int16_t x) {
+#ifdef __AVR__
+    int32_t r;
+    uint8_t p0, p5, z;
+    __asm__(
+        "ldi %[p0], 0x80\n\t" "clr %[z]\n\t"
+        "clr %A[r]\n\t" "clr %B[r]\n\t" "clr %C[r]\n\t" "clr %D[r]\n\t" "clr %[p5]\n\t"
+        "mul %A[k], %A[x]\n\t" "add %[p0], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %B[k], %A[x]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %A[k], %B[x]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %C[k], %A[x]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %B[k], %B[x]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %D[k], %A[x]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t" "adc %[p5], %[z]\n\t"
+        "mul %C[k], %B[x]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t" "adc %[p5], %[z]\n\t"
+        "mul %D[k], %B[x]\n\t" "add %D[r], r0\n\t" "adc %[p5], r1\n\t"
+        "clr r1\n\t"
+        "sbrs %B[x], 7\n\t" "rjmp 1f\n\t"  // x < 0: minus 2^16 k (bytes 2..5)
+        "sub %B[r], %A[k]\n\t" "sbc %C[r], %B[k]\n\t" "sbc %D[r], %C[k]\n\t" "sbc %[p5], %D[k]\n\t"
+        "1:\n\t"
+        "mov %[z], %D[r]\n\t" "lsl %[z]\n\t" "sbc %[z], %[z]\n\t"  // byte 4's sign extension
+        "cp %[z], %[p5]\n\t" "breq 2f\n\t"
+        "bst %[p5], 7\n\t" "clr %A[r]\n\t" "dec %A[r]\n\t" "mov %B[r], %A[r]\n\t"
+        "mov %C[r], %A[r]\n\t" "mov %D[r], %A[r]\n\t" "lsr %D[r]\n\t" "brtc 2f\n\t"  // MAX
+        "com %A[r]\n\t" "com %B[r]\n\t" "com %C[r]\n\t" "com %D[r]\n\t"              // MIN
+        "2:"
+        : [r] "=&r"(r), [p0] "=&d"(p0), [p5] "=&r"(p5), [z] "=&r"(z)
+        : [k] "r"(k), [x] "r"(x)
+        : "r0");
+    return r;
+#else
     uint16_t lo;
     int32_t h = (int32_t)umul32x16_c(k, (uint16_t)x, 0x80u, &lo);  // bits 16..47 of k x + 2^7
     if (x < 0) h -= (int32_t)k;
     if (h >= 0x800000L) return INT32_MAX;   // result >= 2^31
     if (h < -0x800000L) return INT32_MIN;
     return (int32_t)(((uint32_t)h << 8) | (uint8_t)(lo >> 8));
+#endif
 }
 
 // round(a * w / 2^16) for a weight w in [0, 1), ties toward +infinity: floor((a w + 2^15) / 2^16).
@@ -405,6 +437,23 @@ static FX_INLINE int32_t rshift_round(int32_t a, uint8_t n) {
 template <uint8_t N>
 static FX_INLINE int32_t rshift_round_c(int32_t a) {
     return (asr_c<N - 1>(a) + 1) >> 1;
+}
+
+// round(a * x / 2^S) for a signed 16-bit x, 17 <= S <= 31, ties toward +infinity: |a x| < 2^46, so
+// the result (|.| < 2^(46-S)) never saturates. 8 hardware MULs on the bit patterns (as mulw), minus
+// 2^16 x (in the >> 16 word) when a < 0 and minus a when x < 0; the rounding constant lies above the
+// low 16 bits. The accelerometer vector rotated by a Q28 factor (accel_roll_q.cpp).
+template <uint8_t S>
+static FX_INLINE int32_t mul32x16(int32_t a, int16_t x) {
+    static_assert(S >= 17 && S <= 31, "shift out of range");
+#ifdef __AVR__
+    uint32_t h = umul32x16_hi((uint32_t)a, (uint16_t)x, 0) + (1UL << ((S - 17) & 31));
+    if (a < 0) h -= (uint32_t)(uint16_t)x << 16;
+    if (x < 0) h -= (uint32_t)a;
+    return asr_c<S - 16>((int32_t)h);
+#else
+    return (int32_t)(((int64_t)a * x + ((int64_t)1 << (S - 1))) >> S);
+#endif
 }
 
 // a << n saturated (0 <= n <= 30).
