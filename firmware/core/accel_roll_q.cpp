@@ -30,18 +30,16 @@ int8_t AccelRollQ::set_imu_height(double h) {
     return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
 }
 
-// Two 32x32 products (gz k_yaw and the gyro change times k_h / dt, shifts the rest of the core already
-// instantiates); sec as a 16-bit weight and the rotation of the 16-bit accelerometer words as 32x16
-// products (mul32x16): about 1,000 cycles on the AVR instead of 3,300 with six 32x32 products.
+// The products are the shared out-of-line mulq<S> instances (22, 28: no new code in flash, the
+// firmware has no room for inline 32x16 ones); the rotated vector in counts Q1, which atan2_deg takes
+// without shifting (it keeps 16 bits): no 7-bit normalization loop as with the former counts Q8.
 int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us) {
     using namespace fx;
     if (!enabled()) return atan2_deg(ay, az);  // the paper's plain atan2(ay, az)
     // yaw rate psi' = -gz sec(phi_prev), sec ~ 1 + x^2/2: A_yaw = k_yaw gz + (k_yaw gz) x^2/2 (k_yaw < 0)
     int32_t x = clamp(phi_prev, -SEC_LIMIT_Q28, SEC_LIMIT_Q28);
-    int16_t x15 = (int16_t)rshift_round_c<FXQ_RAD - 15>(x);              // Q15, |x| <= 0.8: fits
-    uint16_t half_x2 = (uint16_t)(((int32_t)x15 * x15 + (1L << 14)) >> 15);  // x^2/2 in Q16, <= 0.32
     int32_t a = mulq<FXQ_RAD>(gz, k_yaw);                               // deg/s Q22 x Q34 -> Q28
-    a = add(a, mulw(a, half_x2));
+    a = add(a, mulq<FXQ_RAD>(a, mulq<FXQ_RAD>(x, x) >> 1));             // times sec (x^2/2 <= 0.32)
     // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
     if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
         k_h_dt = mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);  // 1/dt: Hz, Q8
@@ -54,7 +52,7 @@ int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32
     // the measured vector rotated back by A, in counts Q1: |A| <= 8 (Q28 saturates there), so
     // |A az| < 2^19 and the sums cannot overflow; atan2_deg takes words below 2^16 as they are
     // (its own 16-bit precision), larger ones are shifted down together
-    int32_t y = (int32_t)ay * 2 + mul32x16<FXQ_RAD - 1>(a, az);
-    int32_t z = (int32_t)az * 2 - mul32x16<FXQ_RAD - 1>(a, ay);
+    int32_t y = (int32_t)ay * 2 + mulq<FXQ_RAD>(a, (int32_t)az * 2);
+    int32_t z = (int32_t)az * 2 - mulq<FXQ_RAD>(a, (int32_t)ay * 2);
     return atan2_deg(y, z);
 }

@@ -8,7 +8,7 @@ static FX_INLINE int32_t deg_to_rad(int32_t x) {
 }
 
 ControlStep::ControlStep()
-    : phi_ref(0), dt_q(0), decimation(10), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L) {
+    : phi_ref(0), decimation(10), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L) {
     reset();
 }
 
@@ -30,29 +30,23 @@ int8_t ControlStep::set_decimation(uint8_t n) {
     return FX_OK;
 }
 
-static bool finite_in(double v, double lo, double hi, int8_t* err) {
-    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
-    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
-    return true;
-}
-
 int8_t ControlStep::set_phi_ref(double v) {
-    int8_t err = FX_OK;
-    if (!finite_in(v, -1.5, 1.5, &err)) return err;
+    int8_t err = fx::check_range(v, -1.5, 1.5);
+    if (err) return err;
     fx::from_real(v, FXQ_RAD, &phi_ref);
     return FX_OK;
 }
 
 int8_t ControlStep::set_gyro_scale(double lsb_per_dps) {
-    int8_t err = FX_OK;
-    if (!finite_in(lsb_per_dps, 1.0, 1000.0, &err)) return err;  // 1 LSB/(deg/s) or finer
+    int8_t err = fx::check_range(lsb_per_dps, 1.0, 1000.0);  // 1 LSB/(deg/s) or finer
+    if (err) return err;
     fx::from_real(1.0 / lsb_per_dps, FXQ_DEG + 8, &gyro_k);
     return FX_OK;
 }
 
 int8_t ControlStep::set_counts_per_rev(double counts) {
-    int8_t err = FX_OK;
-    if (!finite_in(counts, 16.0, 1e6, &err)) return err;
+    int8_t err = fx::check_range(counts, 16.0, 1e6);
+    if (err) return err;
     fx::from_real(6.283185307179586 / counts, FXQ_RAD + 8, &enc_k);
     return FX_OK;
 }
@@ -60,18 +54,21 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
 int8_t ControlStep::set_speed(double v) { return accel.set_speed(v); }
 int8_t ControlStep::set_imu_height(double h) { return accel.set_imu_height(h); }
 
-// dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19, once per change of the loop period (out of line:
-// the step's hot path keeps only the comparison)
-__attribute__((noinline)) void ControlStep::set_dt(uint16_t dt_us) {
+// dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19, once per change of the loop period
+void ControlStep::set_dt(uint16_t dt_us) {
     dt_q = fx::mul((int32_t)dt_us, 1125899907L, 19);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
     dt_us_cached = dt_us;
 }
+
+// The count conversions out of line: one copy in flash (inlined at each of the 4 calls it would cost
+// ~400 B of the firmware's flash for ~15 cycles per call)
+__attribute__((noinline)) static int32_t scale_counts(uint32_t k, int16_t x) { return fx::mul16_shr8(k, x); }
 
 // The compensated accelerometer roll, out of line (the plain one is a call of atan2_deg), with the
 // previous step's filtered roll (phi).
 __attribute__((noinline)) int32_t ControlStep::accel_compensated(int16_t ay, int16_t az, int16_t gx, int16_t gz,
                                                                  uint16_t dt_us) {
-    return accel.update(ay, az, fx::mul16_shr8(gyro_k, gx), fx::mul16_shr8(gyro_k, gz), phi, dt_us);
+    return accel.update(ay, az, scale_counts(gyro_k, gx), scale_counts(gyro_k, gz), phi, dt_us);
 }
 
 // The order keeps few values alive across the calls (each one held costs a push and a pop on the AVR):
@@ -80,14 +77,14 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_
     using namespace fx;
     if (dt_us != dt_us_cached) set_dt(dt_us);
     // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
-    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mul(enc, enc_k, 8);
+    delta = (enc >= -32768L && enc <= 32767L) ? scale_counts(enc_k, (int16_t)enc) : mul(enc, enc_k, 8);
     // off (speed = height = 0, the default): the paper's plain atan2(ay, az)
     phi_acc = accel.enabled() ? accel_compensated(ay, az, gx, gz, dt_us) : atan2_deg(ay, az);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;
     }
-    int32_t rate = mul16_shr8(gyro_k, gx);
+    int32_t rate = scale_counts(gyro_k, gx);
     phi = deg_to_rad(kalman.update(phi_acc, rate, dt_q));
     // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
     // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer

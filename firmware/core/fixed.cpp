@@ -83,6 +83,11 @@ int32_t mul(int32_t a, int32_t b, uint8_t shift) {
 #endif
 }
 
+int8_t check_range(double v, double lo, double hi) {
+    if (!(v == v) || v > 1e30 || v < -1e30) return FX_ERR_NONFINITE;
+    return (v < lo || v > hi) ? FX_ERR_RANGE : FX_OK;
+}
+
 bool from_real(double v, uint8_t q, int32_t* out) {
     if (!(v == v) || v > 1e30 || v < -1e30) return false;  // NaN or infinite
     double s = ldexp(v, q);
@@ -169,39 +174,14 @@ static inline uint16_t atan_lut(uint16_t z) {
 #endif
 }
 
-// v * 2880 (degrees in FXQ_DEG from the table's units of 45 deg): 4 MULs instead of libgcc's call
-static inline int32_t times_2880(uint16_t v) {
-#ifdef __AVR__
-    uint32_t r;
-    uint8_t k;
-    __asm__(
-        "ldi %[k], 0x40\n\t"
-        "mul %A[v], %[k]\n\t" "movw %A[r], r0\n\t"
-        "mul %B[v], %[k]\n\t" "clr %D[r]\n\t" "add %B[r], r0\n\t" "mov %C[r], r1\n\t" "adc %C[r], %D[r]\n\t"
-        "ldi %[k], 0x0B\n\t"
-        "mul %A[v], %[k]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %D[r]\n\t"
-        "mul %B[v], %[k]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
-        "clr r1"
-        : [r] "=&r"(r), [k] "=&d"(k)
-        : [v] "r"(v)
-        : "r0");
-    return (int32_t)r;
-#else
-    return (int32_t)((uint32_t)v * 2880u);
-#endif
-}
-
 int32_t atan2_deg(int32_t y, int32_t x) {
     uint32_t ax = x >= 0 ? (uint32_t)x : (uint32_t)0 - (uint32_t)x;
     uint32_t ay = y >= 0 ? (uint32_t)y : (uint32_t)0 - (uint32_t)y;
     uint32_t m = ax | ay;
     if (m == 0) return 0;
-    if (m >= 0x10000UL) {
-        // keep both below 2^16: shifted together until neither reaches 2^16, i.e. until m does
-        // (floor shifts compose, so a whole byte first gives the same bits as eight single steps)
-        if (m >= 0x1000000UL) { ax >>= 8; ay >>= 8; m >>= 8; }
-        while (m >= 0x10000UL) { ax >>= 1; ay >>= 1; m >>= 1; }
-    }
+    // keep both below 2^16 (shifted together until neither reaches 2^16, i.e. until m does); the
+    // accelerometer's words and the compensated roll's (counts Q1) rarely need it
+    while (m >= 0x10000UL) { ax >>= 1; ay >>= 1; m >>= 1; }
     uint16_t ux = (uint16_t)ax, uy = (uint16_t)ay;
     int32_t a;  // deg in [0, 90]
     if (uy == ux) {
@@ -209,7 +189,7 @@ int32_t atan2_deg(int32_t y, int32_t x) {
     } else {
         bool steep = uy > ux;
         uint16_t lo = steep ? ux : uy, hi = steep ? uy : ux;
-        a = times_2880(atan_lut(udiv16_q16(lo, hi)));  // ratio in [0, 1), Q16
+        a = (int32_t)((uint32_t)atan_lut(udiv16_q16(lo, hi)) * 2880u);  // ratio in [0, 1), Q16
         if (steep) a = DEG90_Q22 - a;
     }
     if (x < 0) a = DEG180_Q22 - a;

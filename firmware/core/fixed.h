@@ -439,23 +439,6 @@ static FX_INLINE int32_t rshift_round_c(int32_t a) {
     return (asr_c<N - 1>(a) + 1) >> 1;
 }
 
-// round(a * x / 2^S) for a signed 16-bit x, 17 <= S <= 31, ties toward +infinity: |a x| < 2^46, so
-// the result (|.| < 2^(46-S)) never saturates. 8 hardware MULs on the bit patterns (as mulw), minus
-// 2^16 x (in the >> 16 word) when a < 0 and minus a when x < 0; the rounding constant lies above the
-// low 16 bits. The accelerometer vector rotated by a Q28 factor (accel_roll_q.cpp).
-template <uint8_t S>
-static FX_INLINE int32_t mul32x16(int32_t a, int16_t x) {
-    static_assert(S >= 17 && S <= 31, "shift out of range");
-#ifdef __AVR__
-    uint32_t h = umul32x16_hi((uint32_t)a, (uint16_t)x, 0) + (1UL << ((S - 17) & 31));
-    if (a < 0) h -= (uint32_t)(uint16_t)x << 16;
-    if (x < 0) h -= (uint32_t)a;
-    return asr_c<S - 16>((int32_t)h);
-#else
-    return (int32_t)(((int64_t)a * x + ((int64_t)1 << (S - 1))) >> S);
-#endif
-}
-
 // a << n saturated (0 <= n <= 30).
 static FX_INLINE int32_t lshift_sat(int32_t a, uint8_t n) {
     int32_t lim = INT32_MAX >> n;
@@ -507,6 +490,9 @@ static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
     int32_t p = (int32_t)d * (int32_t)frac + (int32_t)(1L << (SHIFT - 1));
     return (uint16_t)(v0 + (int16_t)asr_c<SHIFT>(p));
 }
+
+// The setters' check: FX_OK if lo <= v <= hi, else FX_ERR_NONFINITE (NaN, |v| > 1e30) or FX_ERR_RANGE.
+__attribute__((noinline)) int8_t check_range(double v, double lo, double hi);
 
 // Conversion used by setters only (parameters arrive as floating point): round to nearest,
 // saturate. Returns false for a non-finite value.
