@@ -6,7 +6,7 @@ const int32_t ONE_Q28 = 268435456L;
 const int32_t SEC_LIMIT_Q28 = 214748365L;  // round(0.8 * 2^28): SEC_PHI_LIMIT_RAD
 }  // namespace
 
-AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), dt_us_cached(0), k_h_dt(0) { reset(); }
+AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), on(false), dt_us_cached(0), k_h_dt(0) { reset(); }
 
 void AccelRollQ::reset() {
     gx_prev = a_over_g = 0;
@@ -22,12 +22,16 @@ static int8_t set_gain(double v, double max, double scale, uint8_t q, int32_t* o
 }
 
 int8_t AccelRollQ::set_speed(double v) {
-    return set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
+    int8_t err = set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
+    on = (k_yaw | k_h) != 0;
+    return err;
 }
 
 int8_t AccelRollQ::set_imu_height(double h) {
     dt_us_cached = 0;  // k_h / dt is recomputed at the next update
-    return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    int8_t err = set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    on = (k_yaw | k_h) != 0;
+    return err;
 }
 
 // The products are the shared out-of-line mulq<S> instances (22, 28: no new code in flash, the

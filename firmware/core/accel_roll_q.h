@@ -19,7 +19,7 @@ public:
     // Returns the roll in FXQ_DEG.
     int32_t update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
     // speed or height set: update() compensates (else it is the plain atan2_deg(ay, az))
-    bool enabled() const { return (k_yaw | k_h) != 0; }
+    bool enabled() const { return on; }
 
     int32_t k_yaw;      // -v * (pi/180) / g: A per deg/s of gz, Q34 (psi' = -gz sec(phi))
     int32_t k_h;        // h * (pi/180) / g: A per deg/s^2 of roll acceleration, Q38
@@ -27,6 +27,7 @@ public:
     int32_t a_over_g;   // A of the last compensated step (kept while off), FXQ_RAD (Q28)
     bool primed;        // gx_prev holds a rate
 private:
+    bool on;            // k_yaw != 0 or k_h != 0 (set by the setters: one byte to test per step)
     uint16_t dt_us_cached;
     int32_t k_h_dt;     // k_h / dt: A per deg/s of gyro change in one step, Q28
 };

@@ -66,26 +66,33 @@ __attribute__((noinline)) static int32_t scale_counts(uint32_t k, int16_t x) { r
 
 // The compensated accelerometer roll, out of line (the plain one is a call of atan2_deg), with the
 // previous step's filtered roll (phi).
-__attribute__((noinline)) int32_t ControlStep::accel_compensated(int16_t ay, int16_t az, int16_t gx, int16_t gz,
-                                                                 uint16_t dt_us) {
-    return accel.update(ay, az, scale_counts(gyro_k, gx), scale_counts(gyro_k, gz), phi, dt_us);
+__attribute__((noinline)) int32_t ControlStep::accel_compensated(int16_t ay, int16_t az, int16_t gz) {
+    return accel.update(ay, az, scale_counts(gyro_k, in_gx), scale_counts(gyro_k, gz), phi, in_dt_us);
 }
 
-// The order keeps few values alive across the calls (each one held costs a push and a pop on the AVR):
-// the encoder conversion first (stored), the accelerometer roll (ay, az), then the gyro rate.
+// Split in two so that few values stay alive across the calls (on the AVR each one held costs a push
+// and a pop, and too many of them spill `this` to the stack): the words the second half needs are
+// parked in members, the accelerometer roll consumes ay, az, and run_filters works from `this` alone.
 int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
-    using namespace fx;
-    if (dt_us != dt_us_cached) set_dt(dt_us);
-    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
-    delta = (enc >= -32768L && enc <= 32767L) ? scale_counts(enc_k, (int16_t)enc) : mul(enc, enc_k, 8);
+    in_gx = gx;
+    in_enc = enc;
+    in_dt_us = dt_us;
     // off (speed = height = 0, the default): the paper's plain atan2(ay, az)
-    phi_acc = accel.enabled() ? accel_compensated(ay, az, gx, gz, dt_us) : atan2_deg(ay, az);
+    phi_acc = accel.enabled() ? accel_compensated(ay, az, gz) : fx::atan2_deg(ay, az);
+    return run_filters();
+}
+
+// The Kalman filter, the outer controller's slice and the PID (the second half of step()).
+__attribute__((noinline)) int32_t ControlStep::run_filters() {
+    if (in_dt_us != dt_us_cached) set_dt(in_dt_us);
+    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
+    int32_t enc = in_enc;
+    delta = (enc >= -32768L && enc <= 32767L) ? scale_counts(enc_k, (int16_t)enc) : fx::mul(enc, enc_k, 8);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;
     }
-    int32_t rate = scale_counts(gyro_k, gx);
-    phi = deg_to_rad(kalman.update(phi_acc, rate, dt_q));
+    phi = deg_to_rad(kalman.update(phi_acc, scale_counts(gyro_k, in_gx), dt_q));
     // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
     // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
     // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than

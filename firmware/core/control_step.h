@@ -48,7 +48,11 @@ private:
     int32_t gyro_k;         // deg/s per LSB in Q30 (FXQ_DEG + 8 bits)
     int32_t enc_k;          // rad per count in Q36 (FXQ_RAD + 8 bits)
     void set_dt(uint16_t dt_us);
-    int32_t accel_compensated(int16_t ay, int16_t az, int16_t gx, int16_t gz, uint16_t dt_us);
+    int32_t accel_compensated(int16_t ay, int16_t az, int16_t gz);
+    int32_t run_filters();
+    int32_t in_enc;         // step()'s inputs for run_filters()
+    int16_t in_gx;
+    uint16_t in_dt_us;
 public:
     KalmanQ kalman;
     FuzzyQ fuzzy;
