@@ -66,24 +66,17 @@ __attribute__((noinline)) static int32_t scale_counts(uint32_t k, int16_t x) { r
 
 // The compensated accelerometer roll, out of line (the plain one is a call of atan2_deg), with the
 // previous step's filtered roll (phi).
-__attribute__((noinline)) int32_t ControlStep::accel_compensated(int16_t ay, int16_t az, int16_t gz) {
-    return accel.update(ay, az, scale_counts(gyro_k, in_gx), scale_counts(gyro_k, gz), phi, in_dt_us);
+__attribute__((noinline)) int32_t ControlStep::accel_compensated() {
+    return accel.update(in_ay, in_az, scale_counts(gyro_k, in_gx), scale_counts(gyro_k, in_gz), phi, in_dt_us);
 }
 
-// Split in two so that few values stay alive across the calls (on the AVR each one held costs a push
-// and a pop, and too many of them spill `this` to the stack): the words the second half needs are
-// parked in members, the accelerometer roll consumes ay, az, and run_filters works from `this` alone.
-int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
-    in_gx = gx;
-    in_enc = enc;
-    in_dt_us = dt_us;
+// step() (inline, control_step.h) parks its inputs in members and calls this with `this` alone:
+// the arguments' registers r10..r17 are callee-saved on the AVR, and a function that takes them pays
+// a push and a pop for each (gcc saves them even when it only reads them), and more whenever values
+// live across the calls.
+__attribute__((noinline)) int32_t ControlStep::run_step() {
     // off (speed = height = 0, the default): the paper's plain atan2(ay, az)
-    phi_acc = accel.enabled() ? accel_compensated(ay, az, gz) : fx::atan2_deg(ay, az);
-    return run_filters();
-}
-
-// The Kalman filter, the outer controller's slice and the PID (the second half of step()).
-__attribute__((noinline)) int32_t ControlStep::run_filters() {
+    phi_acc = accel.enabled() ? accel_compensated() : fx::atan2_deg(in_ay, in_az);
     if (in_dt_us != dt_us_cached) set_dt(in_dt_us);
     // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
     int32_t enc = in_enc;

@@ -29,7 +29,15 @@ public:
         return step(ay, az, gx, 0, enc, dt_us);
     }
     // The same with the Z gyro (yaw rate; chip Z up), which the compensation needs.
-    int32_t step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us);
+    int32_t step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
+        in_ay = ay;
+        in_az = az;
+        in_gx = gx;
+        in_gz = gz;
+        in_enc = enc;
+        in_dt_us = dt_us;
+        return run_step();
+    }
 
     // The step's own scalars first: on the AVR they are then within reach of displacement addressing
     // (offsets below 64 from the object), which saves a pointer computation per access.
@@ -48,10 +56,10 @@ private:
     int32_t gyro_k;         // deg/s per LSB in Q30 (FXQ_DEG + 8 bits)
     int32_t enc_k;          // rad per count in Q36 (FXQ_RAD + 8 bits)
     void set_dt(uint16_t dt_us);
-    int32_t accel_compensated(int16_t ay, int16_t az, int16_t gz);
-    int32_t run_filters();
-    int32_t in_enc;         // step()'s inputs for run_filters()
-    int16_t in_gx;
+    int32_t run_step();     // step() on the inputs below
+    int32_t accel_compensated();
+    int32_t in_enc;         // the inputs of the step in progress
+    int16_t in_ay, in_az, in_gx, in_gz;
     uint16_t in_dt_us;
 public:
     KalmanQ kalman;
