@@ -53,30 +53,29 @@ void smul64(int32_t a, int32_t b) {
 }
 #endif
 
+#ifdef __AVR__
+// 64-bit arithmetic shift right by one bit of the pair (h, l)
+#define FX_ASM_SHR64(H, L) __asm__("asr %D[h]\n\tror %C[h]\n\tror %B[h]\n\tror %A[h]\n\t" \
+                                   "ror %D[l]\n\tror %C[l]\n\tror %B[l]\n\tror %A[l]" : [h] "+r"(H), [l] "+r"(L))
+#endif
+
 int32_t mul(int32_t a, int32_t b, uint8_t shift) {
 #ifdef __AVR__
-    // compact and slower than mulq<S> (bytes in memory, run-time loops): cold paths only
+    // compact and slower than mulq<S> (run-time loops): cold paths only. floor((a b + 2^(s-1)) / 2^s) =
+    // floor((floor(a b / 2^(s-1)) + 1) / 2): the 64-bit product shifted by s - 1 (whole bytes, then
+    // single bits), plus one, shifted once more (|a b| <= 2^62: nothing overflows)
     smul64(a, b);
-    uint8_t* p = (uint8_t*)fx_prod;
-    // + 2^(shift-1), carried up through the bytes
-    uint8_t k = (uint8_t)((shift - 1) >> 3), c = (uint8_t)(1u << ((shift - 1) & 7));
-    for (; k < 8 && c; ++k) {
-        uint8_t v = (uint8_t)(p[k] + c);
-        c = v < p[k];
-        p[k] = v;
+    uint32_t lo = fx_prod[0], hi = fx_prod[1];
+    uint8_t n = (uint8_t)(shift - 1);
+    for (; n >= 8; n -= 8) {
+        lo = (lo >> 8) | (hi << 24);
+        hi = (uint32_t)((int32_t)hi >> 8);
     }
-    uint8_t sign = (uint8_t)((int8_t)p[7] >> 7);  // 0x00 or 0xFF
-    uint8_t B = shift >> 3, j = shift & 7;
-    union { uint32_t w; uint8_t b[4]; } r;
-    for (uint8_t i = 0; i < 4; ++i) r.b[i] = (uint8_t)(B + i) < 8 ? p[B + i] : sign;
-    uint8_t g = (uint8_t)(B + 4) < 8 ? p[B + 4] : sign;
-    bool ok = (uint8_t)((int8_t)g >> 7) == sign;
-    for (uint8_t i = (uint8_t)(B + 5); i < 8; ++i) ok = ok && p[i] == sign;
-    uint32_t w = r.w;
-    for (uint8_t i = 0; i < j; ++i) FX_ASM_SHR1(w, g);
-    ok = ok && g == (uint8_t)((int32_t)w >> 31);
-    if (!ok) return sign ? INT32_MIN : INT32_MAX;
-    return (int32_t)w;
+    for (; n; --n) FX_ASM_SHR64(hi, lo);
+    if (++lo == 0) ++hi;
+    FX_ASM_SHR64(hi, lo);
+    if (hi != (uint32_t)((int32_t)lo >> 31)) return (int32_t)hi < 0 ? INT32_MIN : INT32_MAX;
+    return (int32_t)lo;
 #else
     int64_t p = (int64_t)a * (int64_t)b + ((int64_t)1 << (shift - 1));
     return sat64(p >> shift);
