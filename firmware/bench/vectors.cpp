@@ -42,6 +42,7 @@ int main() {
             mul_lines(edge[i], edge[j]);
             line("add", fx::add(edge[i], edge[j]), fx::sub(edge[i], edge[j]));
             line("atan", fx::atan2_deg(edge[i] >> 16, edge[j] >> 16), fx::mulw(edge[i], (uint16_t)edge[j]));
+            line("mul", fx::smul16x16((int16_t)edge[i], (int16_t)edge[j]), fx::atan2_deg(edge[i], edge[j]));
         }
     for (uint16_t k = 0; k < 300; ++k) {  // random magnitudes: every byte window of the product
         int32_t x = (int32_t)next(), y = (int32_t)next();
@@ -66,6 +67,19 @@ int main() {
             line("state", cs.kalman.bias, cs.kalman.P[1][1]);
             line("a", cs.fuzzy.a[4][1], cs.fuzzy.a[2][2]);
         }
+    }
+    // the compensated accelerometer roll (16x16 products, Q14 factors) through whole steps
+    cs.set_speed(5.0);  // switches it on; the gains then as integers (the AVR's double is a float)
+    cs.set_imu_height(0.4);
+    cs.accel.k_yaw = -152878548L;  // the host's 5 m/s, 0.4 m
+    cs.accel.k_h = 195684541L;
+    for (uint16_t k = 0; k < 300; ++k) {
+        uint32_t r1 = next(), r2 = next();
+        int16_t ay = (int16_t)((int32_t)(r1 & 0x3FFF) - 8192);
+        int16_t az = (int16_t)(16000 - (int32_t)((r1 >> 14) & 0x7FF));
+        int16_t gx = (int16_t)((int32_t)((r2 & 0xFFF)) - 2048), gz = (int16_t)((int32_t)((r2 >> 12) & 0x1FFF) - 4096);
+        if (k % 50 == 49) { ay = 32767; az = -32768; gx = -32768; gz = 32767; }
+        line("step", cs.step(ay, az, gx, gz, 0, 2000), cs.phi_acc);
     }
     io_puts("done\n");
     io_end();

@@ -2,8 +2,7 @@
 
 namespace {
 const double DEG_PER_G = 0.017453292519943295 / 9.80665;   // (pi/180) / g: see accel_roll.py G_MPS2
-const int32_t ONE_Q28 = 268435456L;
-const int32_t SEC_LIMIT_Q28 = 214748365L;  // round(0.8 * 2^28): SEC_PHI_LIMIT_RAD
+const int16_t SEC_LIMIT_Q14 = 13107;  // 0.8 * 2^14 = 13107.2: SEC_PHI_LIMIT_RAD (round(0.8 * 2^28) / 2^14 rounds to it)
 }  // namespace
 
 AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), on(false), dt_us_cached(0), k_h_dt(0) { reset(); }
@@ -34,16 +33,47 @@ int8_t AccelRollQ::set_imu_height(double h) {
     return err;
 }
 
-// The products are the shared out-of-line mulq<S> instances (22, 28: no new code in flash, the
-// firmware has no room for inline 32x16 ones); the rotated vector in counts Q1, which atan2_deg takes
-// without shifting (it keeps 16 bits): no 7-bit normalization loop as with the former counts Q8.
+// round(x / 2^14) saturated to 16 bits: a Q28 value (|x| < 2) as the Q14 factor of the 16x16
+// products below; for A, |A| >= 2 means more than 2 g of lateral acceleration, beyond the
+// accelerometer's own range. From the high word and the top bits of byte 1 (no 32-bit shift loop).
+__attribute__((noinline)) static int16_t q14_sat(int32_t x) {
+    uint32_t t = (uint32_t)x + (1UL << 13);
+    int16_t h = (int16_t)(t >> 16);
+    if (h > 8191) return 32767;
+    if (h < -8192) return -32768;
+    return (int16_t)(((uint16_t)h << 2) | ((uint8_t)(t >> 8) >> 6));
+}
+
+// the 16x16 product out of line: one copy in flash for its four uses
+__attribute__((noinline)) static int32_t prod16(int16_t a, int16_t b) { return fx::smul16x16(a, b); }
+
+// round(a * c / 2^13) for a Q14 factor a and counts c: counts Q1
+__attribute__((noinline)) static int32_t times_q14_q1(int16_t a, int16_t c) {
+    uint32_t t = (uint32_t)prod16(a, c) + (1UL << 12);
+    return (int32_t)(((uint32_t)(int32_t)(int16_t)(t >> 16) << 3) | ((uint8_t)(t >> 8) >> 5));
+}
+
+// Two 32x32 products (k_yaw gz and k_h / dt times the gyro change: the rates and gains need their
+// precision); the rest are 16x16 products of Q14 factors (smul16x16, ~30 cycles with the call): the correction
+// A_yaw x^2/2 of sec ~ 1 + x^2/2 (error < 3e-5 of A) and the rotation of the accelerometer words by A
+// (< 1 count Q1 of error, within atan2_deg's own 16-bit resolution). The rotated vector is in counts
+// Q1, which atan2_deg takes without shifting.
 int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us) {
+    if (!enabled()) return fx::atan2_deg(ay, az);  // the paper's plain atan2(ay, az)
+    return update_compensated(ay, az, gx, gz, phi_prev, dt_us);
+}
+
+int32_t AccelRollQ::update_compensated(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev,
+                                       uint16_t dt_us) {
     using namespace fx;
-    if (!enabled()) return atan2_deg(ay, az);  // the paper's plain atan2(ay, az)
-    // yaw rate psi' = -gz sec(phi_prev), sec ~ 1 + x^2/2: A_yaw = k_yaw gz + (k_yaw gz) x^2/2 (k_yaw < 0)
-    int32_t x = clamp(phi_prev, -SEC_LIMIT_Q28, SEC_LIMIT_Q28);
-    int32_t a = mulq<FXQ_RAD>(gz, k_yaw);                               // deg/s Q22 x Q34 -> Q28
-    a = add(a, mulq<FXQ_RAD>(a, mulq<FXQ_RAD>(x, x) >> 1));             // times sec (x^2/2 <= 0.32)
+    // yaw rate psi' = -gz sec(phi_prev), sec ~ 1 + x^2/2: A_yaw = k_yaw gz + (k_yaw gz x) x / 2 (k_yaw < 0)
+    // |x| <= 0.8 (SEC_PHI_LIMIT_RAD)
+    int16_t x14 = q14_sat(phi_prev);
+    if (x14 > SEC_LIMIT_Q14) x14 = SEC_LIMIT_Q14;
+    if (x14 < -SEC_LIMIT_Q14) x14 = -SEC_LIMIT_Q14;
+    int32_t a = mulq<FXQ_RAD>(gz, k_yaw);                                  // deg/s Q22 x Q34 -> Q28
+    int16_t ax14 = q14_sat(prod16(q14_sat(a), x14));                       // A_yaw x, Q28 -> Q14
+    a = add(a, prod16(ax14, x14) >> 1);                                    // Q28 (floor: < 4e-9)
     // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
     if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
         k_h_dt = mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);  // 1/dt: Hz, Q8
@@ -53,10 +83,9 @@ int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32
     gx_prev = gx;
     primed = true;
     a_over_g = a;
-    // the measured vector rotated back by A, in counts Q1: |A| <= 8 (Q28 saturates there), so
-    // |A az| < 2^19 and the sums cannot overflow; atan2_deg takes words below 2^16 as they are
-    // (its own 16-bit precision), larger ones are shifted down together
-    int32_t y = (int32_t)ay * 2 + mulq<FXQ_RAD>(a, (int32_t)az * 2);
-    int32_t z = (int32_t)az * 2 - mulq<FXQ_RAD>(a, (int32_t)ay * 2);
+    // the measured vector rotated back by A
+    int16_t a14 = q14_sat(a);
+    int32_t y = (int32_t)ay * 2 + times_q14_q1(a14, az);
+    int32_t z = (int32_t)az * 2 - times_q14_q1(a14, ay);
     return atan2_deg(y, z);
 }

@@ -67,7 +67,7 @@ __attribute__((noinline)) static int32_t scale_counts(uint32_t k, int16_t x) { r
 // The compensated accelerometer roll, out of line (the plain one is a call of atan2_deg), with the
 // previous step's filtered roll (phi).
 __attribute__((noinline)) int32_t ControlStep::accel_compensated() {
-    return accel.update(in_ay, in_az, scale_counts(gyro_k, in_gx), scale_counts(gyro_k, in_gz), phi, in_dt_us);
+    return accel.update_compensated(in_ay, in_az, scale_counts(gyro_k, in_gx), scale_counts(gyro_k, in_gz), phi, in_dt_us);
 }
 
 // step() (inline, control_step.h) parks its inputs in members and calls this with `this` alone:

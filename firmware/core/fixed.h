@@ -394,6 +394,29 @@ static inline void udiv2_q16(uint32_t n0, uint32_t n1, uint32_t den, uint16_t* q
 #endif
 }
 
+// The exact signed product of two 16-bit values (4 hardware MULs on the AVR: the high bytes signed,
+// the cross products signed by unsigned, each sign-extended through its MUL's carry, which is the
+// product's bit 15; avr-gcc otherwise often widens to its 32x32 libgcc multiply).
+static FX_INLINE int32_t smul16x16(int16_t a, int16_t b) {
+#ifdef __AVR__
+    int32_t r;
+    uint8_t z;
+    __asm__(
+        "clr %[z]\n\t"
+        "muls %B[a], %B[b]\n\t" "movw %C[r], r0\n\t"
+        "mul %A[a], %A[b]\n\t" "movw %A[r], r0\n\t"
+        "mulsu %B[a], %A[b]\n\t" "sbc %D[r], %[z]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mulsu %B[b], %A[a]\n\t" "sbc %D[r], %[z]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "clr r1"
+        : [r] "=&r"(r), [z] "=&r"(z)
+        : [a] "a"(a), [b] "a"(b)
+        : "r0");
+    return r;
+#else
+    return (int32_t)a * b;
+#endif
+}
+
 // round(w1 * w2 / 2^16) for two weights.
 static inline uint16_t mulww(uint16_t a, uint16_t b) {
 #ifdef __AVR__
