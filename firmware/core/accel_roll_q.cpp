@@ -49,8 +49,7 @@ __attribute__((noinline)) static int32_t prod16(int16_t a, int16_t b) { return f
 
 // round(a * c / 2^13) for a Q14 factor a and counts c: counts Q1
 __attribute__((noinline)) static int32_t times_q14_q1(int16_t a, int16_t c) {
-    uint32_t t = (uint32_t)prod16(a, c) + (1UL << 12);
-    return (int32_t)(((uint32_t)(int32_t)(int16_t)(t >> 16) << 3) | ((uint8_t)(t >> 8) >> 5));
+    return fx::rshift_round_c<13>(prod16(a, c));
 }
 
 // Two 32x32 products (k_yaw gz and k_h / dt times the gyro change: the rates and gains need their
