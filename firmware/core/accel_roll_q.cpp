@@ -5,7 +5,7 @@ const double DEG_PER_G = 0.017453292519943295 / 9.80665;   // (pi/180) / g: see 
 const int16_t SEC_LIMIT_Q14 = 13107;  // 0.8 * 2^14 = 13107.2: SEC_PHI_LIMIT_RAD (round(0.8 * 2^28) / 2^14 rounds to it)
 }  // namespace
 
-AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), on(false), dt_us_cached(0), k_h_dt(0) { reset(); }
+AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), dt_us_cached(0), k_h_dt(0) { reset(); }
 
 void AccelRollQ::reset() {
     gx_prev = a_over_g = 0;
@@ -21,27 +21,40 @@ static int8_t set_gain(double v, double max, double scale, uint8_t q, int32_t* o
 }
 
 int8_t AccelRollQ::set_speed(double v) {
-    int8_t err = set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
-    on = (k_yaw | k_h) != 0;
-    return err;
+    return set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
 }
 
 int8_t AccelRollQ::set_imu_height(double h) {
     dt_us_cached = 0;  // k_h / dt is recomputed at the next update
-    int8_t err = set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
-    on = (k_yaw | k_h) != 0;
-    return err;
+    return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
 }
 
-// round(x / 2^14) saturated to 16 bits: a Q28 value (|x| < 2) as the Q14 factor of the 16x16
-// products below; for A, |A| >= 2 means more than 2 g of lateral acceleration, beyond the
-// accelerometer's own range. From the high word and the top bits of byte 1 (no 32-bit shift loop).
+// round(x / 2^14) saturated to 16 bits (toward x's sign): a Q28 value (|x| < 2) as the Q14 factor of
+// the 16x16 products below; for A, |A| >= 2 means more than 2 g of lateral acceleration, beyond the
+// accelerometer's own range. t = x + 2^13; the result is bits 14..29 of t, which fit iff t's high
+// word is in [-8192, 8191].
 __attribute__((noinline)) static int16_t q14_sat(int32_t x) {
+#ifdef __AVR__
+    int16_t r;
+    __asm__(
+        "mov %B[r], %D[x]\n\t"                                              // x's sign byte
+        "subi %B[x], 0xE0\n\t" "sbci %C[x], 0xFF\n\t" "sbci %D[x], 0xFF\n\t"  // t = x + 2^13
+        "mov %A[r], %D[x]\n\t" "subi %A[r], 0xE0\n\t" "cpi %A[r], 0x40\n\t"  // byte 3 + 32 in [0, 63]?
+        "brsh 1f\n\t"
+        "lsl %B[x]\n\t" "rol %C[x]\n\t" "rol %D[x]\n\t" "lsl %B[x]\n\t" "rol %C[x]\n\t" "rol %D[x]\n\t"
+        "mov %A[r], %C[x]\n\t" "mov %B[r], %D[x]\n\t" "rjmp 2f\n\t"
+        "1:\n\t"
+        "lsl %B[r]\n\t" "ldi %A[r], 0xFF\n\t" "ldi %B[r], 0x7F\n\t" "brcc 2f\n\t"  // x >= 0: 32767
+        "ldi %A[r], 0x00\n\t" "ldi %B[r], 0x80\n\t"                                // x < 0: -32768
+        "2:"
+        : [r] "=&d"(r), [x] "+d"(x));
+    return r;
+#else
     uint32_t t = (uint32_t)x + (1UL << 13);
     int16_t h = (int16_t)(t >> 16);
-    if (h > 8191) return 32767;
-    if (h < -8192) return -32768;
+    if (h > 8191 || h < -8192) return x < 0 ? -32768 : 32767;
     return (int16_t)(((uint16_t)h << 2) | ((uint8_t)(t >> 8) >> 6));
+#endif
 }
 
 // the 16x16 product out of line: one copy in flash for its four uses

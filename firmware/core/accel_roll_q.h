@@ -19,7 +19,7 @@ public:
     // Returns the roll in FXQ_DEG.
     int32_t update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
     // speed or height set: update() compensates (else it is the plain atan2_deg(ay, az))
-    bool enabled() const { return on; }
+    bool enabled() const { return (k_yaw | k_h) != 0; }
     // update() when enabled() (ControlStep tests it itself)
     int32_t update_compensated(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
 
@@ -29,7 +29,6 @@ public:
     int32_t a_over_g;   // A of the last compensated step (kept while off), FXQ_RAD (Q28)
     bool primed;        // gx_prev holds a rate
 private:
-    bool on;            // k_yaw != 0 or k_h != 0 (set by the setters: one byte to test per step)
     uint16_t dt_us_cached;
     int32_t k_h_dt;     // k_h / dt: A per deg/s of gyro change in one step, Q28
 };

@@ -82,11 +82,6 @@ int32_t mul(int32_t a, int32_t b, uint8_t shift) {
 #endif
 }
 
-int8_t check_range(double v, double lo, double hi) {
-    if (!(v == v) || v > 1e30 || v < -1e30) return FX_ERR_NONFINITE;
-    return (v < lo || v > hi) ? FX_ERR_RANGE : FX_OK;
-}
-
 bool from_real(double v, uint8_t q, int32_t* out) {
     if (!(v == v) || v > 1e30 || v < -1e30) return false;  // NaN or infinite
     double s = ldexp(v, q);

@@ -290,9 +290,9 @@ static FX_INLINE int32_t mul16_shr8(uint32_t k, int16_t x) {
         "1:\n\t"
         "mov %[z], %D[r]\n\t" "lsl %[z]\n\t" "sbc %[z], %[z]\n\t"  // byte 4's sign extension
         "cp %[z], %[p5]\n\t" "breq 2f\n\t"
-        "bst %[p5], 7\n\t" "clr %A[r]\n\t" "dec %A[r]\n\t" "mov %B[r], %A[r]\n\t"
-        "mov %C[r], %A[r]\n\t" "mov %D[r], %A[r]\n\t" "lsr %D[r]\n\t" "brtc 2f\n\t"  // MAX
-        "com %A[r]\n\t" "com %B[r]\n\t" "com %C[r]\n\t" "com %D[r]\n\t"              // MIN
+        // saturate toward byte 5's sign: MAX = 7F FF FF FF, MIN = 80 00 00 00
+        "lsl %[p5]\n\t" "sbc %A[r], %A[r]\n\t" "com %A[r]\n\t" "mov %B[r], %A[r]\n\t"
+        "mov %C[r], %A[r]\n\t" "mov %D[r], %A[r]\n\t" "ldi %[p0], 0x80\n\t" "eor %D[r], %[p0]\n\t"
         "2:"
         : [r] "=&r"(r), [p0] "=&d"(p0), [p5] "=&r"(p5), [z] "=&r"(z)
         : [k] "r"(k), [x] "r"(x)
@@ -513,9 +513,6 @@ static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
     int32_t p = (int32_t)d * (int32_t)frac + (int32_t)(1L << (SHIFT - 1));
     return (uint16_t)(v0 + (int16_t)asr_c<SHIFT>(p));
 }
-
-// The setters' check: FX_OK if lo <= v <= hi, else FX_ERR_NONFINITE (NaN, |v| > 1e30) or FX_ERR_RANGE.
-__attribute__((noinline)) int8_t check_range(double v, double lo, double hi);
 
 // Conversion used by setters only (parameters arrive as floating point): round to nearest,
 // saturate. Returns false for a non-finite value.
