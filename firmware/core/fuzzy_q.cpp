@@ -17,13 +17,13 @@ static const uint16_t UNIFORM_W = 7282;  // round(65536 / 9)
 FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
     for (uint8_t j = 0; j < 9; ++j)
         for (uint8_t m = 0; m < 3; ++m) a_init[j][m] = FX_READ_I32(&DEFAULT_A[j][m]);
-    mf[FX_INPUT_E].slope = 2293760L;      // 35
+    mf[FX_INPUT_E].slope = 143360L;       // 35 in FXQ_MF
     mf[FX_INPUT_E].centre = 53687091L;    // 0.2 rad
-    mf[FX_INPUT_E].inv_sigma = 1310720L;  // 1/0.05
-    mf[FX_INPUT_DE].slope = 2293760L;     // 35
+    mf[FX_INPUT_E].inv_sigma = 81920L;    // 1/0.05
+    mf[FX_INPUT_DE].slope = 143360L;      // 35
     mf[FX_INPUT_DE].centre = 93952410L;   // 0.35 rad/tick
-    mf[FX_INPUT_DE].inv_sigma = 436907L;  // 1/0.15
-    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mul(mf[i].slope, mf[i].centre, FXQ_RAD);
+    mf[FX_INPUT_DE].inv_sigma = 27307L;   // 1/0.15
+    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mul(mf[i].slope, mf[i].centre, FXQ_MF + FXQ_RAD - FXQ_Z);
     k1 = 838861L;    // 0.05 (paper, simulation)
     k2 = 167772L;    // 0.01
     eta = 8388608L;  // 0.5
@@ -58,10 +58,10 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
         !finite_in(sigma, 1e-3, 4.0, &err))
         return err;
     MembershipQ m;
-    fx::from_real(slope, FXQ_Z, &m.slope);
+    fx::from_real(slope, FXQ_MF, &m.slope);
     fx::from_real(centre, FXQ_RAD, &m.centre);
-    fx::from_real(1.0 / sigma, FXQ_Z, &m.inv_sigma);
-    m.zc = fx::mul(m.slope, m.centre, FXQ_RAD);
+    fx::from_real(1.0 / sigma, FXQ_MF, &m.inv_sigma);
+    m.zc = fx::mul(m.slope, m.centre, FXQ_MF + FXQ_RAD - FXQ_Z);
     mf[input] = m;
     return FX_OK;
 }
@@ -110,120 +110,304 @@ void FuzzyQ::errors(int32_t phi_ref, int32_t phi) {
     de = ticks ? fx::sub(e, e_prev) : 0;
 }
 
+// round(a * b / 2^24), saturated, ties toward +infinity (= fx::mulq<24>, bit for bit). On the AVR one asm
+// body with the whole product in registers (fx::mulq<S> goes through fx_prod in RAM and a generic
+// byte window: ~250 cycles; this ~110): columns of the 16 MULs (column k adds into bytes k, k+1, k+2;
+// byte 0 is never needed, byte 2 starts at 0x80, the rounding constant 2^23), the signed correction of
+// bytes 4..7 (as fx::smul32x32), then bytes 3..6 are the result if byte 7 is their sign extension.
+static __attribute__((noinline)) int32_t mulq24(int32_t a, int32_t b) {
+#ifdef __AVR__
+    uint32_t w;  // bytes 3..6
+    uint8_t b1, b2, b7, z;
+    __asm__(
+        "ldi %[b2], 0x80\n\t" "clr %[z]\n\t"
+        "clr %A[w]\n\t" "clr %B[w]\n\t" "clr %C[w]\n\t" "clr %D[w]\n\t" "clr %[b7]\n\t"
+        // column 0: only its high byte (byte 1) matters
+        "mul %A[a], %A[b]\n\t" "mov %[b1], r1\n\t"
+        // column 1: bytes 1, 2, 3
+        "mul %A[a], %B[b]\n\t" "add %[b1], r0\n\t" "adc %[b2], r1\n\t" "adc %A[w], %[z]\n\t"
+        "mul %B[a], %A[b]\n\t" "add %[b1], r0\n\t" "adc %[b2], r1\n\t" "adc %A[w], %[z]\n\t"
+        // column 2: bytes 2, 3, 4
+        "mul %A[a], %C[b]\n\t" "add %[b2], r0\n\t" "adc %A[w], r1\n\t" "adc %B[w], %[z]\n\t"
+        "mul %B[a], %B[b]\n\t" "add %[b2], r0\n\t" "adc %A[w], r1\n\t" "adc %B[w], %[z]\n\t"
+        "mul %C[a], %A[b]\n\t" "add %[b2], r0\n\t" "adc %A[w], r1\n\t" "adc %B[w], %[z]\n\t"
+        // column 3: bytes 3, 4, 5
+        "mul %A[a], %D[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        "mul %B[a], %C[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        "mul %C[a], %B[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        "mul %D[a], %A[b]\n\t" "add %A[w], r0\n\t" "adc %B[w], r1\n\t" "adc %C[w], %[z]\n\t"
+        // column 4: bytes 4, 5, 6
+        "mul %B[a], %D[b]\n\t" "add %B[w], r0\n\t" "adc %C[w], r1\n\t" "adc %D[w], %[z]\n\t"
+        "mul %C[a], %C[b]\n\t" "add %B[w], r0\n\t" "adc %C[w], r1\n\t" "adc %D[w], %[z]\n\t"
+        "mul %D[a], %B[b]\n\t" "add %B[w], r0\n\t" "adc %C[w], r1\n\t" "adc %D[w], %[z]\n\t"
+        // column 5: bytes 5, 6, 7
+        "mul %C[a], %D[b]\n\t" "add %C[w], r0\n\t" "adc %D[w], r1\n\t" "adc %[b7], %[z]\n\t"
+        "mul %D[a], %C[b]\n\t" "add %C[w], r0\n\t" "adc %D[w], r1\n\t" "adc %[b7], %[z]\n\t"
+        // column 6: bytes 6, 7
+        "mul %D[a], %D[b]\n\t" "add %D[w], r0\n\t" "adc %[b7], r1\n\t"
+        "clr r1\n\t"
+        // signed: minus 2^32 b if a < 0, minus 2^32 a if b < 0 (bytes 4..7)
+        "sbrs %D[a], 7\n\t" "rjmp 1f\n\t"
+        "sub %B[w], %A[b]\n\t" "sbc %C[w], %B[b]\n\t" "sbc %D[w], %C[b]\n\t" "sbc %[b7], %D[b]\n\t"
+        "1:\n\t"
+        "sbrs %D[b], 7\n\t" "rjmp 2f\n\t"
+        "sub %B[w], %A[a]\n\t" "sbc %C[w], %B[a]\n\t" "sbc %D[w], %C[a]\n\t" "sbc %[b7], %D[a]\n\t"
+        "2:\n\t"
+        // fits int32 iff byte 7 = the sign extension of byte 6; else MAX (byte 7 >= 0) or MIN
+        "mov %[z], %D[w]\n\t" "lsl %[z]\n\t" "sbc %[z], %[z]\n\t" "cp %[z], %[b7]\n\t" "breq 3f\n\t"
+        "ldi %[b2], 0xFF\n\t" "mov %A[w], %[b2]\n\t" "mov %B[w], %[b2]\n\t" "mov %C[w], %[b2]\n\t"
+        "ldi %[b2], 0x7F\n\t" "mov %D[w], %[b2]\n\t" "sbrs %[b7], 7\n\t" "rjmp 3f\n\t"
+        "com %A[w]\n\t" "com %B[w]\n\t" "com %C[w]\n\t" "com %D[w]\n\t"
+        "3:"
+        : [w] "=&r"(w), [b1] "=&r"(b1), [b2] "=&d"(b2), [b7] "=&r"(b7), [z] "=&r"(z)
+        : [a] "r"(a), [b] "r"(b)
+        : "r0");
+    return (int32_t)w;
+#else
+    return fx::mulq<24>(a, b);
+#endif
+}
+
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
 // terms are exactly 0 (mulw(x, 0) = 0 and the rounded shift of 0 is 0), so skipping changes no bit.
 // A consequent outside a_max is still clamped: set_a_max clamps the table when the limit shrinks.
-void FuzzyQ::adapt_prepare() {
+void FuzzyQ::critic_r() {
     using namespace fx;
     adapt_on = false;
     if (!critic) { r = 0; return; }  // the fixed FIS has no critic (as the reference: r = 0)
     // r = k1 e + k2 de (eq 15), FXQ_RAD
-    r = add(mulq<FXQ_K>(k1, e), mulq<FXQ_K>(k2, de));
-    if (ticks == 0) return;  // no previous action to judge yet
+    r = add(mulq24(k1, e), mulq24(k2, de));  // FXQ_K = 24
+    adapt_on = ticks != 0;  // on the first tick there is no previous action to judge yet
+}
+
+void FuzzyQ::critic_g() {
+    using namespace fx;
+    if (!adapt_on) return;
     // g = s * eta * r, then a[j][m] += g * x_prev[m] * wn_prev[j] with x_prev = (1, e_prev, de_prev)
-    int32_t g = mulq<FXQ_K>(eta, r);
+    int32_t g = mulq24(eta, r);
     if (s < 0) g = neg(g);
     // g_m in FXQ_RAD (rad of delta per unit of coefficient), then rounded to the consequents' FXQ_A
     // once, so that each rule's increment is one 32x16 product by its weight
     gm[0] = rshift_round_c<FXQ_RAD - FXQ_A>(g);
-    gm[1] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq<FXQ_RAD>(g, e_prev));
-    gm[2] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq<FXQ_RAD>(g, de_prev));
-    adapt_on = true;
+    // g x_prev / 2^28 as g (x_prev / 2^4) / 2^24: x_prev in Q24 (6e-8 rad) for the fast product,
+    // saturating where the Q28 product did
+    gm[1] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq24(g, asr_c<4>(e_prev)));
+    gm[2] = rshift_round_c<FXQ_RAD - FXQ_A>(mulq24(g, asr_c<4>(de_prev)));
 }
 
-// dst[m] += x[m] * w for m = 0..2: a rule's consequents += gm_m w (critic), A_m += a_mj w (inference).
-// Out of line: one short body the compiler keeps in registers, in flash once.
-static __attribute__((noinline)) void add3_mulw(int32_t* dst, const int32_t* x, uint16_t w) {
-    for (uint8_t m = 0; m < 3; ++m) dst[m] = fx::add(dst[m], fx::mulw(x[m], w));
+// d[m] = add(d[m], mulw(x[m], w)) for m = 0..2: one rule's multiply-accumulate in the critic update
+// (d = a[j], x = gm) and in the inference (d = A, x = a[j]), 54 per tick. On the AVR one asm loop: the
+// 32x16 product with the rounding constant 2^15 (as fx::umul32x16_c; byte 0 of the sum never carries,
+// so only byte 1 is kept), the sign correction of mulw, the saturating add (as fx::add). Out of line
+// (in flash once) and without register saves: the call costs ~15 cycles, not the ~80 of a C body.
+static __attribute__((noinline)) void mac3(int32_t* d, const int32_t* x, uint16_t w) {
+#ifdef __AVR__
+    uint32_t v, r;
+    uint8_t lo, z, n = 3;
+    __asm__ volatile(
+        "clr %[z]\n\t"
+        "1:\n\t"
+        "ld %A[v], Z+\n\t" "ld %B[v], Z+\n\t" "ld %C[v], Z+\n\t" "ld %D[v], Z+\n\t"
+        "ldi %[lo], 0x80\n\t"
+        "clr %A[r]\n\t" "clr %B[r]\n\t" "clr %C[r]\n\t" "clr %D[r]\n\t"
+        "mul %A[v], %A[w]\n\t" "add %[lo], r1\n\t" "adc %A[r], %[z]\n\t"
+        "mul %B[v], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %A[v], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %C[v], %A[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %B[v], %B[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %D[v], %A[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %C[v], %B[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %D[v], %B[w]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
+        // x < 0: the product of its bit pattern is 2^32 w too large (2^16 w after the >> 16)
+        "sbrs %D[v], 7\n\t" "rjmp 2f\n\t" "sub %C[r], %A[w]\n\t" "sbc %D[r], %B[w]\n\t"
+        "2:\n\t"
+        "ld %A[v], X+\n\t" "ld %B[v], X+\n\t" "ld %C[v], X+\n\t" "ld %D[v], X\n\t"
+        "add %A[v], %A[r]\n\t" "adc %B[v], %B[r]\n\t" "adc %C[v], %C[r]\n\t" "adc %D[v], %D[r]\n\t"
+        // signed overflow: the sign bit is wrong; MAX when it is set, else MIN (as FX_ASM_SAT_TAIL)
+        "brvc 3f\n\t" "bst %D[v], 7\n\t" "ldi %[lo], 0xFF\n\t" "mov %A[v], %[lo]\n\t" "mov %B[v], %[lo]\n\t"
+        "mov %C[v], %[lo]\n\t" "ldi %[lo], 0x7F\n\t" "mov %D[v], %[lo]\n\t" "brts 3f\n\t"
+        "com %A[v]\n\t" "com %B[v]\n\t" "com %C[v]\n\t" "com %D[v]\n\t"
+        "3:\n\t"
+        "st X, %D[v]\n\t" "st -X, %C[v]\n\t" "st -X, %B[v]\n\t" "st -X, %A[v]\n\t" "adiw r26, 4\n\t"
+        "dec %[n]\n\t" "breq 4f\n\t" "rjmp 1b\n\t"  // brne cannot reach back over the body
+        "4:\n\t" "clr r1"
+        : [v] "=&r"(v), [r] "=&r"(r), [lo] "=&d"(lo), [z] "=&r"(z), [n] "+r"(n), "+x"(d), "+z"(x)
+        : [w] "r"(w)
+        : "r0", "memory");
+#else
+    for (uint8_t m = 0; m < 3; ++m) d[m] = fx::add(d[m], fx::mulw(x[m], w));
+#endif
 }
 
 void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
-    using namespace fx;
     if (!adapt_on) return;
-    for (uint8_t j = j0; j < j1; ++j) {
-        uint16_t wj = wn[j];
-        if (wj == 0) continue;
-        int32_t* aj = a[j];
-        add3_mulw(aj, gm, wj);
-        if (a_max)
-            for (uint8_t m = 0; m < 3; ++m) aj[m] = clamp(aj[m], -a_max, a_max);
+    int32_t* aj = a[j0];
+    const uint16_t* wp = &wn[j0];
+    for (uint8_t n = (uint8_t)(j1 - j0); n; --n, aj += 3) {
+        uint16_t wj = *wp++;
+        if (wj) mac3(aj, gm, wj);
     }
+    if (a_max)
+        for (int32_t* p = a[j0]; p < aj; ++p) *p = fx::clamp(*p, -a_max, a_max);
 }
 
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
 // terms are exactly 0 (mulw(x, 0) = 0), so skipping changes no bit. A consequent outside a_max is
 // still clamped: set_a_max clamps the table when the limit shrinks.
 void FuzzyQ::adapt() {
-    adapt_prepare();
+    critic_r();
+    critic_g();
     adapt_rules(0, 9);
 }
 
-static inline void memberships(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
+// N(x) = sigmoid(-slope (x + c)), P(x) = sigmoid(slope (x - c)): one product slope*x for both
+// sigmoids, slope*c is cached
+static void memberships_np(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
     using namespace fx;
-    // N(x) = sigmoid(-slope (x + c)), Z(x) = exp(-(x/sigma)^2 / 2), P(x) = sigmoid(slope (x - c)):
-    // one product slope*x for both sigmoids, slope*c is cached
-    int32_t z = mulq<FXQ_RAD>(p.slope, x);
+    int32_t z = mulq24(p.slope, x);  // FXQ_MF + FXQ_RAD - 24 = FXQ_Z
     mu[0] = sigmoid(neg(add(z, p.zc)));
-    mu[1] = gauss(mulq<FXQ_RAD>(p.inv_sigma, x));
     mu[2] = sigmoid(sub(z, p.zc));
 }
 
-void FuzzyQ::weights() {
-    using namespace fx;
-    // w_(3i+k) = mu_e[i] mu_de[k], written out (mulww(0, x) = 0: no test for the zero memberships)
-    const uint16_t d0 = mu_de[0], d1 = mu_de[1], d2 = mu_de[2];
+// Z(x) = exp(-(x/sigma)^2 / 2)
+static void membership_z(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
+    mu[1] = fx::gauss(mulq24(p.inv_sigma, x));
+}
+
+// w_(3i+k) = mulww(mu_e[i], mu_de[k]) and their sum (< 2^20). On the AVR one asm loop per i over the
+// three mu_de: the 16x16 product with the rounding constant 2^15 (as fx::mulww: byte 0 never carries,
+// so byte 1 starts at 0x80), stored, added to the 3-byte sum: ~32 cycles a weight (~65 in C).
+__attribute__((noinline)) void FuzzyQ::weights() {
     uint32_t sum = 0;
     uint16_t* wp = w;
-    for (uint8_t i = 0; i < 3; ++i, wp += 3) {
+    for (uint8_t i = 0; i < 3; ++i) {
         uint16_t mi = mu_e[i];
-        uint16_t v0 = mulww(mi, d0), v1 = mulww(mi, d1), v2 = mulww(mi, d2);
-        wp[0] = v0;
-        wp[1] = v1;
-        wp[2] = v2;
-        sum += (uint32_t)v0 + v1 + v2;
+#ifdef __AVR__
+        const uint16_t* dp = mu_de;
+        uint8_t n = 3, b1, z;
+        uint16_t b, v;
+        __asm__ volatile(
+            "clr %[z]\n\t"
+            "1:\n\t"
+            "ld %A[b], Z+\n\t" "ld %B[b], Z+\n\t"
+            "ldi %[b1], 0x80\n\t" "clr %A[v]\n\t" "clr %B[v]\n\t"
+            "mul %A[m], %A[b]\n\t" "add %[b1], r1\n\t" "adc %A[v], %[z]\n\t"
+            "mul %A[m], %B[b]\n\t" "add %[b1], r0\n\t" "adc %A[v], r1\n\t" "adc %B[v], %[z]\n\t"
+            "mul %B[m], %A[b]\n\t" "add %[b1], r0\n\t" "adc %A[v], r1\n\t" "adc %B[v], %[z]\n\t"
+            "mul %B[m], %B[b]\n\t" "add %A[v], r0\n\t" "adc %B[v], r1\n\t"
+            "st X+, %A[v]\n\t" "st X+, %B[v]\n\t"
+            "add %A[s], %A[v]\n\t" "adc %B[s], %B[v]\n\t" "adc %C[s], %[z]\n\t"
+            "dec %[n]\n\t" "brne 1b\n\t"
+            "clr r1"
+            : [s] "+r"(sum), [b] "=&r"(b), [v] "=&r"(v), [b1] "=&d"(b1), [z] "=&r"(z), [n] "+r"(n),
+              "+z"(dp), "+x"(wp)
+            : [m] "r"(mi)
+            : "r0", "memory");
+#else
+        for (uint8_t k = 0; k < 3; ++k) {
+            uint16_t v = fx::mulww(mi, mu_de[k]);
+            *wp++ = v;
+            sum += v;
+        }
+#endif
     }
     wsum = sum;
 }
 
-void FuzzyQ::normalize() {
+// floor((2^32 - 1) / sum) for 2^15 <= sum < 2^20 (normalize scales a smaller sum up). The long
+// division's leading quotient bits are zero while the bits taken from the numerator (all ones) stay below
+// sum, so it starts from N >> t = 2^(32-t) - 1 < sum: t = 16 for sum >= 2^16, else 17 (libgcc's 32/32
+// division runs 32 steps). The quotient is below 2^17 and the partial remainder below 2^21: 3 bytes each.
+static uint32_t recip_sum(uint32_t sum) {
+    uint32_t rem = 0xFFFFu;  // N >> 16
+    uint8_t t = 16;
+    if (sum <= 0xFFFFu) {
+        rem = 0x7FFFu;
+        t = 17;
+    }
+#ifdef __AVR__
+    uint32_t q = 0xFFFFFFFFUL;  // the leading bits that are not shifted in end as 0
+    // q collects the inverted quotient bits (as fx::udiv_q16): the carry of the comparison is 1
+    // when sum does not fit
+    __asm__(
+        "1:\n\t"
+        "sec\n\t" "rol %A[rem]\n\t" "rol %B[rem]\n\t" "rol %C[rem]\n\t"
+        "cp %A[rem], %A[sum]\n\t" "cpc %B[rem], %B[sum]\n\t" "cpc %C[rem], %C[sum]\n\t"
+        "brcs 2f\n\t"
+        "sub %A[rem], %A[sum]\n\t" "sbc %B[rem], %B[sum]\n\t" "sbc %C[rem], %C[sum]\n\t"
+        "2:\n\t"
+        "rol %A[q]\n\t" "rol %B[q]\n\t" "rol %C[q]\n\t"
+        "dec %[t]\n\t" "brne 1b\n\t"
+        "com %A[q]\n\t" "com %B[q]\n\t" "com %C[q]\n\t" "clr %D[q]"
+        : [rem] "+r"(rem), [q] "+r"(q), [t] "+d"(t)
+        : [sum] "r"(sum));
+    return q;
+#else
+    uint32_t q = 0;
+    for (; t; --t) {
+        rem = (rem << 1) | 1u;
+        q <<= 1;
+        if (rem >= sum) { rem -= sum; q |= 1u; }
+    }
+    return q;
+#endif
+}
+
+// wn_j = round(w_j 2^16 / sum) through one reciprocal: inv = floor((2^32 - 1) / sum), wn = round(w inv /
+// 2^16), saturated. A sum below 2^15 (firing strength below 0.5) is first scaled by 2^k into [2^15, 2^16)
+// together with the weights (w_j <= sum, so they stay below 2^16): the quotient is then always below
+// 2^17, w inv = w inv_lo + 2^16 w inv_hi with inv_hi 0 or 1, one 16x16 product a weight. (The error
+// stays below one LSB of wn: |w 2^k| < 2^16.)
+__attribute__((flatten)) void FuzzyQ::normalize() {
     uint32_t sum = wsum;
     if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
         for (uint8_t j = 0; j < 9; ++j) w[j] = UNIFORM_W;
         return;
     }
-    // one division per tick: inv = 2^32 / sum, so wn = w * inv / 2^16 (Q16)
-    uint32_t inv = 0xFFFFFFFFUL / sum;
+    uint8_t k = 0;
+    while (sum < 0x8000u) {
+        sum <<= 1;
+        ++k;
+    }
+    uint32_t inv = recip_sum(sum);
+    uint16_t lo = (uint16_t)inv;
+    bool hi = inv >= 0x10000UL;
     for (uint8_t j = 0; j < 9; ++j) {
-        uint16_t wj = w[j];
-        if (wj == 0) continue;
-        uint32_t v = fx::umul32x16_hi(inv, wj, 0x8000u);  // round(w inv / 2^16)
+        if (w[j] == 0) continue;  // often most of them (an input near one membership's centre)
+        uint16_t wj = (uint16_t)(w[j] << k);
+        uint32_t v = (uint32_t)fx::mulww(wj, lo) + (hi ? wj : 0u);
         w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
     }
 }
 
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
-void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
-    using namespace fx;
+__attribute__((noinline)) void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     if (j0 == 0) A[0] = A[1] = A[2] = 0;
-    for (uint8_t j = j0; j < j1; ++j) {
-        uint16_t wj = w[j];
-        wn[j] = wj;
-        if (wj == 0) continue;
-        add3_mulw(A, a[j], wj);
+    const int32_t* aj = a[j0];
+    const uint16_t* wp = &w[j0];
+    uint16_t* wnp = &wn[j0];
+    for (uint8_t n = (uint8_t)(j1 - j0); n; --n, aj += 3) {
+        uint16_t wj = *wp++;
+        *wnp++ = wj;
+        if (wj) mac3(A, aj, wj);
     }
 }
 
-// u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de
+// u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de, summed in Q26 (the products A_m x / 2^24
+// of the fast mulq24: +-32 rad before the sum saturates), then saturated to FXQ_RAD
 int32_t FuzzyQ::output() {
     using namespace fx;
-    u = add(add(lshift_sat(A[0], FXQ_RAD - FXQ_A), mulq<FXQ_A>(A[1], e)), mulq<FXQ_A>(A[2], de));
+    int32_t u26 = add(add(lshift_sat(A[0], FXQ_RAD - 2 - FXQ_A), mulq24(A[1], e)), mulq24(A[2], de));
+    u = lshift_sat(u26, 2);
     delta_ref = clamp(u, neg(delta_max), delta_max);
     return delta_ref;
 }
 
 int32_t FuzzyQ::infer() {
-    memberships(e, mf[FX_INPUT_E], mu_e);
-    memberships(de, mf[FX_INPUT_DE], mu_de);
+    memberships_np(e, mf[FX_INPUT_E], mu_e);
+    membership_z(e, mf[FX_INPUT_E], mu_e);
+    memberships_np(de, mf[FX_INPUT_DE], mu_de);
+    membership_z(de, mf[FX_INPUT_DE], mu_de);
     weights();
     normalize();
     accumulate(0, 9);
@@ -242,16 +426,20 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
     slice = 0;
 }
 
+// The critic's part first: it needs e, de and the previous tick's weights only, and it must update rule
+// j before the inference reads a[j] and replaces wn[j].
 bool FuzzyQ::run_slice() {
     switch (slice) {
-    case 0: memberships(e, mf[FX_INPUT_E], mu_e); break;
-    case 1: memberships(de, mf[FX_INPUT_DE], mu_de); break;
-    case 2: weights(); normalize(); break;
-    case 3: adapt_prepare(); break;
-    case 4: adapt_rules(0, 5); break;
-    case 5: adapt_rules(5, 9); accumulate(0, 3); break;
-    case 6: accumulate(3, 9); break;
-    case 7: output(); finish(); break;
+    case 0: critic_r(); membership_z(e, mf[FX_INPUT_E], mu_e); break;
+    case 1: critic_g(); break;
+    case 2: adapt_rules(0, 6); break;
+    case 3: adapt_rules(6, 9); break;
+    case 4: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
+    case 5: memberships_np(de, mf[FX_INPUT_DE], mu_de); weights(); break;
+    case 6: normalize(); break;
+    case 7: accumulate(0, 6); break;
+    case 8: accumulate(6, 9); break;
+    case 9: output(); finish(); break;
     default: return false;
     }
     ++slice;

@@ -7,16 +7,20 @@
 #define FX_INPUT_E 0
 #define FX_INPUT_DE 1
 
+// Membership slopes and 1/sigma (1/rad, <= 1000): Q12, so that slope * x (FXQ_RAD) is FXQ_Z after a
+// shift by 24, the one product shift the fuzzy tick's fast mulq24 has (fuzzy_q.cpp).
+#define FXQ_MF 12
+
 struct MembershipQ {
-    int32_t slope;      // FXQ_Z (1/rad)
+    int32_t slope;      // FXQ_MF (1/rad)
     int32_t centre;     // FXQ_RAD
-    int32_t inv_sigma;  // FXQ_Z (1/rad)
+    int32_t inv_sigma;  // FXQ_MF (1/rad)
     int32_t zc;         // slope * centre, FXQ_Z: N = sigmoid(-(slope x + zc)), P = sigmoid(slope x - zc)
 };
 
 // One outer tick of the controller runs as FX_FUZZY_SLICES slices (see FuzzyQ::run_slice), so that
 // ControlStep can spread it over the inner ticks that follow (docs/fixed_point.md).
-#define FX_FUZZY_SLICES 8
+#define FX_FUZZY_SLICES 10
 
 class FuzzyQ {
 public:
@@ -37,9 +41,10 @@ public:
     int32_t step(int32_t phi_ref, int32_t phi);
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
-    // final. Slices: 0 e memberships, 1 de memberships, 2 rule weights, normalized, 3 critic
-    // r and g, 4 consequents of rules 0..4, 5 rules 5..8 and A_m of rules 0..2, 6 A_m of rules 3..8,
-    // 7 u and delta_ref.
+    // final. Slices (the critic first: it needs the previous tick's weights only): 0 critic r and the
+    // e Gaussian, 1 critic g and its three increments, 2 consequents of rules 0..5, 3 rules 6..8,
+    // 4 e sigmoids and the de Gaussian, 5 de sigmoids and the rule weights, 6 their normalization,
+    // 7 A_m of rules 0..5, 8 rules 6..8, 9 u and delta_ref.
     void begin(int32_t phi_ref, int32_t phi);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }
@@ -68,7 +73,8 @@ private:
     bool adapt_on;                  // this tick updates the consequents
     void weights();
     void normalize();
-    void adapt_prepare();
+    void critic_r();
+    void critic_g();
     void adapt_rules(uint8_t j0, uint8_t j1);
     void accumulate(uint8_t j0, uint8_t j1);
     int32_t output();
