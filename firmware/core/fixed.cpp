@@ -113,31 +113,41 @@ static const int32_t DEG45_Q22 = 45L << FXQ_DEG, DEG90_Q22 = 90L << FXQ_DEG, DEG
 static inline uint16_t udiv16_q16(uint16_t num, uint16_t den) {
 #ifdef __AVR__
     uint16_t q;
-    uint8_t n = 16;
-    // q collects the inverted quotient bits (the carry of the comparison is 1 when no subtraction)
+    uint8_t n = 8;
+    // q collects the inverted quotient bits (the carry of the comparison is 1 when no subtraction);
+    // two bits per pass (the loop control on half of them: -24 cycles for 28 B)
     __asm__(
         "1:\n\t"
         "lsl %A[num]\n\t" "rol %B[num]\n\t"
-        "brcs 3f\n\t"                                      // bit 16 set: above den, subtract
+        "brcs 3f\n\t"
         "cp %A[num], %A[den]\n\t" "cpc %B[num], %B[den]\n\t"
         "brcs 2f\n\t"
-        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t"  // no borrow: C = 0
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t"
         "2:\n\t"
         "rol %A[q]\n\t" "rol %B[q]\n\t"
-        "dec %[n]\n\t" "brne 1b\n\t"
-        "rjmp 4f\n\t"
-        "3:\n\t"  // the 16-bit difference is exact (2 num - den < den); its borrow is not a quotient bit
-        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t" "clc\n\t" "rjmp 2b\n\t"
-        "4:\n\t"
-        "com %A[q]\n\t" "com %B[q]\n\t"
-        // round to nearest: + 1 if 2 num >= den
         "lsl %A[num]\n\t" "rol %B[num]\n\t"
         "brcs 5f\n\t"
         "cp %A[num], %A[den]\n\t" "cpc %B[num], %B[den]\n\t"
         "brcs 6f\n\t"
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t"
+        "6:\n\t"
+        "rol %A[q]\n\t" "rol %B[q]\n\t"
+        "dec %[n]\n\t" "brne 1b\n\t"
+        "rjmp 4f\n\t"
+        "3:\n\t"
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t" "clc\n\t" "rjmp 2b\n\t"
         "5:\n\t"
+        "sub %A[num], %A[den]\n\t" "sbc %B[num], %B[den]\n\t" "clc\n\t" "rjmp 6b\n\t"
+        "4:\n\t"
+        "com %A[q]\n\t" "com %B[q]\n\t"
+        // round to nearest: + 1 if 2 num >= den
+        "lsl %A[num]\n\t" "rol %B[num]\n\t"
+        "brcs 7f\n\t"
+        "cp %A[num], %A[den]\n\t" "cpc %B[num], %B[den]\n\t"
+        "brcs 8f\n\t"
+        "7:\n\t"
         "subi %A[q], 0xFF\n\t" "sbci %B[q], 0xFF\n\t"
-        "6:"
+        "8:"
         : [num] "+r"(num), [q] "=&d"(q), [n] "+r"(n)
         : [den] "r"(den));
     return q;
