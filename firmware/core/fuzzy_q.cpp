@@ -228,60 +228,88 @@ void FuzzyQ::critic_g() {
     gm[2] = round_shr6(mulq24(g, asr4(de_prev)));
 }
 
-// d[m] = add(d[m], mulw(x[m], w)) for m = 0..2: one rule's multiply-accumulate in the critic update
-// (d = a[j], x = gm) and in the inference (d = A, x = a[j]), 54 per tick. On the AVR one asm loop: the
-// 32x16 product with the rounding constant 2^15 (as fx::umul32x16_c; byte 0 of the sum never carries,
-// so only byte 1 is kept), the sign correction of mulw, the saturating add (as fx::add). Out of line
-// (in flash once) and without register saves: the call costs ~15 cycles, not the ~80 of a C body.
-static __attribute__((noinline)) void mac3(int32_t* d, const int32_t* x, uint16_t w) {
+// The multiply-accumulates of n consecutive rules (a = &a[j0][0], w: their weights), zero weights
+// skipped (their terms are exactly 0): the inference's A_m = add(A_m, mulw(a_jm, w_j)) (k = A), or with
+// FX_MAC_UPDATE in n the critic's a_jm = add(a_jm, mulw(g_m, w_j)) (k = gm); rule by rule, m = 0..2.
+// On the AVR one asm loop over the rules and m (Z: a, X: w, Y: k; T: the mode), ~87 cycles a term
+// (a call per rule cost ~40 more): the 32x16 product with the rounding constant 2^15 (as
+// fx::umul32x16_c; byte 0 of the sum never carries, so only byte 1 is kept), mulw's sign correction,
+// the saturating add (as fx::add).
+#define FX_MAC_UPDATE 0x80
+static __attribute__((noinline)) void mac_rules(int32_t* a, const uint16_t* w, uint8_t n, int32_t* k) {
 #ifdef __AVR__
-    uint32_t v, r;
-    uint8_t lo, z, n = 3;
+    uint32_t x, t, r;
+    uint16_t wj;
+    uint8_t lo, z, m;
     __asm__ volatile(
-        "clr %[z]\n\t"
+        "clr %[z]\n\t" "bst %[n], 7\n\t" "lsl %[n]\n\t" "lsr %[n]\n\t"
         "1:\n\t"
-        "ld %A[v], Z+\n\t" "ld %B[v], Z+\n\t" "ld %C[v], Z+\n\t" "ld %D[v], Z+\n\t"
+        "ld %A[wj], X+\n\t" "ld %B[wj], X+\n\t"
+        "cp %A[wj], %[z]\n\t" "cpc %B[wj], %[z]\n\t" "brne 2f\n\t"
+        "adiw r30, 12\n\t" "rjmp 8f\n\t"
+        "2:\n\t" "ldi %[m], 3\n\t"
+        "3:\n\t"
+        "brts 4f\n\t"
+        "ld %A[x], Z+\n\t" "ld %B[x], Z+\n\t" "ld %C[x], Z+\n\t" "ld %D[x], Z+\n\t"   // x = a_jm
+        "ld %A[t], Y\n\t" "ldd %B[t], Y+1\n\t" "ldd %C[t], Y+2\n\t" "ldd %D[t], Y+3\n\t"  // t = A_m
+        "rjmp 5f\n\t"
+        "4:\n\t"
+        "ld %A[x], Y\n\t" "ldd %B[x], Y+1\n\t" "ldd %C[x], Y+2\n\t" "ldd %D[x], Y+3\n\t"  // x = g_m
+        "ld %A[t], Z\n\t" "ldd %B[t], Z+1\n\t" "ldd %C[t], Z+2\n\t" "ldd %D[t], Z+3\n\t"  // t = a_jm
+        "5:\n\t"
         "ldi %[lo], 0x80\n\t"
         "clr %A[r]\n\t" "clr %B[r]\n\t" "clr %C[r]\n\t" "clr %D[r]\n\t"
-        "mul %A[v], %A[w]\n\t" "add %[lo], r1\n\t" "adc %A[r], %[z]\n\t"
-        "mul %B[v], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
-        "mul %A[v], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
-        "mul %C[v], %A[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
-        "mul %B[v], %B[w]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
-        "mul %D[v], %A[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
-        "mul %C[v], %B[w]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
-        "mul %D[v], %B[w]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
+        "mul %A[x], %A[wj]\n\t" "add %[lo], r1\n\t" "adc %A[r], %[z]\n\t"
+        "mul %B[x], %A[wj]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %A[x], %B[wj]\n\t" "add %[lo], r0\n\t" "adc %A[r], r1\n\t" "adc %B[r], %[z]\n\t"
+        "mul %C[x], %A[wj]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %B[x], %B[wj]\n\t" "add %A[r], r0\n\t" "adc %B[r], r1\n\t" "adc %C[r], %[z]\n\t"
+        "mul %D[x], %A[wj]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %C[x], %B[wj]\n\t" "add %B[r], r0\n\t" "adc %C[r], r1\n\t" "adc %D[r], %[z]\n\t"
+        "mul %D[x], %B[wj]\n\t" "add %C[r], r0\n\t" "adc %D[r], r1\n\t"
         // x < 0: the product of its bit pattern is 2^32 w too large (2^16 w after the >> 16)
-        "sbrs %D[v], 7\n\t" "rjmp 2f\n\t" "sub %C[r], %A[w]\n\t" "sbc %D[r], %B[w]\n\t"
-        "2:\n\t"
-        "ld %A[v], X+\n\t" "ld %B[v], X+\n\t" "ld %C[v], X+\n\t" "ld %D[v], X\n\t"
-        "add %A[v], %A[r]\n\t" "adc %B[v], %B[r]\n\t" "adc %C[v], %C[r]\n\t" "adc %D[v], %D[r]\n\t"
-        // signed overflow: the sign bit is wrong; MAX when it is set, else MIN (as FX_ASM_SAT_TAIL)
-        "brvc 3f\n\t" "bst %D[v], 7\n\t" "ldi %[lo], 0xFF\n\t" "mov %A[v], %[lo]\n\t" "mov %B[v], %[lo]\n\t"
-        "mov %C[v], %[lo]\n\t" "ldi %[lo], 0x7F\n\t" "mov %D[v], %[lo]\n\t" "brts 3f\n\t"
-        "com %A[v]\n\t" "com %B[v]\n\t" "com %C[v]\n\t" "com %D[v]\n\t"
-        "3:\n\t"
-        "st X, %D[v]\n\t" "st -X, %C[v]\n\t" "st -X, %B[v]\n\t" "st -X, %A[v]\n\t" "adiw r26, 4\n\t"
-        "dec %[n]\n\t" "breq 4f\n\t" "rjmp 1b\n\t"  // brne cannot reach back over the body
-        "4:\n\t" "clr r1"
-        : [v] "=&r"(v), [r] "=&r"(r), [lo] "=&d"(lo), [z] "=&r"(z), [n] "+r"(n), "+x"(d), "+z"(x)
-        : [w] "r"(w)
+        "sbrs %D[x], 7\n\t" "rjmp 6f\n\t" "sub %C[r], %A[wj]\n\t" "sbc %D[r], %B[wj]\n\t"
+        "6:\n\t"
+        "add %A[t], %A[r]\n\t" "adc %B[t], %B[r]\n\t" "adc %C[t], %C[r]\n\t" "adc %D[t], %D[r]\n\t"
+        // signed overflow: the sign bit is wrong; MAX (FF FF FF 7F) when it is set, else MIN (00 00 00 80)
+        "brvc 7f\n\t"
+        "ldi %[lo], 0xFF\n\t" "sbrs %D[t], 7\n\t" "ldi %[lo], 0\n\t"
+        "mov %A[t], %[lo]\n\t" "mov %B[t], %[lo]\n\t" "mov %C[t], %[lo]\n\t" "subi %[lo], 0x80\n\t"
+        "mov %D[t], %[lo]\n\t"
+        "7:\n\t"
+        "brts 9f\n\t"
+        "st Y, %A[t]\n\t" "std Y+1, %B[t]\n\t" "std Y+2, %C[t]\n\t" "std Y+3, %D[t]\n\t" "rjmp 10f\n\t"
+        "9:\n\t"
+        "st Z+, %A[t]\n\t" "st Z+, %B[t]\n\t" "st Z+, %C[t]\n\t" "st Z+, %D[t]\n\t"
+        "10:\n\t"
+        "adiw r28, 4\n\t"
+        "dec %[m]\n\t" "breq 11f\n\t" "rjmp 3b\n\t"
+        "11:\n\t" "sbiw r28, 12\n\t"
+        "8:\n\t"
+        "dec %[n]\n\t" "breq 12f\n\t" "rjmp 1b\n\t"
+        "12:\n\t" "clr r1"
+        : [x] "=&r"(x), [t] "=&r"(t), [r] "=&r"(r), [wj] "=&r"(wj), [lo] "=&d"(lo), [z] "=&r"(z), [m] "=&d"(m),
+          [n] "+r"(n), "+z"(a), "+x"(w), "+y"(k)
+        :
         : "r0", "memory");
 #else
-    for (uint8_t m = 0; m < 3; ++m) d[m] = fx::add(d[m], fx::mulw(x[m], w));
+    bool update = n & FX_MAC_UPDATE;
+    for (n &= (uint8_t)~FX_MAC_UPDATE; n; --n, a += 3) {
+        uint16_t wj = *w++;
+        if (!wj) continue;
+        for (uint8_t m = 0; m < 3; ++m) {
+            if (update) a[m] = fx::add(a[m], fx::mulw(k[m], wj));
+            else k[m] = fx::add(k[m], fx::mulw(a[m], wj));
+        }
+    }
 #endif
 }
 
 void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
     if (!adapt_on) return;
-    int32_t* aj = a[j0];
-    const uint16_t* wp = &wn[j0];
-    for (uint8_t n = (uint8_t)(j1 - j0); n; --n, aj += 3) {
-        uint16_t wj = *wp++;
-        if (wj) mac3(aj, gm, wj);
-    }
+    mac_rules(a[j0], &wn[j0], (uint8_t)((j1 - j0) | FX_MAC_UPDATE), gm);
     if (a_max)
-        for (int32_t* p = a[j0]; p < aj; ++p) *p = fx::clamp(*p, -a_max, a_max);
+        for (int32_t* p = a[j0]; p < a[j1]; ++p) *p = fx::clamp(*p, -a_max, a_max);
 }
 
 // Rules with a zero normalized weight are skipped in the critic update and the inference: their
@@ -394,7 +422,7 @@ static uint32_t recip_sum(uint32_t sum) {
 __attribute__((flatten)) void FuzzyQ::normalize() {
     uint32_t sum = wsum;
     if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
-        for (uint8_t j = 0; j < 9; ++j) w[j] = UNIFORM_W;
+        for (uint8_t j = 0; j < 9; ++j) wn[j] = UNIFORM_W;
         return;
     }
     uint8_t k = 0;
@@ -408,9 +436,9 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
 #ifdef __AVR__
     // One asm loop over the 9 weights (~40 cycles a weight; ~80 in C): w << k, the 16x16 product with
     // the rounding constant 2^15 (as fx::mulww: byte 0 never carries, byte 1 starts at 0x80), + w when
-    // inv >= 2^16, saturated to 0xFFFF; zero weights skipped. Z reads, X writes the same array.
-    uint16_t* rp = w;
-    uint16_t* wp = w;
+    // inv >= 2^16, saturated to 0xFFFF; zero weights stored as 0. Z reads w, X writes wn.
+    const uint16_t* rp = w;
+    uint16_t* wp = wn;
     uint16_t v, q;
     uint8_t b1, t, z, n = 9;
     __asm__ volatile(
@@ -433,7 +461,7 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
         "st X+, %A[q]\n\t" "st X+, %B[q]\n\t"
         "dec %[n]\n\t" "brne 1b\n\t" "rjmp 6f\n\t"
         "5:\n\t"
-        "adiw r26, 2\n\t"
+        "st X+, %[z]\n\t" "st X+, %[z]\n\t"
         "dec %[n]\n\t" "brne 1b\n\t"
         "6:\n\t" "clr r1"
         : [v] "=&r"(v), [q] "=&r"(q), [b1] "=&d"(b1), [t] "=&r"(t), [z] "=&r"(z), [n] "+r"(n),
@@ -442,25 +470,19 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
         : "r0", "memory");
 #else
     for (uint8_t j = 0; j < 9; ++j) {
+        wn[j] = 0;
         if (w[j] == 0) continue;  // often most of them (an input near one membership's centre)
         uint16_t wj = (uint16_t)(w[j] << k);
         uint32_t v = (uint32_t)fx::mulww(wj, lo) + (hi ? wj : 0u);
-        w[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
+        wn[j] = v > 0xFFFFUL ? 0xFFFFu : (uint16_t)v;
     }
 #endif
 }
 
-// A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A), the new weights becoming wn
+// A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A; normalize() has written this tick's wn)
 __attribute__((noinline)) void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     if (j0 == 0) A[0] = A[1] = A[2] = 0;
-    const int32_t* aj = a[j0];
-    const uint16_t* wp = &w[j0];
-    uint16_t* wnp = &wn[j0];
-    for (uint8_t n = (uint8_t)(j1 - j0); n; --n, aj += 3) {
-        uint16_t wj = *wp++;
-        *wnp++ = wj;
-        if (wj) mac3(A, aj, wj);
-    }
+    mac_rules(a[j0], &wn[j0], (uint8_t)(j1 - j0), A);
 }
 
 // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de, summed in Q26 (the products A_m x / 2^24
