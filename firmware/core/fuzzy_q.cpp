@@ -518,19 +518,21 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
     slice = 0;
 }
 
-// The critic's part first: it needs e, de and the previous tick's weights only, and it must update rule
-// j before the inference reads a[j] and replaces wn[j].
+// Slices balanced by their worst cost on the bench (docs/fixed_point.md): the memberships and the raw
+// weights (which only need e, de) between the critic's parts; the critic must update rule j before
+// normalize() replaces wn (slice 6) and the inference reads a[j]. Rules 0..4 / 5..8: on the bench
+// rules 1, 4 / 6, 7, 8 fire (the others have zero weight and cost ~15 cycles each).
 bool FuzzyQ::run_slice() {
     switch (slice) {
-    case 0: critic_r(); membership_z(e, mf[FX_INPUT_E], mu_e); break;
-    case 1: critic_g(); break;
-    case 2: adapt_rules(0, 6); break;
-    case 3: adapt_rules(6, 9); break;
-    case 4: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
-    case 5: memberships_np(de, mf[FX_INPUT_DE], mu_de); weights(); break;
+    case 0: memberships_np(de, mf[FX_INPUT_DE], mu_de); break;
+    case 1: memberships_np(e, mf[FX_INPUT_E], mu_e); critic_r(); break;
+    case 2: critic_g(); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
+    case 3: adapt_rules(0, 5); break;
+    case 4: membership_z(e, mf[FX_INPUT_E], mu_e); weights(); break;
+    case 5: adapt_rules(5, 9); break;
     case 6: normalize(); break;
-    case 7: accumulate(0, 6); break;
-    case 8: accumulate(6, 9); break;
+    case 7: accumulate(0, 5); break;
+    case 8: accumulate(5, 9); break;
     case 9: output(); finish(); break;
     default: return false;
     }

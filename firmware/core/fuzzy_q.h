@@ -41,10 +41,11 @@ public:
     int32_t step(int32_t phi_ref, int32_t phi);
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
-    // final. Slices (the critic first: it needs the previous tick's weights only): 0 critic r and the
-    // e Gaussian, 1 critic g and its three increments, 2 consequents of rules 0..5, 3 rules 6..8,
-    // 4 e sigmoids and the de Gaussian, 5 de sigmoids and the rule weights, 6 their normalization,
-    // 7 A_m of rules 0..5, 8 rules 6..8, 9 u and delta_ref.
+    // final. Slices (balanced by their worst cost on the bench; the critic reads the previous tick's
+    // wn, so it ends before the normalization writes the new ones): 0 de sigmoids, 1 e sigmoids and
+    // critic r, 2 critic g and its three increments and the de Gaussian, 3 consequents of rules 0..4,
+    // 4 e Gaussian and the rule weights, 5 consequents of rules 5..8, 6 the normalization (wn),
+    // 7 A_m of rules 0..4, 8 rules 5..8, 9 u and delta_ref.
     void begin(int32_t phi_ref, int32_t phi);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }
