@@ -238,9 +238,14 @@ void FuzzyQ::critic_g() {
 #define FX_MAC_UPDATE 0x80
 static __attribute__((noinline)) void mac_rules(int32_t* a, const uint16_t* w, uint8_t n, int32_t* k) {
 #ifdef __AVR__
-    uint32_t x, t, r;
-    uint16_t wj;
-    uint8_t lo, z, m;
+    // registers chosen so that most are call-clobbered (gcc saves the rest: 9 instead of 16)
+    register uint32_t x asm("r18");
+    register uint32_t t asm("r22");
+    register uint32_t r asm("r12");
+    register uint16_t wj asm("r10");
+    register uint8_t lo asm("r16");
+    register uint8_t m asm("r17");
+    register uint8_t z asm("r9");
     __asm__ volatile(
         "clr %[z]\n\t" "bst %[n], 7\n\t" "lsl %[n]\n\t" "lsr %[n]\n\t"
         "1:\n\t"
