@@ -143,12 +143,6 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     "ldd %[lo], %a[t]+" off "+1\n\t" "eor %[lo], %B[g]\n\t" "or %[d], %[lo]\n\t" \
     "ldd %[lo], %a[t]+" off "+2\n\t" "eor %[lo], %C[g]\n\t" "or %[d], %[lo]\n\t" \
     "ldd %[lo], %a[t]+" off "+3\n\t" "eor %[lo], %D[g]\n\t" "or %[d], %[lo]\n\t" KQ_ST32("g", off)
-// one restoring division step of n by den (x) into the inverted quotient q (as fx::udiv2_q16)
-#define KQ_DIVSTEP(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
-    "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
-    "brcs " L "f\n\t" \
-    "sub %A[" n "], %A[x]\n\t" "sbc %B[" n "], %B[x]\n\t" "sbc %C[" n "], %C[x]\n\t" "sbc %D[" n "], %D[x]\n\t" \
-    L ":\n\t" "rol %A[" q "]\n\t" "rol %B[" q "]\n\t"
 // round to nearest: ++q unless 2 rem < den or q = 0xFFFF (the increment's carry is borrowed back)
 #define KQ_DIVROUND(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
     "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
@@ -222,6 +216,38 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_LD32("p", "%[ok1]")
         "ldi %[lo], 1\n\t" "rcall 6b\n\t"
         "ret\n\t"
+        // subroutine 20: w = udiv_q16(g, x) (rounded as the division below) from a guess in w (the
+        // last update's quotient: S and the numerators move slowly): the remainder R = g 2^16 - w x in
+        // 48 bits (subroutine 8 and one MUL for byte 0), then w moved by one while R < 0 or R >= x, at
+        // most 4 steps. Exact for 0 < x < 2^31, g < x. T set (w, g, p, lo, d undefined) when R does not
+        // fit in 32 bits, more steps are needed or w would pass 0xFFFF: the caller divides in full.
+        "20:\n\t"
+        "rcall 8b\n\t"
+        "mul %A[x], %A[w]\n\t" "clr r1\n\t"
+        // (g, 0, 0) - (p, lo, r0): R in g (bytes 2..5), lo, d (byte 0); clr keeps the carry
+        "clr %[d]\n\t" "sub %[d], r0\n\t" "clr r0\n\t" "sbc r0, %[lo]\n\t"
+        "sbc %A[g], %A[p]\n\t" "sbc %B[g], %B[p]\n\t" "sbc %C[g], %C[p]\n\t" "sbc %D[g], %D[p]\n\t"
+        "mov %[lo], r0\n\t"
+        // R fits in 32 bits: bytes 4, 5 are the sign extension of byte 3
+        "mov r0, %B[g]\n\t" "lsl r0\n\t" "sbc r0, r0\n\t"
+        "cp %C[g], r0\n\t" "cpc %D[g], r0\n\t" "brne 25f\n\t"
+        "mov %A[p], %[d]\n\t" "mov %B[p], %[lo]\n\t" "movw %C[p], %A[g]\n\t"
+        "ldi %[lo], 4\n\t"
+        "21:\n\t"  // R < 0: --w, R += x
+        "sbrs %D[p], 7\n\t" "rjmp 22f\n\t"
+        "add %A[p], %A[x]\n\t" "adc %B[p], %B[x]\n\t" "adc %C[p], %C[x]\n\t" "adc %D[p], %D[x]\n\t"
+        "sec\n\t" "sbc %A[w], %[z]\n\t" "sbc %B[w], %[z]\n\t"
+        "dec %[lo]\n\t" "brne 21b\n\t" "rjmp 25f\n\t"
+        "22:\n\t"  // R >= x: ++w, R -= x
+        "cp %A[p], %A[x]\n\t" "cpc %B[p], %B[x]\n\t" "cpc %C[p], %C[x]\n\t" "cpc %D[p], %D[x]\n\t"
+        "brcs 23f\n\t"
+        "sub %A[p], %A[x]\n\t" "sbc %B[p], %B[x]\n\t" "sbc %C[p], %C[x]\n\t" "sbc %D[p], %D[x]\n\t"
+        "sec\n\t" "adc %A[w], %[z]\n\t" "adc %B[w], %[z]\n\t" "brcs 25f\n\t"
+        "dec %[lo]\n\t" "brne 22b\n\t" "rjmp 25f\n\t"
+        "23:\n\t"
+        KQ_DIVROUND("p", "w", "24")
+        "clt\n\t" "ret\n\t"
+        "25:\n\t" "set\n\t" "ret\n\t"
         "9:\n\t"
         "clr %[z]\n\t"
         "ldd %[f], %a[t]+%[ops]\n\t"
@@ -270,14 +296,23 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         // ---- gains. |K1| >= 1 (m01 >= S, unsigned as update_covariance): kq_cold
         "cp %A[a], %A[x]\n\t" "cpc %B[a], %B[x]\n\t" "cpc %C[a], %C[x]\n\t" "cpc %D[a], %D[x]\n\t"
         "brcs .+2\n\t" "rjmp 40f\n\t"
-        // w = K0 = m00 / S, g.lo = |K1| = m01 / S: 16 quotient bits each in one loop, rounded
-        "ldi %[lo], 16\n\t"
-        "30:\n\t"
-        KQ_DIVSTEP("p", "w", "11") KQ_DIVSTEP("a", "g", "12")
-        "dec %[lo]\n\t" "brne 30b\n\t"
-        "com %A[w]\n\t" "com %B[w]\n\t" "com %A[g]\n\t" "com %B[g]\n\t"
-        KQ_DIVROUND("p", "w", "13") KQ_DIVROUND("a", "g", "14")
-        KQ_ST16("w", "%[ok0]") KQ_ST16("g", "%[om]")
+        // K0 = m00 / S, |K1| = m01 / S from the last update's (subroutine 20) while S < 2^31
+        KQ_PUSH32("p")
+        "sbrc %D[x], 7\n\t" "rjmp 31f\n\t"
+        KQ_MOV32("g", "p") KQ_LD16("w", "%[ok0]")
+        "rcall 20b\n\t" "brts 31f\n\t"
+        KQ_ST16("w", "%[ok0]")
+        KQ_MOV32("g", "a") KQ_LD16("w", "%[om]")
+        "rcall 20b\n\t" "brts 31f\n\t"
+        "movw %A[g], %A[w]\n\t"
+        KQ_POP32("p")
+        "rjmp 32f\n\t"
+        // else (the first update, S >= 2^31, a jump of the gains) K0 and |K1| by kq_cold: udiv_q16 each
+        "31:\n\t"
+        KQ_POP32("p")
+        "ldi %[lo], 2\n\t" "rjmp 42f\n\t"
+        "32:\n\t"
+        KQ_ST16("g", "%[om]")
         // K1 = f ? -|K1| : |K1|
         "clr %C[g]\n\t" "clr %D[g]\n\t"
         "sbrc %[f], 0\n\t" "rcall 3f\n\t"
@@ -288,13 +323,19 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t" "sec\n\t"
         "adc %A[g], %[z]\n\t" "adc %B[g], %[z]\n\t" "adc %C[g], %[z]\n\t" "adc %D[g], %[z]\n\t"
         "ret\n\t"
-        "40:\n\t"  // cold: x = S, p = m00, a = m01
+        "40:\n\t"  // cold: x = S, p = m00, a = m01; d = kq_cold's case for |K1| (3: >= 1, 2: < 1)
+        "ldi %[lo], 3\n\t"
+        "42:\n\t"
+        "mov %[d], %[lo]\n\t"
         KQ_PUSH32("x") KQ_MOV32("x", "p") KQ_POP32("p") KQ_PUSH32("p")
         "ldi %[lo], 2\n\t" "rcall 6b\n\t"
         KQ_ST16("p", "%[ok0]")
         KQ_POP32("p")
         KQ_MOV32("x", "a")
-        "ldi %[lo], 3\n\t" "rcall 6b\n\t"
+        "mov %[lo], %[d]\n\t" "rcall 6b\n\t"
+        "sbrc %[d], 0\n\t" "rjmp 43f\n\t"
+        "movw %A[g], %A[p]\n\t" "rjmp 32b\n\t"
+        "43:\n\t"
         "sbrs %[f], 0\n\t" "rjmp 1f\n\t"
         KQ_NEG32("p")
         "1:\n\t"
@@ -383,7 +424,6 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #undef KQ_OPG
 #undef KQ_R16
 #undef KQ_CMPST
-#undef KQ_DIVSTEP
 #undef KQ_DIVROUND
 #pragma GCC diagnostic pop
     return angle;
