@@ -297,7 +297,6 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "cp %A[a], %A[x]\n\t" "cpc %B[a], %B[x]\n\t" "cpc %C[a], %C[x]\n\t" "cpc %D[a], %D[x]\n\t"
         "brcs .+2\n\t" "rjmp 40f\n\t"
         // K0 = m00 / S, |K1| = m01 / S from the last update's (subroutine 20) while S < 2^31
-        KQ_PUSH32("p")
         "sbrc %D[x], 7\n\t" "rjmp 31f\n\t"
         KQ_MOV32("g", "p") KQ_LD16("w", "%[ok0]")
         "rcall 20b\n\t" "brts 31f\n\t"
@@ -305,11 +304,14 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_MOV32("g", "a") KQ_LD16("w", "%[om]")
         "rcall 20b\n\t" "brts 31f\n\t"
         "movw %A[g], %A[w]\n\t"
-        KQ_POP32("p")
         "rjmp 32f\n\t"
         // else (the first update, S >= 2^31, a jump of the gains) K0 and |K1| by kq_cold: udiv_q16 each
+        // (p = m00 again from P00p on the stack, under P01p)
         "31:\n\t"
-        KQ_POP32("p")
+        KQ_POP32("g") KQ_POP32("p") KQ_PUSH32("p") KQ_PUSH32("g")
+        "sbrs %D[p], 7\n\t" "rjmp 1f\n\t"
+        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
+        "1:\n\t"
         "ldi %[lo], 2\n\t" "rjmp 42f\n\t"
         "32:\n\t"
         KQ_ST16("g", "%[om]")
