@@ -255,15 +255,14 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "breq .+2\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
         KQ_PUSH32("a") KQ_PUSH32("g")  // the measurements: a and g are scratch until the state update
         // ---- predict. P11p = P11 + qb_dt, kept on the stack
-        KQ_LD32("g", "%[op00]+12") KQ_LD32("x", "%[oqb]")
-        KQ_OPG("add", "adc", "x")
+        KQ_LD32("x", "%[op00]+12") KQ_LD32("p", "%[oqb]") KQ_MOV32("g", "x")
+        KQ_OPG("add", "adc", "p")
         KQ_PUSH32("g")
         // a = dtP11 = times_dt(P11)
-        KQ_LD32("x", "%[op00]+12")
         "rcall 5b\n\t"
         KQ_MOV32("a", "x")
         // g = P00p = P00 + times_dt(dtP11 - P01 - P01 + q_angle), kept on the stack; p = P00p
-        KQ_MOV32("g", "a")
+        KQ_MOV32("g", "x")
         KQ_LD32("x", "%[op00]+4")
         KQ_OPG("sub", "sbc", "x") KQ_OPG("sub", "sbc", "x")
         KQ_LD32("x", "%[oqa]")
@@ -338,10 +337,9 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "sbrc %[d], 0\n\t" "rjmp 43f\n\t"
         "movw %A[g], %A[p]\n\t" "rjmp 32b\n\t"
         "43:\n\t"
-        "sbrs %[f], 0\n\t" "rjmp 1f\n\t"
-        KQ_NEG32("p")
-        "1:\n\t"
-        KQ_ST32("p", "%[ok1]")
+        KQ_MOV32("g", "p")
+        "sbrc %[f], 0\n\t" "rcall 3b\n\t"
+        KQ_ST32("g", "%[ok1]")
         "ldi %[lo], 0\n\t"
         "std %a[t]+%[om], %[lo]\n\t" "std %a[t]+%[om]+1, %[lo]\n\t"
         "41:\n\t"
