@@ -1,4 +1,5 @@
 #include "kalman_q.h"
+#include <string.h>
 
 // Defaults of the paper (eq 28-29): q_angle 0.001, q_bias 0.003, r 0.03, in FXQ_P (Q30).
 // round(0.001 * 2^30) = 1073742, round(0.003 * 2^30) = 3221225, round(0.03 * 2^30) = 32212255.
@@ -6,9 +7,15 @@ KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cache
     reset();
 }
 
+// angle, bias, rate and P lead the object: reset() clears them in one memset (~200 B less flash: reset
+// is inlined in several places)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
+static_assert(__builtin_offsetof(KalmanQ, angle) == 0 && __builtin_offsetof(KalmanQ, P) == 12 &&
+              __builtin_offsetof(KalmanQ, q_angle) == 28, "KalmanQ layout: angle, bias, rate, P first");
+
 void KalmanQ::reset() {
-    angle = bias = rate = 0;
-    P[0][0] = P[0][1] = P[1][0] = P[1][1] = 0;
+    memset(&angle, 0, __builtin_offsetof(KalmanQ, q_angle));
     K0 = 0;
     K1 = 0;
     k1_mag = 0;
@@ -16,6 +23,7 @@ void KalmanQ::reset() {
     k1_small = true;
     p_steady = false;
 }
+#pragma GCC diagnostic pop
 
 void KalmanQ::set_angle(int32_t a) { angle = a; }
 
