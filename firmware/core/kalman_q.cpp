@@ -138,8 +138,6 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #define KQ_MOV32(d, s) "movw %A[" d "], %A[" s "]\n\t" "movw %C[" d "], %C[" s "]\n\t"
 #define KQ_PUSH32(r) "push %A[" r "]\n\t" "push %B[" r "]\n\t" "push %C[" r "]\n\t" "push %D[" r "]\n\t"
 #define KQ_POP32(r) "pop %D[" r "]\n\t" "pop %C[" r "]\n\t" "pop %B[" r "]\n\t" "pop %A[" r "]\n\t"
-#define KQ_NEG32(r) "com %A[" r "]\n\t" "com %B[" r "]\n\t" "com %C[" r "]\n\t" "com %D[" r "]\n\t" "sec\n\t" \
-    "adc %A[" r "], %[z]\n\t" "adc %B[" r "], %[z]\n\t" "adc %C[" r "], %[z]\n\t" "adc %D[" r "], %[z]\n\t"
 // g = g op s, saturated (subroutine 7 runs only on overflow)
 #define KQ_OPG(op, opc, s) op " %A[g], %A[" s "]\n\t" opc " %B[g], %B[" s "]\n\t" \
     opc " %C[g], %C[" s "]\n\t" opc " %D[g], %D[" s "]\n\t" "brvc .+2\n\t" "rcall 7b\n\t"
@@ -211,19 +209,19 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "ldi %[lo], 0\n\t" "rcall 6b\n\t"
         KQ_MOV32("x", "p")
         "ret\n\t"
-        // subroutine 4: p = times_k1(x, K1): mulw(x, |K1|), negated when K1 < 0; kq_cold when |K1| >= 1
+        // subroutine 4: p = times_k1(x, K1) with T clear, or p = -times_k1(x, K1) = mulw(x, |K1|) with T set
+        // when K1 < 0 (the caller adds or subtracts it: no negation); kq_cold when |K1| >= 1
         "4:\n\t"
         "ldd %[lo], %a[t]+%[osm]\n\t" "tst %[lo]\n\t" "breq 1f\n\t"
         KQ_LD16("w", "%[om]")
         "rcall 8b\n\t"
         KQ_R16
-        "ldd %[lo], %a[t]+%[on]\n\t" "tst %[lo]\n\t" "breq 2f\n\t"
-        KQ_NEG32("p")
-        "2:\n\t" "ret\n\t"
+        "ldd %[lo], %a[t]+%[on]\n\t" "bst %[lo], 0\n\t"
+        "ret\n\t"
         "1:\n\t"
         KQ_LD32("p", "%[ok1]")
         "ldi %[lo], 1\n\t" "rcall 6b\n\t"
-        "ret\n\t"
+        "clt\n\t" "ret\n\t"
         // subroutine 20: w = udiv_q16(g, x) (rounded as the division below) from a guess in w (the
         // last update's quotient: S and the numerators move slowly): the remainder R = g 2^16 - w x in
         // 48 bits (subroutine 8 and one MUL for byte 0), then w moved by one while R < 0 or R >= x, at
@@ -360,7 +358,9 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_POP32("g")  // P11p
         // P11 = P11p - times_k1(P01p, K1)
         "rcall 4b\n\t"
-        KQ_OPG("sub", "sbc", "p")
+        "brts 1f\n\t" KQ_OPG("sub", "sbc", "p") "rjmp 2f\n\t"
+        "1:\n\t" KQ_OPG("add", "adc", "p")
+        "2:\n\t"
         KQ_CMPST("%[op00]+12")
         // P01 = P10 = P01p - mulw(P01p, K0)
         KQ_LD16("w", "%[ok0]")
@@ -408,7 +408,9 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         // bias = bias + times_k1(y, K1)
         "rcall 4b\n\t"
         KQ_LD32("g", "%[ob]")
-        KQ_OPG("add", "adc", "p")
+        "brts 1f\n\t" KQ_OPG("add", "adc", "p") "rjmp 2f\n\t"
+        "1:\n\t" KQ_OPG("sub", "sbc", "p")
+        "2:\n\t"
         KQ_ST32("g", "%[ob]")
         : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "=&r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
           [z] "=&r"(z), [f] "=&r"(f), [d] "=&r"(d)
@@ -428,7 +430,6 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #undef KQ_MOV32
 #undef KQ_PUSH32
 #undef KQ_POP32
-#undef KQ_NEG32
 #undef KQ_OPG
 #undef KQ_R16
 #undef KQ_CMPST
