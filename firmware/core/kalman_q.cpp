@@ -157,18 +157,25 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     L ":\n\t"
     __asm__ volatile(
         "rjmp 9f\n\t"
-        // subroutine 8: p = floor(x w / 2^16) and lo = bits 8..15 of x w, signed x, unsigned w: as
-        // fx::umul32x16_c column by column, then minus 2^16 w when x < 0 (as mulw, mulw24). z = 0.
+        // subroutine 8: p = floor(x w / 2^16) and lo = bits 8..15 of x w, signed x, unsigned w: x times
+        // w's low byte, then times its high byte (none when 0, x 2^8 when 1: the gains K0, |K1| stay
+        // below 2^9 with the usual parameters), then minus 2^16 w when x < 0 (as mulw, mulw24). z = 0.
         "8:\n\t"
         "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
         "mul %A[x], %A[w]\n\t" "mov %[lo], r1\n\t"
         "mul %B[x], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
-        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
         "mul %C[x], %A[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
-        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
-        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
+        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t"  // x w.lo < 2^40: no carry out
+        "tst %B[w]\n\t" "breq 82f\n\t"
+        "mov r0, %B[w]\n\t" "dec r0\n\t" "brne 81f\n\t"
+        "add %[lo], %A[x]\n\t" "adc %A[p], %B[x]\n\t" "adc %B[p], %C[x]\n\t" "adc %C[p], %D[x]\n\t" "adc %D[p], %[z]\n\t"
+        "rjmp 82f\n\t"
+        "81:\n\t"
+        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
+        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
         "mul %C[x], %B[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
         "mul %D[x], %B[w]\n\t" "add %C[p], r0\n\t" "adc %D[p], r1\n\t"
+        "82:\n\t"
         "clr r1\n\t"
         "sbrs %D[x], 7\n\t" "ret\n\t"
         "sub %C[p], %A[w]\n\t" "sbc %D[p], %B[w]\n\t"
