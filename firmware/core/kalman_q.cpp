@@ -8,10 +8,11 @@ KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cache
 }
 
 // angle, bias, rate and P lead the object: reset() clears them in one memset (~200 B less flash: reset
-// is inlined in several places)
+// is inlined in several places); the AVR's asm block addresses angle and rate by this layout too
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
-static_assert(__builtin_offsetof(KalmanQ, angle) == 0 && __builtin_offsetof(KalmanQ, P) == 12 &&
+static_assert(__builtin_offsetof(KalmanQ, angle) == 0 && __builtin_offsetof(KalmanQ, rate) == 8 &&
+              __builtin_offsetof(KalmanQ, bias) == 4 && __builtin_offsetof(KalmanQ, P) == 12 &&
               __builtin_offsetof(KalmanQ, q_angle) == 28, "KalmanQ layout: angle, bias, rate, P first");
 
 void KalmanQ::reset() {
@@ -39,12 +40,13 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
     return FX_OK;
 }
 
-// A new loop period: the cached products of dt (the loop period is constant in practice: once per change)
-__attribute__((noinline)) void KalmanQ::set_dt(int32_t dt) {
-    qb_dt = fx::mul(q_bias, dt, FXQ_DT);
-    dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
-    dt_cached = dt;
-    p_steady = false;
+// A new loop period: the cached products of dt (the loop period is constant in practice: once per change).
+// Static (a plain address): the AVR's asm block calls it.
+__attribute__((noinline, used)) void KalmanQ::set_dt(KalmanQ* k, int32_t dt) {
+    k->qb_dt = fx::mul(k->q_bias, dt, FXQ_DT);
+    k->dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
+    k->dt_cached = dt;
+    k->p_steady = false;
 }
 
 // x * K1 (K1 in Q16, any sign and size): out of line, called twice per update
@@ -121,11 +123,10 @@ void KalmanQ::update_covariance(int32_t dt, uint16_t d24) {
 // the 8 products and one saturation subroutine the 15 additions; the cold cases (dt >= 2^-8 s, |K1|
 // >= 1) call kq_cold. gcc -Os spilled the values around calls: 1,950 cycles in the transient before.
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
-    if (dt != dt_cached) set_dt(dt);
 #ifdef __AVR__
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
-    int32_t x, p;
+    int32_t x = dt, p;  // x: dt until the dt check (then scratch)
     uint16_t w;
     uint8_t lo, z, f, d;
 // field access off `this` (every offset < 64: ldd/std reach it)
@@ -263,7 +264,23 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_DIVROUND("p", "w", "24")
         "clt\n\t" "ret\n\t"
         "25:\n\t" "set\n\t" "ret\n\t"
+        // subroutine 10: set_dt(this, x) through the C calling convention; every register kept
+        "10:\n\t"
+        "push r18\n\t" "push r19\n\t" "push r20\n\t" "push r21\n\t" "push r22\n\t" "push r23\n\t"
+        "push r24\n\t" "push r25\n\t" "push r26\n\t" "push r27\n\t" "push r30\n\t" "push r31\n\t"
+        KQ_PUSH32("x")
+        "pop r23\n\t" "pop r22\n\t" "pop r21\n\t" "pop r20\n\t"
+        "movw r24, %A[t]\n\t"
+        "call %x[sdt]\n\t"
+        "pop r31\n\t" "pop r30\n\t" "pop r27\n\t" "pop r26\n\t" "pop r25\n\t" "pop r24\n\t"
+        "pop r23\n\t" "pop r22\n\t" "pop r21\n\t" "pop r20\n\t" "pop r19\n\t" "pop r18\n\t"
+        "ret\n\t"
         "9:\n\t"
+        // a new loop period (dt != dt_cached): set_dt first (in C here: gcc kept the measurements
+        // across its call in 8 more saved registers)
+        KQ_LD32("p", "%[odt]")
+        "cp %A[x], %A[p]\n\t" "cpc %B[x], %B[p]\n\t" "cpc %C[x], %C[p]\n\t" "cpc %D[x], %D[p]\n\t"
+        "breq .+2\n\t" "rcall 10b\n\t"
         "clr %[z]\n\t"
         "ldd %[f], %a[t]+%[ops]\n\t"
         "tst %[f]\n\t"
@@ -395,12 +412,12 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         // g = rate = new_rate - bias
         KQ_LD32("x", "%[ob]")
         KQ_OPG("sub", "sbc", "x")
-        KQ_ST32("g", "%[orate]")
+        KQ_ST32("g", "%[ob]+4")  // rate follows bias
         // x = times_dt(rate)
         KQ_MOV32("x", "g")
         "rcall 5b\n\t"
         // g = ang = angle + x, kept in p; g = y = new_angle - ang, kept in x; a = ang
-        KQ_LD32("g", "%[oa]")
+        KQ_LD32("g", "0")  // angle leads the object
         KQ_OPG("add", "adc", "x")
         KQ_MOV32("p", "g")
         KQ_MOV32("g", "a")
@@ -413,7 +430,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_R16
         KQ_MOV32("g", "a")
         KQ_OPG("add", "adc", "p")
-        KQ_ST32("g", "%[oa]")
+        KQ_ST32("g", "0")
         // bias = bias + times_k1(y, K1)
         "rcall 4b\n\t"
         KQ_LD32("g", "%[ob]")
@@ -421,16 +438,15 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "1:\n\t" KQ_OPG("sub", "sbc", "p")
         "2:\n\t"
         KQ_ST32("g", "%[ob]")
-        : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "=&r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
+        : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "+r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
           [z] "=&r"(z), [f] "=&r"(f), [d] "=&r"(d)
-        : [t] "b"(this), [oa] "n"(__builtin_offsetof(KalmanQ, angle)), [ob] "n"(__builtin_offsetof(KalmanQ, bias)),
-          [orate] "n"(__builtin_offsetof(KalmanQ, rate)), [od] "n"(__builtin_offsetof(KalmanQ, dt24)),
+        : [t] "b"(this), [ob] "n"(__builtin_offsetof(KalmanQ, bias)), [od] "n"(__builtin_offsetof(KalmanQ, dt24)),
           [odt] "n"(__builtin_offsetof(KalmanQ, dt_cached)),
           [op00] "n"(__builtin_offsetof(KalmanQ, P)), [oqa] "n"(__builtin_offsetof(KalmanQ, q_angle)), [or_] "n"(__builtin_offsetof(KalmanQ, r)),
           [oqb] "n"(__builtin_offsetof(KalmanQ, qb_dt)), [ok0] "n"(__builtin_offsetof(KalmanQ, K0)),
           [ok1] "n"(__builtin_offsetof(KalmanQ, K1)), [om] "n"(__builtin_offsetof(KalmanQ, k1_mag)),
           [on] "n"(__builtin_offsetof(KalmanQ, k1_neg)), [osm] "n"(__builtin_offsetof(KalmanQ, k1_small)),
-          [ops] "n"(__builtin_offsetof(KalmanQ, p_steady)), [cold] "i"(kq_cold), [scr] "i"(kq_scratch)
+          [ops] "n"(__builtin_offsetof(KalmanQ, p_steady)), [cold] "i"(kq_cold), [sdt] "i"(&KalmanQ::set_dt), [scr] "i"(kq_scratch)
         : "r0", "memory");
 #undef KQ_LD32
 #undef KQ_ST32
@@ -447,6 +463,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     return angle;
 #else
     using namespace fx;
+    if (dt != dt_cached) set_dt(this, dt);
     const uint16_t d24 = dt24;
     // once P has reached its fixed point, the same P and gains as the last update (~1,300 cycles less)
     if (!p_steady) update_covariance(dt, d24);

@@ -21,7 +21,7 @@ public:
     int32_t K1;                  // Q16
 private:
     void update_covariance(int32_t dt, uint16_t dt24);  // portable form (the host's)
-    void set_dt(int32_t dt);
+    static void set_dt(KalmanQ* k, int32_t dt);
     int32_t dt_cached, qb_dt;    // q_bias*dt for the cached dt
     uint16_t dt24;               // the cached dt in Q24 if below 2^-8 s, else 0
     uint16_t k1_mag;             // |K1| when below 1, else 0 (the AVR's 32x16 product)
