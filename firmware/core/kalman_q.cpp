@@ -144,12 +144,11 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     opc " %C[g], %C[" s "]\n\t" opc " %D[g], %D[" s "]\n\t" "brvc .+2\n\t" "rcall 7b\n\t"
 // p = mulw's rounding of the product: + bit 15 (floor((x w + 2^15) / 2^16))
 #define KQ_R16 "lsl %[lo]\n\t" "adc %A[p], %[z]\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
-// g compared with the old value at off (d collects the differing bits), then stored there
+// g compared with the old value at off (d counts the values that changed), then stored there
 #define KQ_CMPST(off) \
-    "ldd %[lo], %a[t]+" off "\n\t" "eor %[lo], %A[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+" off "+1\n\t" "eor %[lo], %B[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+" off "+2\n\t" "eor %[lo], %C[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+" off "+3\n\t" "eor %[lo], %D[g]\n\t" "or %[d], %[lo]\n\t" KQ_ST32("g", off)
+    "ldd %[lo], %a[t]+" off "\n\t" "cp %[lo], %A[g]\n\t" "ldd %[lo], %a[t]+" off "+1\n\t" "cpc %[lo], %B[g]\n\t" \
+    "ldd %[lo], %a[t]+" off "+2\n\t" "cpc %[lo], %C[g]\n\t" "ldd %[lo], %a[t]+" off "+3\n\t" "cpc %[lo], %D[g]\n\t" \
+    "breq .+2\n\t" "inc %[d]\n\t" KQ_ST32("g", off)
 // round to nearest: ++q unless 2 rem < den or q = 0xFFFF (the increment's carry is borrowed back)
 #define KQ_DIVROUND(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
     "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
@@ -243,11 +242,10 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         // (g, 0, 0) - (p, lo, r0): R in g (bytes 2..5), lo, d (byte 0); clr keeps the carry
         "clr %[d]\n\t" "sub %[d], r0\n\t" "clr r0\n\t" "sbc r0, %[lo]\n\t"
         "sbc %A[g], %A[p]\n\t" "sbc %B[g], %B[p]\n\t" "sbc %C[g], %C[p]\n\t" "sbc %D[g], %D[p]\n\t"
-        "mov %[lo], r0\n\t"
+        "mov %A[p], %[d]\n\t" "mov %B[p], r0\n\t" "movw %C[p], %A[g]\n\t"  // R's low 32 bits
         // R fits in 32 bits: bytes 4, 5 are the sign extension of byte 3
         "mov r0, %B[g]\n\t" "lsl r0\n\t" "sbc r0, r0\n\t"
         "cp %C[g], r0\n\t" "cpc %D[g], r0\n\t" "brne 25f\n\t"
-        "mov %A[p], %[d]\n\t" "mov %B[p], %[lo]\n\t" "movw %C[p], %A[g]\n\t"
         "ldi %[lo], 4\n\t"
         "21:\n\t"  // R < 0: --w, R += x
         "sbrs %D[p], 7\n\t" "rjmp 22f\n\t"
@@ -282,10 +280,13 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "cp %A[x], %A[p]\n\t" "cpc %B[x], %B[p]\n\t" "cpc %C[x], %C[p]\n\t" "cpc %D[x], %D[p]\n\t"
         "breq .+2\n\t" "rcall 10b\n\t"
         "clr %[z]\n\t"
+        // g = rate = new_rate - bias, stored now (the covariance leaves bias alone): g is scratch then
+        KQ_LD32("x", "%[ob]")
+        KQ_OPG("sub", "sbc", "x")
+        KQ_ST32("g", "%[ob]+4")  // rate follows bias
         "ldd %[f], %a[t]+%[ops]\n\t"
-        "tst %[f]\n\t"
-        "breq .+2\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
-        KQ_PUSH32("a") KQ_PUSH32("g")  // the measurements: a and g are scratch until the state update
+        "sbrc %[f], 0\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
+        KQ_PUSH32("a")  // the measured angle: a is scratch until the state update
         // ---- predict. P11p = P11 + qb_dt, kept on the stack
         KQ_LD32("x", "%[op00]+12") KQ_LD32("p", "%[oqb]") KQ_MOV32("g", "x")
         KQ_OPG("add", "adc", "p")
@@ -403,16 +404,12 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_MOV32("g", "a")
         KQ_OPG("sub", "sbc", "p")
         KQ_CMPST("%[op00]")
-        // p_steady = no bit changed
+        // p_steady = no value changed
         "clr %[lo]\n\t" "tst %[d]\n\t" "brne .+2\n\t" "inc %[lo]\n\t"
         "std %a[t]+%[ops], %[lo]\n\t"
-        KQ_POP32("g") KQ_POP32("a")
-        // ---- state update
+        KQ_POP32("a") KQ_LD32("g", "%[ob]+4")
+        // ---- state update (g = rate)
         "50:\n\t"
-        // g = rate = new_rate - bias
-        KQ_LD32("x", "%[ob]")
-        KQ_OPG("sub", "sbc", "x")
-        KQ_ST32("g", "%[ob]+4")  // rate follows bias
         // x = times_dt(rate)
         KQ_MOV32("x", "g")
         "rcall 5b\n\t"
