@@ -2,8 +2,7 @@
 
 namespace {
 const double DEG_PER_G = 0.017453292519943295 / 9.80665;   // (pi/180) / g: see accel_roll.py G_MPS2
-const int32_t ONE_Q28 = 268435456L;
-const int32_t SEC_LIMIT_Q28 = 214748365L;  // round(0.8 * 2^28): SEC_PHI_LIMIT_RAD
+const int16_t SEC_LIMIT_Q14 = 13107;  // 0.8 * 2^14 = 13107.2: SEC_PHI_LIMIT_RAD (round(0.8 * 2^28) / 2^14 rounds to it)
 }  // namespace
 
 AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), dt_us_cached(0), k_h_dt(0) { reset(); }
@@ -30,30 +29,75 @@ int8_t AccelRollQ::set_imu_height(double h) {
     return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
 }
 
-// The products use the shifts the rest of the core already instantiates (mulq<28>, mulq<22>):
-// no new code for them, and a few hundred cycles each on the AVR.
-__attribute__((noinline)) int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us) {
+// round(x / 2^14) saturated to 16 bits (toward x's sign): a Q28 value (|x| < 2) as the Q14 factor of
+// the 16x16 products below; for A, |A| >= 2 means more than 2 g of lateral acceleration, beyond the
+// accelerometer's own range. t = x + 2^13; the result is bits 14..29 of t, which fit iff t's high
+// word is in [-8192, 8191].
+__attribute__((noinline)) static int16_t q14_sat(int32_t x) {
+#ifdef __AVR__
+    int16_t r;
+    __asm__(
+        "mov %B[r], %D[x]\n\t"                                              // x's sign byte
+        "subi %B[x], 0xE0\n\t" "sbci %C[x], 0xFF\n\t" "sbci %D[x], 0xFF\n\t"  // t = x + 2^13
+        "mov %A[r], %D[x]\n\t" "subi %A[r], 0xE0\n\t" "cpi %A[r], 0x40\n\t"  // byte 3 + 32 in [0, 63]?
+        "brsh 1f\n\t"
+        "lsl %B[x]\n\t" "rol %C[x]\n\t" "rol %D[x]\n\t" "lsl %B[x]\n\t" "rol %C[x]\n\t" "rol %D[x]\n\t"
+        "mov %A[r], %C[x]\n\t" "mov %B[r], %D[x]\n\t" "rjmp 2f\n\t"
+        "1:\n\t"
+        "lsl %B[r]\n\t" "ldi %A[r], 0xFF\n\t" "ldi %B[r], 0x7F\n\t" "brcc 2f\n\t"  // x >= 0: 32767
+        "ldi %A[r], 0x00\n\t" "ldi %B[r], 0x80\n\t"                                // x < 0: -32768
+        "2:"
+        : [r] "=&d"(r), [x] "+d"(x));
+    return r;
+#else
+    uint32_t t = (uint32_t)x + (1UL << 13);
+    int16_t h = (int16_t)(t >> 16);
+    if (h > 8191 || h < -8192) return x < 0 ? -32768 : 32767;
+    return (int16_t)(((uint16_t)h << 2) | ((uint8_t)(t >> 8) >> 6));
+#endif
+}
+
+// the 16x16 product out of line: one copy in flash for its four uses
+__attribute__((noinline)) static int32_t prod16(int16_t a, int16_t b) { return fx::smul16x16(a, b); }
+
+// round(a * c / 2^13) for a Q14 factor a and counts c: counts Q1
+__attribute__((noinline)) static int32_t times_q14_q1(int16_t a, int16_t c) {
+    return fx::rshift_round_c<13>(prod16(a, c));
+}
+
+// Two 32x32 products (k_yaw gz and k_h / dt times the gyro change: the rates and gains need their
+// precision); the rest are 16x16 products of Q14 factors (smul16x16, ~30 cycles with the call): the correction
+// A_yaw x^2/2 of sec ~ 1 + x^2/2 (error < 3e-5 of A) and the rotation of the accelerometer words by A
+// (< 1 count Q1 of error, within atan2_deg's own 16-bit resolution). The rotated vector is in counts
+// Q1, which atan2_deg takes without shifting.
+int32_t AccelRollQ::update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us) {
+    if (!enabled()) return fx::atan2_deg(ay, az);  // the paper's plain atan2(ay, az)
+    return update_compensated(ay, az, gx, gz, phi_prev, dt_us);
+}
+
+int32_t AccelRollQ::update_compensated(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev,
+                                       uint16_t dt_us) {
     using namespace fx;
-    int32_t y = ay, z = az;  // compensation off (speed = height = 0): the paper's plain atan2(ay, az)
-    if (k_yaw != 0 || k_h != 0) {
-        // yaw rate psi' = -gz sec(phi_prev), sec ~ 1 + x^2/2: A_yaw = k_yaw * gz * sec (k_yaw < 0)
-        int32_t x = clamp(phi_prev, -SEC_LIMIT_Q28, SEC_LIMIT_Q28);
-        int32_t sec = ONE_Q28 + (mulq<FXQ_RAD>(x, x) >> 1);  // |x| <= 0.8: 1.32 at most, no overflow
-        int32_t a = mulq<FXQ_RAD>(mulq<FXQ_RAD>(gz, sec), k_yaw);  // deg/s Q22 x Q34 -> Q28
-        // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
-        if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
-            k_h_dt = mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);  // 1/dt: Hz, Q8
-            dt_us_cached = dt_us;
-        }
-        if (primed) a = add(a, mulq<FXQ_DEG>(sub(gx, gx_prev), k_h_dt));
-        gx_prev = gx;
-        primed = true;
-        a_over_g = a;
-        // the measured vector rotated back by A, in counts Q8 (atan2_deg rescales). |A| <= 8 (Q28
-        // saturates there), so |A az| < 2^26 and the plain sums cannot overflow.
-        // a * az / 2^20 as a * (4 az) / 2^22: the same bits, one mulq<S> instance fewer in flash
-        y = (int32_t)ay * 256L + mulq<FXQ_RAD - 8 + 2>(a, (int32_t)az * 4);
-        z = (int32_t)az * 256L - mulq<FXQ_RAD - 8 + 2>(a, (int32_t)ay * 4);
+    // yaw rate psi' = -gz sec(phi_prev), sec ~ 1 + x^2/2: A_yaw = k_yaw gz + (k_yaw gz x) x / 2 (k_yaw < 0)
+    // |x| <= 0.8 (SEC_PHI_LIMIT_RAD)
+    int16_t x14 = q14_sat(phi_prev);
+    if (x14 > SEC_LIMIT_Q14) x14 = SEC_LIMIT_Q14;
+    if (x14 < -SEC_LIMIT_Q14) x14 = -SEC_LIMIT_Q14;
+    int32_t a = mulq<FXQ_RAD>(gz, k_yaw);                                  // deg/s Q22 x Q34 -> Q28
+    int16_t ax14 = q14_sat(prod16(q14_sat(a), x14));                       // A_yaw x, Q28 -> Q14
+    a = add(a, prod16(ax14, x14) >> 1);                                    // Q28 (floor: < 4e-9)
+    // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
+    if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
+        k_h_dt = mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);  // 1/dt: Hz, Q8
+        dt_us_cached = dt_us;
     }
+    if (primed) a = add(a, mulq<FXQ_DEG>(sub(gx, gx_prev), k_h_dt));
+    gx_prev = gx;
+    primed = true;
+    a_over_g = a;
+    // the measured vector rotated back by A
+    int16_t a14 = q14_sat(a);
+    int32_t y = (int32_t)ay * 2 + times_q14_q1(a14, az);
+    int32_t z = (int32_t)az * 2 - times_q14_q1(a14, ay);
     return atan2_deg(y, z);
 }

@@ -2,7 +2,7 @@
 
 // deg Q22 -> rad Q28: x * pi/180 * 2^6 = x + x * 0.1170107..., the fraction as round(0.1170107 * 2^18) =
 // 30674 (relative error of the whole factor 1.2e-6): one 32x16 product instead of a 32x32 one
-static int32_t deg_to_rad(int32_t x) {
+static FX_INLINE int32_t deg_to_rad(int32_t x) {
     int32_t f = fx::mulw(x, 30674u);  // x * 30674 / 2^16, then / 4 (rounded) below
     return fx::add(x, (f + 2) >> 2);
 }
@@ -60,25 +60,38 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
 int8_t ControlStep::set_speed(double v) { return accel.set_speed(v); }
 int8_t ControlStep::set_imu_height(double h) { return accel.set_imu_height(h); }
 
-int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int32_t enc, uint16_t dt_us) {
-    return step(ay, az, gx, 0, enc, dt_us);
+// dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19, once per change of the loop period
+void ControlStep::set_dt(uint16_t dt_us) {
+    dt_q = fx::mul((int32_t)dt_us, 1125899907L, 19);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
+    dt_us_cached = dt_us;
 }
 
-int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_t enc, uint16_t dt_us) {
-    using namespace fx;
-    if (dt_us != dt_us_cached) {  // dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19: once per change
-        dt_q = mul((int32_t)dt_us, 1125899907L, 19);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
-        dt_us_cached = dt_us;
-    }
-    int32_t rate = mul16_shr8(gyro_k, gx);
-    // compensated with the previous step's filtered roll (phi); the plain atan2 when speed = height = 0
-    phi_acc = accel.update(ay, az, rate, mul16_shr8(gyro_k, gz), phi, dt_us);
+// The count conversions out of line: one copy in flash (inlined at each of the 4 calls it would cost
+// ~400 B of the firmware's flash for ~15 cycles per call)
+__attribute__((noinline)) static int32_t scale_counts(uint32_t k, int16_t x) { return fx::mul16_shr8(k, x); }
+
+// The compensated accelerometer roll, out of line (the plain one is a call of atan2_deg), with the
+// previous step's filtered roll (phi).
+__attribute__((noinline)) int32_t ControlStep::accel_compensated() {
+    return accel.update_compensated(in_ay, in_az, scale_counts(gyro_k, in_gx), scale_counts(gyro_k, in_gz), phi, in_dt_us);
+}
+
+// step() (inline, control_step.h) parks its inputs in members and calls this with `this` alone:
+// the arguments' registers r10..r17 are callee-saved on the AVR, and a function that takes them pays
+// a push and a pop for each (gcc saves them even when it only reads them), and more whenever values
+// live across the calls.
+__attribute__((noinline)) int32_t ControlStep::run_step() {
+    // off (speed = height = 0, the default): the paper's plain atan2(ay, az)
+    phi_acc = accel.enabled() ? accel_compensated() : fx::atan2_deg(in_ay, in_az);
+    if (in_dt_us != dt_us_cached) set_dt(in_dt_us);
+    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
+    int32_t enc = in_enc;
+    delta = (enc >= -32768L && enc <= 32767L) ? scale_counts(enc_k, (int16_t)enc) : fx::mul(enc, enc_k, 8);
     if (!seeded) {
         kalman.set_angle(phi_acc);
         seeded = true;
     }
-    int32_t angle = kalman.update(phi_acc, rate, dt_q);
-    phi = deg_to_rad(angle);
+    phi = deg_to_rad(kalman.update(phi_acc, scale_counts(gyro_k, in_gx), dt_q));
     // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
     // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
     // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than
@@ -96,8 +109,6 @@ int32_t ControlStep::step(int16_t ay, int16_t az, int16_t gx, int16_t gz, int32_
         if (done) delta_ref = fuzzy.delta_ref;
     }
     if (++phase >= decimation) phase = 0;
-    // encoder counts fit 16 bits in practice (x4 decoding, steering within +-90 deg): 8 MULs, else 16
-    delta = (enc >= -32768L && enc <= 32767L) ? mul16_shr8(enc_k, (int16_t)enc) : mul(enc, enc_k, 8);
     out = pid.update(delta_ref, delta, dt_q);
     return out;
 }
