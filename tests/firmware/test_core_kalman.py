@@ -103,7 +103,8 @@ def test_steady_covariance_shortcut_is_bit_exact(fxlib):
 
 # The AVR runs KalmanQ::update as one asm block, the host the portable C: the same bits in every case,
 # the cold ones included (dt >= 2^-8 s and dt 0 with the Q31 dt, |K1| >= 1, saturated inputs, parameter
-# and dt changes, the steady-state shortcut). Each segment prints a hash of every step's state.
+# and dt changes, the steady-state shortcut; the AVR's gains refined from the last ones, with the full
+# division where they jumped, and K0 near its cap). Each segment prints a hash of every step's state.
 KALMAN_VECTORS = r"""
 // KalmanQ on the AVR (asm) and on the host (portable C): every step's state folded into a hash
 #include "avr_io.h"
@@ -114,7 +115,7 @@ static uint32_t next() { rng ^= rng << 13; rng ^= rng >> 17; rng ^= rng << 5; re
 static uint32_t h = 2166136261UL;
 static void fold(uint32_t v) { for (uint8_t i = 0; i < 4; ++i) { h ^= (uint8_t)v; h *= 16777619UL; v >>= 8; } }
 static KalmanQ k;
-static uint16_t big_k1;
+static uint16_t big_k1, k0_max;
 
 static void run(uint16_t n, int32_t dt, uint8_t extreme_every) {
     for (uint16_t i = 0; i < n; ++i) {
@@ -130,6 +131,7 @@ static void run(uint16_t n, int32_t dt, uint8_t extreme_every) {
         fold((uint32_t)k.P[0][0]); fold((uint32_t)k.P[0][1]); fold((uint32_t)k.P[1][0]); fold((uint32_t)k.P[1][1]);
         fold(k.K0); fold((uint32_t)k.K1);
         if (k.K1 >= 65536L || k.K1 <= -65536L) ++big_k1;
+        if (k.K0 > k0_max) k0_max = k.K0;
     }
     io_puts("seg "); io_putl((int32_t)h); io_putc(' '); io_putl(k.angle); io_putc(' '); io_putl(k.P[1][1]);
     io_putc(' '); io_putl(big_k1); io_putc('\n');
@@ -149,6 +151,9 @@ int main() {
     for (uint8_t j = 0; j < 6; ++j) run(60, (j & 1) ? 4294967L : 2147484L, 13);  // dt changing
     k.set_params(0.001, 0.003, 0.03);
     run(1000, 2147484L, 0);
+    k.set_params(1.0, 1.0, 2e-6);         // P00 >> r: K0 near its 0xFFFF cap
+    run(300, 8589935L, 0);
+    io_puts("k0max "); io_putl(k0_max); io_putc('\n');
     io_puts("done\n");
     io_end();
     return 0;
@@ -165,10 +170,11 @@ def test_avr_update_matches_the_portable_form_bit_for_bit(tmp_path):
     elf = tmp_path / "kalman_vectors.elf"
     subprocess.run(["avr-g++", "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-Werror", "-ffunction-sections",
                     "-fdata-sections", "-Wl,--gc-sections", *inc, *srcs, "-o", str(elf), "-lm"], check=True)
-    avr = [s for s in bench_cycles.run_simavr(elf) if s.startswith(("seg", "done"))]
+    avr = [s for s in bench_cycles.run_simavr(elf) if s.startswith(("seg", "k0max", "done"))]
     host_exe = tmp_path / "kalman_vectors_host"
     subprocess.run(["g++", "-std=gnu++11", "-O2", *inc, *srcs, "-o", str(host_exe)], check=True)
     host = subprocess.run([str(host_exe)], capture_output=True, text=True, check=True).stdout.splitlines()
-    assert len(host) == 13 and host[-1] == "done"
+    assert len(host) == 15 and host[-1] == "done"
     assert int(host[3].split()[4]) > 0  # the |K1| >= 1 case was reached
+    assert int(host[-2].split()[1]) > 65000  # K0 near its cap (the AVR refines the last K0: no overflow)
     assert avr == host
