@@ -231,16 +231,31 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_LD32("p", "%[ok1]")
         "ldi %[lo], 1\n\t" "rcall 6b\n\t"
         "clt\n\t" "ret\n\t"
+        "26:\n\t"  // (subroutine 20's product for w >= 512: the high-byte MULs as in subroutine 8)
+        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
+        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
+        "mul %C[x], %B[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
+        "mul %D[x], %B[w]\n\t" "add %C[p], r0\n\t" "adc %D[p], r1\n\t"
+        "rjmp 27f\n\t"
         // subroutine 20: w = udiv_q16(g, x) (rounded as the division below) from a guess in w (the
         // last update's quotient: S and the numerators move slowly): the remainder R = g 2^16 - w x in
-        // 48 bits (subroutine 8 and one MUL for byte 0), then w moved by one while R < 0 or R >= x, at
-        // most 4 steps. Exact for 0 < x < 2^31, g < x. T set (w, g, p, lo, d undefined) when R does not
-        // fit in 32 bits, more steps are needed or w would pass 0xFFFF: the caller divides in full.
+        // 48 bits (subroutine 8's product inline, x > 0, byte 0 kept in d), then w moved by one while
+        // R < 0 or R >= x, at most 4 steps. Exact for 0 < x < 2^31, g < x. T set (w, g, p, lo, d
+        // undefined) when R does not fit in 32 bits, more steps are needed or w would pass 0xFFFF: the
+        // caller divides in full.
         "20:\n\t"
-        "rcall 8b\n\t"
-        "mul %A[x], %A[w]\n\t" "clr r1\n\t"
-        // (g, 0, 0) - (p, lo, r0): R in g (bytes 2..5), lo, d (byte 0); clr keeps the carry
-        "clr %[d]\n\t" "sub %[d], r0\n\t" "clr r0\n\t" "sbc r0, %[lo]\n\t"
+        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
+        "mul %A[x], %A[w]\n\t" "mov %[d], r0\n\t" "mov %[lo], r1\n\t"
+        "mul %B[x], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
+        "mul %C[x], %A[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
+        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t"
+        "mov r0, %B[w]\n\t" "lsr r0\n\t" "brne 26b\n\t" "brcc 27f\n\t"
+        "add %[lo], %A[x]\n\t" "adc %A[p], %B[x]\n\t" "adc %B[p], %C[x]\n\t" "adc %C[p], %D[x]\n\t" "adc %D[p], %[z]\n\t"
+        "27:\n\t"
+        "clr r1\n\t"
+        // (g, 0, 0) - (p, lo, d): R in g (bytes 2..5), r0, d (byte 0); neg's carry is 0 - d's borrow,
+        // clr keeps the carry
+        "neg %[d]\n\t" "clr r0\n\t" "sbc r0, %[lo]\n\t"
         "sbc %A[g], %A[p]\n\t" "sbc %B[g], %B[p]\n\t" "sbc %C[g], %C[p]\n\t" "sbc %D[g], %D[p]\n\t"
         "mov %A[p], %[d]\n\t" "mov %B[p], r0\n\t" "movw %C[p], %A[g]\n\t"  // R's low 32 bits
         // R fits in 32 bits: bytes 4, 5 are the sign extension of byte 3
