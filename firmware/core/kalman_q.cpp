@@ -128,7 +128,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
     int32_t x = dt, p;  // x: dt until the dt check (then scratch)
     uint16_t w;
-    uint8_t lo, z, f, d;
+    uint8_t lo, z, d;
 // field access off `this` (every offset < 64: ldd/std reach it)
 #define KQ_LD32(r, off) "ldd %A[" r "], %a[t]+" off "\n\t" "ldd %B[" r "], %a[t]+" off "+1\n\t" \
     "ldd %C[" r "], %a[t]+" off "+2\n\t" "ldd %D[" r "], %a[t]+" off "+3\n\t"
@@ -299,8 +299,8 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_LD32("x", "%[ob]")
         KQ_OPG("sub", "sbc", "x")
         KQ_ST32("g", "%[ob]+4")  // rate follows bias
-        "ldd %[f], %a[t]+%[ops]\n\t"
-        "sbrc %[f], 0\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
+        "ldd %[lo], %a[t]+%[ops]\n\t"
+        "sbrc %[lo], 0\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
         KQ_PUSH32("a")  // the measured angle: a is scratch until the state update
         // ---- predict. P11p = P11 + qb_dt, kept on the stack
         KQ_LD32("x", "%[op00]+12") KQ_LD32("p", "%[oqb]") KQ_MOV32("g", "x")
@@ -329,17 +329,18 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "sbrs %D[p], 7\n\t" "rjmp 1f\n\t"
         "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
         "1:\n\t"
-        // g = P01p = P01 - dtP11, kept on the stack; a = m01 = |P01p|, f = (P01p < 0)
+        // g = P01p = P01 - dtP11, kept on the stack; a = m01 = |P01p|, k1_neg = (P01p < 0)
         KQ_LD32("g", "%[op00]+4")
         KQ_OPG("sub", "sbc", "a")
         KQ_PUSH32("g")
         KQ_MOV32("a", "g")
-        "clr %[f]\n\t"
+        "clr %[lo]\n\t"
         "sbrs %D[g], 7\n\t" "rjmp 2f\n\t"
-        "inc %[f]\n\t"
+        "inc %[lo]\n\t"
         "clr %A[a]\n\t" "clr %B[a]\n\t" "clr %C[a]\n\t" "clr %D[a]\n\t"
         "sub %A[a], %A[g]\n\t" "sbc %B[a], %B[g]\n\t" "sbc %C[a], %C[g]\n\t" "sbc %D[a], %D[g]\n\t"
         "2:\n\t"
+        "std %a[t]+%[on], %[lo]\n\t"
         // ---- gains. |K1| >= 1 (m01 >= S, unsigned as update_covariance): kq_cold
         "cp %A[a], %A[x]\n\t" "cpc %B[a], %B[x]\n\t" "cpc %C[a], %C[x]\n\t" "cpc %D[a], %D[x]\n\t"
         "brcs .+2\n\t" "rjmp 40f\n\t"
@@ -362,9 +363,13 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "ldi %[lo], 2\n\t" "rjmp 42f\n\t"
         "32:\n\t"
         KQ_ST16("g", "%[om]")
-        // K1 = f ? -|K1| : |K1|
+        // K1 = k1_neg ? -|K1| : |K1|
+        "ldd %[lo], %a[t]+%[on]\n\t"
         "clr %C[g]\n\t" "clr %D[g]\n\t"
-        "sbrc %[f], 0\n\t" "rcall 3f\n\t"
+        "sbrs %[lo], 0\n\t" "rjmp 1f\n\t"
+        "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t" "sec\n\t"
+        "adc %A[g], %[z]\n\t" "adc %B[g], %[z]\n\t" "adc %C[g], %[z]\n\t" "adc %D[g], %[z]\n\t"
+        "1:\n\t"
         KQ_ST32("g", "%[ok1]")
         "ldi %[lo], 1\n\t"
         "rjmp 41f\n\t"
@@ -386,13 +391,13 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "movw %A[g], %A[p]\n\t" "rjmp 32b\n\t"
         "43:\n\t"
         KQ_MOV32("g", "p")
-        "sbrc %[f], 0\n\t" "rcall 3b\n\t"
+        "ldd %[lo], %a[t]+%[on]\n\t"
+        "sbrc %[lo], 0\n\t" "rcall 3b\n\t"
         KQ_ST32("g", "%[ok1]")
         "ldi %[lo], 0\n\t"
         "std %a[t]+%[om], %[lo]\n\t" "std %a[t]+%[om]+1, %[lo]\n\t"
         "41:\n\t"
         "std %a[t]+%[osm], %[lo]\n\t"
-        "std %a[t]+%[on], %[f]\n\t"
         // ---- update P, each new value compared with the old one before it is stored
         "clr %[d]\n\t"
         KQ_POP32("x")  // P01p
@@ -451,7 +456,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "2:\n\t"
         KQ_ST32("g", "%[ob]")
         : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "+r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
-          [z] "=&r"(z), [f] "=&r"(f), [d] "=&r"(d)
+          [z] "=&r"(z), [d] "=&r"(d)
         : [t] "b"(this), [ob] "n"(__builtin_offsetof(KalmanQ, bias)), [od] "n"(__builtin_offsetof(KalmanQ, dt24)),
           [odt] "n"(__builtin_offsetof(KalmanQ, dt_cached)),
           [op00] "n"(__builtin_offsetof(KalmanQ, P)), [oqa] "n"(__builtin_offsetof(KalmanQ, q_angle)), [or_] "n"(__builtin_offsetof(KalmanQ, r)),
