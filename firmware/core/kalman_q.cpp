@@ -448,6 +448,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_MOV32("g", "a")
         KQ_OPG("add", "adc", "p")
         KQ_ST32("g", "0")
+        KQ_MOV32("a", "g")  // the result (no reload after the block)
         // bias = bias + times_k1(y, K1)
         "rcall 4b\n\t"
         KQ_LD32("g", "%[ob]")
@@ -477,7 +478,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #undef KQ_CMPST
 #undef KQ_DIVROUND
 #pragma GCC diagnostic pop
-    return angle;
+    return new_angle;  // the block leaves the new angle there
 #else
     using namespace fx;
     if (dt != dt_cached) set_dt(this, dt);
