@@ -206,6 +206,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         // subroutine 5: x = times_dt(x): mulw24(x, dt24), or the Q31 product when dt24 = 0
         "5:\n\t"
         KQ_LD16("w", "%[od]")
+        "55:\n\t"  // (entry with w = dt24 still loaded)
         "cp %A[w], %[z]\n\t" "cpc %B[w], %[z]\n\t" "breq 1f\n\t"
         "rcall 8b\n\t"
         // (p + 2^7) >> 8: bytes 1..3 of p, its sign byte, plus bit 7 of byte 0
@@ -316,7 +317,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_LD32("x", "%[oqa]")
         KQ_OPG("add", "adc", "x")
         KQ_MOV32("x", "g")
-        "rcall 5b\n\t"
+        "rcall 55b\n\t"  // w = dt24 since the last call
         KQ_LD32("g", "%[op00]")
         KQ_OPG("add", "adc", "x")
         KQ_PUSH32("g")
