@@ -119,9 +119,11 @@ void KalmanQ::update_covariance(int32_t dt, uint16_t d24) {
 
 // One predict + update. The AVR runs it as one asm block, the same bits as the portable form in
 // update_covariance and below (tests/firmware/test_core_kalman.py runs both): the values stay in
-// registers (the predicted P on the stack across the division), one 32x16 product subroutine serves
-// the 8 products and one saturation subroutine the 15 additions; the cold cases (dt >= 2^-8 s, |K1|
-// >= 1) call kq_cold. gcc -Os spilled the values around calls: 1,950 cycles in the transient before.
+// registers (the predicted P on the stack across the gains), one 32x16 product subroutine serves
+// the 8 products and one saturation subroutine the 15 additions; the gains are refined from the last
+// update's (exact remainder, a few steps), the full division and the other cold cases (dt >= 2^-8 s,
+// |K1| >= 1) call kq_cold. gcc -Os spilled the values around calls: 1,950 cycles in the transient
+// before; 1,254 now (docs/fixed_point.md, Session 3: Kalman).
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #ifdef __AVR__
 #pragma GCC diagnostic push
