@@ -13,7 +13,7 @@ STEP_CYCLES_MAX = 8000
 FIRST_STEP_CYCLES_MAX = 16000
 # per-stage ceilings, measured + about 20 %: a slow path taken by mistake shows here (a negative Kalman
 # gain once went to the 32x32 fallback because -0xFFFF is an unsigned 1 with the AVR's 16-bit int)
-STAGE_CYCLES_MAX = {"accel_roll": 750, "kalman": 2250, "pid": 1300}
+STAGE_CYCLES_MAX = {"accel_roll": 520, "kalman": 1500, "pid": 650, "kalman_steady": 480}
 
 
 @pytest.fixture(scope="module")
@@ -44,8 +44,6 @@ def test_stages_within_their_ceilings(cycles):
 
 
 @pytest.mark.vuno
-@pytest.mark.xfail(strict=True, reason="not met yet: worst steps ~6,070 (outer tick) / ~6,430 cycles, per-step "
-                                       "base ~4,570 (see docs/fixed_point.md)")
 def test_control_step_within_budget(cycles):
     # issue 3's budget, for every step: the outer tick's work is spread over the steps that follow it
     assert cycles["control_step"]["fixed"] <= bench_cycles.BUDGET_CYCLES
