@@ -238,7 +238,7 @@ void FuzzyQ::critic_g() {
 #define FX_MAC_UPDATE 0x80
 static __attribute__((noinline)) void mac_rules(int32_t* a, const uint16_t* w, uint8_t n, int32_t* k) {
 #ifdef __AVR__
-    // registers chosen so that most are call-clobbered (gcc saves the rest: 9 instead of 16)
+    // registers chosen so that most are call-clobbered (gcc saves 12, Y included, instead of 16)
     register uint32_t x asm("r18");
     register uint32_t t asm("r22");
     register uint32_t r asm("r12");

@@ -103,8 +103,9 @@ def test_tunable_membership_widths_match(fxlib):
 @pytest.mark.vuno
 def test_avr_tick_matches_host_bit_for_bit(tmp_path):
     # the AVR's products, weight and normalization loops are asm (fuzzy_q.cpp), the host's C: the same
-    # ticks (default, narrow and wide memberships; inputs up to the Q limits; a_max on) must print the
-    # same delta_ref, r and hash of the consequents and weights
+    # ticks (default, narrow and wide memberships; inputs up to the Q limits; a_max on; critic gains at
+    # 100 with consequents near the Q limits: the saturating sums) must print the same delta_ref, r and
+    # hash of the consequents and weights
     core, bench = fc.CORE_DIR, fc.CORE_DIR.parent / "bench"
     prog = Path(__file__).parent / "fixtures" / "fuzzy_vectors.cpp"
     srcs = [str(core / "fuzzy_q.cpp"), str(core / "fixed.cpp"), str(core / "tables.cpp"), str(prog)]
@@ -118,7 +119,7 @@ def test_avr_tick_matches_host_bit_for_bit(tmp_path):
                     "-o", str(exe)], check=True)
     host = [s for s in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
             if s.startswith("fz ")]
-    assert len(host) == 3 * 3 * 60
+    assert len(host) == 3 * 4 * 60
     assert avr == host
     # the ticks reach both limits of delta_ref (0.6 rad) and vary
     outs = {int(s.split()[1]) for s in host}
