@@ -34,7 +34,7 @@ static float accel_comp_f(int16_t ay, int16_t az, float gx, float gz, float phi_
     return atan2f(ay + a * az, az - a * ay) * 57.29578f;
 }
 
-enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_KALMAN_STEADY, ST_STEP_FIRST, ST_STEP_COMP, ST_N };
+enum { ST_ATAN, ST_KALMAN, ST_INFER, ST_CRITIC, ST_PID, ST_STEP, ST_STEP_INNER, ST_ACCEL_COMP, ST_KALMAN_STEADY, ST_STEP_FIRST, ST_STEP_COMP, ST_STEP_ALL, ST_N };
 // Stage names in flash: a stack that runs into .bss corrupts the figures silently (see run_fixed).
 #ifdef __AVR__
 #define NAME_READ_CHAR(p) ((char)pgm_read_byte(p))
@@ -54,8 +54,9 @@ static const char N_COMP[] FX_PROGMEM = "accel_roll_compensated";
 static const char N_KSTEADY[] FX_PROGMEM = "kalman_steady";
 static const char N_FIRST[] FX_PROGMEM = "control_step_first";
 static const char N_STEP_COMP[] FX_PROGMEM = "control_step_compensated";
+static const char N_STEP_ALL[] FX_PROGMEM = "control_step_all_rules";
 static const char* const NAMES[ST_N] FX_PROGMEM = {N_ATAN, N_KALMAN, N_INFER, N_CRITIC, N_PID, N_STEP, N_INNER, N_COMP, N_KSTEADY,
-                                                   N_FIRST, N_STEP_COMP};
+                                                   N_FIRST, N_STEP_COMP, N_STEP_ALL};
 static void puts_flash(const char* p) {
     for (char c = NAME_READ_CHAR(p); c; c = NAME_READ_CHAR(++p)) io_putc(c);
 }
@@ -194,6 +195,33 @@ static __attribute__((noinline)) void run_float_compensated() {
     run_compensated(c, 1);
 }
 
+// The fuzzy tick's worst case: memberships so wide (slope 0.5, sigma 4 rad: the setters' limits) that
+// all 9 rules fire on every tick, so that no zero-weight rule is skipped in the critic update or the
+// inference. Worst of every step but the first.
+template <class C>
+static void run_all_rules(C& c, uint8_t which) {
+    uint32_t lcg = 12345;
+    Inputs in;
+    for (uint16_t i = 0; i < 400; ++i) {
+        make_inputs(i, &lcg, &in);
+        first = false;
+        if (i == 0) c.step(in.ay, in.az, in.gx, in.enc, 1000);
+        else MEASURE(ST_STEP_ALL, which, c.step(in.ay, in.az, in.gx, in.enc, 1000));
+    }
+}
+static __attribute__((noinline)) void run_fixed_all_rules() {
+    ControlStep c;
+    c.fuzzy.set_membership(FX_INPUT_E, 0.5, 0.2, 4.0);
+    c.fuzzy.set_membership(FX_INPUT_DE, 0.5, 0.35, 4.0);
+    run_all_rules(c, 0);
+}
+static __attribute__((noinline)) void run_float_all_rules() {
+    ControlStepF c;
+    c.init();
+    for (uint8_t k = 0; k < 2; ++k) { c.fuzzy.slope[k] = 0.5f; c.fuzzy.sigma[k] = 4.0f; }
+    run_all_rules(c, 1);
+}
+
 static __attribute__((noinline)) void run_float() {
     ControlStepF csf;
     KalmanF kf;
@@ -268,6 +296,8 @@ int main() {
     run_float();
     run_fixed_compensated();
     run_float_compensated();
+    run_fixed_all_rules();
+    run_float_all_rules();
     for (uint8_t k = 0; k < 10; ++k) {
         io_puts("phase ");
         io_putl(k);

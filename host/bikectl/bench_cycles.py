@@ -124,8 +124,10 @@ def format_table(res: dict) -> str:
     fx = max(res["control_step"]["fixed"], res.get("control_step_inner", {"fixed": 0})["fixed"])
     rows.append(f"budget for every control step (fixed): {BUDGET_CYCLES} -> "
                 f"{'OK' if fx <= BUDGET_CYCLES else 'OVER'} (worst {fx}, {fx / 16:.0f} us)")
-    if "control_step_compensated" in res:  # the same step with the lateral-acceleration compensation on
-        fc = res["control_step_compensated"]["fixed"]
-        rows.append(f"  with the compensated accelerometer roll (speed, IMU height set): "
-                    f"{'OK' if fc <= BUDGET_CYCLES else 'OVER'} (worst {fc}, {fc / 16:.0f} us)")
+    variants = {"control_step_compensated": "with the compensated accelerometer roll (speed, IMU height set)",
+                "control_step_all_rules": "with all 9 rules firing (the fuzzy tick's worst case)"}
+    for stage, what in variants.items():
+        if stage in res:
+            fc = res[stage]["fixed"]
+            rows.append(f"  {what}: {'OK' if fc <= BUDGET_CYCLES else 'OVER'} (worst {fc}, {fc / 16:.0f} us)")
     return "\n".join(rows)

@@ -24,7 +24,7 @@ def cycles():
 @pytest.mark.vuno
 def test_every_stage_reported_for_fixed_and_float(cycles):
     for stage in ("kalman", "membership_inference", "critic_update", "pid", "control_step", "control_step_inner",
-                  "control_step_first", "control_step_compensated"):
+                  "control_step_first", "control_step_compensated", "control_step_all_rules"):
         assert cycles[stage]["fixed"] > 0 and cycles[stage]["float"] > 0
 
 
