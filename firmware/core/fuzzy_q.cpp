@@ -343,7 +343,7 @@ static void membership_z(int32_t x, const MembershipQ& p, uint16_t mu[3]) {
 // w_(3i+k) = mulww(mu_e[i], mu_de[k]) and their sum (< 2^20). On the AVR one asm loop per i over the
 // three mu_de: the 16x16 product with the rounding constant 2^15 (as fx::mulww: byte 0 never carries,
 // so byte 1 starts at 0x80), stored, added to the 3-byte sum: ~32 cycles a weight (~65 in C).
-__attribute__((noinline)) void FuzzyQ::weights() {
+__attribute__((noinline)) uint32_t FuzzyQ::weights() {
     uint32_t sum = 0;
     uint16_t* wp = w;
     for (uint8_t i = 0; i < 3; ++i) {
@@ -377,7 +377,7 @@ __attribute__((noinline)) void FuzzyQ::weights() {
         }
 #endif
     }
-    wsum = sum;
+    return sum;
 }
 
 // floor((2^32 - 1) / sum) for 2^15 <= sum < 2^20 (normalize scales a smaller sum up). The long
@@ -425,7 +425,7 @@ static uint32_t recip_sum(uint32_t sum) {
 // 2^17, w inv = w inv_lo + 2^16 w inv_hi with inv_hi 0 or 1, one 16x16 product a weight. (The error
 // stays below one LSB of wn: |w 2^k| < 2^16.)
 __attribute__((flatten)) void FuzzyQ::normalize() {
-    uint32_t sum = wsum;
+    uint32_t sum = weights();
     if (sum == 0) {  // total firing strength below 2^-17: uniform weights (as WEIGHT_SUM_EPS)
         for (uint8_t j = 0; j < 9; ++j) wn[j] = UNIFORM_W;
         return;
@@ -485,7 +485,7 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
 }
 
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A; normalize() has written this tick's wn)
-__attribute__((noinline)) void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
+__attribute__((always_inline)) inline void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
     if (j0 == 0) A[0] = A[1] = A[2] = 0;
     mac_rules(a[j0], &wn[j0], (uint8_t)(j1 - j0), A);
 }
@@ -505,7 +505,6 @@ int32_t FuzzyQ::infer() {
     membership_z(e, mf[FX_INPUT_E], mu_e);
     memberships_np(de, mf[FX_INPUT_DE], mu_de);
     membership_z(de, mf[FX_INPUT_DE], mu_de);
-    weights();
     normalize();
     accumulate(0, 9);
     return output();
@@ -523,22 +522,24 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
     slice = 0;
 }
 
-// Slices balanced by their worst cost on the bench (docs/fixed_point.md): the memberships and the raw
-// weights (which only need e, de) between the critic's parts; the critic must update rule j before
-// normalize() replaces wn (slice 6) and the inference reads a[j]. Rules 0..4 / 5..8: on the bench
-// rules 1, 4 / 6, 7, 8 fire (the others have zero weight and cost ~15 cycles each).
+// Slices balanced by their WORST cost (bench row control_step_all_rules: all 9 rules fire, ~280 cycles a
+// rule in the critic update and in the inference), docs/fixed_point.md. Order: the critic (r, g, its
+// update of rules 0..2 / 3..5 / 6..8) reads the previous tick's wn and ends before normalize() replaces
+// them (slice 6); the inference reads a[j] after its update. The e memberships and finish() (which only
+// the next tick's errors() and critic read) fill slice 5; rules 0..2 / 3..6 / 7..8 and u: the output
+// slice takes one rule fewer.
 bool FuzzyQ::run_slice() {
     switch (slice) {
-    case 0: memberships_np(de, mf[FX_INPUT_DE], mu_de); break;
-    case 1: memberships_np(e, mf[FX_INPUT_E], mu_e); critic_r(); break;
-    case 2: critic_g(); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
-    case 3: adapt_rules(0, 5); break;
-    case 4: membership_z(e, mf[FX_INPUT_E], mu_e); weights(); break;
-    case 5: adapt_rules(5, 9); break;
+    case 0: memberships_np(de, mf[FX_INPUT_DE], mu_de); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
+    case 1: critic_r(); critic_g(); break;
+    case 2: adapt_rules(0, 3); break;
+    case 3: adapt_rules(3, 6); break;
+    case 4: adapt_rules(6, 9); break;
+    case 5: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(e, mf[FX_INPUT_E], mu_e); finish(); break;
     case 6: normalize(); break;
-    case 7: accumulate(0, 5); break;
-    case 8: accumulate(5, 9); break;
-    case 9: output(); finish(); break;
+    case 7: accumulate(0, 3); break;
+    case 8: accumulate(3, 7); break;
+    case 9: accumulate(7, 9); output(); break;
     default: return false;
     }
     ++slice;

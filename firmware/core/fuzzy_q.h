@@ -41,11 +41,11 @@ public:
     int32_t step(int32_t phi_ref, int32_t phi);
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
-    // final. Slices (balanced by their worst cost on the bench; the critic reads the previous tick's
-    // wn, so it ends before the normalization writes the new ones): 0 de sigmoids, 1 e sigmoids and
-    // critic r, 2 critic g and its three increments and the de Gaussian, 3 consequents of rules 0..4,
-    // 4 e Gaussian and the rule weights, 5 consequents of rules 5..8, 6 the normalization (wn),
-    // 7 A_m of rules 0..4, 8 rules 5..8, 9 u and delta_ref.
+    // final. Slices (balanced by their worst cost, all 9 rules firing; the critic reads the previous
+    // tick's wn, so it ends before the normalization writes the new ones): 0 de memberships, 1 critic r
+    // and g, 2..4 consequents of rules 0..2, 3..5, 6..8, 5 e memberships and finish() (e_prev, de_prev,
+    // ticks), 6 the weights and their normalization (wn), 7 A_m of rules 0..2, 8 rules 3..6,
+    // 9 rules 7..8, u and delta_ref.
     void begin(int32_t phi_ref, int32_t phi);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }
@@ -68,12 +68,11 @@ public:
 private:
     uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
     uint16_t mu_e[3], mu_de[3], w[9];  // this tick's memberships, weights (normalized in place)
-    uint32_t wsum;
     int32_t gm[3];                  // critic increments per unit weight, FXQ_A
     int32_t A[3];                   // sum_j wn_j a_mj, FXQ_A
     bool adapt_on;                  // this tick updates the consequents
-    void weights();
-    void normalize();
+    uint32_t weights();  // w from mu_e, mu_de; returns their sum
+    void normalize();    // weights(), then wn
     void critic_r();
     void critic_g();
     void adapt_rules(uint8_t j0, uint8_t j1);
