@@ -505,13 +505,17 @@ static inline int32_t div_frac(int32_t num, int32_t den, uint8_t frac) {
 // product of the step and the fraction, rounded, ties up.
 template <uint8_t SHIFT, uint16_t N>
 static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
+    static_assert(SHIFT >= 8 && SHIFT <= 15 && ((uint32_t)(N - 1) << SHIFT) <= (1UL << 24), "lut's 16-bit parts");
     if ((uint32_t)x >= ((uint32_t)(N - 1) << SHIFT)) return FX_READ_U16(&tab[N - 1]);
-    uint16_t idx = (uint16_t)asr_c<SHIFT>(x);  // < N - 1
+    // 0 <= x < 2^24 here: the index from bytes 1, 2 and the step's bits SHIFT..SHIFT+15 from bytes 1..3
+    // of p, in 16-bit parts (the same bits as x >> SHIFT and p >> SHIFT; on the AVR no 32-bit shift loops)
+    uint16_t idx = (uint16_t)((uint32_t)x >> 8) >> (SHIFT - 8);  // < N - 1
     uint16_t frac = (uint16_t)x & (uint16_t)((1u << SHIFT) - 1);
     uint16_t v0 = FX_READ_U16(&tab[idx]);
     int16_t d = (int16_t)(FX_READ_U16(&tab[idx + 1]) - v0);  // |step| < 2^15 in every table
-    int32_t p = (int32_t)d * (int32_t)frac + (int32_t)(1L << (SHIFT - 1));
-    return (uint16_t)(v0 + (int16_t)asr_c<SHIFT>(p));
+    uint32_t p = (uint32_t)((int32_t)d * (int32_t)frac + (int32_t)(1L << (SHIFT - 1)));
+    uint16_t step = (uint16_t)(((uint16_t)(p >> 8) >> (SHIFT - 8)) | ((uint16_t)(uint8_t)(p >> 24) << (24 - SHIFT)));
+    return (uint16_t)(v0 + step);
 }
 
 // Conversion used by setters only (parameters arrive as floating point): round to nearest,
