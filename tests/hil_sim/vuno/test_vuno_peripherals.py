@@ -9,12 +9,15 @@ from hil_sim.vuno import VirtualUno, VunoError, symbol_address
 pytestmark = pytest.mark.vuno
 
 
-def lines_from(uno, s, n, step=50_000, limit=200):
+def lines_from(uno, s, n, step=50_000, limit=200, wall_s=10.0):
+    # The pty carries the UART's bytes on simavr's own thread, in wall time: on a loaded machine they may
+    # arrive after `limit` steps of simulated time, so keep stepping until `wall_s` has passed as well.
     buf = b""
-    for _ in range(limit):
+    end = time.monotonic() + wall_s
+    for i in range(10**6):
         uno.run_cycles(step)
         buf += s.read(s.in_waiting)
-        if buf.count(b"\n") >= n:
+        if buf.count(b"\n") >= n or (i >= limit and time.monotonic() > end):
             break
     return buf.decode().splitlines()
 
