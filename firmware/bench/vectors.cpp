@@ -81,6 +81,14 @@ int main() {
         if (k % 50 == 49) { ay = 32767; az = -32768; gx = -32768; gz = 32767; }
         line("step", cs.step(ay, az, gx, gz, 0, 2000), cs.phi_acc);
     }
+    // the loop period prepared ahead (set_loop_period), then steps at it, at another dt and back
+    cs.set_loop_period(4000);
+    for (uint16_t k = 0; k < 60; ++k) {
+        uint32_t r1 = next(), r2 = next();
+        int16_t ay = (int16_t)((int32_t)(r1 & 0x3FFF) - 8192), az = (int16_t)(16000 - (int32_t)((r1 >> 14) & 0x7FF));
+        int16_t gx = (int16_t)((int32_t)((r2 & 0xFFF)) - 2048), gz = (int16_t)((int32_t)((r2 >> 12) & 0x1FFF) - 4096);
+        line("step", cs.step(ay, az, gx, gz, (int32_t)(r2 >> 26) - 32, (k >= 30 && k < 35) ? 1000 : 4000), cs.out);
+    }
     io_puts("done\n");
     io_end();
     return 0;

@@ -25,8 +25,15 @@ int8_t AccelRollQ::set_speed(double v) {
 }
 
 int8_t AccelRollQ::set_imu_height(double h) {
-    dt_us_cached = 0;  // k_h / dt is recomputed at the next update
-    return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    int8_t err = set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    if (!err && dt_us_cached) set_dt(dt_us_cached);  // k_h / dt follows k_h (0: no dt cached yet)
+    return err;
+}
+
+// once per change of the loop period: k_h / dt, Q28 (1/dt in Hz, Q8)
+__attribute__((noinline)) void AccelRollQ::set_dt(uint16_t dt_us) {
+    k_h_dt = fx::mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);
+    dt_us_cached = dt_us;
 }
 
 // round(x / 2^14) saturated to 16 bits (toward x's sign): a Q28 value (|x| < 2) as the Q14 factor of
@@ -87,10 +94,7 @@ int32_t AccelRollQ::update_compensated(int16_t ay, int16_t az, int32_t gx, int32
     int16_t ax14 = q14_sat(prod16(q14_sat(a), x14));                       // A_yaw x, Q28 -> Q14
     a = add(a, prod16(ax14, x14) >> 1);                                    // Q28 (floor: < 4e-9)
     // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
-    if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
-        k_h_dt = mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);  // 1/dt: Hz, Q8
-        dt_us_cached = dt_us;
-    }
+    if (dt_us != dt_us_cached) set_dt(dt_us);  // not prepared (set_loop_period) for this dt
     if (primed) a = add(a, mulq<FXQ_DEG>(sub(gx, gx_prev), k_h_dt));
     gx_prev = gx;
     primed = true;

@@ -22,6 +22,9 @@ public:
     bool enabled() const { return (k_yaw | k_h) != 0; }
     // update() when enabled() (ControlStep tests it itself)
     int32_t update_compensated(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
+    // k_h / dt for dt_us (1..65535) ahead of the updates (ControlStep::set_loop_period); an update at
+    // another dt recomputes it
+    void set_dt(uint16_t dt_us);
 
     int32_t k_yaw;      // -v * (pi/180) / g: A per deg/s of gz, Q34 (psi' = -gz sec(phi))
     int32_t k_h;        // h * (pi/180) / g: A per deg/s^2 of roll acceleration, Q38

@@ -66,6 +66,14 @@ void ControlStep::set_dt(uint16_t dt_us) {
     dt_us_cached = dt_us;
 }
 
+int8_t ControlStep::set_loop_period(uint16_t dt_us) {
+    if (dt_us == 0) return FX_ERR_RANGE;
+    set_dt(dt_us);
+    pid.set_dt(dt_q);
+    accel.set_dt(dt_us);
+    return FX_OK;
+}
+
 // The count conversions out of line: one copy in flash (inlined at each of the 4 calls it would cost
 // ~400 B of the firmware's flash for ~15 cycles per call)
 __attribute__((noinline)) static int32_t scale_counts(uint32_t k, int16_t x) { return fx::mul16_shr8(k, x); }

@@ -80,6 +80,9 @@ int32_t fxc_step_set_decimation(void* s, int32_t n) {
 int32_t fxc_step_set_phi_ref(void* s, double v) { return ((ControlStep*)s)->set_phi_ref(v); }
 int32_t fxc_step_set_gyro_scale(void* s, double v) { return ((ControlStep*)s)->set_gyro_scale(v); }
 int32_t fxc_step_set_counts_per_rev(void* s, double v) { return ((ControlStep*)s)->set_counts_per_rev(v); }
+int32_t fxc_step_set_loop_period(void* s, int32_t dt_us) {
+    return (dt_us < 1 || dt_us > 65535) ? FX_ERR_RANGE : ((ControlStep*)s)->set_loop_period((uint16_t)dt_us);
+}
 int32_t fxc_step(void* s, int32_t ay, int32_t az, int32_t gx, int32_t enc, int32_t dt_us) {
     // the core's types: int16 sensor words, 1..65535 us
     if (dt_us < 1) dt_us = 1;

@@ -59,6 +59,7 @@ int32_t fxc_step_set_decimation(void* s, int32_t n);
 int32_t fxc_step_set_phi_ref(void* s, double phi_ref_rad);
 int32_t fxc_step_set_gyro_scale(void* s, double lsb_per_dps);
 int32_t fxc_step_set_counts_per_rev(void* s, double counts);
+int32_t fxc_step_set_loop_period(void* s, int32_t dt_us);  // 1..65535, else FX_ERR_RANGE
 int32_t fxc_step(void* s, int32_t ay, int32_t az, int32_t gx, int32_t enc, int32_t dt_us);
 void fxc_step_state(const void* s, int32_t out[6]);  // phi_acc(deg), phi, delta, delta_ref, out, outer
 // accelerometer-roll compensation (accel_roll_q.h)

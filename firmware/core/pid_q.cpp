@@ -24,7 +24,7 @@ int8_t PidQ::set_gains(double p, double i, double d) {
     fx::from_real(p, FXQ_G, &kp);
     fx::from_real(i, FXQ_G, &ki);
     fx::from_real(d, FXQ_G, &kd);
-    dt_cached = -1;  // the cached ki*dt and kd/dt follow the gains
+    set_dt(dt_cached);  // the cached ki*dt and kd/dt follow the gains (dt_cached -1: none cached yet)
     return FX_OK;
 }
 
@@ -175,15 +175,20 @@ static inline int32_t gain_mul_q16(uint32_t g, int32_t x) {
     "mov " a ", r6\n\t" "mov " b ", r7\n\t" "mov " c ", r8\n\t" "mov " d ", r9\n" L1 ":\n\t"
 #endif
 
-// A new dt (or new gains): the products' factors for it, then the update. Out of line, so that
-// the update itself makes no call after which its arguments would have to survive.
-int32_t PidQ::update_new_dt(int32_t sp, int32_t meas, int32_t dt) {
+// The products' factors for dt (the gains' set-time products, with the division).
+__attribute__((noinline)) void PidQ::set_dt(int32_t dt) {
     using namespace fx;
     // dt <= 0 (no time passed): no integral and no derivative; the gains stay >= 0 for the products
     int32_t inv_dt = dt > 0 ? udiv_frac(1UL << 16, (uint32_t)dt, FXQ_DT) : 0;  // (1/dt) in FXQ_Z
     ki_dt = dt > 0 ? mul(ki, dt, FXQ_G + FXQ_DT - PID_Q_KIDT) : 0;
     kd_dt = mul(kd, inv_dt, FXQ_G + FXQ_Z - PID_Q_KDDT);
     dt_cached = dt;
+}
+
+// A new dt: the products' factors for it, then the update. Out of line, so that the update itself
+// makes no call after which its arguments would have to survive.
+int32_t PidQ::update_new_dt(int32_t sp, int32_t meas, int32_t dt) {
+    set_dt(dt);
     return update(sp, meas, dt);
 }
 

@@ -17,6 +17,9 @@ public:
     void set_auto();                                        // bumpless
     // out of line: the AVR body needs Y for the object, which a caller inlining it may not spare
     __attribute__((noinline)) int32_t update(int32_t sp, int32_t meas, int32_t dt);
+    // ki*dt and kd/dt for dt (FXQ_DT) ahead of the updates (ControlStep::set_loop_period): an update
+    // at that dt then computes neither (one at another dt still works: it recomputes them)
+    void set_dt(int32_t dt);
 
     int32_t kp, ki, kd;           // FXQ_G
     int32_t out_min, out_max;     // FXQ_OUT

@@ -240,6 +240,7 @@ int8_t apply(uint8_t id) {
     case PROTO_PARAM_ADAPTATION: adaptation_param = v != 0.0f; return FX_OK;
     case PROTO_PARAM_LOOP_RATE_HZ:
         if (!hal::tick_init((uint16_t)v)) return FX_ERR_RANGE;
+        ctl.set_loop_period(hal::tick_period_us());  // the core's per-dt constants now, not in a step
         last_tick = hal::tick_count();
         prepare_reference();
         // fall through: the stale limit is in ticks

@@ -82,3 +82,42 @@ def test_the_sliced_outer_tick_applies_when_the_twin_says(fxlib):
             if pending is not None and k % decimation == latency:
                 expect, pending = pending, None
             assert st["delta_ref_rad"] == expect, (decimation, k)
+
+
+def test_a_prepared_loop_period_gives_the_same_bits(fxlib):
+    """ControlStep::set_loop_period computes the per-dt constants ahead (the first step then computes
+    none): every step's result is the same as without it, through gain and height changes after it,
+    steps at another dt and back, and reset(); 0 and beyond 16 bits are refused."""
+    import ctypes
+    import random
+
+    fxlib.fxc_step_set_loop_period.restype = ctypes.c_int32
+    fxlib.fxc_step_set_loop_period.argtypes = [ctypes.c_void_p, ctypes.c_int32]
+    size = fxlib.fxc_step_size()
+    bufs = [ctypes.create_string_buffer(size) for _ in range(2)]
+    for b in bufs:
+        fxlib.fxc_step_init(b)
+        fxlib.fxc_step_set_decimation(b, 10)
+        assert fxlib.fxc_step_set_speed(b, 2.778) == 0
+        assert fxlib.fxc_step_set_imu_height(b, 0.4) == 0
+    prepared = bufs[0]
+    for bad in (0, -1, 65536):
+        assert fxlib.fxc_step_set_loop_period(prepared, bad) == -2  # FX_ERR_RANGE
+    assert fxlib.fxc_step_set_loop_period(prepared, 1000) == 0
+    rng = random.Random(7)
+    states = [(ctypes.c_int32 * 6)() for _ in range(2)]
+    for k in range(600):
+        if k == 150:
+            for b in bufs:
+                fxlib.fxc_pid_set_gains(fxlib.fxc_step_pid(b), 250.0, 80.0, 150.0)
+                fxlib.fxc_step_set_imu_height(b, 0.7)
+        if k == 400:
+            for b in bufs:
+                fxlib.fxc_step_reset(b)
+        dt = 2000 if 250 <= k < 260 else 1000
+        ay, az = rng.randint(-6000, 6000), rng.randint(14000, 17000)
+        gx, gz, enc = rng.randint(-2000, 2000), rng.randint(-3000, 3000), rng.randint(-60, 60)
+        outs = [fxlib.fxc_step_gz(b, ay, az, gx, gz, enc, dt) for b in bufs]
+        for b, s in zip(bufs, states):
+            fxlib.fxc_step_state(b, s)
+        assert outs[0] == outs[1] and list(states[0]) == list(states[1]), f"step {k}"
