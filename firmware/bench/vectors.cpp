@@ -28,7 +28,8 @@ static void mul_lines(int32_t a, int32_t b) {
     line("mul", mulq<33>(a, b), mulq<36>(a, b));
     line("mul", mulq<40>(a, b), mulq<45>(a, b));
     line("mul", mulq<53>(a, b), mulq<62>(a, b));
-    line("mul", fx::mul(a, b, 16), fx::mul(a, b, 31));  // the run-time-shift form agrees (host check)
+    line("mul", fx::mul(a, b, 16), fx::mul(a, b, 31));
+    line("mul", fx::mulq28(a, b), fx::mulq22(a, b));  // the asm bodies against the host's mulq<S>  // the run-time-shift form agrees (host check)
 }
 
 int main() {

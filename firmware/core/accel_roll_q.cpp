@@ -90,12 +90,12 @@ int32_t AccelRollQ::update_compensated(int16_t ay, int16_t az, int32_t gx, int32
     int16_t x14 = q14_sat(phi_prev);
     if (x14 > SEC_LIMIT_Q14) x14 = SEC_LIMIT_Q14;
     if (x14 < -SEC_LIMIT_Q14) x14 = -SEC_LIMIT_Q14;
-    int32_t a = mulq<FXQ_RAD>(gz, k_yaw);                                  // deg/s Q22 x Q34 -> Q28
+    int32_t a = mulq28(gz, k_yaw);                                         // deg/s Q22 x Q34 -> Q28
     int16_t ax14 = q14_sat(prod16(q14_sat(a), x14));                       // A_yaw x, Q28 -> Q14
     a = add(a, prod16(ax14, x14) >> 1);                                    // Q28 (floor: < 4e-9)
     // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
     if (dt_us != dt_us_cached) set_dt(dt_us);  // not prepared (set_loop_period) for this dt
-    if (primed) a = add(a, mulq<FXQ_DEG>(sub(gx, gx_prev), k_h_dt));
+    if (primed) a = add(a, mulq22(sub(gx, gx_prev), k_h_dt));
     gx_prev = gx;
     primed = true;
     a_over_g = a;

@@ -6,51 +6,72 @@
 namespace fx {
 
 #ifdef __AVR__
-uint32_t fx_prod[2];
+uint32_t fx_prod[2];  // written by fx_smul64 (below: one asm body with fx_mulq28 / fx_mulq22)
+#endif
 
-// Column-wise schoolbook product with a rotating 3-byte accumulator (x, y, z = bytes k, k+1, k+2
-// of column k): a byte is final after its column and is stored at once, so the whole product needs
-// 4 scratch registers and no stack. Then the sign correction of the high word (see smul32x32).
-void smul64(int32_t a, int32_t b) {
-    uint8_t r0_, r1_, r2_, z;
-#define COL_ADD(i, j, X, Y, Z) "mul %" #i "[a], %" #j "[b]\n\t" "add %[" X "], r0\n\t" "adc %[" Y "], r1\n\t" "adc %[" Z "], %[z]\n\t"
-    __asm__ volatile(
-        "clr %[z]\n\t"
-        // column 0: x = R0, y = R1, z = R2
-        "mul %A[a], %A[b]\n\t" "mov %[R0], r0\n\t" "mov %[R1], r1\n\t" "clr %[R2]\n\t"
-        "sts %[p], %[R0]\n\t" "clr %[R0]\n\t"
-        // column 1: x = R1, y = R2, z = R0
-        COL_ADD(A, B, "R1", "R2", "R0") COL_ADD(B, A, "R1", "R2", "R0")
-        "sts %[p]+1, %[R1]\n\t" "clr %[R1]\n\t"
-        // column 2: x = R2, y = R0, z = R1
-        COL_ADD(A, C, "R2", "R0", "R1") COL_ADD(B, B, "R2", "R0", "R1") COL_ADD(C, A, "R2", "R0", "R1")
-        "sts %[p]+2, %[R2]\n\t" "clr %[R2]\n\t"
-        // column 3: x = R0, y = R1, z = R2
-        COL_ADD(A, D, "R0", "R1", "R2") COL_ADD(B, C, "R0", "R1", "R2") COL_ADD(C, B, "R0", "R1", "R2")
-        COL_ADD(D, A, "R0", "R1", "R2")
-        "sts %[p]+3, %[R0]\n\t" "clr %[R0]\n\t"
-        // column 4: x = R1, y = R2, z = R0
-        COL_ADD(B, D, "R1", "R2", "R0") COL_ADD(C, C, "R1", "R2", "R0") COL_ADD(D, B, "R1", "R2", "R0")
-        "mov r0, %[R1]\n\t" "clr %[R1]\n\t" "push r0\n\t"
-        // column 5: x = R2, y = R0, z = R1
-        COL_ADD(C, D, "R2", "R0", "R1") COL_ADD(D, C, "R2", "R0", "R1")
-        // column 6: x = R0, y = R1
-        "mul %D[a], %D[b]\n\t" "add %[R0], r0\n\t" "adc %[R1], r1\n\t"
-        // high word (bytes 4..7) = (pop, R2, R0, R1): minus b if a < 0, minus a if b < 0
-        "pop %[z]\n\t"
-        "sbrs %D[a], 7\n\t" "rjmp 1f\n\t"
-        "sub %[z], %A[b]\n\t" "sbc %[R2], %B[b]\n\t" "sbc %[R0], %C[b]\n\t" "sbc %[R1], %D[b]\n\t"
-        "1:\n\t"
-        "sbrs %D[b], 7\n\t" "rjmp 2f\n\t"
-        "sub %[z], %A[a]\n\t" "sbc %[R2], %B[a]\n\t" "sbc %[R0], %C[a]\n\t" "sbc %[R1], %D[a]\n\t"
-        "2:\n\t"
-        "sts %[p]+4, %[z]\n\t" "sts %[p]+5, %[R2]\n\t" "sts %[p]+6, %[R0]\n\t" "sts %[p]+7, %[R1]\n\t"
-        "clr r1"
-        : [R0] "=&r"(r0_), [R1] "=&r"(r1_), [R2] "=&r"(r2_), [z] "=&r"(z)
-        : [a] "r"(a), [b] "r"(b), [p] "i"(fx_prod)
-        : "r0", "memory");
-#undef COL_ADD
-}
+#ifdef __AVR__
+// fx_mulq28 / fx_mulq22 (a in r22..r25, b in r18..r21, result in r22..r25; the avr-gcc ABI): the
+// unsigned 64-bit product of the bit patterns plus the rounding constant 2^(S-1), column by column
+// into p1..p7 = r26, r27, r30, r31, r16, r17, r28 (byte 0 carries nothing: the constant's byte 0 is
+// 0), r29 the zero register; column k adds into bytes k, k+1, k+2, and byte k+2 holds at most the
+// constant's byte plus 4 carries then, so no carry is lost. Then the sign correction (smul32x32),
+// the value shifted so that the result is bytes p3..p6, saturated unless every bit above it equals
+// its sign. r16, r17, r28, r29 are callee-saved: pushed.
+#define FM_MAC(i, j, X, Y, Z) "mul r" #i ", r" #j "\n\t" "add " #X ", r0\n\t" "adc " #Y ", r1\n\t" "adc " #Z ", r29\n\t"
+#define FM_ASR5 "asr r28\n\t" "ror r17\n\t" "ror r16\n\t" "ror r31\n\t" "ror r30\n\t"
+#define FM_LSL6 "lsl r27\n\t" "rol r30\n\t" "rol r31\n\t" "rol r16\n\t" "rol r17\n\t" "rol r28\n\t"
+__asm__(
+    ".section .text.fx_mulq_regs,\"ax\",@progbits\n"
+    ".global fx_mulq28\n"
+    "fx_mulq28:\n\t"  // + 2^27: byte 3 = 0x08; the result is bits 28..59: p3..p7 >> 4
+    "push r16\n\t" "push r17\n\t" "push r28\n\t" "push r29\n\t"
+    "clr r27\n\t" "ldi r30, 0x08\n\t" "rcall fx_mulq_body\n\t"
+    FM_ASR5 FM_ASR5 FM_ASR5 FM_ASR5
+    "mov r0, r28\n\t" "rjmp fx_mulq_out\n"
+    ".global fx_smul64\n"
+    "fx_smul64:\n\t"  // the whole product into fx_prod (no rounding constant; byte 0 apart)
+    "push r16\n\t" "push r17\n\t" "push r28\n\t" "push r29\n\t"
+    "clr r27\n\t" "clr r30\n\t" "rcall fx_mulq_body\n\t"
+    "mul r22, r18\n\t" "sts fx_prod, r0\n\t" "sts fx_prod+1, r26\n\t" "sts fx_prod+2, r27\n\t"
+    "sts fx_prod+3, r30\n\t" "sts fx_prod+4, r31\n\t" "sts fx_prod+5, r16\n\t" "sts fx_prod+6, r17\n\t"
+    "sts fx_prod+7, r28\n\t" "rjmp 2f\n"
+    ".global fx_mulq22\n"
+    "fx_mulq22:\n\t"  // + 2^21: byte 2 = 0x20; the result is bits 22..53: p2..p7 << 2, bytes p3..p6
+    "push r16\n\t" "push r17\n\t" "push r28\n\t" "push r29\n\t"
+    "ldi r27, 0x20\n\t" "clr r30\n\t" "rcall fx_mulq_body\n\t"
+    "mov r0, r28\n\t"  // bits 56..63: the two top bits leave in the shift
+    FM_LSL6 FM_LSL6
+    "fx_mulq_out:\n\t"
+    // it fits iff p7 (and r0, the top byte before a left shift) extend the result's sign
+    "mov r29, r17\n\t" "lsl r29\n\t" "sbc r29, r29\n\t"
+    "cp r28, r29\n\t" "cpc r0, r29\n\t" "brne 1f\n\t"
+    "movw r22, r30\n\t" "movw r24, r16\n\t" "rjmp 2f\n"
+    "1:\n\t"  // MAX if the value is >= 0 (bit 63, r0's bit 7), else MIN
+    "ldi r22, 0xFF\n\t" "ldi r23, 0xFF\n\t" "ldi r24, 0xFF\n\t" "ldi r25, 0x7F\n\t" "sbrs r0, 7\n\t" "rjmp 2f\n\t"
+    "ldi r22, 0x00\n\t" "ldi r23, 0x00\n\t" "ldi r24, 0x00\n\t" "ldi r25, 0x80\n"
+    "2:\n\t"
+    "pop r29\n\t" "pop r28\n\t" "pop r17\n\t" "pop r16\n\t" "clr r1\n\t" "ret\n"
+    "fx_mulq_body:\n\t"  // p2, p3 preset by the entry (the rounding constant)
+    "clr r29\n\t" "clr r31\n\t" "clr r16\n\t" "clr r17\n\t" "clr r28\n\t"
+    "mul r22, r18\n\t" "mov r26, r1\n\t"
+    FM_MAC(22, 19, r26, r27, r30) FM_MAC(23, 18, r26, r27, r30)
+    FM_MAC(22, 20, r27, r30, r31) FM_MAC(23, 19, r27, r30, r31) FM_MAC(24, 18, r27, r30, r31)
+    FM_MAC(22, 21, r30, r31, r16) FM_MAC(23, 20, r30, r31, r16) FM_MAC(24, 19, r30, r31, r16)
+    FM_MAC(25, 18, r30, r31, r16)
+    FM_MAC(23, 21, r31, r16, r17) FM_MAC(24, 20, r31, r16, r17) FM_MAC(25, 19, r31, r16, r17)
+    FM_MAC(24, 21, r16, r17, r28) FM_MAC(25, 20, r16, r17, r28)
+    "mul r25, r21\n\t" "add r17, r0\n\t" "adc r28, r1\n\t"
+    // signed: minus 2^32 b if a < 0, minus 2^32 a if b < 0 (bytes 4..7)
+    "sbrs r25, 7\n\t" "rjmp 3f\n\t"
+    "sub r31, r18\n\t" "sbc r16, r19\n\t" "sbc r17, r20\n\t" "sbc r28, r21\n"
+    "3:\n\t"
+    "sbrs r21, 7\n\t" "ret\n\t"
+    "sub r31, r22\n\t" "sbc r16, r23\n\t" "sbc r17, r24\n\t" "sbc r28, r25\n\t"
+    "ret\n\t"
+    ".text\n");
+#undef FM_MAC
+#undef FM_ASR5
+#undef FM_LSL6
 #endif
 
 #ifdef __AVR__

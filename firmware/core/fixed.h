@@ -159,8 +159,9 @@ static FX_INLINE void smul32x32(int32_t a, int32_t b, uint32_t* hi, uint32_t* lo
 // The signed 64-bit product, out of line and shared by every mulq<S> so that the 16-MUL body is in
 // flash once: it leaves the product in fx_prod (avr-gcc would pass a 64-bit value through the
 // stack). Not reentrant: the core is not called from interrupts.
-extern uint32_t fx_prod[2];  // lo, hi
-void smul64(int32_t a, int32_t b);
+extern uint32_t fx_prod[2] __asm__("fx_prod");  // lo, hi (an unmangled name: fixed.cpp's asm stores it)
+extern "C" void fx_smul64(int32_t a, int32_t b);     // fixed.cpp: the body of fx_mulq28 / fx_mulq22
+static FX_INLINE void smul64(int32_t a, int32_t b) { fx_smul64(a, b); }
 #endif
 
 // round(a * b / 2^S), saturated, ties toward +infinity: floor((a*b + 2^(S-1)) / 2^S), 1 <= S <= 62,
@@ -226,6 +227,19 @@ __attribute__((noinline)) int32_t mulq(int32_t a, int32_t b) {
 
 // The same with the shift at run time (the ctypes API and tests; not used on the AVR's hot paths).
 int32_t mul(int32_t a, int32_t b, uint8_t shift);
+
+// mulq<28> and mulq<22> bit for bit, on the AVR one asm body with the whole 64-bit product in
+// registers (fixed.cpp; ~165 cycles with the call instead of ~270 through fx_prod): the compensated
+// accelerometer roll's two products.
+#ifdef __AVR__
+extern "C" int32_t fx_mulq28(int32_t a, int32_t b);
+extern "C" int32_t fx_mulq22(int32_t a, int32_t b);
+static FX_INLINE int32_t mulq28(int32_t a, int32_t b) { return fx_mulq28(a, b); }
+static FX_INLINE int32_t mulq22(int32_t a, int32_t b) { return fx_mulq22(a, b); }
+#else
+static inline int32_t mulq28(int32_t a, int32_t b) { return mulq<28>(a, b); }
+static inline int32_t mulq22(int32_t a, int32_t b) { return mulq<22>(a, b); }
+#endif
 
 // The 48-bit product a * w + c of unsigned a, w and c < 2^16 as (bits 16..47, bits 0..15).
 static FX_INLINE uint32_t umul32x16_c(uint32_t a, uint16_t w, uint16_t c, uint16_t* low) {
