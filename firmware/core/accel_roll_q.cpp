@@ -5,7 +5,7 @@ const double DEG_PER_G = 0.017453292519943295 / 9.80665;   // (pi/180) / g: see 
 const int16_t SEC_LIMIT_Q14 = 13107;  // 0.8 * 2^14 = 13107.2: SEC_PHI_LIMIT_RAD (round(0.8 * 2^28) / 2^14 rounds to it)
 }  // namespace
 
-AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), dt_us_cached(0), k_h_dt(0) { reset(); }
+AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), compensating(false), dt_us_cached(0), k_h_dt(0) { reset(); }
 
 void AccelRollQ::reset() {
     gx_prev = a_over_g = 0;
@@ -20,12 +20,17 @@ static int8_t set_gain(double v, double max, double scale, uint8_t q, int32_t* o
     return FX_OK;
 }
 
+__attribute__((noinline)) void AccelRollQ::update_compensating() { compensating = (k_yaw | k_h) != 0; }
+
 int8_t AccelRollQ::set_speed(double v) {
-    return set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
+    int8_t err = set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
+    update_compensating();
+    return err;
 }
 
 int8_t AccelRollQ::set_imu_height(double h) {
     int8_t err = set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    update_compensating();
     if (!err && dt_us_cached) set_dt(dt_us_cached);  // k_h / dt follows k_h (0: no dt cached yet)
     return err;
 }

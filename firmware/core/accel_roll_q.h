@@ -19,7 +19,7 @@ public:
     // Returns the roll in FXQ_DEG.
     int32_t update(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
     // speed or height set: update() compensates (else it is the plain atan2_deg(ay, az))
-    bool enabled() const { return (k_yaw | k_h) != 0; }
+    bool enabled() const { return compensating; }
     // update() when enabled() (ControlStep tests it itself)
     int32_t update_compensated(int16_t ay, int16_t az, int32_t gx, int32_t gz, int32_t phi_prev, uint16_t dt_us);
     // k_h / dt for dt_us (1..65535) ahead of the updates (ControlStep::set_loop_period); an update at
@@ -31,9 +31,11 @@ public:
     int32_t gx_prev;    // FXQ_DEG
     int32_t a_over_g;   // A of the last compensated step (kept while off), FXQ_RAD (Q28)
     bool primed;        // gx_prev holds a rate
+    bool compensating;  // (k_yaw | k_h) != 0, kept by the setters (a flag: one byte for the step to test)
 private:
     uint16_t dt_us_cached;
     int32_t k_h_dt;     // k_h / dt: A per deg/s of gyro change in one step, Q28
+    void update_compensating();  // the flag from the gains (one copy for both setters)
 };
 
 #endif

@@ -66,3 +66,22 @@ def test_control_step_off_by_default_is_the_plain_atan2(fxlib):
         core.set_imu_height(-0.1)
     core.step(3000, 15000, 0, 0, 2000, gz=500)   # gz = +3.8 deg/s: turning left, A = -0.019
     assert core.state["phi_acc_deg"] == pytest.approx(math.degrees(math.atan2(3000, 15000)) - 1.1, abs=0.05)
+
+
+def test_control_step_switches_back_to_the_plain_atan2(fxlib):
+    """The step tests a flag the setters keep: speed and height back to 0 is the plain atan2 again,
+    and a rejected value leaves the compensation as it was."""
+    plain = math.degrees(math.atan2(3000, 15000))
+    core = fixed_core.FixedCore(lib=fxlib)
+    core.set_speed(2.778)
+    core.step(3000, 15000, 0, 0, 2000, gz=500)
+    assert abs(core.state["phi_acc_deg"] - plain) > 0.5
+    core.set_speed(0.0)
+    with pytest.raises(fixed_core.FixedCoreError):
+        core.set_speed(float("nan"))
+    core.step(3000, 15000, 0, 0, 2000, gz=500)
+    assert core.state["phi_acc_deg"] == pytest.approx(plain, abs=0.005)
+    core.set_imu_height(0.4)   # height alone switches it on (gx changes: a roll acceleration)
+    core.step(3000, 15000, 0, 0, 2000, gz=500)
+    core.step(3000, 15000, 2000, 0, 2000, gz=500)
+    assert abs(core.state["phi_acc_deg"] - plain) > 0.5
