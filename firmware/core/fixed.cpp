@@ -6,7 +6,7 @@
 namespace fx {
 
 #ifdef __AVR__
-uint32_t fx_prod[2];  // written by fx_smul64 (below: one asm body with fx_mulq28 / fx_mulq22)
+__attribute__((used)) uint32_t fx_prod[2];  // written by fx_smul64 (below: one asm body with fx_mulq28 / fx_mulq22)
 #endif
 
 #ifdef __AVR__

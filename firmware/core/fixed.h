@@ -161,7 +161,12 @@ static FX_INLINE void smul32x32(int32_t a, int32_t b, uint32_t* hi, uint32_t* lo
 // stack). Not reentrant: the core is not called from interrupts.
 extern uint32_t fx_prod[2] __asm__("fx_prod");  // lo, hi (an unmangled name: fixed.cpp's asm stores it)
 extern "C" void fx_smul64(int32_t a, int32_t b);     // fixed.cpp: the body of fx_mulq28 / fx_mulq22
-static FX_INLINE void smul64(int32_t a, int32_t b) { fx_smul64(a, b); }
+static FX_INLINE void smul64(int32_t a, int32_t b) {
+    fx_smul64(a, b);
+    // the compiler cannot see the asm's stores: fx_prod's address escapes here and memory changed (with
+    // LTO it otherwise treats fx_prod as never written, and folded a product to 0 in the firmware)
+    __asm__ volatile("" : : "i"(fx_prod) : "memory");
+}
 #endif
 
 // round(a * b / 2^S), saturated, ties toward +infinity: floor((a*b + 2^(S-1)) / 2^S), 1 <= S <= 62,
