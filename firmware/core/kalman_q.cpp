@@ -1,4 +1,5 @@
 #include "kalman_q.h"
+#include <string.h>
 
 // Defaults of the paper (eq 28-29): q_angle 0.001, q_bias 0.003, r 0.03, in FXQ_P (Q30).
 // round(0.001 * 2^30) = 1073742, round(0.003 * 2^30) = 3221225, round(0.03 * 2^30) = 32212255.
@@ -6,9 +7,16 @@ KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cache
     reset();
 }
 
+// angle, bias, rate and P lead the object: reset() clears them in one memset (~200 B less flash: reset
+// is inlined in several places); the AVR's asm block addresses angle and rate by this layout too
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
+static_assert(__builtin_offsetof(KalmanQ, angle) == 0 && __builtin_offsetof(KalmanQ, rate) == 8 &&
+              __builtin_offsetof(KalmanQ, bias) == 4 && __builtin_offsetof(KalmanQ, P) == 12 &&
+              __builtin_offsetof(KalmanQ, q_angle) == 28, "KalmanQ layout: angle, bias, rate, P first");
+
 void KalmanQ::reset() {
-    angle = bias = rate = 0;
-    P[0][0] = P[0][1] = P[1][0] = P[1][1] = 0;
+    memset(&angle, 0, __builtin_offsetof(KalmanQ, q_angle));
     K0 = 0;
     K1 = 0;
     k1_mag = 0;
@@ -16,6 +24,7 @@ void KalmanQ::reset() {
     k1_small = true;
     p_steady = false;
 }
+#pragma GCC diagnostic pop
 
 void KalmanQ::set_angle(int32_t a) { angle = a; }
 
@@ -31,12 +40,13 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
     return FX_OK;
 }
 
-// A new loop period: the cached products of dt (the loop period is constant in practice: once per change)
-__attribute__((noinline)) void KalmanQ::set_dt(int32_t dt) {
-    qb_dt = fx::mul(q_bias, dt, FXQ_DT);
-    dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
-    dt_cached = dt;
-    p_steady = false;
+// A new loop period: the cached products of dt (the loop period is constant in practice: once per change).
+// Static (a plain address): the AVR's asm block calls it.
+__attribute__((noinline, used)) void KalmanQ::set_dt(KalmanQ* k, int32_t dt) {
+    k->qb_dt = fx::mul(k->q_bias, dt, FXQ_DT);
+    k->dt24 = (dt >= 0 && dt < (1L << 23) - 64) ? (uint16_t)((dt + 64) >> 7) : 0;  // dt Q24, or 0: use Q31
+    k->dt_cached = dt;
+    k->p_steady = false;
 }
 
 // x * K1 (K1 in Q16, any sign and size): out of line, called twice per update
@@ -109,17 +119,18 @@ void KalmanQ::update_covariance(int32_t dt, uint16_t d24) {
 
 // One predict + update. The AVR runs it as one asm block, the same bits as the portable form in
 // update_covariance and below (tests/firmware/test_core_kalman.py runs both): the values stay in
-// registers (the predicted P on the stack across the division), one 32x16 product subroutine serves
-// the 8 products and one saturation subroutine the 15 additions; the cold cases (dt >= 2^-8 s, |K1|
-// >= 1) call kq_cold. gcc -Os spilled the values around calls: 1,950 cycles in the transient before.
+// registers (the predicted P on the stack across the gains), one 32x16 product subroutine serves
+// the 8 products and one saturation subroutine the 15 additions; the gains are refined from the last
+// update's (exact remainder, a few steps), the full division and the other cold cases (dt >= 2^-8 s,
+// |K1| >= 1) call kq_cold. gcc -Os spilled the values around calls: 1,950 cycles in the transient
+// before; 1,254 now (docs/fixed_point.md, Session 3: Kalman).
 int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
-    if (dt != dt_cached) set_dt(dt);
 #ifdef __AVR__
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
-    int32_t x, p;
+    int32_t x = dt, p;  // x: dt until the dt check (then scratch)
     uint16_t w;
-    uint8_t lo, z, f, d;
+    uint8_t lo, z, d;
 // field access off `this` (every offset < 64: ldd/std reach it)
 #define KQ_LD32(r, off) "ldd %A[" r "], %a[t]+" off "\n\t" "ldd %B[" r "], %a[t]+" off "+1\n\t" \
     "ldd %C[" r "], %a[t]+" off "+2\n\t" "ldd %D[" r "], %a[t]+" off "+3\n\t"
@@ -130,25 +141,16 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #define KQ_MOV32(d, s) "movw %A[" d "], %A[" s "]\n\t" "movw %C[" d "], %C[" s "]\n\t"
 #define KQ_PUSH32(r) "push %A[" r "]\n\t" "push %B[" r "]\n\t" "push %C[" r "]\n\t" "push %D[" r "]\n\t"
 #define KQ_POP32(r) "pop %D[" r "]\n\t" "pop %C[" r "]\n\t" "pop %B[" r "]\n\t" "pop %A[" r "]\n\t"
-#define KQ_NEG32(r) "com %A[" r "]\n\t" "com %B[" r "]\n\t" "com %C[" r "]\n\t" "com %D[" r "]\n\t" "sec\n\t" \
-    "adc %A[" r "], %[z]\n\t" "adc %B[" r "], %[z]\n\t" "adc %C[" r "], %[z]\n\t" "adc %D[" r "], %[z]\n\t"
 // g = g op s, saturated (subroutine 7 runs only on overflow)
 #define KQ_OPG(op, opc, s) op " %A[g], %A[" s "]\n\t" opc " %B[g], %B[" s "]\n\t" \
     opc " %C[g], %C[" s "]\n\t" opc " %D[g], %D[" s "]\n\t" "brvc .+2\n\t" "rcall 7b\n\t"
 // p = mulw's rounding of the product: + bit 15 (floor((x w + 2^15) / 2^16))
 #define KQ_R16 "lsl %[lo]\n\t" "adc %A[p], %[z]\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
-// g compared with the old value at off (d collects the differing bits), then stored there
+// g compared with the old value at off (d counts the values that changed), then stored there
 #define KQ_CMPST(off) \
-    "ldd %[lo], %a[t]+" off "\n\t" "eor %[lo], %A[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+" off "+1\n\t" "eor %[lo], %B[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+" off "+2\n\t" "eor %[lo], %C[g]\n\t" "or %[d], %[lo]\n\t" \
-    "ldd %[lo], %a[t]+" off "+3\n\t" "eor %[lo], %D[g]\n\t" "or %[d], %[lo]\n\t" KQ_ST32("g", off)
-// one restoring division step of n by den (x) into the inverted quotient q (as fx::udiv2_q16)
-#define KQ_DIVSTEP(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
-    "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
-    "brcs " L "f\n\t" \
-    "sub %A[" n "], %A[x]\n\t" "sbc %B[" n "], %B[x]\n\t" "sbc %C[" n "], %C[x]\n\t" "sbc %D[" n "], %D[x]\n\t" \
-    L ":\n\t" "rol %A[" q "]\n\t" "rol %B[" q "]\n\t"
+    "ldd %[lo], %a[t]+" off "\n\t" "cp %[lo], %A[g]\n\t" "ldd %[lo], %a[t]+" off "+1\n\t" "cpc %[lo], %B[g]\n\t" \
+    "ldd %[lo], %a[t]+" off "+2\n\t" "cpc %[lo], %C[g]\n\t" "ldd %[lo], %a[t]+" off "+3\n\t" "cpc %[lo], %D[g]\n\t" \
+    "breq .+2\n\t" "inc %[d]\n\t" KQ_ST32("g", off)
 // round to nearest: ++q unless 2 rem < den or q = 0xFFFF (the increment's carry is borrowed back)
 #define KQ_DIVROUND(n, q, L) "lsl %A[" n "]\n\t" "rol %B[" n "]\n\t" "rol %C[" n "]\n\t" "rol %D[" n "]\n\t" \
     "cp %A[" n "], %A[x]\n\t" "cpc %B[" n "], %B[x]\n\t" "cpc %C[" n "], %C[x]\n\t" "cpc %D[" n "], %D[x]\n\t" \
@@ -157,16 +159,25 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
     L ":\n\t"
     __asm__ volatile(
         "rjmp 9f\n\t"
-        // subroutine 8: p = floor(x w / 2^16) and lo = bits 8..15 of x w, signed x, unsigned w: as
-        // fx::umul32x16_c column by column, then minus 2^16 w when x < 0 (as mulw, mulw24). z = 0.
+        // subroutine 8: p = floor(x w / 2^16) and lo = bits 8..15 of x w, signed x, unsigned w: x times
+        // w's low byte, then times its high byte (none when 0, x 2^8 when 1: the gains K0, |K1| stay
+        // below 2^9 with the usual parameters), then minus 2^16 w when x < 0 (as mulw, mulw24). z = 0.
         "8:\n\t"
         "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
         "mul %A[x], %A[w]\n\t" "mov %[lo], r1\n\t"
         "mul %B[x], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
-        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
         "mul %C[x], %A[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
-        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
-        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
+        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t"  // x w.lo < 2^40: no carry out
+        "mov r0, %B[w]\n\t" "lsr r0\n\t" "brne 81f\n\t" "brcc 82f\n\t"
+        "add %[lo], %A[x]\n\t" "adc %A[p], %B[x]\n\t" "adc %B[p], %C[x]\n\t" "adc %C[p], %D[x]\n\t" "adc %D[p], %[z]\n\t"
+        "82:\n\t"
+        "clr r1\n\t"
+        "sbrs %D[x], 7\n\t" "ret\n\t"
+        "sub %C[p], %A[w]\n\t" "sbc %D[p], %B[w]\n\t"
+        "ret\n\t"
+        "81:\n\t"
+        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
+        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
         "mul %C[x], %B[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
         "mul %D[x], %B[w]\n\t" "add %C[p], r0\n\t" "adc %D[p], r1\n\t"
         "clr r1\n\t"
@@ -197,6 +208,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         // subroutine 5: x = times_dt(x): mulw24(x, dt24), or the Q31 product when dt24 = 0
         "5:\n\t"
         KQ_LD16("w", "%[od]")
+        "55:\n\t"  // (entry with w = dt24 still loaded)
         "cp %A[w], %[z]\n\t" "cpc %B[w], %[z]\n\t" "breq 1f\n\t"
         "rcall 8b\n\t"
         // (p + 2^7) >> 8: bytes 1..3 of p, its sign byte, plus bit 7 of byte 0
@@ -209,41 +221,105 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "ldi %[lo], 0\n\t" "rcall 6b\n\t"
         KQ_MOV32("x", "p")
         "ret\n\t"
-        // subroutine 4: p = times_k1(x, K1): mulw(x, |K1|), negated when K1 < 0; kq_cold when |K1| >= 1
+        // subroutine 4: p = times_k1(x, K1) with T clear, or p = -times_k1(x, K1) = mulw(x, |K1|) with T set
+        // when K1 < 0 (the caller adds or subtracts it: no negation); kq_cold when |K1| >= 1
         "4:\n\t"
         "ldd %[lo], %a[t]+%[osm]\n\t" "tst %[lo]\n\t" "breq 1f\n\t"
         KQ_LD16("w", "%[om]")
         "rcall 8b\n\t"
         KQ_R16
-        "ldd %[lo], %a[t]+%[on]\n\t" "tst %[lo]\n\t" "breq 2f\n\t"
-        KQ_NEG32("p")
-        "2:\n\t" "ret\n\t"
+        "ldd %[lo], %a[t]+%[on]\n\t" "bst %[lo], 0\n\t"
+        "ret\n\t"
         "1:\n\t"
         KQ_LD32("p", "%[ok1]")
         "ldi %[lo], 1\n\t" "rcall 6b\n\t"
+        "clt\n\t" "ret\n\t"
+        "26:\n\t"  // (subroutine 20's product for w >= 512: the high-byte MULs as in subroutine 8)
+        "mul %A[x], %B[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
+        "mul %B[x], %B[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t" "adc %D[p], %[z]\n\t"
+        "mul %C[x], %B[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t" "adc %D[p], %[z]\n\t"
+        "mul %D[x], %B[w]\n\t" "add %C[p], r0\n\t" "adc %D[p], r1\n\t"
+        "rjmp 27f\n\t"
+        // subroutine 20: w = udiv_q16(g, x) (rounded as the division below) from a guess in w (the
+        // last update's quotient: S and the numerators move slowly): the remainder R = g 2^16 - w x in
+        // 48 bits (subroutine 8's product inline, x > 0, byte 0 kept in d), then w moved by one while
+        // R < 0 or R >= x, at most 4 steps. Exact for 0 < x < 2^31, g < x. T set (w, g, p, lo, d
+        // undefined) when R does not fit in 32 bits, more steps are needed or w would pass 0xFFFF: the
+        // caller divides in full.
+        "20:\n\t"
+        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
+        "mul %A[x], %A[w]\n\t" "mov %[d], r0\n\t" "mov %[lo], r1\n\t"
+        "mul %B[x], %A[w]\n\t" "add %[lo], r0\n\t" "adc %A[p], r1\n\t" "adc %B[p], %[z]\n\t"
+        "mul %C[x], %A[w]\n\t" "add %A[p], r0\n\t" "adc %B[p], r1\n\t" "adc %C[p], %[z]\n\t"
+        "mul %D[x], %A[w]\n\t" "add %B[p], r0\n\t" "adc %C[p], r1\n\t"
+        "mov r0, %B[w]\n\t" "lsr r0\n\t" "brne 26b\n\t" "brcc 27f\n\t"
+        "add %[lo], %A[x]\n\t" "adc %A[p], %B[x]\n\t" "adc %B[p], %C[x]\n\t" "adc %C[p], %D[x]\n\t" "adc %D[p], %[z]\n\t"
+        "27:\n\t"
+        "clr r1\n\t"
+        // (g, 0, 0) - (p, lo, d): R in g (bytes 2..5), r0, d (byte 0); neg's carry is 0 - d's borrow,
+        // clr keeps the carry
+        "neg %[d]\n\t" "clr r0\n\t" "sbc r0, %[lo]\n\t"
+        "sbc %A[g], %A[p]\n\t" "sbc %B[g], %B[p]\n\t" "sbc %C[g], %C[p]\n\t" "sbc %D[g], %D[p]\n\t"
+        "mov %A[p], %[d]\n\t" "mov %B[p], r0\n\t" "movw %C[p], %A[g]\n\t"  // R's low 32 bits
+        // R fits in 32 bits: bytes 4, 5 are the sign extension of byte 3
+        "mov r0, %B[g]\n\t" "lsl r0\n\t" "sbc r0, r0\n\t"
+        "cp %C[g], r0\n\t" "cpc %D[g], r0\n\t" "brne 25f\n\t"
+        "ldi %[lo], 4\n\t"
+        "21:\n\t"  // R < 0: --w, R += x
+        "sbrs %D[p], 7\n\t" "rjmp 22f\n\t"
+        "add %A[p], %A[x]\n\t" "adc %B[p], %B[x]\n\t" "adc %C[p], %C[x]\n\t" "adc %D[p], %D[x]\n\t"
+        "sec\n\t" "sbc %A[w], %[z]\n\t" "sbc %B[w], %[z]\n\t"
+        "dec %[lo]\n\t" "brne 21b\n\t" "rjmp 25f\n\t"
+        "22:\n\t"  // R >= x: ++w, R -= x
+        "cp %A[p], %A[x]\n\t" "cpc %B[p], %B[x]\n\t" "cpc %C[p], %C[x]\n\t" "cpc %D[p], %D[x]\n\t"
+        "brcs 23f\n\t"
+        "sub %A[p], %A[x]\n\t" "sbc %B[p], %B[x]\n\t" "sbc %C[p], %C[x]\n\t" "sbc %D[p], %D[x]\n\t"
+        "sec\n\t" "adc %A[w], %[z]\n\t" "adc %B[w], %[z]\n\t" "brcs 25f\n\t"
+        "dec %[lo]\n\t" "brne 22b\n\t" "rjmp 25f\n\t"
+        "23:\n\t"
+        KQ_DIVROUND("p", "w", "24")
+        "clt\n\t" "ret\n\t"
+        "25:\n\t" "set\n\t" "ret\n\t"
+        // subroutine 10: set_dt(this, x) through the C calling convention; every register kept
+        "10:\n\t"
+        "push r18\n\t" "push r19\n\t" "push r20\n\t" "push r21\n\t" "push r22\n\t" "push r23\n\t"
+        "push r24\n\t" "push r25\n\t" "push r26\n\t" "push r27\n\t" "push r30\n\t" "push r31\n\t"
+        KQ_PUSH32("x")
+        "pop r23\n\t" "pop r22\n\t" "pop r21\n\t" "pop r20\n\t"
+        "movw r24, %A[t]\n\t"
+        "call %x[sdt]\n\t"
+        "pop r31\n\t" "pop r30\n\t" "pop r27\n\t" "pop r26\n\t" "pop r25\n\t" "pop r24\n\t"
+        "pop r23\n\t" "pop r22\n\t" "pop r21\n\t" "pop r20\n\t" "pop r19\n\t" "pop r18\n\t"
         "ret\n\t"
         "9:\n\t"
+        // a new loop period (dt != dt_cached): set_dt first (in C here: gcc kept the measurements
+        // across its call in 8 more saved registers)
+        KQ_LD32("p", "%[odt]")
+        "cp %A[x], %A[p]\n\t" "cpc %B[x], %B[p]\n\t" "cpc %C[x], %C[p]\n\t" "cpc %D[x], %D[p]\n\t"
+        "breq .+2\n\t" "rcall 10b\n\t"
         "clr %[z]\n\t"
-        "ldd %[f], %a[t]+%[ops]\n\t"
-        "tst %[f]\n\t"
-        "breq .+2\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
-        KQ_PUSH32("a") KQ_PUSH32("g")  // the measurements: a and g are scratch until the state update
+        // g = rate = new_rate - bias, stored now (the covariance leaves bias alone): g is scratch then
+        KQ_LD32("x", "%[ob]")
+        KQ_OPG("sub", "sbc", "x")
+        KQ_ST32("g", "%[ob]+4")  // rate follows bias
+        "ldd %[lo], %a[t]+%[ops]\n\t"
+        "sbrc %[lo], 0\n\t" "rjmp 50f\n\t"  // P at its fixed point: the state update only
+        KQ_PUSH32("a")  // the measured angle: a is scratch until the state update
         // ---- predict. P11p = P11 + qb_dt, kept on the stack
-        KQ_LD32("g", "%[op00]+12") KQ_LD32("x", "%[oqb]")
-        KQ_OPG("add", "adc", "x")
+        KQ_LD32("x", "%[op00]+12") KQ_LD32("p", "%[oqb]") KQ_MOV32("g", "x")
+        KQ_OPG("add", "adc", "p")
         KQ_PUSH32("g")
         // a = dtP11 = times_dt(P11)
-        KQ_LD32("x", "%[op00]+12")
         "rcall 5b\n\t"
         KQ_MOV32("a", "x")
         // g = P00p = P00 + times_dt(dtP11 - P01 - P01 + q_angle), kept on the stack; p = P00p
-        KQ_MOV32("g", "a")
+        KQ_MOV32("g", "x")
         KQ_LD32("x", "%[op00]+4")
         KQ_OPG("sub", "sbc", "x") KQ_OPG("sub", "sbc", "x")
         KQ_LD32("x", "%[oqa]")
         KQ_OPG("add", "adc", "x")
         KQ_MOV32("x", "g")
-        "rcall 5b\n\t"
+        "rcall 55b\n\t"  // w = dt24 since the last call
         KQ_LD32("g", "%[op00]")
         KQ_OPG("add", "adc", "x")
         KQ_PUSH32("g")
@@ -256,31 +332,47 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "sbrs %D[p], 7\n\t" "rjmp 1f\n\t"
         "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
         "1:\n\t"
-        // g = P01p = P01 - dtP11, kept on the stack; a = m01 = |P01p|, f = (P01p < 0)
+        // g = P01p = P01 - dtP11, kept on the stack; a = m01 = |P01p|, k1_neg = (P01p < 0)
         KQ_LD32("g", "%[op00]+4")
         KQ_OPG("sub", "sbc", "a")
         KQ_PUSH32("g")
         KQ_MOV32("a", "g")
-        "clr %[f]\n\t"
+        "clr %[lo]\n\t"
         "sbrs %D[g], 7\n\t" "rjmp 2f\n\t"
-        "inc %[f]\n\t"
+        "inc %[lo]\n\t"
         "clr %A[a]\n\t" "clr %B[a]\n\t" "clr %C[a]\n\t" "clr %D[a]\n\t"
         "sub %A[a], %A[g]\n\t" "sbc %B[a], %B[g]\n\t" "sbc %C[a], %C[g]\n\t" "sbc %D[a], %D[g]\n\t"
         "2:\n\t"
+        "std %a[t]+%[on], %[lo]\n\t"
         // ---- gains. |K1| >= 1 (m01 >= S, unsigned as update_covariance): kq_cold
         "cp %A[a], %A[x]\n\t" "cpc %B[a], %B[x]\n\t" "cpc %C[a], %C[x]\n\t" "cpc %D[a], %D[x]\n\t"
         "brcs .+2\n\t" "rjmp 40f\n\t"
-        // w = K0 = m00 / S, g.lo = |K1| = m01 / S: 16 quotient bits each in one loop, rounded
-        "ldi %[lo], 16\n\t"
-        "30:\n\t"
-        KQ_DIVSTEP("p", "w", "11") KQ_DIVSTEP("a", "g", "12")
-        "dec %[lo]\n\t" "brne 30b\n\t"
-        "com %A[w]\n\t" "com %B[w]\n\t" "com %A[g]\n\t" "com %B[g]\n\t"
-        KQ_DIVROUND("p", "w", "13") KQ_DIVROUND("a", "g", "14")
-        KQ_ST16("w", "%[ok0]") KQ_ST16("g", "%[om]")
-        // K1 = f ? -|K1| : |K1|
+        // K0 = m00 / S, |K1| = m01 / S from the last update's (subroutine 20) while S < 2^31
+        "sbrc %D[x], 7\n\t" "rjmp 31f\n\t"
+        KQ_MOV32("g", "p") KQ_LD16("w", "%[ok0]")
+        "rcall 20b\n\t" "brts 31f\n\t"
+        KQ_ST16("w", "%[ok0]")
+        KQ_MOV32("g", "a") KQ_LD16("w", "%[om]")
+        "rcall 20b\n\t" "brts 31f\n\t"
+        "movw %A[g], %A[w]\n\t"
+        "rjmp 32f\n\t"
+        // else (the first update, S >= 2^31, a jump of the gains) K0 and |K1| by kq_cold: udiv_q16 each
+        // (p = m00 again from P00p on the stack, under P01p)
+        "31:\n\t"
+        KQ_POP32("g") KQ_POP32("p") KQ_PUSH32("p") KQ_PUSH32("g")
+        "sbrs %D[p], 7\n\t" "rjmp 1f\n\t"
+        "clr %A[p]\n\t" "clr %B[p]\n\t" "clr %C[p]\n\t" "clr %D[p]\n\t"
+        "1:\n\t"
+        "ldi %[lo], 2\n\t" "rjmp 42f\n\t"
+        "32:\n\t"
+        KQ_ST16("g", "%[om]")
+        // K1 = k1_neg ? -|K1| : |K1|
+        "ldd %[lo], %a[t]+%[on]\n\t"
         "clr %C[g]\n\t" "clr %D[g]\n\t"
-        "sbrc %[f], 0\n\t" "rcall 3f\n\t"
+        "sbrs %[lo], 0\n\t" "rjmp 1f\n\t"
+        "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t" "sec\n\t"
+        "adc %A[g], %[z]\n\t" "adc %B[g], %[z]\n\t" "adc %C[g], %[z]\n\t" "adc %D[g], %[z]\n\t"
+        "1:\n\t"
         KQ_ST32("g", "%[ok1]")
         "ldi %[lo], 1\n\t"
         "rjmp 41f\n\t"
@@ -288,22 +380,27 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t" "sec\n\t"
         "adc %A[g], %[z]\n\t" "adc %B[g], %[z]\n\t" "adc %C[g], %[z]\n\t" "adc %D[g], %[z]\n\t"
         "ret\n\t"
-        "40:\n\t"  // cold: x = S, p = m00, a = m01
+        "40:\n\t"  // cold: x = S, p = m00, a = m01; d = kq_cold's case for |K1| (3: >= 1, 2: < 1)
+        "ldi %[lo], 3\n\t"
+        "42:\n\t"
+        "mov %[d], %[lo]\n\t"
         KQ_PUSH32("x") KQ_MOV32("x", "p") KQ_POP32("p") KQ_PUSH32("p")
         "ldi %[lo], 2\n\t" "rcall 6b\n\t"
         KQ_ST16("p", "%[ok0]")
         KQ_POP32("p")
         KQ_MOV32("x", "a")
-        "ldi %[lo], 3\n\t" "rcall 6b\n\t"
-        "sbrs %[f], 0\n\t" "rjmp 1f\n\t"
-        KQ_NEG32("p")
-        "1:\n\t"
-        KQ_ST32("p", "%[ok1]")
+        "mov %[lo], %[d]\n\t" "rcall 6b\n\t"
+        "sbrc %[d], 0\n\t" "rjmp 43f\n\t"
+        "movw %A[g], %A[p]\n\t" "rjmp 32b\n\t"
+        "43:\n\t"
+        KQ_MOV32("g", "p")
+        "ldd %[lo], %a[t]+%[on]\n\t"
+        "sbrc %[lo], 0\n\t" "rcall 3b\n\t"
+        KQ_ST32("g", "%[ok1]")
         "ldi %[lo], 0\n\t"
         "std %a[t]+%[om], %[lo]\n\t" "std %a[t]+%[om]+1, %[lo]\n\t"
         "41:\n\t"
         "std %a[t]+%[osm], %[lo]\n\t"
-        "std %a[t]+%[on], %[f]\n\t"
         // ---- update P, each new value compared with the old one before it is stored
         "clr %[d]\n\t"
         KQ_POP32("x")  // P01p
@@ -311,7 +408,9 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_POP32("g")  // P11p
         // P11 = P11p - times_k1(P01p, K1)
         "rcall 4b\n\t"
-        KQ_OPG("sub", "sbc", "p")
+        "brts 1f\n\t" KQ_OPG("sub", "sbc", "p") "rjmp 2f\n\t"
+        "1:\n\t" KQ_OPG("add", "adc", "p")
+        "2:\n\t"
         KQ_CMPST("%[op00]+12")
         // P01 = P10 = P01p - mulw(P01p, K0)
         KQ_LD16("w", "%[ok0]")
@@ -328,21 +427,17 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_MOV32("g", "a")
         KQ_OPG("sub", "sbc", "p")
         KQ_CMPST("%[op00]")
-        // p_steady = no bit changed
+        // p_steady = no value changed
         "clr %[lo]\n\t" "tst %[d]\n\t" "brne .+2\n\t" "inc %[lo]\n\t"
         "std %a[t]+%[ops], %[lo]\n\t"
-        KQ_POP32("g") KQ_POP32("a")
-        // ---- state update
+        KQ_POP32("a") KQ_LD32("g", "%[ob]+4")
+        // ---- state update (g = rate)
         "50:\n\t"
-        // g = rate = new_rate - bias
-        KQ_LD32("x", "%[ob]")
-        KQ_OPG("sub", "sbc", "x")
-        KQ_ST32("g", "%[orate]")
         // x = times_dt(rate)
         KQ_MOV32("x", "g")
         "rcall 5b\n\t"
         // g = ang = angle + x, kept in p; g = y = new_angle - ang, kept in x; a = ang
-        KQ_LD32("g", "%[oa]")
+        KQ_LD32("g", "0")  // angle leads the object
         KQ_OPG("add", "adc", "x")
         KQ_MOV32("p", "g")
         KQ_MOV32("g", "a")
@@ -355,22 +450,24 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_R16
         KQ_MOV32("g", "a")
         KQ_OPG("add", "adc", "p")
-        KQ_ST32("g", "%[oa]")
+        KQ_ST32("g", "0")
+        KQ_MOV32("a", "g")  // the result (no reload after the block)
         // bias = bias + times_k1(y, K1)
         "rcall 4b\n\t"
         KQ_LD32("g", "%[ob]")
-        KQ_OPG("add", "adc", "p")
+        "brts 1f\n\t" KQ_OPG("add", "adc", "p") "rjmp 2f\n\t"
+        "1:\n\t" KQ_OPG("sub", "sbc", "p")
+        "2:\n\t"
         KQ_ST32("g", "%[ob]")
-        : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "=&r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
-          [z] "=&r"(z), [f] "=&r"(f), [d] "=&r"(d)
-        : [t] "b"(this), [oa] "n"(__builtin_offsetof(KalmanQ, angle)), [ob] "n"(__builtin_offsetof(KalmanQ, bias)),
-          [orate] "n"(__builtin_offsetof(KalmanQ, rate)), [od] "n"(__builtin_offsetof(KalmanQ, dt24)),
+        : [a] "+r"(new_angle), [g] "+r"(new_rate), [x] "+r"(x), [p] "=&r"(p), [w] "=&r"(w), [lo] "=&d"(lo),
+          [z] "=&r"(z), [d] "=&r"(d)
+        : [t] "b"(this), [ob] "n"(__builtin_offsetof(KalmanQ, bias)), [od] "n"(__builtin_offsetof(KalmanQ, dt24)),
           [odt] "n"(__builtin_offsetof(KalmanQ, dt_cached)),
           [op00] "n"(__builtin_offsetof(KalmanQ, P)), [oqa] "n"(__builtin_offsetof(KalmanQ, q_angle)), [or_] "n"(__builtin_offsetof(KalmanQ, r)),
           [oqb] "n"(__builtin_offsetof(KalmanQ, qb_dt)), [ok0] "n"(__builtin_offsetof(KalmanQ, K0)),
           [ok1] "n"(__builtin_offsetof(KalmanQ, K1)), [om] "n"(__builtin_offsetof(KalmanQ, k1_mag)),
           [on] "n"(__builtin_offsetof(KalmanQ, k1_neg)), [osm] "n"(__builtin_offsetof(KalmanQ, k1_small)),
-          [ops] "n"(__builtin_offsetof(KalmanQ, p_steady)), [cold] "i"(kq_cold), [scr] "i"(kq_scratch)
+          [ops] "n"(__builtin_offsetof(KalmanQ, p_steady)), [cold] "i"(kq_cold), [sdt] "i"(&KalmanQ::set_dt), [scr] "i"(kq_scratch)
         : "r0", "memory");
 #undef KQ_LD32
 #undef KQ_ST32
@@ -379,16 +476,15 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
 #undef KQ_MOV32
 #undef KQ_PUSH32
 #undef KQ_POP32
-#undef KQ_NEG32
 #undef KQ_OPG
 #undef KQ_R16
 #undef KQ_CMPST
-#undef KQ_DIVSTEP
 #undef KQ_DIVROUND
 #pragma GCC diagnostic pop
-    return angle;
+    return new_angle;  // the block leaves the new angle there
 #else
     using namespace fx;
+    if (dt != dt_cached) set_dt(this, dt);
     const uint16_t d24 = dt24;
     // once P has reached its fixed point, the same P and gains as the last update (~1,300 cycles less)
     if (!p_steady) update_covariance(dt, d24);
