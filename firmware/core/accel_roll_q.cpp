@@ -5,7 +5,7 @@ const double DEG_PER_G = 0.017453292519943295 / 9.80665;   // (pi/180) / g: see 
 const int16_t SEC_LIMIT_Q14 = 13107;  // 0.8 * 2^14 = 13107.2: SEC_PHI_LIMIT_RAD (round(0.8 * 2^28) / 2^14 rounds to it)
 }  // namespace
 
-AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), dt_us_cached(0), k_h_dt(0) { reset(); }
+AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), compensating(false), dt_us_cached(0), k_h_dt(0) { reset(); }
 
 void AccelRollQ::reset() {
     gx_prev = a_over_g = 0;
@@ -20,13 +20,25 @@ static int8_t set_gain(double v, double max, double scale, uint8_t q, int32_t* o
     return FX_OK;
 }
 
+__attribute__((noinline)) void AccelRollQ::update_compensating() { compensating = (k_yaw | k_h) != 0; }
+
 int8_t AccelRollQ::set_speed(double v) {
-    return set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
+    int8_t err = set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
+    update_compensating();
+    return err;
 }
 
 int8_t AccelRollQ::set_imu_height(double h) {
-    dt_us_cached = 0;  // k_h / dt is recomputed at the next update
-    return set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    int8_t err = set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    update_compensating();
+    if (!err && dt_us_cached) set_dt(dt_us_cached);  // k_h / dt follows k_h (0: no dt cached yet)
+    return err;
+}
+
+// once per change of the loop period: k_h / dt, Q28 (1/dt in Hz, Q8)
+__attribute__((noinline)) void AccelRollQ::set_dt(uint16_t dt_us) {
+    k_h_dt = fx::mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);
+    dt_us_cached = dt_us;
 }
 
 // round(x / 2^14) saturated to 16 bits (toward x's sign): a Q28 value (|x| < 2) as the Q14 factor of
@@ -83,15 +95,12 @@ int32_t AccelRollQ::update_compensated(int16_t ay, int16_t az, int32_t gx, int32
     int16_t x14 = q14_sat(phi_prev);
     if (x14 > SEC_LIMIT_Q14) x14 = SEC_LIMIT_Q14;
     if (x14 < -SEC_LIMIT_Q14) x14 = -SEC_LIMIT_Q14;
-    int32_t a = mulq<FXQ_RAD>(gz, k_yaw);                                  // deg/s Q22 x Q34 -> Q28
+    int32_t a = mulq28(gz, k_yaw);                                         // deg/s Q22 x Q34 -> Q28
     int16_t ax14 = q14_sat(prod16(q14_sat(a), x14));                       // A_yaw x, Q28 -> Q14
     a = add(a, prod16(ax14, x14) >> 1);                                    // Q28 (floor: < 4e-9)
     // roll acceleration h phi'' = k_h (gx - gx_prev) / dt
-    if (dt_us != dt_us_cached) {  // once per change of the loop period: k_h / dt, Q28
-        k_h_dt = mul(k_h, (int32_t)((256000000UL + dt_us / 2) / dt_us), 38 + 8 - FXQ_RAD);  // 1/dt: Hz, Q8
-        dt_us_cached = dt_us;
-    }
-    if (primed) a = add(a, mulq<FXQ_DEG>(sub(gx, gx_prev), k_h_dt));
+    if (dt_us != dt_us_cached) set_dt(dt_us);  // not prepared (set_loop_period) for this dt
+    if (primed) a = add(a, mulq22(sub(gx, gx_prev), k_h_dt));
     gx_prev = gx;
     primed = true;
     a_over_g = a;
