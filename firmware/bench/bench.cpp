@@ -122,6 +122,7 @@ static void kalman_steady(K& k, T dt, uint8_t which) {
 
 static __attribute__((noinline)) void run_fixed() {
     ControlStep cs;
+    cs.set_loop_period(1000);  // as the firmware does where it sets the loop rate: the first step computes no per-dt constant
     KalmanQ kq;
     FuzzyQ fq;
     PidQ pq;
@@ -143,7 +144,8 @@ static __attribute__((noinline)) void run_fixed() {
         {
             int32_t gz_q = (int32_t)in.noise * 4096L, phi_prev_q = fx::mul(kq.angle, 1199381129L, 30);
             volatile int32_t comp_q;
-            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(in.ay, in.az, fx::mul(in.gx, 8196502L, 8), gz_q, phi_prev_q, 1000));
+            int32_t gx_q = fx::mul(in.gx, 8196502L, 8);  // outside the measurement: not the stage's work
+            MEASURE(ST_ACCEL_COMP, 0, comp_q = arq.update(in.ay, in.az, gx_q, gz_q, phi_prev_q, 1000));
             (void)comp_q;
         }
         int32_t rate_q = fx::mul(in.gx, 8196502L, 8);
@@ -180,7 +182,7 @@ static void run_compensated(C& c, uint8_t which) {
     }
 }
 struct FixedComp : ControlStep {
-    void set_speed_height(double v, double h) { set_speed(v); set_imu_height(h); }
+    void set_speed_height(double v, double h) { set_speed(v); set_imu_height(h); set_loop_period(1000); }
 };
 struct FloatComp : ControlStepF {
     void set_speed_height(float v, float h) { speed = v; imu_height = h; }
@@ -211,6 +213,7 @@ static void run_all_rules(C& c, uint8_t which) {
 }
 static __attribute__((noinline)) void run_fixed_all_rules() {
     ControlStep c;
+    c.set_loop_period(1000);
     c.fuzzy.set_membership(FX_INPUT_E, 0.5, 0.2, 4.0);
     c.fuzzy.set_membership(FX_INPUT_DE, 0.5, 0.35, 4.0);
     run_all_rules(c, 0);
@@ -243,7 +246,8 @@ static __attribute__((noinline)) void run_float() {
         {
             float gz_f = in.noise * (1.0f / 1024.0f), phi_prev_f = kf.angle * 0.017453292f;
             volatile float comp_f;
-            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(in.ay, in.az, in.gx * (1.0f / 131.0f), gz_f, phi_prev_f, 0.001f));
+            float gx_f = in.gx * (1.0f / 131.0f);
+            MEASURE(ST_ACCEL_COMP, 1, comp_f = accel_comp_f(in.ay, in.az, gx_f, gz_f, phi_prev_f, 0.001f));
             (void)comp_f;
         }
         float rate_f = in.gx * (1.0f / 131.0f);

@@ -69,6 +69,7 @@ void ControlStep::set_dt(uint16_t dt_us) {
 int8_t ControlStep::set_loop_period(uint16_t dt_us) {
     if (dt_us == 0) return FX_ERR_RANGE;
     set_dt(dt_us);
+    kalman.prepare_dt(dt_q);
     pid.set_dt(dt_q);
     accel.set_dt(dt_us);
     return FX_OK;

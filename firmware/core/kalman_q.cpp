@@ -36,7 +36,9 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
     // variance would make S = P00 + r vanish
     if (!(qa > 0.0 && qa <= 1.0 && qb > 0.0 && qb <= 1.0 && rm > 1e-6 && rm <= 1.0)) return FX_ERR_RANGE;
     q_angle = a; q_bias = b; r = c;
-    dt_cached = -1;
+    // the per-dt constants follow the parameters (q_bias*dt): recomputed now for a prepared loop period,
+    // so that its first update stays cheap (the firmware sets the parameters after the loop rate)
+    if (dt_cached != -1) set_dt(this, dt_cached);
     return FX_OK;
 }
 

@@ -13,6 +13,9 @@ public:
     int8_t set_params(double q_angle, double q_bias, double r_measure);
     // one predict + update. new_angle, new_rate in FXQ_DEG, dt in FXQ_DT (s). Returns the angle.
     int32_t update(int32_t new_angle_deg_q, int32_t new_rate_dps_q, int32_t dt_q);
+    // the per-dt constants ahead of the first update at that dt (ControlStep::set_loop_period): the same
+    // bits as computing them in update(), without their cost in the first step
+    void prepare_dt(int32_t dt_q) { if (dt_q != dt_cached) set_dt(this, dt_q); }
 
     int32_t angle, bias, rate;   // FXQ_DEG
     int32_t P[2][2];             // FXQ_P; P[1][0] == P[0][1] (symmetric, updated once)

@@ -120,12 +120,16 @@ def format_table(res: dict) -> str:
     rows = [f"{'stage':<26}{'fixed':>8}{'float':>8}   (cycles at 16 MHz, worst of a 400-step run)"]
     for k, v in res.items():
         rows.append(f"{k:<26}{v['fixed']:>8}{v['float']:>8}")
-    # the budget holds for every step: an outer tick's fuzzy work runs on the steps after it
-    fx = max(res["control_step"]["fixed"], res.get("control_step_inner", {"fixed": 0})["fixed"])
+    # the budget holds for every step: an outer tick's fuzzy work runs on the steps after it; the first
+    # step counts too (the bench prepares the loop period as the firmware does), and so does the fuzzy
+    # tick's worst case (all 9 rules firing)
+    budget_stages = [k for k in ("control_step", "control_step_inner", "control_step_first", "control_step_all_rules")
+                     if k in res]
+    fx = max(res[k]["fixed"] for k in budget_stages)
     rows.append(f"budget for every control step (fixed): {BUDGET_CYCLES} -> "
-                f"{'OK' if fx <= BUDGET_CYCLES else 'OVER'} (worst {fx}, {fx / 16:.0f} us)")
-    variants = {"control_step_compensated": "with the compensated accelerometer roll (speed, IMU height set)",
-                "control_step_all_rules": "with all 9 rules firing (the fuzzy tick's worst case)"}
+                f"{'OK' if fx <= BUDGET_CYCLES else 'OVER'} (worst {fx}, {fx / 16:.0f} us, over "
+                f"{', '.join(budget_stages)})")
+    variants = {"control_step_compensated": "with the compensated accelerometer roll (speed, IMU height set)"}
     for stage, what in variants.items():
         if stage in res:
             fc = res[stage]["fixed"]

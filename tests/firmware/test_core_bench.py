@@ -6,11 +6,13 @@ import pytest
 from bikectl import bench_cycles
 from bikectl.errors import BikectlError
 
-# What the core guarantees today (docs/fixed_point.md): every step of the 400-step run, outer tick or
-# not, within 500 us at 16 MHz (half of a 1 kHz period, a quarter of the bike firmware's 2 ms); the
-# first step (filter seed, cached per-dt constants) within 1 ms.
-STEP_CYCLES_MAX = 8000
-FIRST_STEP_CYCLES_MAX = 16000
+# Issue 3's budget holds for every step of the 400-step runs (bench_cycles.BUDGET_CYCLES = 4,000 cycles,
+# 250 us at 16 MHz): outer tick or not, the first one (the bench prepares the loop period as the firmware
+# does: ControlStep::set_loop_period), and the fuzzy tick's worst case (all 9 rules firing). The step with
+# the compensated accelerometer roll (speed and IMU height set) is over it (docs/fixed_point.md): its
+# ceiling is measured + ~15 %, within 375 us, so that a 1 kHz loop keeps 60 % of its period.
+BUDGET_STAGES = ("control_step", "control_step_inner", "control_step_first", "control_step_all_rules")
+COMPENSATED_STEP_CYCLES_MAX = 6000
 # per-stage ceilings, measured + about 20 %: a slow path taken by mistake shows here (a negative Kalman
 # gain once went to the 32x32 fallback because -0xFFFF is an unsigned 1 with the AVR's 16-bit int)
 STAGE_CYCLES_MAX = {"accel_roll": 520, "kalman": 1500, "pid": 650, "kalman_steady": 480}
@@ -29,12 +31,10 @@ def test_every_stage_reported_for_fixed_and_float(cycles):
 
 
 @pytest.mark.vuno
-def test_every_step_within_500_us(cycles):
-    for stage in ("control_step", "control_step_inner"):
-        assert cycles[stage]["fixed"] <= STEP_CYCLES_MAX, (stage, cycles[stage])
-    assert cycles["control_step_first"]["fixed"] <= FIRST_STEP_CYCLES_MAX, cycles["control_step_first"]
+def test_compensated_step_within_its_ceiling_and_far_below_float(cycles):
+    assert cycles["control_step_compensated"]["fixed"] <= COMPENSATED_STEP_CYCLES_MAX, cycles["control_step_compensated"]
     # and well below the float build of the same step
-    assert cycles["control_step"]["fixed"] * 5 < cycles["control_step"]["float"]
+    assert cycles["control_step"]["fixed"] * 10 < cycles["control_step"]["float"]
 
 
 @pytest.mark.vuno
@@ -46,8 +46,8 @@ def test_stages_within_their_ceilings(cycles):
 @pytest.mark.vuno
 def test_control_step_within_budget(cycles):
     # issue 3's budget, for every step: the outer tick's work is spread over the steps that follow it
-    assert cycles["control_step"]["fixed"] <= bench_cycles.BUDGET_CYCLES
-    assert cycles["control_step_inner"]["fixed"] <= bench_cycles.BUDGET_CYCLES
+    for stage in BUDGET_STAGES:
+        assert cycles[stage]["fixed"] <= bench_cycles.BUDGET_CYCLES, (stage, cycles[stage])
 
 
 def test_a_run_whose_stack_reached_its_data_is_rejected():
