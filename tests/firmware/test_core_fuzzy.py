@@ -1,15 +1,15 @@
 """FuzzyQ (critic neuro-fuzzy and fixed FIS) against hil_sim.control.fuzzy, step by step."""
 import math
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from bikectl import bench_cycles
 from hil_sim import fixed_core as fc
 from hil_sim.control import fuzzy as ref
+
+from avr_and_host import CORE, run_on_avr_and_host
 
 
 def test_default_consequents_match_reference(fxlib):
@@ -106,19 +106,9 @@ def test_avr_tick_matches_host_bit_for_bit(tmp_path):
     # ticks (default, narrow and wide memberships; inputs up to the Q limits; a_max on; critic gains at
     # 100 with consequents near the Q limits: the saturating sums) must print the same delta_ref, r and
     # hash of the consequents and weights
-    core, bench = fc.CORE_DIR, fc.CORE_DIR.parent / "bench"
     prog = Path(__file__).parent / "fixtures" / "fuzzy_vectors.cpp"
-    srcs = [str(core / "fuzzy_q.cpp"), str(core / "fixed.cpp"), str(core / "tables.cpp"), str(prog)]
-    elf = tmp_path / "fuzzy_vectors.elf"
-    subprocess.run(["avr-g++", "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-Werror", "-ffunction-sections",
-                    "-fdata-sections", "-Wl,--gc-sections", "-I", str(core), "-I", str(bench), *srcs, "-o", str(elf)],
-                   check=True)
-    avr = [s for s in bench_cycles.run_simavr(elf) if s.startswith("fz ")]
-    exe = tmp_path / "fuzzy_vectors_host"
-    subprocess.run(["g++", "-std=gnu++11", "-O2", "-Wall", "-Werror", "-I", str(core), "-I", str(bench), *srcs,
-                    "-o", str(exe)], check=True)
-    host = [s for s in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
-            if s.startswith("fz ")]
+    avr, host = run_on_avr_and_host(tmp_path, prog, [CORE / "fuzzy_q.cpp", CORE / "fixed.cpp", CORE / "tables.cpp"],
+                                    ("fz ",))
     assert len(host) == 3 * 4 * 60
     assert avr == host
     # the ticks reach both limits of delta_ref (0.6 rad) and vary

@@ -1,17 +1,15 @@
 """KalmanQ and the accelerometer roll against the double reference, step by step."""
 import math
-import subprocess
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from bikectl import bench_cycles
 from hil_sim import fixed_core as fc
 from hil_sim.control.kalman import KalmanRoll
 
-CORE = fc.CORE_DIR
-BENCH = CORE.parent / "bench"
+from avr_and_host import CORE, run_on_avr_and_host
+
 
 
 def test_roll_within_0p01_deg_over_60s_noisy_run(fxlib):
@@ -165,15 +163,7 @@ int main() {
 def test_avr_update_matches_the_portable_form_bit_for_bit(tmp_path):
     src = tmp_path / "kalman_vectors.cpp"
     src.write_text(KALMAN_VECTORS)
-    srcs = [*map(str, sorted(CORE.glob("*.cpp"))), str(src)]
-    inc = ["-I", str(CORE), "-I", str(BENCH)]
-    elf = tmp_path / "kalman_vectors.elf"
-    subprocess.run(["avr-g++", "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-Werror", "-ffunction-sections",
-                    "-fdata-sections", "-Wl,--gc-sections", *inc, *srcs, "-o", str(elf), "-lm"], check=True)
-    avr = [s for s in bench_cycles.run_simavr(elf) if s.startswith(("seg", "k0max", "done"))]
-    host_exe = tmp_path / "kalman_vectors_host"
-    subprocess.run(["g++", "-std=gnu++11", "-O2", *inc, *srcs, "-o", str(host_exe)], check=True)
-    host = subprocess.run([str(host_exe)], capture_output=True, text=True, check=True).stdout.splitlines()
+    avr, host = run_on_avr_and_host(tmp_path, src, sorted(CORE.glob("*.cpp")), ("seg", "k0max", "done"))
     assert len(host) == 15 and host[-1] == "done"
     assert int(host[3].split()[4]) > 0  # the |K1| >= 1 case was reached
     assert int(host[-2].split()[1]) > 65000  # K0 near its cap (the AVR refines the last K0: no overflow)

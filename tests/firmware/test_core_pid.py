@@ -1,15 +1,15 @@
 """PidQ against hil_sim.control.pid.PID, step by step."""
 import math
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from bikectl import bench_cycles
 from hil_sim import fixed_core as fc
 from hil_sim.control.pid import PID
+
+from avr_and_host import CORE, run_on_avr_and_host
 
 
 @pytest.mark.parametrize("gains,lim", [((300, 100, 200), 2.5), ((40, 1, 0.01), 800.0), ((40, 0.001, 1), 800.0)])
@@ -57,19 +57,9 @@ def test_error_beyond_q28_saturates_on_the_right_side(fxlib):
 def test_avr_update_matches_host_bit_for_bit(tmp_path):
     # the AVR's update is asm (pid_q.cpp), the host's C: the same vectors (edge values, every gain
     # extreme, dt 0 and 16 us..60 ms, manual/auto) must print the same outputs and integrals
-    core, bench = fc.CORE_DIR, fc.CORE_DIR.parent / "bench"
     prog = Path(__file__).parent / "fixtures" / "pid_vectors.cpp"
-    srcs = [str(core / "pid_q.cpp"), str(core / "fixed.cpp"), str(core / "tables.cpp"), str(prog)]
-    elf = tmp_path / "pid_vectors.elf"
-    subprocess.run(["avr-g++", "-std=gnu++11", "-mmcu=atmega328p", "-Os", "-Wall", "-Werror", "-ffunction-sections",
-                    "-fdata-sections", "-Wl,--gc-sections", "-I", str(core), "-I", str(bench), *srcs, "-o", str(elf)],
-                   check=True)
-    avr = [s for s in bench_cycles.run_simavr(elf) if s.startswith("pid ")]
-    exe = tmp_path / "pid_vectors_host"
-    subprocess.run(["g++", "-std=gnu++11", "-O2", "-Wall", "-Werror", "-I", str(core), "-I", str(bench), *srcs,
-                    "-o", str(exe)], check=True)
-    host = [s for s in subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.splitlines()
-            if s.startswith("pid ")]
+    avr, host = run_on_avr_and_host(tmp_path, prog, [CORE / "pid_q.cpp", CORE / "fixed.cpp", CORE / "tables.cpp"],
+                                    ("pid ",))
     assert len(host) == 6 * 5 * (11 * 11 + 40)
     assert avr == host
     # the vectors reach both saturations of the output
