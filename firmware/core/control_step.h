@@ -23,9 +23,9 @@ public:
     int8_t set_speed(double v_mps);            // forward speed, [0, 20] m/s (live)
     int8_t set_imu_height(double h_m);         // IMU height above the ground, [0, 2] m
     // The loop period ahead, 1..65535 us: every constant the step caches per dt (its FXQ_DT dt, the
-    // Kalman's q_bias*dt and Q24 dt, the PID's ki*dt and kd/dt, the compensated roll's k_h/dt) is computed here, so that a step at dt_us
-    // computes none of them (the first one included); a step at another dt recomputes them. Kept
-    // across reset() and the gain setters. FX_ERR_RANGE for 0.
+    // Kalman's q_bias*dt and Q24 dt, the PID's ki*dt and kd/dt, the compensated roll's k_h/dt) is
+    // computed here, so that a step at dt_us computes none of them (the first one included); a step
+    // at another dt recomputes them. Kept across reset() and the gain setters. FX_ERR_RANGE for 0.
     int8_t set_loop_period(uint16_t dt_us);
 
     // ay, az: accelerometer Y (left), Z (up); gx: gyro X (forward) = roll rate; enc: steering counts;
