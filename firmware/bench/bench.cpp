@@ -165,12 +165,15 @@ static __attribute__((noinline)) void run_fixed() {
     kalman_steady(kq, (int32_t)2147484L, 0);
 }
 
-// The whole step as a bike runs it: the accelerometer roll compensated for the lateral acceleration
-// (speed 10 km/h, IMU 0.4 m high, a small yaw rate), worst of every step but the first (outer tick
-// or not). Its own pass, so that its objects reuse the RAM of the others.
+// Two more whole-step rows, each its own pass (its objects reuse the RAM of the others), worst of every
+// step but the first (outer tick or not); the yaw rate gz is read only when the compensation is on:
+// - control_step_compensated: as a bike runs it, the accelerometer roll compensated for the lateral
+//   acceleration (speed 10 km/h, IMU 0.4 m high, a small yaw rate);
+// - control_step_all_rules: the fuzzy tick's worst case, memberships so wide (slope 0.5, sigma 4 rad:
+//   the setters' limits) that all 9 rules fire on every tick, so that no zero-weight rule is skipped in
+//   the critic update or the inference.
 template <class C>
-static void run_compensated(C& c, uint8_t which) {
-    c.set_speed_height(2.778, 0.4);
+static void run_whole_steps(C& c, uint8_t stage, uint8_t which) {
     uint32_t lcg = 12345;
     Inputs in;
     for (uint16_t i = 0; i < 400; ++i) {
@@ -178,51 +181,35 @@ static void run_compensated(C& c, uint8_t which) {
         first = false;
         int16_t gz = (int16_t)(in.noise / 4);
         if (i == 0) c.step(in.ay, in.az, in.gx, gz, in.enc, 1000);
-        else MEASURE(ST_STEP_COMP, which, c.step(in.ay, in.az, in.gx, gz, in.enc, 1000));
+        else MEASURE(stage, which, c.step(in.ay, in.az, in.gx, gz, in.enc, 1000));
     }
 }
-struct FixedComp : ControlStep {
-    void set_speed_height(double v, double h) { set_speed(v); set_imu_height(h); set_loop_period(1000); }
-};
-struct FloatComp : ControlStepF {
-    void set_speed_height(float v, float h) { speed = v; imu_height = h; }
-};
 static __attribute__((noinline)) void run_fixed_compensated() {
-    FixedComp c;
-    run_compensated(c, 0);
+    ControlStep c;
+    c.set_speed(2.778);
+    c.set_imu_height(0.4);
+    c.set_loop_period(1000);
+    run_whole_steps(c, ST_STEP_COMP, 0);
 }
 static __attribute__((noinline)) void run_float_compensated() {
-    FloatComp c;
+    ControlStepF c;
     c.init();
-    run_compensated(c, 1);
-}
-
-// The fuzzy tick's worst case: memberships so wide (slope 0.5, sigma 4 rad: the setters' limits) that
-// all 9 rules fire on every tick, so that no zero-weight rule is skipped in the critic update or the
-// inference. Worst of every step but the first.
-template <class C>
-static void run_all_rules(C& c, uint8_t which) {
-    uint32_t lcg = 12345;
-    Inputs in;
-    for (uint16_t i = 0; i < 400; ++i) {
-        make_inputs(i, &lcg, &in);
-        first = false;
-        if (i == 0) c.step(in.ay, in.az, in.gx, in.enc, 1000);
-        else MEASURE(ST_STEP_ALL, which, c.step(in.ay, in.az, in.gx, in.enc, 1000));
-    }
+    c.speed = 2.778f;
+    c.imu_height = 0.4f;
+    run_whole_steps(c, ST_STEP_COMP, 1);
 }
 static __attribute__((noinline)) void run_fixed_all_rules() {
     ControlStep c;
     c.set_loop_period(1000);
     c.fuzzy.set_membership(FX_INPUT_E, 0.5, 0.2, 4.0);
     c.fuzzy.set_membership(FX_INPUT_DE, 0.5, 0.35, 4.0);
-    run_all_rules(c, 0);
+    run_whole_steps(c, ST_STEP_ALL, 0);
 }
 static __attribute__((noinline)) void run_float_all_rules() {
     ControlStepF c;
     c.init();
     for (uint8_t k = 0; k < 2; ++k) { c.fuzzy.slope[k] = 0.5f; c.fuzzy.sigma[k] = 4.0f; }
-    run_all_rules(c, 1);
+    run_whole_steps(c, ST_STEP_ALL, 1);
 }
 
 static __attribute__((noinline)) void run_float() {
