@@ -65,13 +65,18 @@ class ControllerConfig:
     accel_compensation: str = "full"
     speed_mps: Optional[float] = None     # the firmware's speed parameter; None: the scenario's speed
     imu_height_m: Optional[float] = None  # the firmware's IMU height parameter; None: the bike's
+    # "paper": the paper's controller exactly; "lowspeed": our low-speed extension (hil_sim.control.fuzzy,
+    # docs/controllers.md section 9; the same as "paper" at and above 10 km/h). None: "paper" with the
+    # ideal actuator (the paper's simulations), "lowspeed" in motor mode (the bench and the firmware).
+    controller_form: Optional[str] = None
 
     def resolved(self, actuator: str) -> "ControllerConfig":
         sim = actuator == "ideal"
         defaults = dict(k1=0.002 if sim else 0.02, k2=0.02 if sim else 0.3, eta=1.0,
                         pid_kp=300.0 if sim else 40.0, pid_ki=100.0 if sim else 0.001,
                         pid_kd=200.0 if sim else 1.0,
-                        consequents=[list(r) for r in (DEFAULT_CONSEQUENTS if sim else BENCH_CONSEQUENTS)])
+                        consequents=[list(r) for r in (DEFAULT_CONSEQUENTS if sim else BENCH_CONSEQUENTS)],
+                        controller_form="paper" if sim else "lowspeed")
         return replace(self, **{k: (getattr(self, k) if getattr(self, k) is not None else v)
                                 for k, v in defaults.items()})
 
@@ -101,13 +106,22 @@ class RunResult:
     final_consequents: Optional[np.ndarray] = None
 
 
-def make_outer_controller(name: str, cfg: ControllerConfig):
+def make_outer_controller(name: str, cfg: ControllerConfig, speed_mps: float = 10 / 3.6):
+    """The critic or the fixed FIS of `cfg` (same table, form and schedule for both: a fair comparison);
+    `speed_mps` is the speed the low-speed form's schedule uses (the firmware's speed_mps)."""
     cons = np.array(cfg.consequents if cfg.consequents is not None else DEFAULT_CONSEQUENTS, dtype=float)
+    form = dict(form=cfg.controller_form or "paper", speed_mps=speed_mps, outer_period_s=cfg.outer_period_s)
     if name == "critic":
-        return CriticNeuroFuzzy(consequents=cons, k1=cfg.k1, k2=cfg.k2, eta=cfg.eta, delta_max_rad=cfg.delta_max_rad)
+        return CriticNeuroFuzzy(consequents=cons, k1=cfg.k1, k2=cfg.k2, eta=cfg.eta, delta_max_rad=cfg.delta_max_rad,
+                                **form)
     if name == "fis":
-        return FixedFIS(consequents=cons, delta_max_rad=cfg.delta_max_rad)
+        return FixedFIS(consequents=cons, delta_max_rad=cfg.delta_max_rad, **form)
     raise ValueError(f"not a fuzzy controller: {name}")
+
+
+def schedule_speed_mps(cfg: ControllerConfig, sc: Scenario) -> float:
+    """The speed the firmware is told (speed_mps): the config's, else the scenario's initial speed."""
+    return cfg.speed_mps if cfg.speed_mps is not None else sc.speed_mps
 
 
 def run_scenario(sc: Scenario, controller: Optional[str] = None, cfg: Optional[ControllerConfig] = None,
@@ -160,7 +174,8 @@ def _run_ideal(sc, cfg, bike, plant, rng, outer_factory):
         lqr = _lqr_for(bike, sc.speed_mps, T)
         lqr_speed = sc.speed_mps
     else:
-        outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg)
+        outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg,
+                                                                               schedule_speed_mps(cfg, sc))
     log = _Log()
     delta_ref = 0.0
     torque = 0.0
@@ -177,7 +192,7 @@ def _run_ideal(sc, cfg, bike, plant, rng, outer_factory):
             state = np.array([plant.phi_rad, plant.delta_rad, plant.phi_dot_rad_s, plant.delta_dot_rad_s])
             torque_cmd = lqr.step(state, phi_ref)
         else:
-            new_ref = outer.step(phi_ref, plant.phi_rad)
+            new_ref = outer.step(phi_ref, plant.phi_rad, plant.phi_dot_rad_s, plant.delta_rad)
             r = getattr(outer, "r", 0.0)
             if cfg.pid_derivative == "error" and new_ref != delta_ref:
                 # Derivative on the error of a reference held between ticks: each jump of delta_ref is an
@@ -303,7 +318,9 @@ class FirmwareTwin:
         delta = encoder_count / self.counts_per_rad
         phase = self.tick % self.decimation
         if phase == 0:
-            self._pending_delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad)
+            # the outer tick samples roll, roll rate (the filter's, bias removed) and steering angle together
+            self._pending_delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad,
+                                                      self.kalman.rate_dps * DEG, delta)
         if self._pending_delta_ref is not None and phase == self.outer_latency:
             self.delta_ref, self._pending_delta_ref = self._pending_delta_ref, None
         self.tick += 1
@@ -333,9 +350,10 @@ def _run_motor(sc, cfg, bike, plant, rng, outer_factory, twin_factory=None):
     motor = DCMotor(supply_V=cfg.supply_V)
     imu = MPU6050Model(rng=rng, noise_scale=sc.sensor_noise_scale)
     enc = QuadratureEncoder()
-    outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg)
+    outer = outer_factory(cfg) if outer_factory else make_outer_controller(sc.controller, cfg,
+                                                                           schedule_speed_mps(cfg, sc))
     twin = (twin_factory or FirmwareTwin)(cfg, outer, enc.counts_per_rad,
-                                          speed_mps=cfg.speed_mps if cfg.speed_mps is not None else sc.speed_mps,
+                                          speed_mps=schedule_speed_mps(cfg, sc),
                                           imu_height_m=(cfg.imu_height_m if cfg.imu_height_m is not None
                                                         else bike.imu_height_m))
     held_start(twin, imu, plant, enc, sc, dt)

@@ -290,6 +290,9 @@ def scenario_from_dict(data: dict, where: str = "scenario") -> Scenario:
                 params[key] = _expect(w, key, value, str, choices=("error", "measurement"))
             elif key == "accel_compensation":
                 params[key] = _expect(w, key, value, str, choices=("full", "yaw", "none"))
+            elif key == "controller_form":
+                from .control.fuzzy import CONTROLLER_FORMS
+                params[key] = _expect(w, key, value, str, choices=CONTROLLER_FORMS)
             else:
                 params[key] = _expect(w, key, value, float)
         kw["controller_params"] = params

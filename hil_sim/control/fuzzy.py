@@ -9,6 +9,17 @@ Rule j = 3*i_e + i_de with i in (N=0, Z=1, P=2); product t-norm (eq 8, 10); norm
 (eq 9, layer 3 of Fig 2); consequents c_j = a0j + a1j e + a2j de (eq 11); u = sum wn_j c_j (eq 19).
 The critic (eq 15) r = k1 e + k2 de tunes all 27 consequents by eq 20-24, with the plant-gradient
 sign ``PLANT_GRADIENT_SIGN`` (eq 17) that the paper leaves at +1 but is -1 for this plant.
+
+Two forms (``form``): ``"paper"`` is the paper's controller exactly (the default). ``"lowspeed"`` is OUR
+EXTENSION for the bench at low speed (docs/controllers.md, section 9): the same 9 rules, Table I
+memberships on the same (e, de) and the same critic update (eq 20-24), plus a speed schedule
+(``lowspeed_schedule``) that (1) adds the measured steering angle to the output,
+``delta_ref = k_delta(v) delta + u`` (the fuzzy output becomes the steering *change* it asks for), (2)
+scales the consequents' inputs, ``c_j = a0j + a1j g_e(v) e + a2j g_de(v) de``, and (3) below the last
+knot takes de from the gyro, ``de = (phi_ref(k) - phi_ref(k-1)) - T phi'``, instead of the difference of
+two filtered rolls, and (4) there leaves a0 where it is (the critic tunes a1, a2: with the steering angle
+fed back the steer integrates u, so a0 would be integral action on a steering *rate*). At and above the
+last knot (10 km/h) the schedule is (0, 1, 1, inactive): the paper's controller, bit for bit.
 """
 import math
 from dataclasses import dataclass
@@ -40,6 +51,65 @@ DESIGN_OUTER_PERIOD_S = 0.01
 # Default steering-reference limit (rad): 0.6 rad = 34 deg, inside a bicycle's fork stops and far
 # above what balancing from -15 deg needs.
 DEFAULT_DELTA_MAX_RAD = 0.6
+
+# The two forms of the controller. "paper": the paper's, exactly. "lowspeed": our extension (module
+# docstring; docs/controllers.md, section 9).
+CONTROLLER_FORMS = ("paper", "lowspeed")
+
+
+@dataclass(frozen=True)
+class ScheduleKnot:
+    """One operating point of the low-speed extension's speed schedule (ours, not the paper's).
+
+    steer_feedback: k_delta of delta_ref = k_delta delta + u (0: the paper's position output; 1: u is the
+    steering change the fuzzy output asks for; > 1 below about 4 km/h, where steering into the lean no
+    longer holds the bike up statically). e_gain, de_gain: g_e, g_de, the factors on the consequents'
+    inputs (1, 1: the table as it is). The table is the bench table (BENCH_CONSEQUENTS: kp 2 rad/rad,
+    kd 0.08 s), so at a knot the proportional gain is 2 g_e and the derivative time 0.08 g_de s."""
+
+    speed_kmh: float
+    steer_feedback: float
+    e_gain: float
+    de_gain: float
+
+
+# Knots of the schedule, measured on the bench model (DC motor, MPU6050 + Kalman, held start): at each
+# speed the gains that balance from the largest start against the recoverable envelope with a quiet motor
+# at rest (docs/controllers.md, section 9, "The schedule"). Linear in speed between knots, the end knots'
+# values outside. The last knot is the paper's controller: at and above LOWSPEED_PAPER_FROM_KMH the
+# extension changes nothing.
+LOWSPEED_SCHEDULE = (
+    ScheduleKnot(3.0, 1.2, 2.5, 6.25),
+    ScheduleKnot(4.0, 1.0, 2.0, 10.0),
+    ScheduleKnot(5.0, 1.0, 1.5, 10.0),
+    ScheduleKnot(6.0, 1.0, 1.0, 10.0),
+    ScheduleKnot(7.0, 1.0, 0.75, 10.0),
+    ScheduleKnot(8.0, 1.0, 0.5, 10.0),
+    ScheduleKnot(9.0, 1.0, 0.5, 6.25),
+    ScheduleKnot(10.0, 0.0, 1.0, 1.0),
+)
+LOWSPEED_PAPER_FROM_KMH = LOWSPEED_SCHEDULE[-1].speed_kmh
+
+
+def lowspeed_schedule(speed_mps, knots=None):
+    """(k_delta, g_e, g_de, active) of the low-speed extension at ``speed_mps``: linear interpolation
+    between knots (speed in km/h; default LOWSPEED_SCHEDULE), the end knots' values outside; ``active``
+    (de from the gyro, a0 not tuned) below the last knot."""
+    knots = knots or LOWSPEED_SCHEDULE
+    v = _non_negative("speed_mps", speed_mps) * 3.6
+    if v <= knots[0].speed_kmh:
+        k = knots[0]
+        return k.steer_feedback, k.e_gain, k.de_gain, len(knots) > 1
+    if v >= knots[-1].speed_kmh:
+        k = knots[-1]
+        return k.steer_feedback, k.e_gain, k.de_gain, False
+    for lo, hi in zip(knots, knots[1:]):
+        if v <= hi.speed_kmh:
+            f = (v - lo.speed_kmh) / (hi.speed_kmh - lo.speed_kmh)
+            mix = lambda a, b: a + f * (b - a)
+            return (mix(lo.steer_feedback, hi.steer_feedback), mix(lo.e_gain, hi.e_gain),
+                    mix(lo.de_gain, hi.de_gain), True)
+    raise AssertionError("unreachable")
 
 
 @dataclass(frozen=True)
@@ -97,11 +167,14 @@ def normalize(w):
     return np.asarray(w, dtype=float) / s
 
 
-def infer(e, de, consequents, e_params=DEFAULT_E_MEMBERSHIP, de_params=DEFAULT_DE_MEMBERSHIP):
-    """TSK output (eq 19) before any clamp: returns ``(u, wn)``."""
+def infer(e, de, consequents, e_params=DEFAULT_E_MEMBERSHIP, de_params=DEFAULT_DE_MEMBERSHIP,
+          e_gain=1.0, de_gain=1.0):
+    """TSK output (eq 19) before any clamp: returns ``(u, wn)``. The memberships see (e, de); the
+    consequents see (e_gain e, de_gain de) (both gains 1 in the paper's form; the low-speed extension's
+    schedule sets them)."""
     wn = normalize(rule_weights(e, de, e_params, de_params))
     a = np.asarray(consequents, dtype=float)
-    c = a[:, 0] + a[:, 1] * e + a[:, 2] * de
+    c = a[:, 0] + a[:, 1] * (e_gain * e) + a[:, 2] * (de_gain * de)
     return float(wn @ c), wn
 
 
@@ -163,11 +236,17 @@ class FixedFIS:
     """The paper's baseline "Fuzzy FIS": the 9-rule TSK controller with fixed consequents."""
 
     def __init__(self, consequents=DEFAULT_CONSEQUENTS, e_membership=DEFAULT_E_MEMBERSHIP,
-                 de_membership=DEFAULT_DE_MEMBERSHIP, delta_max_rad=DEFAULT_DELTA_MAX_RAD):
+                 de_membership=DEFAULT_DE_MEMBERSHIP, delta_max_rad=DEFAULT_DELTA_MAX_RAD, form="paper",
+                 speed_mps=10 / 3.6, outer_period_s=DESIGN_OUTER_PERIOD_S):
+        if form not in CONTROLLER_FORMS:
+            raise ParameterError(f"form must be one of {', '.join(CONTROLLER_FORMS)}, got {form!r}")
         self._initial = _check_consequents(consequents)
         self._e_params = _check_membership("e_membership", e_membership)
         self._de_params = _check_membership("de_membership", de_membership)
         self._delta_max = _positive("delta_max_rad", delta_max_rad)
+        self._period = _positive("outer_period_s", outer_period_s)
+        self._form = form
+        self.speed_mps = speed_mps
         self.reset()
 
     # --- state --------------------------------------------------------------------------------
@@ -181,6 +260,7 @@ class FixedFIS:
         self._u = 0.0
         self._delta_ref = 0.0
         self._wn = np.full(9, 1.0 / 9.0)
+        self._phi_ref_prev = 0.0
 
     @property
     def consequents(self):
@@ -233,6 +313,28 @@ class FixedFIS:
 
     # --- parameters (validated before anything is stored) ------------------------------------
     @property
+    def form(self):
+        """"paper" (the paper's controller) or "lowspeed" (our extension, module docstring)."""
+        return self._form
+
+    @property
+    def speed_mps(self):
+        """The forward speed the low-speed extension's schedule uses (the firmware's speed_mps)."""
+        return self._speed
+
+    @speed_mps.setter
+    def speed_mps(self, value):
+        v = _non_negative("speed_mps", value)
+        sched = lowspeed_schedule(v) if self._form == "lowspeed" else (0.0, 1.0, 1.0, False)
+        self._speed = v
+        self._k_delta, self._e_gain, self._de_gain, self._active = sched
+
+    @property
+    def schedule(self):
+        """(k_delta, g_e, g_de, active) in force: (0, 1, 1, False) in the paper's form."""
+        return self._k_delta, self._e_gain, self._de_gain, self._active
+
+    @property
     def delta_max_rad(self):
         return self._delta_max
 
@@ -257,23 +359,38 @@ class FixedFIS:
         self._de_params = _check_membership("de_membership", params)
 
     # --- one outer tick -----------------------------------------------------------------------
-    def _errors(self, phi_ref_rad, phi_rad):
+    def _errors(self, phi_ref_rad, phi_rad, roll_rate_rad_s):
         phi_ref = _finite("phi_ref_rad", phi_ref_rad)
         phi = _finite("phi_rad", phi_rad)
         e = phi_ref - phi
-        de = e - self._e if self._k > 0 else 0.0
+        if self._active:
+            # the extension below its last knot: the error's change over the tick from the reference's
+            # change and the gyro's roll rate (quiet), not from two filtered rolls (their accelerometer
+            # noise, differenced, made the motor chatter at the extension's derivative gains)
+            rate = _finite("roll_rate_rad_s", roll_rate_rad_s)
+            de = (phi_ref - self._phi_ref_prev) - self._period * rate if self._k > 0 else 0.0
+        else:
+            de = e - self._e if self._k > 0 else 0.0
+        self._phi_ref_prev = phi_ref
         return e, de
 
     def _adapt(self, e, de):
         """Hook for the critic; the fixed FIS does not learn."""
 
-    def step(self, phi_ref_rad, phi_rad):
-        """One outer tick: returns delta_ref (rad), clamped to +-delta_max_rad."""
-        e, de = self._errors(phi_ref_rad, phi_rad)
+    def step(self, phi_ref_rad, phi_rad, roll_rate_rad_s=None, delta_rad=None):
+        """One outer tick: returns delta_ref (rad), clamped to +-delta_max_rad.
+
+        The low-speed extension also needs the roll rate (rad/s, bias removed: the Kalman filter's
+        rate) and the measured steering angle (rad) of the tick; the paper's form ignores them."""
+        if self._form == "lowspeed" and (roll_rate_rad_s is None or delta_rad is None):
+            raise ParameterError("the low-speed form needs roll_rate_rad_s and delta_rad on every tick")
+        delta = _finite("delta_rad", delta_rad) if self._k_delta else 0.0
+        e, de = self._errors(phi_ref_rad, phi_rad, roll_rate_rad_s)
         self._adapt(e, de)
-        u, wn = infer(e, de, self._a, self._e_params, self._de_params)
+        u, wn = infer(e, de, self._a, self._e_params, self._de_params, self._e_gain, self._de_gain)
         self._e, self._de, self._wn, self._u = e, de, wn, u
-        self._delta_ref = min(max(u, -self._delta_max), self._delta_max)
+        out = self._k_delta * delta + u if self._k_delta else u
+        self._delta_ref = min(max(out, -self._delta_max), self._delta_max)
         self._k += 1
         return self._delta_ref
 
@@ -291,6 +408,11 @@ class CriticNeuroFuzzy(FixedFIS):
     weights wn_prev, so the gradient du/da is evaluated there. ``s`` is the plant-gradient sign of
     eq 17 (``PLANT_GRADIENT_SIGN``). ``a_max`` optionally clamps every consequent to +-a_max after
     each update (None: no clamp, as in the paper).
+
+    In the low-speed form the update is the same (x_prev = (1, e_prev, de_prev), not the scaled inputs
+    the consequents see): the schedule's gains g stand for 1 / |dy/du| at that speed, which eq 17 leaves
+    to eta, so r * (dy/du) * (du/da) = r * (1/g) * (g x) = r x: eq 20-24 as they are
+    (docs/controllers.md, section 9).
     """
 
     # The paper's two parameter sets (section 5 and section 6.B).
@@ -299,7 +421,8 @@ class CriticNeuroFuzzy(FixedFIS):
 
     def __init__(self, consequents=DEFAULT_CONSEQUENTS, k1=0.05, k2=0.01, eta=0.5, a_max=None,
                  e_membership=DEFAULT_E_MEMBERSHIP, de_membership=DEFAULT_DE_MEMBERSHIP,
-                 delta_max_rad=DEFAULT_DELTA_MAX_RAD, plant_gradient_sign=PLANT_GRADIENT_SIGN):
+                 delta_max_rad=DEFAULT_DELTA_MAX_RAD, plant_gradient_sign=PLANT_GRADIENT_SIGN, form="paper",
+                 speed_mps=10 / 3.6, outer_period_s=DESIGN_OUTER_PERIOD_S):
         # Validate everything before FixedFIS.__init__ stores anything.
         self._k1 = _non_negative("k1", k1)
         self._k2 = _non_negative("k2", k2)
@@ -308,7 +431,7 @@ class CriticNeuroFuzzy(FixedFIS):
         if plant_gradient_sign not in (-1, 1):
             raise ParameterError(f"plant_gradient_sign must be -1 or +1, got {plant_gradient_sign!r}")
         self._s = int(plant_gradient_sign)
-        super().__init__(consequents, e_membership, de_membership, delta_max_rad)
+        super().__init__(consequents, e_membership, de_membership, delta_max_rad, form, speed_mps, outer_period_s)
         if self._a_max is not None and np.any(np.abs(self._initial) > self._a_max):
             raise ParameterError("a_max is smaller than an initial consequent's magnitude")
 
@@ -354,7 +477,8 @@ class CriticNeuroFuzzy(FixedFIS):
         self._r = r
         if self._k == 0:
             return  # no previous action to judge yet
-        x_prev = np.array([1.0, self._e, self._de])
+        # the low-speed extension below its last knot leaves a0 alone (module docstring, point 4)
+        x_prev = np.array([0.0 if self._active else 1.0, self._e, self._de])
         self._a += (self._s * self._eta * r) * np.outer(self._wn, x_prev)
         if self._a_max is not None:
             np.clip(self._a, -self._a_max, self._a_max, out=self._a)
@@ -364,4 +488,6 @@ __all__ = [
     "PLANT_GRADIENT_SIGN", "WEIGHT_SUM_EPS", "DESIGN_OUTER_PERIOD_S", "DEFAULT_DELTA_MAX_RAD",
     "DEFAULT_CONSEQUENTS", "DEFAULT_E_MEMBERSHIP", "DEFAULT_DE_MEMBERSHIP", "MembershipParams",
     "memberships", "rule_weights", "normalize", "infer", "FixedFIS", "CriticNeuroFuzzy", "RULE_NAMES",
+    "CONTROLLER_FORMS", "ScheduleKnot", "LOWSPEED_SCHEDULE", "LOWSPEED_PAPER_FROM_KMH", "lowspeed_schedule",
+    "BENCH_CONSEQUENTS",
 ]
