@@ -346,7 +346,7 @@ class FixedCore(_Obj):
 class FixedTwin:
     """hil_sim.loop.FirmwareTwin's interface around the fixed-point ControlStep: the closed loop with the
     firmware's own arithmetic (`run_scenario(..., twin_factory=FixedTwin.factory(critic, lib))`).
-    The gyro-bias calibration and the release are the firmware's app-level steps (firmware/src/app.cpp)."""
+    The gyro-bias calibration and the release are the firmware's app-level steps (firmware/src/calibration.cpp, tick.cpp)."""
 
     def __init__(self, cfg, outer, counts_per_rad, speed_mps=0.0, imu_height_m=0.0, critic=True, lib=None):
         import math

@@ -226,11 +226,11 @@ def _plant_row(plant) -> dict:
 
 
 ACCEL_COMPENSATIONS = ("full", "yaw", "none")
-GYRO_CAL_SAMPLES = 256   # firmware/src/app.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
+GYRO_CAL_SAMPLES = 256   # firmware/src/calibration.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
 
 
 def mean_counts(values) -> int:
-    """app.cpp's bias average (mean256): floor(sum / n + 1/2), an arithmetic shift for n = 256."""
+    """calibration.cpp's bias average (mean256): floor(sum / n + 1/2), an arithmetic shift for n = 256."""
     n, s = len(values), int(sum(values))
     return (s + n // 2) // n
 

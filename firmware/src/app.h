@@ -1,15 +1,32 @@
 // The bike application: the fixed-rate control loop, safety, parameters and the serial link, on top of
 // hal.h (hardware), mpu6050.h (sensor), proto/link.h (protocol) and the core's ControlStep. No register
-// is touched here; BIKE_HIL=1 swaps the MPU6050 read and the motor write for HIL_SENSOR / HIL_ACTUATOR.
+// is touched in the application's modules; BIKE_HIL=1 swaps the MPU6050 read and the motor write for
+// HIL_SENSOR / HIL_ACTUATOR. Its modules (docs/firmware.md) each keep their own state; the three objects
+// below are the ones they share: the controller, the parameter values and the safety latch.
 #ifndef BIKE_APP_H
 #define BIKE_APP_H
 #include <stdint.h>
+#include "control_step.h"
+#include "params.h"
+#include "safety.h"
+
+#ifndef BIKE_HIL
+#define BIKE_HIL 0
+#endif
 
 #define FW_VERSION_MAJOR 0
 #define FW_VERSION_MINOR 1
 #define FW_VERSION_PATCH 0
 
 namespace app {
+extern ControlStep ctl;  // the fixed-point core: filter, outer fuzzy loop, PID
+extern Params params;    // every parameter as set (float, the schema's table), saved to EEPROM as is
+extern Safety safety;    // arming and the fault latch
+
+// The critic tunes the consequents now (the ADAPTING status bit): armed, adaptation on, BALANCE or TRACK.
+bool adapting();
+uint8_t status_bits();   // PROTO_STATUS_* (TELEMETRY, HIL_ACTUATOR)
+
 void setup();
 void loop();  // one pass: serial in, pending replies out, at most one control step
 }

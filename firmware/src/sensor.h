@@ -1,0 +1,26 @@
+// The MPU6050 as the tick sees it: present (probed, re-probed every IMU_RETRY_TICKS while disarmed),
+// healthy (no IMU_ABSENT or IMU_STALE latched) and the last sample. In the HIL build the HIL_SENSOR
+// frame stands in for the bus read. A fault found here stops the motor before the core step.
+#ifndef BIKE_SENSOR_H
+#define BIKE_SENSOR_H
+#include <stdint.h>
+#include "mpu6050.h"
+#include "proto/protocol_gen.h"
+
+namespace sensor {
+void begin();             // setup(): bus and chip (bike), or the simulator's frames decide (HIL)
+bool ok();                // a live sample this tick and no IMU fault latched: the motor may run, ARM may
+// Bike: this tick's burst (re-probing an absent chip while disarmed). False only when a read was tried
+// and failed; *s then holds the last sample.
+bool read(mpu6050::Sample* s);
+// HIL: the frame's words, or its fault injection (IMU_NACK: a failed read, IMU_FROZEN: the last sample).
+bool from_hil(const ProtoHilSensor& in, mpu6050::Sample* s);
+// The health checks on this tick's sample: a failed read latches IMU_ABSENT, identical bursts for the
+// stale limit IMU_STALE (each stops the motor at once).
+void check(const mpu6050::Sample& s, bool read_ok);
+void set_stale_ticks(uint16_t ticks);  // imu_timeout_ms in ticks of the loop
+void set_dlpf(uint8_t dlpf);           // imu_dlpf now (bike: a failed write is IMU_ABSENT)
+void clear_faults();                   // CLEAR_FAULTS: stale count restarts, re-probe (bike) at the next tick
+}
+
+#endif

@@ -1,0 +1,109 @@
+#include "settings.h"
+#include "app.h"
+#include "hal.h"
+#include "proto/link.h"
+#include "reference.h"
+#include "sensor.h"
+#include "tick.h"
+
+namespace settings {
+namespace {
+TickValues v_;
+bool adaptation_on = true;
+
+// Applies parameter id to the subsystem it configures. FX_OK, or the core setter's error.
+int8_t apply(uint8_t id) {
+    ControlStep& ctl = app::ctl;
+    const Params& params = app::params;
+    float v = params.get(id);
+    switch (id) {
+    case PROTO_PARAM_PID_KP: case PROTO_PARAM_PID_KI: case PROTO_PARAM_PID_KD:
+        return ctl.pid.set_gains(params.get(PROTO_PARAM_PID_KP), params.get(PROTO_PARAM_PID_KI),
+                                 params.get(PROTO_PARAM_PID_KD));
+    case PROTO_PARAM_ETA: case PROTO_PARAM_CRITIC_K1: case PROTO_PARAM_CRITIC_K2:
+        return ctl.fuzzy.set_critic(params.get(PROTO_PARAM_CRITIC_K1), params.get(PROTO_PARAM_CRITIC_K2),
+                                    params.get(PROTO_PARAM_ETA));
+    case PROTO_PARAM_MF_E_CENTRE: case PROTO_PARAM_MF_E_SLOPE: case PROTO_PARAM_MF_E_SIGMA:
+        return ctl.fuzzy.set_membership(FX_INPUT_E, params.get(PROTO_PARAM_MF_E_SLOPE),
+                                        params.get(PROTO_PARAM_MF_E_CENTRE), params.get(PROTO_PARAM_MF_E_SIGMA));
+    case PROTO_PARAM_MF_DE_CENTRE: case PROTO_PARAM_MF_DE_SLOPE: case PROTO_PARAM_MF_DE_SIGMA:
+        return ctl.fuzzy.set_membership(FX_INPUT_DE, params.get(PROTO_PARAM_MF_DE_SLOPE),
+                                        params.get(PROTO_PARAM_MF_DE_CENTRE), params.get(PROTO_PARAM_MF_DE_SIGMA));
+    case PROTO_PARAM_DELTA_MAX: return ctl.fuzzy.set_delta_max(v);
+    case PROTO_PARAM_ADAPTATION: adaptation_on = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_LOOP_RATE_HZ:
+        if (!hal::tick_init((uint16_t)v)) return FX_ERR_RANGE;
+        ctl.set_loop_period(hal::tick_period_us());  // the core's per-dt constants now, not in a step
+        tick::resync();
+        reference::prepare();
+        // fall through: the stale limit is in ticks
+    case PROTO_PARAM_IMU_TIMEOUT_MS: {
+        uint32_t t = (uint32_t)params.get_int(PROTO_PARAM_IMU_TIMEOUT_MS) * hal::tick_rate() / 1000u;
+        sensor::set_stale_ticks(t < 2 ? 2 : (uint16_t)t);
+        return FX_OK;
+    }
+    case PROTO_PARAM_OUTER_DECIMATION: return ctl.set_decimation((uint8_t)v);
+    case PROTO_PARAM_FALL_LIMIT_DEG: v_.fall_limit_q = deg_to_rad_q(v); return FX_OK;
+    case PROTO_PARAM_ARM_ROLL_LIMIT_DEG: v_.arm_limit_q = deg_to_rad_q(v); return FX_OK;
+    case PROTO_PARAM_IMU_DLPF: sensor::set_dlpf((uint8_t)v); return FX_OK;
+    case PROTO_PARAM_KALMAN_Q_ANGLE: case PROTO_PARAM_KALMAN_Q_BIAS: case PROTO_PARAM_KALMAN_R:
+        return ctl.kalman.set_params(params.get(PROTO_PARAM_KALMAN_Q_ANGLE), params.get(PROTO_PARAM_KALMAN_Q_BIAS),
+                                     params.get(PROTO_PARAM_KALMAN_R));
+    case PROTO_PARAM_STEER_COUNTS_PER_REV: return ctl.set_counts_per_rev(v);
+    case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);
+    case PROTO_PARAM_IMU_HEIGHT_M: return ctl.set_imu_height(v);
+    case PROTO_PARAM_MOTOR_DUTY_LIMIT: v_.duty_limit = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_MOTOR_SLEW_LIMIT: v_.slew_limit = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_TELEMETRY_DIVIDER: v_.telemetry_divider = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_MAX_OVERRUNS: v_.max_overruns = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_HIL_TIMEOUT_MS: v_.hil_timeout_ms = (uint16_t)v; return FX_OK;
+    default: return FX_OK;
+    }
+}
+
+// Checks beyond the schema's: what this firmware can do with the value.
+uint8_t firmware_check(uint8_t id, float v) {
+    uint16_t rate = hal::tick_rate(), div = v_.telemetry_divider;
+    if (id == PROTO_PARAM_LOOP_RATE_HZ) rate = (uint16_t)v;          // (both integral and in range: the
+    else if (id == PROTO_PARAM_TELEMETRY_DIVIDER) div = (uint16_t)v;  // schema's check came first)
+    if (div != 0 && rate > 500UL * div) return PROTO_ERROR_OUT_OF_RANGE;  // TELEMETRY above 500 Hz: no room
+    if (id == PROTO_PARAM_STEER_COUNTS_PER_REV && v < 16.0f) return PROTO_ERROR_OUT_OF_RANGE;  // core's limit
+    return 0;
+}
+}  // namespace
+
+const TickValues& values() { return v_; }
+bool adaptation() { return adaptation_on; }
+
+uint8_t set(uint8_t id, float v) {
+    Params& params = app::params;
+    uint8_t err = proto_param_check(id, v, app::safety.armed);
+    if (!err) err = firmware_check(id, v);
+    if (!err) {
+        float old = params.get(id);
+        params.put(id, v);
+        if (apply(id) != FX_OK) {  // the core refused it after all: put the old value back
+            params.put(id, old);
+            apply(id);
+            err = PROTO_ERROR_OUT_OF_RANGE;
+        }
+    }
+    return err;
+}
+
+void apply_all() {
+    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) apply(i);
+}
+
+void load_defaults() {
+    app::params.load_defaults();
+    apply_all();
+}
+
+int32_t deg_to_rad_q(float deg) {
+    int32_t q;
+    fx::from_real(deg * 0.017453292519943295, FXQ_RAD, &q);
+    return q;
+}
+
+}  // namespace settings
