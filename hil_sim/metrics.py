@@ -14,7 +14,22 @@ Definitions (e(t) = phi_ref(t) - phi(t), e0 = e(0)):
   does, or e0 == 0).
 - rms_error_deg: root mean square of e(t) over the whole run (uniform samples).
 - control_effort_Nm2s: integral of torque^2 dt (rectangle rule on the samples), peak_torque_Nm: max |torque|.
-- max_abs_roll_deg and balanced: balanced is False when |phi| ever exceeded the fall limit.
+- max_abs_roll_deg: max |phi| over the run.
+- end_abs_error_deg: max |e(t)| over the last UPRIGHT_WINDOW_S (1 s) of the run (the whole run if shorter).
+- balanced: the bike ENDS upright. All three of:
+  1. |phi| never exceeded the fall limit (`fall_limit_deg`, default FALL_LIMIT_DEG);
+  2. |e| stayed within UPRIGHT_BAND_DEG (10 deg) over the last second (e, not phi, so that a run tracking a
+     lean reference counts as upright on the reference; with phi_ref = 0 it is the roll);
+  3. it is not diverging: the peak |e| over the last half second is not more than DIVERGENCE_RATIO (3) times
+     the peak over the half second before it, or is below DIVERGENCE_FLOOR_DEG (1 deg).
+  Why these numbers (docs/envelope.md, "balanced"): a run that ends at 32 deg and falling used to count
+  as balanced because only the fall limit was checked. 10 deg is wider than the worst error of any run that
+  holds the bike up (the fixed FIS tracking the bench-2 sine: 6.3 deg over the last second) and far below the
+  arming limit (25 deg) and the firmware's fall limit (35 deg). The ratio test catches a fall that is under
+  way but still inside the band: an exponential escape at rate lambda grows by e^(lambda/2) per half second,
+  more than 3x for lambda > 2.2 1/s (the paper's bike at 5 km/h escapes at 3.1 1/s), while an error that
+  passes through zero at a steady rate (a tracked sine, a linear drift) grows by at most 3x from one half
+  second to the next. A slower escape is caught only once it leaves the band: run long enough.
 - tracking_rms_deg: for a periodic reference (a sine: pass its period), the RMS of e(t) over the last
   `tracking_periods` whole periods of the run (default 1): how well the loop tracks once it has converged,
   without the start-up transient that rms_error_deg includes. None without a period, or when the run is
@@ -34,6 +49,19 @@ DEFAULT_BAND_FRACTION = 0.02
 FALL_LIMIT_DEG = 45.0
 """Beyond this roll the bike is considered fallen (the linear model is meaningless there anyway)."""
 
+UPRIGHT_BAND_DEG = 10.0
+"""balanced: |e| must stay within this over the last UPRIGHT_WINDOW_S of the run."""
+
+UPRIGHT_WINDOW_S = 1.0
+"""balanced: the final stretch of the run that must be upright."""
+
+DIVERGENCE_RATIO = 3.0
+"""balanced: growth of the peak |e| from one half of the final window to the next that counts as a fall
+under way (above DIVERGENCE_FLOOR_DEG)."""
+
+DIVERGENCE_FLOOR_DEG = 1.0
+"""balanced: below this peak |e| in the last half window no growth counts (sensor-noise-level wobble)."""
+
 
 @dataclass
 class Metrics:
@@ -47,6 +75,7 @@ class Metrics:
     max_abs_roll_deg: float
     balanced: bool
     tracking_rms_deg: Optional[float] = None
+    end_abs_error_deg: Optional[float] = None
 
     def as_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
@@ -88,6 +117,29 @@ def tracking_rms(t: np.ndarray, err: np.ndarray, period_s: float, periods: int =
     return float(np.sqrt(np.mean(err[window] ** 2)))
 
 
+def ends_upright(t: np.ndarray, err: np.ndarray, band_deg: float = UPRIGHT_BAND_DEG,
+                 window_s: float = UPRIGHT_WINDOW_S) -> tuple[bool, float]:
+    """(upright, peak |err| over the last window_s): conditions 2 and 3 of `balanced` (module docstring).
+
+    The window is the samples with t > t_end - window_s (all of them for a shorter run); its two halves are
+    compared for the divergence test."""
+    t = np.asarray(t, dtype=float)
+    a = np.abs(np.asarray(err, dtype=float))
+    end = float(t[-1])
+    eps = 1e-9 * max(1.0, abs(end))
+    last = t > end - window_s + eps
+    if not last.any():
+        last[-1] = True
+    peak = float(np.max(a[last]))
+    late = t > end - window_s / 2 + eps
+    early = last & ~late
+    diverging = False
+    if late.any() and early.any():
+        late_peak, early_peak = float(np.max(a[late])), float(np.max(a[early]))
+        diverging = late_peak > DIVERGENCE_FLOOR_DEG and late_peak > DIVERGENCE_RATIO * early_peak
+    return (peak <= band_deg and not diverging), peak
+
+
 def compute_metrics(t_s, phi_deg, phi_ref_deg, torque_Nm=None, band_deg: Optional[float] = None,
                     fall_limit_deg: float = FALL_LIMIT_DEG, period_s: Optional[float] = None,
                     tracking_periods: int = 1, duration_s: Optional[float] = None) -> Metrics:
@@ -113,6 +165,7 @@ def compute_metrics(t_s, phi_deg, phi_ref_deg, torque_Nm=None, band_deg: Optiona
         effort = float(np.sum(tau ** 2 * dt))
         peak = float(np.max(np.abs(tau)))
     max_roll = float(np.max(np.abs(phi)))
+    upright, end_error = ends_upright(t, err)
     return Metrics(
         overshoot_deg=overshoot,
         settling_time_s=settling_time(t, err, band_deg),
@@ -122,7 +175,8 @@ def compute_metrics(t_s, phi_deg, phi_ref_deg, torque_Nm=None, band_deg: Optiona
         control_effort_Nm2s=effort,
         peak_torque_Nm=peak,
         max_abs_roll_deg=max_roll,
-        balanced=bool(max_roll <= fall_limit_deg),
+        balanced=bool(max_roll <= fall_limit_deg and upright),
         tracking_rms_deg=(None if period_s is None or max_roll > fall_limit_deg
                           else tracking_rms(t, err, period_s, tracking_periods, duration_s)),
+        end_abs_error_deg=end_error,
     )

@@ -83,3 +83,51 @@ def test_tracking_rms_over_the_last_period():
                            duration_s=12.0).tracking_rms_deg is None
     m2 = compute_metrics(t, ref - err, ref, band_deg=0.5, period_s=period / 2, tracking_periods=2)
     assert m2.tracking_rms_deg == pytest.approx(m.tracking_rms_deg, rel=1e-9)
+
+
+# --- balanced: the bike ENDS upright (hil_sim.metrics docstring; docs/envelope.md "balanced")
+def _end(t, phi, ref=None):
+    return compute_metrics(t, phi, np.zeros_like(t) if ref is None else ref, band_deg=0.5)
+
+
+def test_a_run_that_ends_at_32_deg_and_falling_is_not_balanced():
+    # the case that motivated the criterion: a 6 km/h firmware run at 32 deg and falling at 6 s
+    t = np.arange(0, 6.0 + 1e-9, 0.002)
+    phi = -5.0 * np.cos(4 * t) * np.exp(0.2 * t) - 32.0 * np.clip(t - 5.0, 0, None) ** 2
+    m = _end(t, phi)
+    assert m.max_abs_roll_deg < 45.0                     # never past the fall limit ...
+    assert not m.balanced and m.end_abs_error_deg > 10.0  # ... but not upright at the end
+
+
+def test_a_fall_under_way_inside_the_band_is_not_balanced():
+    t = np.arange(0, 6.0 + 1e-9, 0.002)
+    phi = -5.0 * np.exp(3.0 * (t - 6.0))                 # escaping at 3 1/s, at -5 deg when the run ends
+    m = _end(t, phi)
+    assert m.end_abs_error_deg == pytest.approx(5.0) and not m.balanced
+    slow = -5.0 * np.exp(1.0 * (t - 6.0))                # 1 1/s: inside the band and below the ratio
+    assert _end(t, slow).balanced
+
+
+def test_tracking_a_sine_with_a_large_error_is_balanced():
+    # the fixed FIS on bench 2: errors up to about 6 deg over the last second, the bike up all the time
+    t = np.arange(0, 12.0 + 1e-9, 0.002)
+    ref = 5.0 * np.sin(np.pi / 3 * t)
+    for lag in np.linspace(0, 2 * np.pi, 13):
+        phi = ref - 6.5 * np.sin(np.pi / 3 * t + lag)
+        m = _end(t, phi, ref)
+        assert m.balanced, lag
+    # an error past the band over the last second is not
+    assert not _end(t, ref - 11.0 * np.cos(np.pi / 3 * t), ref).balanced
+
+
+def test_a_settled_run_with_noise_is_balanced_and_a_short_run_uses_what_it_has():
+    rng = np.random.default_rng(1)
+    t = np.arange(0, 4.0 + 1e-9, 0.002)
+    phi = -15.0 * np.exp(-t / 0.3) + 0.05 * rng.standard_normal(t.size)
+    phi[-100:] *= 5.0                                    # noise that grows 5x, still below 1 deg: no fall
+    m = _end(t, phi)
+    assert m.balanced and m.end_abs_error_deg < 1.0
+    # a run shorter than the window is judged on all of it: 0.4 s from -15 deg is not "upright at the end"
+    short = np.arange(0, 0.4, 0.002)
+    assert not _end(short, -15.0 * np.exp(-short / 0.1)).balanced
+    assert _end(short, -2.0 * np.exp(-short / 0.1)).balanced
