@@ -244,11 +244,20 @@ class FirmwareTwin:
     `calibrate()` takes the gyro biases from still samples and restarts the filter, the filter then runs while
     the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history.
 
-    The firmware spreads each outer tick over FUZZY_SLICES steps (docs/fixed_point.md): the delta_ref of
-    an outer tick applies from the step FUZZY_SLICES - 1 after it (at once if an outer period has fewer
-    steps than that)."""
+    The firmware spreads each outer tick over the steps after it (docs/fixed_point.md, "The outer tick in
+    slices"): its delta_ref applies `outer_latency_steps(decimation)` steps after the outer tick."""
 
     FUZZY_SLICES = 10  # firmware/core/fuzzy_q.h FX_FUZZY_SLICES (a test checks they agree)
+
+    @classmethod
+    def outer_latency_steps(cls, decimation: int) -> int:
+        """Steps from an outer tick to the step its delta_ref applies on (ControlStep::run_step): one slice
+        per step when the outer period has room for all (FUZZY_SLICES - 1), half of them on the outer tick
+        and the rest on the next step when it is shorter (1: the 500 Hz firmware, so that its reply is in
+        time), the whole tick at once at decimation 1."""
+        if decimation >= cls.FUZZY_SLICES:
+            return cls.FUZZY_SLICES - 1
+        return 0 if decimation == 1 else 1
 
     def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float, speed_mps: float = 0.0,
                  imu_height_m: float = 0.0):
@@ -259,7 +268,7 @@ class FirmwareTwin:
         self.outer = outer
         self.dt = cfg.loop_period_s
         self.decimation = max(1, int(round(cfg.outer_period_s / cfg.loop_period_s)))
-        self.outer_latency = self.FUZZY_SLICES - 1 if self.decimation >= self.FUZZY_SLICES else 0
+        self.outer_latency = self.outer_latency_steps(self.decimation)
         self.kalman = KalmanRoll()
         self.pid = PID(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, -1.0, 1.0)
         comp = cfg.accel_compensation

@@ -101,19 +101,24 @@ __attribute__((noinline)) int32_t ControlStep::run_step() {
         seeded = true;
     }
     phi = deg_to_rad(kalman.update(phi_acc, scale_counts(gyro_k, in_gx), dt_q));
-    // The outer tick's fuzzy controller runs one slice per step from the outer tick on, so that no
-    // step carries all of it: its delta_ref takes effect FX_FUZZY_SLICES - 1 steps after the outer
-    // tick (hil_sim/loop.py FirmwareTwin does the same). With fewer steps per outer period than
-    // slices, the whole tick runs at once (no delay).
+    // The outer tick's fuzzy controller runs in slices from the outer tick on, so that no step carries
+    // all of it (hil_sim/loop.py FirmwareTwin applies its delta_ref on the same step):
+    // - decimation >= FX_FUZZY_SLICES: one slice per step, delta_ref from FX_FUZZY_SLICES - 1 steps after
+    //   the outer tick (9 ms at 1 kHz);
+    // - 2 .. FX_FUZZY_SLICES - 1 steps per outer period (5 at 500 Hz): half the slices on the outer tick,
+    //   the rest on the next step, delta_ref from there (one step after the outer tick). Spreading over
+    //   all the steps would halve the longest step again, but delays delta_ref by decimation - 1 steps,
+    //   which the reference loop pays for (docs/fixed_point.md, "The outer tick in slices");
+    // - decimation 1: every step is an outer tick, the whole tick at once.
     outer_tick = (phase == 0);
     if (outer_tick) fuzzy.begin(phi_ref, phi);
     if (fuzzy.busy()) {
         bool done;
-        if (decimation < FX_FUZZY_SLICES) {
-            while (!fuzzy.run_slice()) {}
-            done = true;
-        } else {
+        if (decimation >= FX_FUZZY_SLICES) {
             done = fuzzy.run_slice();
+        } else {
+            uint8_t n = decimation == 1 ? FX_FUZZY_SLICES : FX_FUZZY_HALF_SLICES;
+            do { done = fuzzy.run_slice(); } while (!done && --n);
         }
         if (done) delta_ref = fuzzy.delta_ref;
     }

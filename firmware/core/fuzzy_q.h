@@ -21,6 +21,7 @@ struct MembershipQ {
 // One outer tick of the controller runs as FX_FUZZY_SLICES slices (see FuzzyQ::run_slice), so that
 // ControlStep can spread it over the inner ticks that follow (docs/fixed_point.md).
 #define FX_FUZZY_SLICES 10
+#define FX_FUZZY_HALF_SLICES ((FX_FUZZY_SLICES + 1) / 2)  // per step when an outer period is shorter (control_step.cpp)
 
 class FuzzyQ {
 public:

@@ -59,19 +59,21 @@ def test_fixed_point_control_step_tracks_the_firmware_twin_on_the_bench(fxlib, c
 
 
 def test_the_sliced_outer_tick_applies_when_the_twin_says(fxlib):
-    """ControlStep spreads an outer tick over FX_FUZZY_SLICES steps; FirmwareTwin applies its delta_ref
-    FUZZY_SLICES - 1 steps after the tick (at once when an outer period is shorter): the same constant,
-    the same step, the same value as the whole tick computed at once (FuzzyQ::step)."""
+    """ControlStep spreads an outer tick over the steps after it; FirmwareTwin applies its delta_ref as many
+    steps after the tick (FUZZY_SLICES - 1 when the outer period has room for one slice per step, 1 when it is
+    shorter, 0 at decimation 1): the same constant, the same step, the same value as the whole tick computed at
+    once (FuzzyQ::step)."""
     import math
     import re
     from hil_sim.loop import FirmwareTwin
     header = (fixed_core.CORE_DIR / "fuzzy_q.h").read_text()
     slices = int(re.search(r"#define FX_FUZZY_SLICES (\d+)", header).group(1))
     assert slices == FirmwareTwin.FUZZY_SLICES
-    for decimation in (10, slices, slices - 1, 1):
+    expected_latency = {20: slices - 1, slices: slices - 1, slices - 1: 1, 5: 1, 2: 1, 1: 0}
+    for decimation, latency in expected_latency.items():
+        assert FirmwareTwin.outer_latency_steps(decimation) == latency, decimation
         core = fixed_core.FixedCore(decimation=decimation, lib=fxlib)
         whole = fixed_core.FixedFuzzy(lib=fxlib)
-        latency = slices - 1 if decimation >= slices else 0
         expect, pending = 0.0, None
         for k in range(60):
             phi = 0.2 * math.sin(k / 7.0)  # rad, through the accelerometer words

@@ -98,6 +98,21 @@ def test_firmware_follows_the_double_twin(case_runs, case):
 
 
 @pytest.mark.parametrize("case", CASES)
+def test_every_reply_comes_within_the_period(case_runs, case):
+    """At 500 Hz no HIL_ACTUATOR comes later than the 2 ms period after its HIL_SENSOR, on any tick, for both
+    controllers (`hil.stats.late_ticks`). The outer tick's fuzzy work is split over two steps (ControlStep:
+    half the slices on the outer tick, the rest on the next); measured on the virtual UNO: longest reply
+    28.7k of 32k cycles (1.80 ms; 32.8k when the outer tick carried the whole fuzzy tick). A board on --port
+    adds its USB latency, which the firmware does not control: checked on the virtual UNO only."""
+    for controller in ("critic", "fis"):
+        st = case_runs(case, controller)[0].stats
+        if not st["link"].startswith("virtual UNO"):
+            pytest.skip("late replies are judged on the virtual UNO (a board's USB adds its own latency)")
+        assert st["late_ticks"] == 0, (case, controller, st)
+        assert st["latency_ms_max"] < 2.0, (case, controller, st)
+
+
+@pytest.mark.parametrize("case", CASES)
 def test_firmware_meets_the_reference_metrics(case_runs, case):
     """Against the reference loop in motor mode (`bikectl sim` with the DC motor, FirmwareTwin with its held
     start): the same outcome, metrics within METRIC_TOL, and the critic beats the FIS on the firmware exactly
@@ -242,8 +257,8 @@ def test_realtime_frames_on_a_fixed_grid(hil_elf):
     for controller in ("fis", "critic"):
         r = run_hil(sc, VunoHil(hil_elf), controller, realtime=True)
         assert r.stats["link"].endswith("realtime")
-        if r.stats["late_ticks"] == 0:
-            assert r.stats["unanswered"] == 0 and r.safety["rx_rejected"] == 0
+        assert r.stats["late_ticks"] == 0           # every reply within its period (the fuzzy tick in two halves)
+        assert r.stats["unanswered"] == 0 and r.safety["rx_rejected"] == 0
         assert r.stats["unanswered"] <= r.safety["rx_rejected"]
         assert r.metrics.balanced or ("FALL" in r.safety["faults"] and r.safety["motor_off_at_end"])
         print(f"\nrealtime case 1 {controller}: latency mean {r.stats['latency_ms_mean']:.2f} ms, max "

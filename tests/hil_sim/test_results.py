@@ -39,11 +39,13 @@ FIGURES = {
     ("case3", "lqr"): (0.84, 1.11, 1.904, None),
     ("case3_sine", "critic"): (0.00, None, 0.669, 0.721),
     ("case3_sine", "lqr"): (0.00, 11.11, 0.611, 0.640),
-    # bench: DC motor, MPU6050 + compensated accelerometer roll + Kalman, held start (the firmware twin)
-    ("bench1", "critic"): (0.15, 0.498, 2.735, None),
-    ("bench1", "fis"): (0.18, 0.614, 2.821, None),
-    ("bench2", "critic"): (0.00, None, 1.935, 2.069),
-    ("bench2", "fis"): (0.00, None, 4.319, 4.318),
+    # bench: DC motor, MPU6050 + compensated accelerometer roll + Kalman, held start (the firmware twin; its
+    # outer tick's delta_ref applies one 2 ms step after the outer tick, as the firmware's at 500 Hz: the FIS
+    # overshoot was 0.18 deg while it applied on the outer tick itself)
+    ("bench1", "critic"): (0.15, 0.502, 2.732, None),
+    ("bench1", "fis"): (0.29, 0.592, 2.815, None),
+    ("bench2", "critic"): (0.00, None, 1.928, 2.062),
+    ("bench2", "fis"): (0.00, None, 4.315, 4.311),
 }
 STEP_CASES = ("case1", "case3", "bench1")          # judged on overshoot, settling and RMS
 TRACKING_CASES = ("case2", "case3_sine", "bench2")  # judged on tracking_rms_deg (and RMS)
