@@ -17,7 +17,7 @@ from hil_sim.vuno import VirtualUno
 
 REPO = Path(__file__).resolve().parents[2]
 F_CPU = 16_000_000
-TICK_CYCLES = F_CPU // 500      # the default 500 Hz loop
+TICK_CYCLES = F_CPU // 500      # the tests' 500 Hz loop (set at boot: the bike build's default is 1 kHz)
 LSB_G = 16384
 
 
@@ -44,8 +44,13 @@ def imu_counts(phi_deg: float, rng: random.Random, gx_bias: int = 20, frozen=Non
 class Bike:
     """The bike firmware on a virtual UNO, in lockstep, with the serial link open."""
 
-    def __init__(self, elf, eeprom_file=None, who_am_i=0x68, seed=1, bootloader=False):
+    def __init__(self, elf, eeprom_file=None, who_am_i=0x68, seed=1, bootloader=False, loop_rate_hz=500):
+        """loop_rate_hz: the rate boot() sets (with the outer decimation and TELEMETRY divider that keep
+        the outer loop and TELEMETRY at 100 Hz), and the lockstep period: one IMU sample per control tick.
+        None: the firmware's own default, stepped at 500 Hz."""
         self.uno = VirtualUno(elf, eeprom_file=eeprom_file, who_am_i=who_am_i, bootloader=bootloader)
+        self.rate = loop_rate_hz
+        self.tick_cycles = F_CPU // (loop_rate_hz or 500)
         self.ser = serial.Serial(self.uno.port, 500000, timeout=0)
         self.dec = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "from_fw"])
         self.rng = random.Random(seed)
@@ -69,8 +74,9 @@ class Bike:
         self.close()
 
     # -- time
-    def ticks(self, n: int, cycles: int = TICK_CYCLES):
+    def ticks(self, n: int, cycles: int = None):
         """n control periods, a fresh IMU sample and the encoder target before each."""
+        cycles = cycles or self.tick_cycles
         for _ in range(n):
             imu = self.imu_frozen or imu_counts(self.phi_deg, self.rng)
             self.last_step = self.uno.step(cycles, imu=imu, encoder=self.encoder)
@@ -78,7 +84,7 @@ class Bike:
         return self.last_step
 
     def seconds(self, s: float):
-        return self.ticks(int(round(s * 500)))
+        return self.ticks(int(round(s * F_CPU / self.tick_cycles)))
 
     def _read(self):
         n = self.ser.in_waiting
@@ -116,7 +122,7 @@ class Bike:
                     return m
         raise AssertionError(f"no reply to {name} within {max_ticks} ticks; inbox {self.msgs[-5:]}")
 
-    def wait_for(self, name, max_ticks=20, cycles=TICK_CYCLES):
+    def wait_for(self, name, max_ticks=20, cycles=None):
         """Run ticks until a message `name` arrives (the pty delivers on wall time); returns the last one."""
         for _ in range(max_ticks):
             self.ticks(1, cycles=cycles)
@@ -158,7 +164,10 @@ class Bike:
             n += 1
             if any(m.name == "VERSION" for m in self.msgs):
                 self.ticks(settle_ticks)
-                return [m for m in self.msgs if m.name == "VERSION"][0]
+                v = [m for m in self.msgs if m.name == "VERSION"][0]
+                if self.rate and v.loop_rate_hz != self.rate:
+                    self.set_loop_rate(self.rate)
+                return v
         raise AssertionError(f"no VERSION after boot; stderr: {self.uno.stderr[-400:]}")
 
     def calibrate(self):
@@ -174,21 +183,47 @@ class Bike:
     def param_id(self, name):
         return SCHEMA.param(name).id
 
+    def set_params(self, **values):
+        for name, v in values.items():
+            r = self.request("PARAM_SET", param_id=self.param_id(name), value=float(v))
+            assert r.name == "PARAM_VALUE", (name, v, r)
 
-def armed_profile(elf, seconds: float = 2.0) -> dict:
-    """The firmware armed in BALANCE at 500 Hz for `seconds`: per-region cycles (docs/architecture.md's
-    GPIOR0 markers) of that window only, overruns and the TELEMETRY loads seen in it, stack, CPU load."""
-    with Bike(elf) as b:
+    def set_loop_rate(self, rate_hz: int, telemetry_hz: int = 100):
+        """loop_rate_hz with the outer loop at 100 Hz (10 ms) and TELEMETRY at telemetry_hz (disarmed only).
+        The divider first when it goes down, so that TELEMETRY never exceeds 500 Hz on the way."""
+        div = rate_hz // telemetry_hz
+        self.set_params(telemetry_divider=max(div, 2 if rate_hz > 500 else 1))
+        self.set_params(loop_rate_hz=rate_hz, outer_decimation=rate_hz // 100, telemetry_divider=div)
+        self.tick_cycles = F_CPU // rate_hz
+
+
+def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_hz: int = 100,
+                  compensated: bool = False, wobble_deg: float = 0.0) -> dict:
+    """The firmware armed in BALANCE at loop_rate_hz for `seconds` (the outer loop at 100 Hz; TELEMETRY at
+    telemetry_hz; compensated: speed_mps and imu_height_m set, the compensated accelerometer roll; wobble:
+    the bike's roll swinging +-wobble_deg at 0.5 Hz so that the critic adapts on several rules): per-region
+    cycles (docs/architecture.md's GPIOR0 markers) of that window only, the firmware's own overrun count and
+    TELEMETRY loads seen in it, stack, CPU load, and the overruns the region profile implies (two methods)."""
+    with Bike(elf, loop_rate_hz=None) as b:
+        b.boot()
+        b.set_loop_rate(loop_rate_hz, telemetry_hz)
+        if compensated:
+            b.set_params(speed_mps=2.778, imu_height_m=0.4)   # 10 km/h, the bench's IMU height
         b.calibrate()
         assert b.request("COMMAND", command="ARM").name == "ACK"
         b.encoder = 40
         t0 = b.until(lambda t: t.status & 1)
         b.take()
         p0 = b.uno.profile()
-        b.seconds(seconds)
+        chunk = loop_rate_hz // 100          # 10 ms
+        for k in range(int(round(seconds * 100))):
+            if wobble_deg:
+                b.phi_deg = wobble_deg * math.sin(2 * math.pi * 0.5 * k / 100)
+            b.ticks(chunk)
         b.drain(0.2)
         tel = b.telemetry()
         p = b.uno.profile()
+    period = F_CPU // loop_rate_hz
     regions = {}
     for k, r in sorted(p["regions"].items(), key=lambda kv: int(kv[0])):
         c0 = p0["regions"].get(k, {"count": 0, "total": 0})
@@ -196,8 +231,15 @@ def armed_profile(elf, seconds: float = 2.0) -> dict:
         regions[int(k)] = {"count": n, "min": r["min"], "max": r["max"],
                            "mean": (r["total"] - c0["total"]) / n if n else 0.0}
     busy = sum(r["mean"] * r["count"] for k, r in regions.items() if k == 1)
+    loads = [t.loop_load_pct for t in tel]
     return {"regions": regions, "overruns": tel[-1].overruns - t0.overruns, "armed": all(t.status & 1 for t in tel),
-            "load_pct": [t.loop_load_pct for t in tel], "cpu_load": busy / (seconds * F_CPU),
+            "adapting": all(t.status & 64 for t in tel),
+            "load_pct": loads, "cpu_load": busy / (seconds * F_CPU), "period": period,
+            "loop_rate_hz": loop_rate_hz, "telemetry_frames": len(tel), "seconds": seconds,
+            # the vuno's view: a whole tick (region 1) longer than the period cannot have ended in time;
+            # the firmware's own view is its overrun counter and loop_load_pct (0.5 % of the period)
+            "longest_tick_pct": 100.0 * regions[1]["max"] / period,
+            "profile_overruns_possible": regions[1]["max"] >= period,
             "stack": p["stack"]}
 
 
@@ -205,26 +247,40 @@ REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: 
                 5: "TELEMETRY encode + queue"}
 
 
-def main(argv=None):
-    """python tests/firmware/firmware_vuno.py [--seconds S]: build `uno`, run it armed, print the loop profile."""
-    import argparse
-    import tempfile
-    ap = argparse.ArgumentParser(description=main.__doc__)
-    ap.add_argument("--seconds", type=float, default=2.0)
-    a = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as d:
-        r = build_firmware("uno", Path(d))
-        print(r.summary())
-        prof = armed_profile(r.elf, a.seconds)
-    print(f"armed {a.seconds:g} s at 500 Hz ({TICK_CYCLES} cycles per period)")
+def print_profile(prof) -> None:
+    rate, period = prof["loop_rate_hz"], prof["period"]
+    print(f"armed {prof['seconds']:g} s at {rate} Hz ({period:,} cycles per period), "
+          f"{prof['telemetry_frames']} TELEMETRY frames")
     print("| region | count | min | mean | max (cycles) |")
     print("|---|---|---|---|---|")
     for k, r in prof["regions"].items():
         print(f"| {k} {REGION_NAMES.get(k, '')} | {r['count']} | {r['min']:,} | {r['mean']:,.0f} | {r['max']:,} |")
     loads = prof["load_pct"]
-    print(f"CPU load {100 * prof['cpu_load']:.1f} %, overruns {prof['overruns']}, "
+    print(f"CPU load {100 * prof['cpu_load']:.1f} %, longest tick {prof['longest_tick_pct']:.1f} % of the period "
+          f"(vuno profile), overruns {prof['overruns']} (firmware counter; the profile "
+          f"{'allows some' if prof['profile_overruns_possible'] else 'allows none'}), "
           f"TELEMETRY loop_load_pct (peak tick per frame) {min(loads):g}..{max(loads):g} %, "
+          f"armed {prof['armed']}, adapting {prof['adapting']}, "
           f"stack used {prof['stack']['used']} B, free {prof['stack']['free']} B")
+
+
+def main(argv=None):
+    """python tests/firmware/firmware_vuno.py [--seconds S] [--rate HZ] [--telemetry-hz HZ] [--compensated]
+    [--wobble DEG]: build `uno`, run it armed, print the loop profile."""
+    import argparse
+    import tempfile
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--rate", type=int, default=500, choices=(250, 500, 1000), help="loop_rate_hz")
+    ap.add_argument("--telemetry-hz", type=int, default=100)
+    ap.add_argument("--compensated", action="store_true", help="speed_mps and imu_height_m set")
+    ap.add_argument("--wobble", type=float, default=0.0, help="roll swing, deg at 0.5 Hz")
+    a = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as d:
+        r = build_firmware("uno", Path(d))
+        print(r.summary())
+        prof = armed_profile(r.elf, a.seconds, a.rate, a.telemetry_hz, a.compensated, a.wobble)
+    print_profile(prof)
 
 
 if __name__ == "__main__":
