@@ -276,6 +276,9 @@ class FirmwareTwin:
                                     imu_height_m if comp == "full" else 0.0)
         self.counts_per_rad = counts_per_rad
         self.gyro_bias_lsb = (0, 0)   # X, Z
+        # The firmware's critic learns only while armed in BALANCE or TRACK (app::adapting()); disarmed
+        # (the held start) its outer loop still runs, without the update. held_start and TwinHil set this.
+        self.adapting = True
         self.reset()
 
     def reset(self):
@@ -294,11 +297,29 @@ class FirmwareTwin:
         self.gyro_bias_lsb = (mean_counts([c[4] for c in samples]), mean_counts([c[6] for c in samples]))
         self.reset()
 
-    def release(self) -> None:
-        """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running)."""
+    def _outer_step(self, phi_ref_rad: float, phi_rad: float) -> float:
+        """One outer tick; while not adapting the same tick without the critic's update (FuzzyQ with the
+        critic off). Its delta_ref is what the firmware holds over into the first step after release."""
+        if self.adapting or type(self.outer)._adapt is FixedFIS._adapt:
+            return self.outer.step(phi_ref_rad, phi_rad)
+        self.outer._adapt = lambda e, de: None
+        try:
+            return self.outer.step(phi_ref_rad, phi_rad)
+        finally:
+            del self.outer._adapt
+
+    def reset_adaptation(self) -> None:
+        """RESET_ADAPTATION: the outer controller restarts from its initial table; like the firmware's fuzzy
+        reset it drops an outer tick in progress (its delta_ref never applies; the last one stays)."""
         self.outer.reset()
+        self._pending_delta_ref = None
+
+    def release(self) -> None:
+        """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running, the
+        critic learns from here)."""
+        self.reset_adaptation()
         self.pid.reset()
-        self._pending_delta_ref = None  # the firmware's fuzzy reset drops a tick in progress
+        self.adapting = True
 
     def step(self, counts, encoder_count: int, phi_ref_rad: float):
         ax, ay, az, _temp, gx, _gy, gz = counts
@@ -312,7 +333,7 @@ class FirmwareTwin:
         delta = encoder_count / self.counts_per_rad
         phase = self.tick % self.decimation
         if phase == 0:
-            self._pending_delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad)
+            self._pending_delta_ref = self._outer_step(phi_ref_rad, self.phi_est_rad)
         if self._pending_delta_ref is not None and phase == self.outer_latency:
             self.delta_ref, self._pending_delta_ref = self._pending_delta_ref, None
         self.tick += 1
@@ -328,6 +349,7 @@ def held_start(twin, imu, plant, enc, sc, dt) -> None:
         return
     still = lambda: imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
     n_cal = min(GYRO_CAL_SAMPLES, n)
+    twin.adapting = False    # held: disarmed, as the firmware (release() turns it on)
     twin.calibrate([still() for _ in range(n_cal)])
     for _ in range(n - n_cal):
         twin.step(still(), enc.count(plant.delta_rad), sc.reference.at(0.0) * DEG)

@@ -93,7 +93,7 @@ class TwinHil:
             self.twin.pid.reset()
             return _Reply("ACK")
         if fields.get("command") == "RESET_ADAPTATION":
-            self.twin.outer.reset()
+            self.twin.reset_adaptation()
             return _Reply("ACK")
         if fields.get("command") == "SET_MODE":
             self.mode = (fields["mode"], dict(fields), self.tick_no)
@@ -150,6 +150,7 @@ class TwinHil:
                 self._new_twin()
                 self.twin.calibrate(self.cal)
                 self.calibrated = True
+        self.twin.adapting = self.armed   # app::adapting(): the critic learns only while armed (BALANCE, TRACK)
         u_duty, direction = self.twin.step(tuple(s), encoder, self._phi_ref_rad())
         if self.armed and abs(self.twin.phi_est_rad) > self.params["fall_limit_deg"] * DEG:
             self._latch("FALL")
