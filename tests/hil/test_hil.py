@@ -31,7 +31,9 @@ FAULTS = REPO / "hil_sim" / "fault_scenarios"
 OPEN_LOOP_MAX_COUNTS = 10    # open loop: every tick within 10 Timer1 counts (of 799) of the twin's duty
 OPEN_LOOP_P90_COUNTS = 5     # and 90 % of the ticks within 5 (measured: max 2 balancing, 7 tracking the sine)
 CLOSED_LOOP_DEG = 0.5        # closed loop: largest roll gap to the twin over a run (measured <= 0.30 deg)
-METRIC_TOL = {"overshoot_deg": 0.1, "settling_time_s": 0.2, "rms_error_deg": 0.15, "max_abs_roll_deg": 0.5}
+# overshoot: 0.2 deg, the sensor-noise spread of the figure itself (bench 1 FIS in the reference loop over
+# seeds 1-5: 0.146-0.315 deg, fuzzy tick in halves); 0.1 held while the outer tick applied at once
+METRIC_TOL = {"overshoot_deg": 0.2, "settling_time_s": 0.2, "rms_error_deg": 0.15, "max_abs_roll_deg": 0.5}
 SHORT = replace(BUILTIN["case1"], duration_s=2.0)   # case 1's first 2 s: release, recovery, settling
 CASES = ["case1", "case2", "case3", "bench1", "bench2"]
 
