@@ -187,7 +187,17 @@ class Bicycle:
         self.y_m = _finite("y_m", y_m)
         self.time_s = 0.0
         self._cache: OrderedDict = OrderedDict()
-        self._last: tuple[_Discrete, np.ndarray] | None = None
+        self._last: _Discrete | None = None   # the last step's system; its input is in self._u
+        # Work buffers: a step allocates no array (it runs every tick of every run). _u holds the last
+        # step's input until the next step (the accelerations use it).
+        self._u = np.zeros(2)
+        self._s_next = np.zeros(_NS)
+        self._s_in = np.zeros(_NS)
+        self._tmp = np.zeros(_NS)
+        self._psi = np.zeros(_PATH_SUB * _PATH_GL)
+        self._psi_tmp = np.zeros(_PATH_SUB * _PATH_GL)
+        self._acc = np.zeros(_NS)
+        self._acc_tmp = np.zeros(_NS)
         self.steer_torque_mean_Nm = 0.0
         self.steer_torque_end_Nm = 0.0
 
@@ -230,8 +240,11 @@ class Bicycle:
         if self._last is None:  # before any step, or after a change: free bicycle with no input
             A, _ = state_space(self.bike, self.speed_mps)
             return A[2:4] @ self._s[:4]
-        d, u = self._last
-        return (d.F @ self._s + d.G @ u)[2:4]
+        d = self._last
+        np.matmul(d.F, self._s, out=self._acc)          # F s + G u, as (d.F @ s + d.G @ u), into buffers
+        np.matmul(d.G, self._u, out=self._acc_tmp)
+        np.add(self._acc, self._acc_tmp, out=self._acc)
+        return self._acc[2:4]
 
     @property
     def phi_ddot_rad_s2(self) -> float:
@@ -249,13 +262,14 @@ class Bicycle:
         return self.speed_mps * self.yaw_rate_rad_s + h * self.phi_ddot_rad_s2
 
     # --- stepping -------------------------------------------------------------------------------
-    def _discrete(self, key: tuple, dt: float, build) -> _Discrete:
+    def _discrete(self, key: tuple, dt: float, build, *args) -> _Discrete:
+        """The exact step of the system build(*args) over dt at this speed (cached per key, speed and dt)."""
         full = key + (self.speed_mps, dt)
         d = self._cache.get(full)
         if d is not None:
             self._cache.move_to_end(full)
             return d
-        F, G, t_s, t_u = build()
+        F, G, t_s, t_u = build(*args)
         n, m = F.shape[0], G.shape[1]
         aug = np.zeros((n + m, n + m))
         aug[:n, :n], aug[:n, n:] = F, G
@@ -303,22 +317,53 @@ class Bicycle:
         return F, G, t_s, t_u
 
     def _advance(self, d: _Discrete, u: np.ndarray, dt: float) -> SteerTorque:
-        s0 = self._s.copy()
+        """One exact step with input u (self._u). The arithmetic of s1 = Phi s0 + Gam u and the path nodes,
+        done into the work buffers (np.matmul with out= is the @ of the same arrays, bit for bit)."""
+        s0 = self._s_in
+        s0[:] = self._s
         s0[_TINT] = 0.0
         # Rear-contact path (eq 3): composite Gauss-Legendre over the exact psi(t) inside the step.
-        psi_nodes = d.psi_Phi @ s0 + d.psi_Gam @ u
+        psi = self._psi
+        np.matmul(d.psi_Phi, s0, out=psi)
+        np.matmul(d.psi_Gam, u, out=self._psi_tmp)
+        np.add(psi, self._psi_tmp, out=psi)
         v = self.speed_mps
-        self.x_m += dt * v * float(_PATH_WEIGHTS @ np.cos(psi_nodes))
-        self.y_m += dt * v * float(_PATH_WEIGHTS @ np.sin(psi_nodes))
-        s1 = d.Phi @ s0 + d.Gam @ u
+        trig = self._psi_tmp
+        self.x_m += dt * v * float(_PATH_WEIGHTS @ np.cos(psi, out=trig))
+        self.y_m += dt * v * float(_PATH_WEIGHTS @ np.sin(psi, out=trig))
+        s1 = self._s_next
+        np.matmul(d.Phi, s0, out=s1)
+        np.matmul(d.Gam, u, out=self._tmp)
+        np.add(s1, self._tmp, out=s1)
         mean = float(s1[_TINT]) / dt
         s1[_TINT] = 0.0
-        self._s = s1
+        self._s, self._s_next = s1, self._s
         self.time_s += dt
-        self._last = (d, u)
+        self._last = d
         end = float(d.t_s @ s1 + d.t_u @ u)
         self.steer_torque_mean_Nm, self.steer_torque_end_Nm = mean, end
         return SteerTorque(mean, end)
+
+    def _input(self, command: float, roll_torque_Nm: float) -> np.ndarray:
+        """The step's input u = [command, roll torque], in the buffer the next step overwrites."""
+        u = self._u
+        u[0], u[1] = command, roll_torque_Nm
+        return u
+
+    def _torque_system(self, c: float, j: float):
+        t_s = np.zeros(_NS)
+        t_s[_DELTAD] = -c
+        return self._system(t_s, np.array([1.0, 0.0]), j, pid=False)
+
+    def _pid_system(self, kp: float, ki: float, kd: float):
+        t_s = np.zeros(_NS)
+        t_s[_DELTA], t_s[_DELTAD], t_s[_INT] = -kp, -kd, ki
+        return self._system(t_s, np.array([kp, 0.0]), 0.0, pid=True)
+
+    def _motor_system(self, kv: float, b: float, j: float):
+        t_s = np.zeros(_NS)
+        t_s[_DELTAD] = -b
+        return self._system(t_s, np.array([kv, 0.0]), j, pid=False)
 
     def step(self, dt_s: float, steer_torque_Nm: float = 0.0, roll_torque_Nm: float = 0.0,
              steer_damping_Nms: float = 0.0, extra_steer_inertia_kgm2: float = 0.0) -> SteerTorque:
@@ -330,13 +375,8 @@ class Bicycle:
         j = _finite("extra_steer_inertia_kgm2", extra_steer_inertia_kgm2)
         if c < 0 or j < 0:
             raise ValueError("steer damping and extra steer inertia must be >= 0")
-        u = np.array([_finite("steer_torque_Nm", steer_torque_Nm), _finite("roll_torque_Nm", roll_torque_Nm)])
-
-        def build():
-            t_s = np.zeros(_NS)
-            t_s[_DELTAD] = -c
-            return self._system(t_s, np.array([1.0, 0.0]), j, pid=False)
-        return self._advance(self._discrete(("torque", c, j), dt, build), u, dt)
+        u = self._input(_finite("steer_torque_Nm", steer_torque_Nm), _finite("roll_torque_Nm", roll_torque_Nm))
+        return self._advance(self._discrete(("torque", c, j), dt, self._torque_system, c, j), u, dt)
 
     def step_pid(self, dt_s: float, delta_ref_rad: float, kp: float, ki: float, kd: float,
                  roll_torque_Nm: float = 0.0) -> SteerTorque:
@@ -345,23 +385,13 @@ class Bicycle:
         No output limit (the paper's simulation has none; a limit would make the step non-linear)."""
         dt = _check_dt(dt_s)
         kp, ki, kd = (_finite(n, x) for n, x in (("kp", kp), ("ki", ki), ("kd", kd)))
-        u = np.array([_finite("delta_ref_rad", delta_ref_rad), _finite("roll_torque_Nm", roll_torque_Nm)])
-
-        def build():
-            t_s = np.zeros(_NS)
-            t_s[_DELTA], t_s[_DELTAD], t_s[_INT] = -kp, -kd, ki
-            return self._system(t_s, np.array([kp, 0.0]), 0.0, pid=True)
-        return self._advance(self._discrete(("pid", kp, ki, kd), dt, build), u, dt)
+        u = self._input(_finite("delta_ref_rad", delta_ref_rad), _finite("roll_torque_Nm", roll_torque_Nm))
+        return self._advance(self._discrete(("pid", kp, ki, kd), dt, self._pid_system, kp, ki, kd), u, dt)
 
     def step_motor(self, dt_s: float, voltage_V: float, motor, roll_torque_Nm: float = 0.0) -> SteerTorque:
         """Advance dt_s with the DC motor (hil_sim.motor.DCMotor) at a held average voltage:
         torque = k_v V - b delta_dot, the motor's reflected inertia added to the steer inertia."""
         dt = _check_dt(dt_s)
         kv, b, j = motor.torque_per_volt_NmV, motor.damping_Nms, motor.reflected_inertia_kgm2
-        u = np.array([_finite("voltage_V", voltage_V), _finite("roll_torque_Nm", roll_torque_Nm)])
-
-        def build():
-            t_s = np.zeros(_NS)
-            t_s[_DELTAD] = -b
-            return self._system(t_s, np.array([kv, 0.0]), j, pid=False)
-        return self._advance(self._discrete(("motor", kv, b, j), dt, build), u, dt)
+        u = self._input(_finite("voltage_V", voltage_V), _finite("roll_torque_Nm", roll_torque_Nm))
+        return self._advance(self._discrete(("motor", kv, b, j), dt, self._motor_system, kv, b, j), u, dt)

@@ -89,12 +89,13 @@ class MPU6050Model:
             bias = np.array(gyro_bias_dps, dtype=float)
             if bias.shape != (3,):
                 raise ValueError("gyro_bias_dps must have three values (x, y, z)")
-        self.gyro_bias_dps = bias * self.noise_scale
+        self._bias = (bias * self.noise_scale).tolist()
         # sampled noise standard deviations (SI-like: g and deg/s)
         self._accel_sigma_g = ACCEL_NOISE_G_PER_RTHZ * math.sqrt(math.pi / 2 * self.accel_bw_hz)
         self._gyro_sigma_dps = GYRO_NOISE_DPS_PER_RTHZ * math.sqrt(math.pi / 2 * self.gyro_bw_hz)
         self._filt = None               # low-passed true signal: ax, ay, az (g), gx, gy, gz (deg/s)
-        self._noise = np.zeros(6)       # OU noise states, same units
+        self._noise = [0.0] * 6         # OU noise states, same units
+        self._consts = {}               # dt_s -> _step_constants
 
     @property
     def accel_noise_sigma_g(self) -> float:
@@ -120,30 +121,61 @@ class MPU6050Model:
         d = 180.0 / math.pi
         return np.array([0.0, ay, az, phi_dot_rad_s * d, -yaw_rate_rad_s * s * d, -yaw_rate_rad_s * c * d])
 
+    def _step_constants(self, dt_s: float):
+        """Per-axis filter factor a = exp(-dt/tau), and the noise gain sqrt(1 - a^2) * sigma, for a step of
+        dt_s (cached: a run steps at one or two periods; computed as numpy arrays, as they always were)."""
+        k = self._consts.get(dt_s)
+        if k is None:
+            tau = np.array([1 / (2 * math.pi * self.accel_bw_hz)] * 3 + [1 / (2 * math.pi * self.gyro_bw_hz)] * 3)
+            a = np.exp(-dt_s / tau)
+            sig = np.array([self._accel_sigma_g] * 3 + [self._gyro_sigma_dps] * 3) * self.noise_scale
+            k = (a.tolist(), (1 - a).tolist(), (np.sqrt(1 - a * a) * sig).tolist(),
+                 self.gyro_bias_walk_dps_rt_s * self.noise_scale * math.sqrt(dt_s))
+            self._consts[dt_s] = k
+        return k
+
     def sample(self, phi_rad: float, phi_dot_rad_s: float, yaw_rate_rad_s: float = 0.0,
                lateral_accel_mps2: float = 0.0, *, dt_s: float) -> tuple[int, int, int, int, int, int, int]:
         """Advance the filters, noise and bias by dt_s and return (ax, ay, az, temp, gx, gy, gz) counts,
-        the register order of the 14-byte burst from 0x3B."""
+        the register order of the 14-byte burst from 0x3B.
+
+        Scalar arithmetic on Python floats, one axis at a time, with no array made per sample: the same
+        operations in the same order as the array form (true_signals, then filt = a filt + (1 - a) truth,
+        noise = a noise + sqrt(1 - a^2) sigma z), so the same bits, at a fraction of the cost (it runs every
+        tick of every HIL run)."""
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
-        truth = self.true_signals(phi_rad, phi_dot_rad_s, yaw_rate_rad_s, lateral_accel_mps2)
-        tau = np.array([1 / (2 * math.pi * self.accel_bw_hz)] * 3 + [1 / (2 * math.pi * self.gyro_bw_hz)] * 3)
-        a = np.exp(-dt_s / tau)
-        if self._filt is None:
-            self._filt = truth.copy()    # chip powered up in this attitude: filter settled
+        a, one_minus_a, gain, walk = self._step_constants(dt_s)
+        # Python floats (numpy scalars from the plant are the same doubles, but slow in scalar arithmetic)
+        phi_rad, phi_dot_rad_s, yaw_rate_rad_s = float(phi_rad), float(phi_dot_rad_s), float(yaw_rate_rad_s)
+        acc = float(lateral_accel_mps2)
+        s, c = math.sin(phi_rad), math.cos(phi_rad)
+        d = 180.0 / math.pi
+        truth = (0.0, (G0_MPS2 * s - acc * c) / G0_MPS2, (G0_MPS2 * c + acc * s) / G0_MPS2, phi_dot_rad_s * d,
+                 -yaw_rate_rad_s * s * d, -yaw_rate_rad_s * c * d)
+        filt = self._filt
+        if filt is None:
+            filt = list(truth)           # chip powered up in this attitude: filter settled
         else:
-            self._filt = a * self._filt + (1 - a) * truth
+            filt = [a[i] * filt[i] + one_minus_a[i] * truth[i] for i in range(6)]
+        self._filt = filt
+        noise = self._noise
         if self.noise_scale > 0:
-            sig = np.array([self._accel_sigma_g] * 3 + [self._gyro_sigma_dps] * 3) * self.noise_scale
-            self._noise = a * self._noise + np.sqrt(1 - a * a) * sig * self.rng.standard_normal(6)
-            self.gyro_bias_dps = self.gyro_bias_dps + (self.gyro_bias_walk_dps_rt_s * self.noise_scale
-                                                       * math.sqrt(dt_s) * self.rng.standard_normal(3))
-        out = self._filt + self._noise
-        out[3:] += self.gyro_bias_dps
-        ax, ay, az = (_to_int16(x * ACCEL_LSB_PER_G) for x in out[:3])
-        gx, gy, gz = (_to_int16(x * GYRO_LSB_PER_DPS) for x in out[3:])
+            z = self.rng.standard_normal(6).tolist()
+            noise = [a[i] * noise[i] + gain[i] * z[i] for i in range(6)]
+            self._noise = noise
+            w = self.rng.standard_normal(3).tolist()
+            self._bias = [self._bias[i] + walk * w[i] for i in range(3)]
+        bias = self._bias
+        ax, ay, az = (_to_int16((filt[i] + noise[i]) * ACCEL_LSB_PER_G) for i in range(3))
+        gx, gy, gz = (_to_int16((filt[i] + noise[i] + bias[i - 3]) * GYRO_LSB_PER_DPS) for i in range(3, 6))
         temp = _to_int16((self.temperature_C - TEMP_OFFSET_C) * TEMP_LSB_PER_C)
         return ax, ay, az, temp, gx, gy, gz
+
+    @property
+    def gyro_bias_dps(self) -> np.ndarray:
+        """The gyro biases now (deg/s, x y z): drawn at start-up, then random-walking."""
+        return np.array(self._bias)
 
     def sample_bicycle(self, bicycle, dt_s: float) -> tuple[int, int, int, int, int, int, int]:
         """sample() from a hil_sim.plant.Bicycle's current state (IMU at the bike's imu_height_m)."""

@@ -38,11 +38,14 @@ class _VunoSerial:
         self.uno = uno
         self.encode = encode
         self.decoder = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "from_fw"])
+        from bikectl.protocol.codec import frame_packer
+        self._pack_sensor = frame_packer("HIL_SENSOR")
         self.period = F_CPU // loop_rate_hz
         self.seq = 0
         self.inbox = []           # (message, cycle of its delimiter)
         self.bytes_to_fw = 0
         self.bytes_from_fw = 0
+        self.now = 0              # AVR cycles after the last command that moved time (saves asking the vuno)
         uno.serial_on()
 
     def frame(self, name, **fields) -> bytes:
@@ -50,17 +53,23 @@ class _VunoSerial:
         self.seq = (self.seq + 1) & 0xFF
         return f
 
+    def sensor_frame(self, k: int, counts, encoder: int, fault_bits: int) -> bytes:
+        """The HIL_SENSOR of tick k (the frame("HIL_SENSOR", ...) bytes, by the codec's fast packer: the
+        counts are the seven register words, accel x y z, temp, gyro x y z, the schema's field order)."""
+        f = self._pack_sensor(self.seq, (k & 0xFFFFFFFF, *counts, int(encoder), fault_bits))
+        self.seq = (self.seq + 1) & 0xFF
+        return f
+
     def send(self, name, **fields) -> int:
-        f = self.frame(name, **fields)
-        self.bytes_to_fw += len(f)
-        return self.uno.serial_send(f)
+        return self.send_raw(self.frame(name, **fields))
 
     def send_raw(self, data: bytes) -> int:
         self.bytes_to_fw += len(data)
-        return self.uno.serial_send(data)
+        self.now = self.uno.serial_send(data)
+        return self.now
 
-    def collect(self):
-        out = self.uno.serial_recv()
+    def absorb(self, out):
+        """The firmware's output (a vuno SerialOutput) into the inbox, each message with its delimiter's cycle."""
         if out.dropped:
             raise HilError(f"the virtual UNO dropped {out.dropped} bytes of the firmware's output")
         self.bytes_from_fw += len(out.data)
@@ -82,26 +91,30 @@ class _VunoSerial:
 
     def wait(self, pred, max_cycles: int):
         """Run until a message matching pred has come (returns (message, cycle)) or max_cycles have passed."""
-        now = self.uno.cycles()
+        now = self.now      # every command that moves the AVR's time goes through this link and sets it
         deadline = now + max_cycles
         got = self.take(pred)
         while got is None and now < deadline:
-            step = self.uno.run_until_delimiter(deadline - now)
-            if step.exit_code is not None:
-                raise HilError(f"the virtual UNO stopped (exit {step.exit_code}): {self.uno.stderr[-300:]}")
-            now = step.cycles
-            self.collect()
+            self.exchange(deadline - now, until_delimiter=True)
+            now = self.now
             got = self.take(pred)
         return got
 
     def run(self, cycles: int):
-        if cycles > 0:
-            step = self.uno.run_cycles(cycles)
-            if step.exit_code is not None:
-                raise HilError(f"the virtual UNO stopped (exit {step.exit_code}): {self.uno.stderr[-300:]}")
-            self.collect()
-            return step
-        return None
+        return self.exchange(cycles) if cycles > 0 else None
+
+    def exchange(self, cycles: int, send: bytes = b"", until_delimiter: bool = False, **pins):
+        """In one vuno command (one round trip): `send` into the UART at this cycle, the pins (imu=, encoder=)
+        set, `cycles` run (or to the first frame delimiter out), the firmware's output into the inbox."""
+        if cycles <= 0:
+            return self.send_raw(send) if send else None
+        self.bytes_to_fw += len(send)
+        step, out = self.uno.exchange(cycles, send=send, until_delimiter=until_delimiter, **pins)
+        if step.exit_code is not None:
+            raise HilError(f"the virtual UNO stopped (exit {step.exit_code}): {self.uno.stderr[-300:]}")
+        self.now = step.cycles
+        self.absorb(out)
+        return step
 
     def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), max_periods=50, **fields):
         self.send(name, **fields)
@@ -148,21 +161,21 @@ class VunoHil:
             raise HilError("the firmware sent no VERSION after reset: is it the bike firmware?")
         if got[0].variant != 1:
             raise HilError("this firmware is the bike build, not uno_hil (VERSION.variant is not HIL)")
-        self.tick_start = self.uno.cycles()
+        self.tick_start = self.link.now
         return got[0]
 
     def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), **fields):
         m = self.link.request(name, reply=reply, **fields)
-        self.tick_start = self.uno.cycles()
+        self.tick_start = self.link.now
         return m
 
     def consequents(self):
         return read_consequents(self)
 
-    def _period_replies(self, start):
-        """Run to the end of the period starting at `start`; the HIL_ACTUATORs that came in it, as
-        (seconds into the period, TickReply), and the period's end becomes the next start."""
-        self.link.run(start + self.period - self.uno.cycles())
+    def _period_replies(self, start, frame=b""):
+        """Send `frame` (if any) now and run to the end of the period starting at `start`; the HIL_ACTUATORs
+        that came in it, as (seconds into the period, TickReply), and the period's end becomes the next start."""
+        self.link.exchange(start + self.period - self.link.now, frame)
         self.tick_start = start + self.period
         out = []
         while True:
@@ -181,17 +194,20 @@ class VunoHil:
 
     def tick(self, k, counts, encoder, fault_bits=0, corrupt=False):
         """One control period: the sensor frame at its first cycle, the reply, the rest of the period.
-        Realtime: the frame at the period's first cycle and whatever replies come within the period (a list)."""
+        Realtime: the frame at the period's first cycle and whatever replies come within the period (a list).
+
+        One round trip to the vuno per tick: the frame goes in and the whole period runs in one `step`
+        command; the reply is looked up in what came out. Only a reply later than the period needs more: the
+        AVR then runs on, frame by frame, until it has come (a late tick; the next starts there)."""
         start = self.tick_start
-        frame = self.link.frame("HIL_SENSOR", tick=k & 0xFFFFFFFF, accel=list(counts[0:3]), temp=counts[3],
-                                gyro=list(counts[4:7]), encoder=int(encoder), fault_inject=fault_bits)
+        end = start + self.period
+        frame = self.link.sensor_frame(k, counts, encoder, fault_bits)
         if corrupt:
             # one payload byte changed before COBS framing would be a different frame: change an encoded
             # byte that is not the delimiter and not a COBS code (the CRC then fails at the firmware)
             b = bytearray(frame)
             b[len(b) // 2] ^= 0x55 if b[len(b) // 2] ^ 0x55 else 0x5A
             frame = bytes(b)
-        self.link.send_raw(frame)
         if self.realtime:
             if not corrupt:
                 self.sent_at[k & 0xFFFFFFFF] = start
@@ -199,33 +215,33 @@ class VunoHil:
                 for t in stale:          # never answered (lost in a full RX buffer, or rejected)
                     del self.sent_at[t]
                 self.unanswered += len(stale)
-            return self._period_replies(start)
+            return self._period_replies(start, frame)
+        self.link.exchange(end - self.link.now, frame)
         if corrupt:
-            self.link.run(start + self.period - self.uno.cycles())
-            self.tick_start = start + self.period
+            self.tick_start = end
             return None
-        got = self.link.wait(lambda m: m.name == "HIL_ACTUATOR" and m.tick == (k & 0xFFFFFFFF),
-                             self.max_late * self.period)
+        tick = k & 0xFFFFFFFF
+        got = self.link.take(lambda m: m.name == "HIL_ACTUATOR" and m.tick == tick)
         if got is None:
-            raise HilError(f"no HIL_ACTUATOR for tick {k} within {self.max_late} periods")
+            # late: the reply's delimiter did not go out within the period
+            got = self.link.wait(lambda m: m.name == "HIL_ACTUATOR" and m.tick == tick,
+                                 start + self.max_late * self.period - self.link.now)
+            if got is None:
+                raise HilError(f"no HIL_ACTUATOR for tick {k} within {self.max_late} periods")
+            self.timing.late()
+            self.tick_start = self.link.now
+        else:
+            self.tick_start = end
         m, cyc = got
         latency = cyc - start
         self.timing.reply(latency)
-        end = start + self.period
-        now = self.uno.cycles()
-        if now < end:
-            self.link.run(end - now)
-            self.tick_start = end
-        else:
-            self.timing.late()
-            self.tick_start = now
         return TickReply(m.duty / MOTOR_TOP, m.direction, m.status, latency / F_CPU)
 
     def idle(self):
         """One period with no frame (link loss); realtime: the replies that still come in it."""
         if self.realtime:
             return self._period_replies(self.tick_start)
-        self.link.run(self.tick_start + self.period - self.uno.cycles())
+        self.link.run(self.tick_start + self.period - self.link.now)
         self.tick_start += self.period
 
     def telemetry(self):
@@ -289,10 +305,7 @@ class VunoPeripherals:
         if want != self.fault:
             self.uno.mpu_fault(want)
             self.fault = want
-        step = self.uno.step(self.period, imu=counts, encoder=int(encoder))
-        if step.exit_code is not None:
-            raise HilError(f"the virtual UNO stopped (exit {step.exit_code}): {self.uno.stderr[-300:]}")
-        self.link.collect()
+        step = self.link.exchange(self.period, imu=counts, encoder=int(encoder))   # one round trip
         self.ticks += 1
         tel = [m for m, _ in self.link.inbox if m.name == "TELEMETRY"]
         status = tel[-1].status if tel else 0

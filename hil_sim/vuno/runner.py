@@ -122,6 +122,7 @@ class VirtualUno:
         self.returncode: Optional[int] = None
         self._proc: Optional[subprocess.Popen] = None
         self._stderr = None
+        self.round_trips = 0      # writes to the command channel answered (each a wait for the simulator)
         if start:
             self.start()
 
@@ -207,6 +208,7 @@ class VirtualUno:
             p.stdin.flush()
         except BrokenPipeError as exc:
             raise VunoError(f"vuno ended: {self.stderr.strip()[-500:]}") from exc
+        self.round_trips += 1
         replies = []
         for _ in lines:
             r = p.stdout.readline()
@@ -320,6 +322,30 @@ class VirtualUno:
         data, stamps, dropped = self.command("serial recv").split()
         return SerialOutput(b"" if data == "-" else bytes.fromhex(data),
                             () if stamps == "-" else tuple(int(x) for x in stamps.split(",")), int(dropped))
+
+    def exchange(self, n: int, imu: Optional[Sequence[int]] = None, encoder: Optional[int] = None,
+                 send: bytes = b"", until_delimiter: bool = False) -> tuple[Step, SerialOutput]:
+        """One lockstep step in one command and one reply (vuno `step`, docs/vuno.md): queue `send` for the
+        UART at this cycle (serial channel only), set the IMU sample and the encoder count, run n cycles (or
+        until the first 0x00 the AVR sends, with until_delimiter), and return the state after it with what
+        the AVR sent meanwhile (as serial_recv; empty without the serial channel)."""
+        if int(n) <= 0:
+            raise VunoError(f"exchange needs a positive cycle count, got {n!r}")
+        parts = [f"step {int(n)}"]
+        if imu is not None:
+            parts.append(self._imu_line(imu))
+        if encoder is not None:
+            parts.append(f"enc {int(encoder)}")
+        if send:
+            if len(send) > 2000:
+                raise VunoError(f"exchange sends at most 2000 bytes per step, got {len(send)}")
+            parts.append("send " + bytes(send).hex())
+        if until_delimiter:
+            parts.append("delim")
+        c, d, r, e, x, data, stamps, dropped = self.command(" ".join(parts)).split()
+        step = Step(int(c), float(d), int(r), int(e), None if int(x) < 0 else int(x))
+        return step, SerialOutput(b"" if data == "-" else bytes.fromhex(data),
+                                  () if stamps == "-" else tuple(int(s) for s in stamps.split(",")), int(dropped))
 
     def run_until_delimiter(self, n: int) -> Step:
         """Run at most n cycles, stopping after the instruction that sends a 0x00 on the serial channel."""

@@ -445,6 +445,164 @@ static void reply(const char *fmt, ...)
 	fflush(stdout);
 }
 
+/* ---- lockstep: running, the serial channel's bytes, and `step` (one round trip per physics step) ---- */
+
+/* `run N [delim]`: run at least n cycles (delim: stop after the instruction that sends a 0x00 on the serial
+ * channel). NULL, or why the run cannot be done. */
+static const char *lockstep_run(unsigned long long n, int delim)
+{
+	if (delim && !pty.channel)
+		return "run N delim needs the serial channel (serial on)";
+	if (!opt_lockstep)
+		return "run is a lockstep command (start with --lockstep)";
+	if (enc_pos != enc_target && !enc_timer_armed)
+		enc_schedule(n);
+	stop_on_delim = delim;
+	delim_mark = pty.ch_delim_total;
+	run_until(total_cycles() + n);
+	stop_on_delim = 0;
+	return NULL;
+}
+
+static int hex_nibble(int c)
+{
+	if (c >= '0' && c <= '9') return c - '0';
+	if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+	if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+	return -1;
+}
+
+/* Queue the bytes of a hex string for UART0 RX at this cycle (`serial send HEX`). NULL, or what is wrong. */
+static const char *serial_queue_hex(const char *hex)
+{
+	static char err[80];
+	size_t len = strlen(hex);
+	uint8_t buf[2000];
+	if (len % 2 || len / 2 > sizeof(buf))
+		return "serial send needs an even number of hex digits (at most 2000 bytes)";
+	for (size_t i = 0; i < len / 2; i++) {
+		int hi = hex_nibble((unsigned char)hex[2 * i]), lo = hex_nibble((unsigned char)hex[2 * i + 1]);
+		if (hi < 0 || lo < 0) {
+			snprintf(err, sizeof(err), "serial send: not hex at offset %zu", 2 * i);
+			return err;
+		}
+		buf[i] = (uint8_t)(hi << 4 | lo);
+	}
+	if (pty_bridge_channel_send(&pty, buf, len / 2))
+		return "serial send: input queue full (4096 bytes)";
+	return NULL;
+}
+
+/* `HEX|- DELIM_CYCLES|- DROPPED`: what the AVR sent on the serial channel since the last take, the cycle of
+ * each 0x00 in it, and the bytes dropped so far; the captured output is cleared. */
+static const char *serial_take(void)
+{
+	static const char digits[] = "0123456789abcdef";
+	static char out[2 * sizeof(pty.ch_out) + 21 * 512 + 64];
+	size_t o = 0;
+	if (!pty.ch_out_len)
+		out[o++] = '-';
+	for (size_t i = 0; i < pty.ch_out_len; i++) {
+		out[o++] = digits[pty.ch_out[i] >> 4];
+		out[o++] = digits[pty.ch_out[i] & 15];
+	}
+	out[o++] = ' ';
+	if (!pty.ch_delims)
+		out[o++] = '-';
+	for (size_t i = 0; i < pty.ch_delims; i++)
+		o += (size_t)sprintf(out + o, i ? ",%llu" : "%llu", (unsigned long long)pty.ch_delim_cycle[i]);
+	sprintf(out + o, " %llu", (unsigned long long)pty.ch_dropped);
+	pty.ch_out_len = 0;
+	pty.ch_delims = 0;
+	return out;
+}
+
+/* `step N [imu AX AY AZ T GX GY GZ] [enc COUNT] [send HEX] [delim]`: the batched lockstep command, one line
+ * and one reply per physics step instead of one per action: set the MPU6050 sample, move the encoder (its
+ * edges spread over this run), queue serial bytes at this cycle, run N cycles (or to the first 0x00 sent),
+ * and report the motor pins with the serial output:
+ * `ok CYCLES DUTY DIR ENC EXIT HEX|- DELIM_CYCLES|- DROPPED` (the last three `- - 0` without `serial on`).
+ * Each part does exactly what its own command does (serial send, imu, enc, run, serial recv); nothing is
+ * done unless every part is valid. */
+static void step_command(char **save)
+{
+	char *a = strtok_r(NULL, " \t\r\n", save), *endp = NULL;
+	unsigned long long n = a ? strtoull(a, &endp, 10) : 0;
+	if (!a || *endp || !n) {
+		reply("err step needs a positive cycle count: step N [imu AX AY AZ T GX GY GZ] [enc COUNT] [send HEX] [delim]");
+		return;
+	}
+	int16_t imu[7];
+	int have_imu = 0, have_enc = 0, delim = 0;
+	long long enc = 0;
+	const char *hex = NULL;
+	for (char *w = strtok_r(NULL, " \t\r\n", save); w; w = strtok_r(NULL, " \t\r\n", save)) {
+		if (!strcmp(w, "imu")) {
+			for (int i = 0; i < 7; i++) {
+				char *v = strtok_r(NULL, " \t\r\n", save);
+				long x = v ? strtol(v, &endp, 10) : 0;
+				if (!v || *endp || x < -32768 || x > 32767) {
+					reply("err step: imu needs 7 int16 values: ax ay az temp gx gy gz");
+					return;
+				}
+				imu[i] = (int16_t)x;
+			}
+			have_imu = 1;
+		} else if (!strcmp(w, "enc")) {
+			char *v = strtok_r(NULL, " \t\r\n", save);
+			enc = v ? strtoll(v, &endp, 10) : 0;
+			if (!v || *endp) {
+				reply("err step: enc needs a count");
+				return;
+			}
+			have_enc = 1;
+		} else if (!strcmp(w, "send")) {
+			hex = strtok_r(NULL, " \t\r\n", save);
+			if (!hex) {
+				reply("err step: send needs hex bytes");
+				return;
+			}
+			if (!pty.channel) {
+				reply("err step: send needs the serial channel (serial on)");
+				return;
+			}
+		} else if (!strcmp(w, "delim")) {
+			delim = 1;
+		} else {
+			reply("err step: unknown part %s (imu, enc, send, delim)", w);
+			return;
+		}
+	}
+	if (delim && !pty.channel) {
+		reply("err step: delim needs the serial channel (serial on)");
+		return;
+	}
+	if (!opt_lockstep) {
+		reply("err step is a lockstep command (start with --lockstep)");
+		return;
+	}
+	if (hex) {   /* first: a refused queue leaves everything as it was (no AVR cycle passes until the run) */
+		const char *err = serial_queue_hex(hex);
+		if (err) {
+			reply("err step: %s", err);
+			return;
+		}
+	}
+	if (have_imu)
+		mpu6050_set_sample(&mpu, imu);
+	if (have_enc) {
+		enc_target = enc;
+		avr_cycle_timer_cancel(avr, enc_timer, NULL);   /* as `enc` in lockstep: spread over this run */
+		enc_timer_armed = 0;
+	}
+	lockstep_run(n, delim);
+	double duty;
+	int dir;
+	motor_read(&duty, &dir);
+	reply("ok %llu %.6f %d %lld %d %s", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
+			exit_code < 0 ? -1 : exit_code, pty.channel ? serial_take() : "- - 0");
+}
+
 static void command(char *line)
 {
 	char *save = NULL, *cmd = strtok_r(line, " \t\r\n", &save);
@@ -459,25 +617,18 @@ static void command(char *line)
 			reply("err run needs a positive cycle count (and optionally `delim`)");
 			return;
 		}
-		if (flag && !pty.channel) {
-			reply("err run N delim needs the serial channel (serial on)");
+		const char *err = lockstep_run(n, flag != NULL);
+		if (err) {
+			reply("err %s", err);
 			return;
 		}
-		if (!opt_lockstep) {
-			reply("err run is a lockstep command (start with --lockstep)");
-			return;
-		}
-		if (enc_pos != enc_target && !enc_timer_armed)
-			enc_schedule(n);
-		stop_on_delim = flag != NULL;
-		delim_mark = pty.ch_delim_total;
-		run_until(total_cycles() + n);
-		stop_on_delim = 0;
 		double duty;
 		int dir;
 		motor_read(&duty, &dir);
 		reply("ok %llu %.6f %d %lld %d", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
 				exit_code < 0 ? -1 : exit_code);
+	} else if (!strcmp(cmd, "step")) {
+		step_command(&save);
 	} else if (!strcmp(cmd, "imu")) {
 		int16_t v[7];
 		for (int i = 0; i < 7; i++) {
@@ -548,43 +699,15 @@ static void command(char *line)
 			pty.channel = 1;
 			reply("ok");
 		} else if (what && !strcmp(what, "send") && arg && pty.channel) {
-			size_t len = strlen(arg);
-			uint8_t buf[2000];
-			if (len % 2 || len / 2 > sizeof(buf)) {
-				reply("err serial send needs an even number of hex digits (at most 2000 bytes)");
-				return;
-			}
-			for (size_t i = 0; i < len / 2; i++) {
-				unsigned v;
-				if (!isxdigit((unsigned char)arg[2 * i]) || !isxdigit((unsigned char)arg[2 * i + 1]) ||
-						sscanf(arg + 2 * i, "%2x", &v) != 1) {
-					reply("err serial send: not hex at offset %zu", 2 * i);
-					return;
-				}
-				buf[i] = (uint8_t)v;
-			}
-			if (pty_bridge_channel_send(&pty, buf, len / 2)) {
-				reply("err serial send: input queue full (4096 bytes)");
+			const char *err = serial_queue_hex(arg);
+			if (err) {
+				reply("err %s", err);
 				return;
 			}
 			reply("ok %llu", (unsigned long long)total_cycles());
 		} else if (what && !strcmp(what, "recv") && pty.channel) {
 			/* ok HEX|- DELIM_CYCLES|- DROPPED: what the AVR sent since the last recv, and the cycle of each 0x00 */
-			static char out[2 * sizeof(pty.ch_out) + 32 * 512 + 64];
-			size_t o = 0;
-			if (!pty.ch_out_len)
-				out[o++] = '-';
-			for (size_t i = 0; i < pty.ch_out_len; i++)
-				o += (size_t)sprintf(out + o, "%02x", pty.ch_out[i]);
-			out[o++] = ' ';
-			if (!pty.ch_delims)
-				out[o++] = '-';
-			for (size_t i = 0; i < pty.ch_delims; i++)
-				o += (size_t)sprintf(out + o, i ? ",%llu" : "%llu", (unsigned long long)pty.ch_delim_cycle[i]);
-			out[o] = 0;
-			reply("ok %s %llu", out, (unsigned long long)pty.ch_dropped);
-			pty.ch_out_len = 0;
-			pty.ch_delims = 0;
+			reply("ok %s", serial_take());
 		} else
 			reply("err serial on | serial send HEX | serial recv (after serial on)");
 	} else if (!strcmp(cmd, "peek")) {

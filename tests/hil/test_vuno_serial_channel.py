@@ -47,3 +47,46 @@ def test_serial_channel_refuses_bad_use(hil_elf):
         with pytest.raises(VunoError, match="2000"):
             uno.serial_send(b"\x01" * 2001)
         assert uno.run_cycles(1000).exit_code is None        # still running after the refusals
+
+
+def _boot(uno):
+    uno.serial_on()
+    uno.run_until_delimiter(16_000_000)                      # VERSION after reset
+    return uno.serial_recv()
+
+
+def test_step_is_send_run_recv_in_one_round_trip(hil_elf):
+    """`step N send HEX` (VirtualUno.exchange) does what serial send + run N + serial recv do, bit for bit,
+    in one command: the HIL loop's one round trip per tick (docs/vuno.md)."""
+    frames = [encode("HELLO", seq=i, nonce=0x1000 + i) for i in range(5)]
+    with VirtualUno(hil_elf) as a, VirtualUno(hil_elf) as b:
+        assert _boot(a) == _boot(b)
+        for f in frames:
+            a.serial_send(f)
+            step_a = a.run_cycles(32_000)
+            out_a = a.serial_recv()
+            trips = b.round_trips
+            step_b, out_b = b.exchange(32_000, send=f)
+            assert b.round_trips == trips + 1
+            assert (step_a, out_a) == (step_b, out_b)
+            assert [m.nonce for m in FrameDecoder().feed(out_b.data)] == [FrameDecoder().feed(f)[0].nonce]
+        step_a = a.run_until_delimiter(32_000)                 # nothing pending: runs the whole span
+        step_b, out_b = b.exchange(32_000, until_delimiter=True)
+        assert step_a == step_b and out_b.data == a.serial_recv().data == b""
+
+
+def test_step_refuses_bad_parts_and_changes_nothing(hil_elf):
+    with VirtualUno(hil_elf) as uno:
+        with pytest.raises(VunoError, match="serial channel"):
+            uno.exchange(100, send=b"\x01")                  # before `serial on`
+        _boot(uno)
+        before = uno.cycles()
+        for line, msg in (("step", "positive cycle count"), ("step 0", "positive cycle count"),
+                          ("step 10 imu 1 2 3", "7 int16"), ("step 10 imu 1 2 3 4 5 6 40000", "7 int16"),
+                          ("step 10 enc x", "enc needs a count"), ("step 10 send", "send needs hex"),
+                          ("step 10 send 0g", "not hex"), ("step 10 send 123", "even"), ("step 10 fast", "unknown part")):
+            with pytest.raises(VunoError, match=msg):
+                uno.command(line)
+        assert uno.cycles() == before                        # refused: no time passed, nothing queued
+        step, out = uno.exchange(1000, imu=(0, 0, 16384, 0, 0, 0, 0), encoder=3)
+        assert step.exit_code is None and step.cycles >= before + 1000 and out.data == b""

@@ -55,6 +55,31 @@ def _monitor_args(p):
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
+def _hil(args):
+    from bikectl.bench_hil import bench_hil, format_table
+    from hil_sim.hil import HilError
+    from hil_sim.vuno import VunoError
+
+    from ..errors import BikectlError
+    if args.repeat < 1:
+        raise BikectlError("--repeat needs N >= 1")
+    try:
+        res = bench_hil(args.scenario, args.controller, repeat=args.repeat, one_core=not args.any_core)
+    except (HilError, VunoError, ValueError) as exc:    # ScenarioError is a ValueError
+        raise BikectlError(f"bench hil: {exc}") from None
+    print(json.dumps(res, indent=2) if args.json else format_table(res))
+    return 0
+
+
+def _hil_args(p):
+    p.add_argument("--scenario", default="case1", help="scenario run in both modes (default case1)")
+    p.add_argument("--controller", choices=("critic", "fis"), default="critic", help="default critic")
+    p.add_argument("--repeat", type=int, default=1, help="runs per mode; the best figures are kept (default 1)")
+    p.add_argument("--any-core", action="store_true",
+                   help="do not pin the run (this process and its virtual UNO) to one CPU")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
 # name -> (help, add_arguments(parser), run(args))
 SUBBENCHES = {
     "cycles": ("cycles per stage of the control step on the simulated ATmega328P, fixed point vs float",
@@ -63,6 +88,8 @@ SUBBENCHES = {
             _sim_args, _sim),
     "codec": ("frames per second decoded and encoded by the host protocol codec",
               lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _codec),
+    "hil": ("simulated seconds per wall second and per CPU second of a lockstep HIL run: HIL frames (uno_hil) "
+            "and --peripherals (uno)", _hil_args, _hil),
     "monitor": ("frames per second drawn by the live plot (Agg, blitting) with 500 Hz telemetry on 8 channels",
                 _monitor_args, _monitor),
 }

@@ -142,6 +142,25 @@ def encode(msg_name: str, seq: int = 0, **fields) -> bytes:
     return enc.frame(seq, enc.values(fields))
 
 
+def frame_packer(msg_name: str):
+    """A fast encoder of one message for a loop that sends it every tick: pack(seq, values) -> the frame
+    encode() makes, `values` being the raw wire values of the fields in the schema's order, arrays
+    flattened (integers as the wire holds them, no scaling, no enum names, no defaults). The hot path skips
+    encode()'s per-field checks; a value that does not fit its type still raises ProtocolError."""
+    enc = _ENCODERS.get(msg_name)
+    if enc is None:
+        raise ProtocolError(f"unknown message {msg_name!r}; known: {', '.join(_ENCODERS)}")
+    if any(f.scale is not None for f in enc.md.fields):
+        raise ProtocolError(f"{msg_name} has scaled fields: use encode()")
+
+    def pack(seq: int, values) -> bytes:
+        try:
+            return enc.frame(seq, values)
+        except struct.error as exc:
+            raise ProtocolError(f"{msg_name}: {exc} (values {list(values)!r})") from None
+    return pack
+
+
 def encode_message(msg: Message) -> bytes:
     """The frame of a Message object (e.g. one decoded earlier: re-encoding gives the same bytes)."""
     return encode(msg.name, msg.seq, **msg.fields)
