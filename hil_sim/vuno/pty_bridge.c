@@ -57,6 +57,12 @@ static void uart_out_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 		}
 		return;
 	}
+	if (b->tap) {
+		if (b->tap_out_len < sizeof(b->tap_out))
+			b->tap_out[b->tap_out_len++] = (uint8_t)value;
+		else
+			b->tap_dropped++;
+	}
 	/* A real UNO's USB bridge drops what the AVR sends while no program has the port open; so do we,
 	 * so that the next client never reads stale output. */
 	if (!b->connected || b->out_len >= sizeof(b->out)) {
@@ -219,6 +225,12 @@ void pty_bridge_service(pty_bridge_t *b)
 		if (b->in_len < sizeof(b->in)) {
 			ssize_t n = read(b->master, b->in + b->in_len, sizeof(b->in) - b->in_len);
 			if (n > 0) {
+				if (b->tap) {
+					size_t room = sizeof(b->tap_in) - b->tap_in_len, k = (size_t)n < room ? (size_t)n : room;
+					memcpy(b->tap_in + b->tap_in_len, b->in + b->in_len, k);
+					b->tap_in_len += k;
+					b->tap_dropped += (uint64_t)n - k;
+				}
 				b->in_len += (size_t)n;
 				b->bytes_from_client += (uint64_t)n;
 			}

@@ -31,6 +31,13 @@ typedef struct pty_bridge_t {
 	uint64_t ch_delim_total;  /* delimiters sent since start (run ... delim stops on a change) */
 	uint64_t ch_dropped;      /* captured bytes lost because the host did not collect them */
 	uint64_t (*clock)(void);  /* total cycles (continues across resets), set by the caller */
+	/* Tap (`uart tap on`): a copy of both directions of the pty's traffic for the command channel, while
+	 * the client keeps the port (a virtual bike watches the firmware's state: hil_sim/vbike.py). The AVR's
+	 * output is copied whether or not a client listens. */
+	int tap;
+	uint8_t tap_out[8192]; size_t tap_out_len;  /* AVR -> client */
+	uint8_t tap_in[2048]; size_t tap_in_len;    /* client -> AVR */
+	uint64_t tap_dropped;                        /* bytes not copied: the command channel did not collect */
 } pty_bridge_t;
 
 int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path); /* 0 or -1 with errno message printed */

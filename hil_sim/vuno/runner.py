@@ -94,6 +94,7 @@ class VirtualUno:
                  realtime: bool = False, max_seconds: Optional[float] = None,
                  max_cycles: Optional[int] = None, wall_timeout: Optional[float] = None,
                  profile_json: Optional[os.PathLike | str] = None, who_am_i: int = 0x68,
+                 imu_address: int = 0x68, swap_encoder: bool = False,
                  extra_args: Sequence[str] = (), start: bool = True):
         if firmware is None and not bootloader and flash_file is None:
             raise VunoError("nothing to run: give a firmware, bootloader=True or a flash_file")
@@ -101,6 +102,8 @@ class VirtualUno:
             raise VunoError(f"firmware not found: {firmware}")
         if not 0 <= who_am_i <= 0xFF:
             raise VunoError(f"who_am_i must be a byte, got {who_am_i!r}")
+        if not 0x08 <= imu_address <= 0x77:
+            raise VunoError(f"imu_address must be a 7-bit I2C address 0x08..0x77, got {imu_address!r}")
         args = [str(binary_path())]
         if firmware is not None:
             args += ["--firmware", str(firmware)]
@@ -112,6 +115,10 @@ class VirtualUno:
             if value is not None:
                 args += [flag, str(value)]
         args += ["--who-am-i", hex(who_am_i)]
+        if imu_address != 0x68:
+            args += ["--imu-address", hex(imu_address)]
+        if swap_encoder:
+            args.append("--swap-encoder")
         args += ["--lockstep"] if lockstep else ["--control"]
         if realtime:
             args.append("--realtime")
@@ -224,6 +231,10 @@ class VirtualUno:
         """Send one raw command line (docs/vuno.md) and return its reply after 'ok '."""
         return self._send(line)[0]
 
+    def commands(self, *lines: str) -> list[str]:
+        """Several command lines in one round trip; their replies after 'ok ', in order."""
+        return self._send(*lines)
+
     @staticmethod
     def _step(reply: str) -> Step:
         c, d, r, e, x = reply.split()
@@ -244,6 +255,12 @@ class VirtualUno:
             lines.append(f"enc {int(encoder)}")
         lines.append(f"run {int(n)}")
         return self._step(self._send(*lines)[-1])
+
+    def step_tapped(self, n: int, imu: Sequence[int], encoder: int) -> tuple[Step, tuple[bytes, bytes, int]]:
+        """step() and uart_tapped() in one round trip (after uart_tap()): the state after the n cycles and
+        the pty's traffic during them."""
+        r = self._send(self._imu_line(imu), f"enc {int(encoder)}", f"run {int(n)}", "uart tap")
+        return self._step(r[2]), self.tapped(r[3])
 
     @staticmethod
     def _imu_line(v: Sequence[int]) -> str:
@@ -300,6 +317,20 @@ class VirtualUno:
 
     def reset(self) -> None:
         self.command("reset")
+
+    def uart_tap(self, on: bool = True) -> None:
+        """Start (or stop) copying the pty's traffic for uart_tapped(); the client keeps the port."""
+        self.command("uart tap " + ("on" if on else "off"))
+
+    @staticmethod
+    def tapped(reply: str) -> tuple[bytes, bytes, int]:
+        """The reply of `uart tap`: (AVR -> client bytes, client -> AVR bytes, bytes dropped so far)."""
+        out, inp, dropped = reply.split()
+        return (b"" if out == "-" else bytes.fromhex(out)), (b"" if inp == "-" else bytes.fromhex(inp)), int(dropped)
+
+    def uart_tapped(self) -> tuple[bytes, bytes, int]:
+        """The pty's traffic since the last call: (from the AVR, to the AVR, dropped so far)."""
+        return self.tapped(self.command("uart tap"))
 
     # -- the simulated-time serial channel (docs/vuno.md) ---------------------------------------
     def serial_on(self) -> None:

@@ -60,7 +60,8 @@ static const char *opt_firmware, *opt_bootloader, *opt_pty, *opt_flash_file, *op
 static int opt_lockstep, opt_control, opt_realtime, opt_quiet, opt_verbose;
 static uint64_t opt_max_cycles;
 static double opt_wall_timeout;
-static uint8_t opt_who = 0x68;
+static uint8_t opt_who = 0x68, opt_imu_addr = 0x68;
+static int opt_swap_encoder;
 
 /* persistence */
 static uint8_t saved_flash[32768], saved_eeprom[1024];
@@ -359,8 +360,9 @@ static void service(void)
 		do_reset(); /* from the main loop only: avr_reset in a callback corrupts simavr's state */
 		/* Free-running, hold the AVR in reset for 50 ms of wall time, as the UNO's DTR pulse and
 		 * start-up delay do: the client finishes opening (pyserial flushes its input at the end of
-		 * open()) before the firmware's first byte. In lockstep, time only moves on `run`. */
-		if (!opt_lockstep)
+		 * open()) before the firmware's first byte. In lockstep, time only moves on `run`; paced to the
+		 * wall clock (--lockstep --realtime: the virtual bike) the hold passes inside `run` (run_until). */
+		if (!opt_lockstep || opt_realtime)
 			hold_until = wall_now() + 0.05;
 	}
 	/* Wall-clock pacing while the bootloader runs (avrdude's timeouts assume a real chip) or always
@@ -408,6 +410,14 @@ static void run_until(uint64_t target)
 			end = target;
 		if (opt_max_cycles && end > opt_max_cycles)
 			end = opt_max_cycles;
+		if (opt_lockstep && wall_now() < hold_until) {
+			/* paced lockstep, the AVR held in reset after a port open: time passes, nothing runs, nothing
+			 * is received */
+			cycle_base += end - total_cycles();
+			pty.in_len = pty.in_head = 0;
+			service();
+			continue;
+		}
 		while (total_cycles() < end) {
 			uint64_t before = avr->cycle;
 			int st = avr_run(avr);
@@ -538,6 +548,39 @@ static void command(char *line)
 		} else
 			reply("err mpu who VALUE | mpu fault none|absent|frozen | mpu regs");
 	} else if (!strcmp(cmd, "uart")) {
+		char *what = strtok_r(NULL, " \t\r\n", &save), *arg = strtok_r(NULL, " \t\r\n", &save);
+		if (what && !strcmp(what, "tap")) {
+			/* `uart tap on|off`; `uart tap`: ok OUT|- IN|- DROPPED, the pty's traffic since the last call */
+			if (arg && (!strcmp(arg, "on") || !strcmp(arg, "off"))) {
+				pty.tap = !strcmp(arg, "on");
+				pty.tap_out_len = pty.tap_in_len = 0;
+				reply("ok");
+				return;
+			}
+			if (arg || !pty.tap) {
+				reply("err uart tap on|off, then uart tap");
+				return;
+			}
+			static char out[2 * (sizeof(pty.tap_out) + sizeof(pty.tap_in)) + 64];
+			size_t o = 0;
+			const uint8_t *bufs[2] = { pty.tap_out, pty.tap_in };
+			size_t lens[2] = { pty.tap_out_len, pty.tap_in_len };
+			for (int d = 0; d < 2; d++) {
+				if (!lens[d])
+					out[o++] = '-';
+				for (size_t i = 0; i < lens[d]; i++)
+					o += (size_t)sprintf(out + o, "%02x", bufs[d][i]);
+				out[o++] = ' ';
+			}
+			out[o] = 0;
+			reply("ok %s%llu", out, (unsigned long long)pty.tap_dropped);
+			pty.tap_out_len = pty.tap_in_len = 0;
+			return;
+		}
+		if (what) {
+			reply("err uart | uart tap on|off | uart tap");
+			return;
+		}
 		reply("ok %d %lu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
 				(unsigned long long)pty.bytes_to_client, (unsigned long long)pty.bytes_from_client,
 				(unsigned long long)pty.bytes_dropped);
@@ -661,6 +704,8 @@ static void usage(FILE *f)
 		"  --wall-timeout S     wall-clock limit (exit 4)\n"
 		"  --profile-json F     write the region profile and stack high-water mark to F at exit\n"
 		"  --who-am-i V         the MPU6050's WHO_AM_I (default 0x68; clones 0x98, 0x70)\n"
+		"  --imu-address A      the MPU6050's 7-bit bus address (default 0x68; 0x69 with AD0 high)\n"
+		"  --swap-encoder       the encoder's A and B wires swapped (A on PD3, B on PD2)\n"
 		"  --quiet              no summary line at exit\n"
 		"  --verbose            also show simavr's warnings (not only its errors)\n"
 		"exit codes: 0 stopped/quit/signal, 1 usage or load error, 3 simulated-time limit, 4 wall timeout,\n"
@@ -676,7 +721,8 @@ int main(int argc, char **argv)
 		{"control", no_argument, 0, 'c'}, {"realtime", no_argument, 0, 'r'},
 		{"max-cycles", required_argument, 0, 'm'}, {"max-seconds", required_argument, 0, 's'},
 		{"wall-timeout", required_argument, 0, 'w'}, {"profile-json", required_argument, 0, 'j'},
-		{"who-am-i", required_argument, 0, 'W'}, {"quiet", no_argument, 0, 'q'}, {"verbose", no_argument, 0, 'v'},
+		{"who-am-i", required_argument, 0, 'W'}, {"imu-address", required_argument, 0, 'A'},
+		{"swap-encoder", no_argument, 0, 'S'}, {"quiet", no_argument, 0, 'q'}, {"verbose", no_argument, 0, 'v'},
 		{"help", no_argument, 0, 'h'}, {0, 0, 0, 0},
 	};
 	int c;
@@ -709,6 +755,13 @@ int main(int argc, char **argv)
 			break;
 		case 'j': opt_profile_json = optarg; break;
 		case 'W': opt_who = (uint8_t)strtoul(optarg, NULL, 0); break;
+		case 'A': {
+			unsigned long a = strtoul(optarg, &endp, 0);
+			if (*endp || a < 0x08 || a > 0x77) { fprintf(stderr, "vuno: --imu-address needs a 7-bit address 0x08..0x77\n"); return EXIT_USAGE; }
+			opt_imu_addr = (uint8_t)a;
+			break;
+		}
+		case 'S': opt_swap_encoder = 1; break;
 		case 'h': usage(stdout); return EXIT_OK;
 		default: usage(stderr); return EXIT_USAGE;
 		}
@@ -770,7 +823,7 @@ int main(int argc, char **argv)
 	memcpy(saved_flash, avr->flash, sizeof(saved_flash));
 	eeprom_get(saved_eeprom);
 
-	mpu6050_init(avr, &mpu, 0x68);
+	mpu6050_init(avr, &mpu, opt_imu_addr);
 	mpu.who_am_i = opt_who;
 	mpu6050_attach(avr, &mpu);
 	profiler_init(&prof, avr, &cycle_base);
@@ -778,8 +831,9 @@ int main(int argc, char **argv)
 	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data
 	 * and .bss, the stack scan stops at the first untouched run anyway). */
 	profiler_paint(&prof, bss_known ? bss_end : 0x100);
-	enc_irq_a = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2);
-	enc_irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 3);
+	/* A on PD2, B on PD3; --swap-encoder wires them the other way round (the reverse Gray sequence) */
+	enc_irq_a = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), opt_swap_encoder ? 3 : 2);
+	enc_irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), opt_swap_encoder ? 2 : 3);
 	enc_output();
 
 	if (pty_bridge_open(&pty, avr, opt_pty))

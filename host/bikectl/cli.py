@@ -14,7 +14,7 @@ from .errors import BikectlError
 
 # Module name under bikectl.commands for each subcommand, in the order `--help` shows them.
 COMMAND_MODULES = [
-    "demo", "model", "sim", "sweep", "bench", "vuno", "hil",
+    "demo", "model", "sim", "sweep", "bench", "vuno", "hil", "vbike",
     "ports", "flash", "monitor", "export", "replay", "report", "params",
 ]
 

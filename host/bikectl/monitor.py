@@ -9,7 +9,9 @@ Library API (the command `bikectl monitor` is a thin layer over it):
         mon.run(duration_s=10, plot=None)    # None: headless; a LivePlot: drawn at draw_hz
 
 Keyboard in the plot window (KEYS): a arm, d disarm, m next mode, r reset adaptation, c clear faults,
-up/down reference +-1 deg, right/left +-0.1 deg, 0 reference 0, q close.
+up/down reference +-1 deg, right/left +-0.1 deg, 0 reference 0, q close. On a virtual bike (`bikectl vbike`,
+found by its control socket beside the port) also its keys (bikectl.vbike_control.KEYS: ] and [ push, u pick
+up, + and - speed), sent over that side channel, never the bike's protocol.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from .link import LinkError
 from .liveplot import LivePlot, TelemetryBuffer
 from .logs import RX, FrameTap, LogError, LogWriter, Record, version_info
 from .protocol.codec import SCHEMA, Message
+from . import vbike_control
 
 MODES = list(SCHEMA.enums["mode"])           # MOTOR_OFF, BALANCE, TRACK, MANUAL
 KEYS = {"a": "arm", "d": "disarm", "m": "next mode", "r": "reset adaptation", "c": "clear faults",
@@ -115,9 +118,11 @@ class Monitor:
     """A link, its log, the telemetry window and the controls. Use as a context manager (closes the log)."""
 
     def __init__(self, link, channels: Sequence[str] = (), record=None, port_name: str = "",
-                 window_s: float = 10.0, buffer: Optional[TelemetryBuffer] = None, out=None):
+                 window_s: float = 10.0, buffer: Optional[TelemetryBuffer] = None, out=None,
+                 vbike: Optional["vbike_control.VbikeClient"] = None):
         """link: a bikectl.link.Link (bikectl.connection.connect(port, handshake=False)); record: a new
-        log file, or None; buffer: the plot's TelemetryBuffer (default: a new one of `channels`)."""
+        log file, or None; buffer: the plot's TelemetryBuffer (default: a new one of `channels`); vbike: the
+        control socket of the virtual bike behind the port (vbike_control.find_vbike), for its keys."""
         self.link = link
         self.out = out if out is not None else sys.stderr
         self.log = LogWriter(record, port=port_name) if record else None
@@ -136,6 +141,10 @@ class Monitor:
         self._closed = False
         self._reader: Optional[PortReader] = None
         self._lost_logged = False
+        self.vbike = vbike
+        self.vbike_text = ""        # the virtual bike's state, polled once a second
+        self._vbike_stop = threading.Event()
+        self._vbike_thread: Optional[threading.Thread] = None
 
     # -- lifecycle
     def __enter__(self):
@@ -148,6 +157,7 @@ class Monitor:
         if self._closed:
             return
         self._closed = True
+        self._vbike_stop.set()
         if self._reader is not None:
             self._reader.stop()
         if self.log is not None:
@@ -287,9 +297,41 @@ class Monitor:
                            f"{' '.join(SCHEMA.bit_names('fault', t.faults)) or 'none'}; hold the bike still "
                            "until CALIBRATED, clear faults with --clear-faults")
 
+    # -- the virtual bike's side channel
+    def _vbike_poll(self) -> None:
+        while not self._vbike_stop.wait(1.0):
+            try:
+                st = self.vbike.status()
+            except vbike_control.VbikeError:
+                self.vbike_text = "vbike: no answer"
+                continue
+            ride = f" {st['ride_s']:.1f} s" if st.get("ride_s") is not None else ""
+            self.vbike_text = (f"vbike {st['state']}{ride}, {st['speed_kmh']:g} km/h, true roll "
+                               f"{st['roll_deg']:+.1f} deg")
+
+    def start_vbike_status(self) -> None:
+        """Show the virtual bike's state in the status line (a thread asks it once a second)."""
+        if self.vbike is not None and self._vbike_thread is None:
+            self._vbike_thread = threading.Thread(target=self._vbike_poll, name="bikectl-vbike-status", daemon=True)
+            self._vbike_thread.start()
+
+    def vbike_key(self, key: str) -> None:
+        """A vbike key: the request goes out from a thread (the plot never waits), its reply to the status line."""
+        what = vbike_control.KEYS[key]
+
+        def send():
+            try:
+                self.reply_text = f"vbike: {vbike_control.key_request(self.vbike, key)}"
+            except vbike_control.VbikeError as e:
+                self.reply_text = f"vbike {what}: {e}"
+        self.reply_text = f"vbike {what}: sent"
+        threading.Thread(target=send, name="bikectl-vbike-key", daemon=True).start()
+
     def on_key(self, key: str) -> bool:
         """A key from the plot window; returns False for q (close)."""
-        if key == "a":
+        if self.vbike is not None and key in vbike_control.KEYS:
+            self.vbike_key(key)
+        elif key == "a":
             self.command_async("arm", "ARM")
         elif key == "d":
             self.command_async("disarm", "DISARM")
@@ -357,6 +399,8 @@ class Monitor:
         counts = fault_counts_text(self.fault_counts)
         if counts:
             extra.append(counts)
+        if self.vbike_text:
+            extra.append(self.vbike_text)
         if self.log is not None:
             extra.append(f"recording {os.path.basename(os.fspath(self.record_path))}")
         if fps is not None:
@@ -368,6 +412,7 @@ class Monitor:
     def run(self, duration_s: Optional[float] = None, plot: Optional[LivePlot] = None, draw_hz: float = 30.0,
             print_every_s: float = 1.0) -> None:
         """Record (and draw, with a plot) until duration_s, the window closes, q, or Ctrl-C."""
+        self.start_vbike_status()
         if plot is not None:
             self.attach_keys(plot)
             if plot.interactive:

@@ -12,8 +12,10 @@ HELP = "live telemetry plots, status and faults by name, frame loss / CRC counts
 def register(sub):
     from ..monitor import KEYS
     from ..protocol.codec import SCHEMA
+    from ..vbike_control import KEYS as VBIKE_KEYS
     p = sub.add_parser("monitor", help=HELP, description=HELP,
-                       epilog="keys in the window: " + ", ".join(f"{k} {v}" for k, v in KEYS.items()))
+                       epilog="keys in the window: " + ", ".join(f"{k} {v}" for k, v in KEYS.items())
+                       + "; on a virtual bike (bikectl vbike) also: " + ", ".join(f"{k} {v}" for k, v in VBIKE_KEYS.items()))
     p.add_argument("--port", help="serial port or pyserial URL (default: the single likely UNO, see bikectl ports)")
     p.add_argument("--baud", type=int, default=SCHEMA.baud, help=f"baud rate (default {SCHEMA.baud})")
     p.add_argument("--channels", help="TELEMETRY channels to plot, comma separated (default: "
@@ -84,6 +86,7 @@ def parse_sine(text: str) -> tuple:
 def run(args) -> int:
     from ..liveplot import LivePlot, TelemetryBuffer, parse_channels
     from ..monitor import KEYS, Monitor
+    from ..vbike_control import KEYS as VBIKE_KEYS, find_vbike
     channels = parse_channels(args.channels)
     plan = control_plan(args)
     if args.duration is not None and not args.duration > 0:
@@ -93,13 +96,17 @@ def run(args) -> int:
     plot = None
     if not args.headless or args.png:
         plot = LivePlot(TelemetryBuffer(channels, window_s=args.window), interactive=not args.headless,
-                        title="bikectl monitor", control_keys=KEYS)
+                        title="bikectl monitor", control_keys=list(KEYS) + list(VBIKE_KEYS))
     link = open_link(args.port, args.baud)
     port_name = getattr(link.port, "name", None) or args.port or ""
     try:
+        vbike = find_vbike(str(port_name))
         with Monitor(link, channels, record=args.record, port_name=str(port_name), window_s=args.window,
-                     buffer=plot.buffer if plot is not None else None) as mon:
+                     buffer=plot.buffer if plot is not None else None, vbike=vbike) as mon:
             v = mon.handshake()
+            if vbike is not None:
+                print(f"{port_name}: a virtual bike (keys " + ", ".join(f"{k} {w}" for k, w in VBIKE_KEYS.items())
+                      + ")", file=sys.stderr)
             print(f"{port_name}: firmware {v.fw_major}.{v.fw_minor}.{v.fw_patch} "
                   f"({mon_enum('variant', v.variant)}), {v.loop_rate_hz} Hz loop, parameters from "
                   f"{mon_enum('param_source', v.param_source)}" + (f"; recording {args.record}" if args.record else ""),

@@ -1,0 +1,374 @@
+"""The virtual bike end to end (docs/vbike.md): `bikectl vbike` processes with the bike build, and the
+other bikectl commands on their pty as on a UNO's port. Headless, paced to the wall clock: each test takes
+some seconds of real time (CI's machine; on a loaded one the bike runs slower than real time, which changes
+how much bike time a wall-clock recording holds, never the physics: the bike is in lockstep with the AVR).
+
+No wall-clock assertion: what is asserted is in the logs (the firmware's TELEMETRY) and the bike's own
+true-state CSV."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bikectl.logs import LogReader
+from bikectl.protocol import SCHEMA
+from bikectl.vbike_control import find_vbike
+from hil_sim.metrics import compute_metrics
+
+pytestmark = [pytest.mark.vuno, pytest.mark.hil, pytest.mark.slow]
+
+REPO = Path(__file__).resolve().parents[2]
+ENV = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO / "host"), str(REPO)]), MPLBACKEND="Agg")
+ARMED = SCHEMA.enums["status"]["ARMED"]
+
+# 10 km/h from -10 deg (the issue's scenario); band 0.5 deg: 2 % of 10 deg (0.2 deg) is the estimate's noise
+TILT10 = """name = "tilt10"
+description = "10 km/h from -10 deg"
+speed_kmh = 10.0
+phi0_deg = -10.0
+duration_s = 6.0
+settling_band_deg = 0.5
+"""
+
+
+def bikectl(*args, timeout=120, check=True):
+    r = subprocess.run([sys.executable, "-m", "bikectl.cli", *map(str, args)], env=ENV, capture_output=True,
+                       text=True, timeout=timeout)
+    if check:
+        assert r.returncode == 0, f"bikectl {' '.join(map(str, args))}: exit {r.returncode}\n{r.stderr[-3000:]}"
+    return r
+
+
+class Vbike:
+    """A `bikectl vbike` process: started, its port path read from its first stdout line, stopped by SIGTERM."""
+
+    def __init__(self, tmp_path: Path, *args, name="bike"):
+        self.pty = tmp_path / name
+        self.csv = tmp_path / f"{name}.truth.csv"
+        if self.csv.exists():
+            self.csv.unlink()
+        self.proc = subprocess.Popen([sys.executable, "-m", "bikectl.cli", "vbike", *map(str, args), "--pty", str(self.pty),
+                                      "--csv", str(self.csv), "--duration", "300"], env=ENV, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        if line.strip() != str(self.pty):
+            self.proc.kill()
+            raise AssertionError(f"vbike did not start: {line!r} {self.proc.stderr.read()[-2000:]}")
+        self.client = find_vbike(str(self.pty))
+        assert self.client is not None
+        self.err = ""
+
+    def status(self) -> dict:
+        return self.client.status()
+
+    def wait(self, pred, timeout=90.0, what="the vbike's state"):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            st = self.status()
+            if pred(st):
+                return st
+            time.sleep(0.05)
+        raise AssertionError(f"{what} not reached within {timeout} s: {self.status()}")
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        out, err = self.proc.communicate(timeout=30)
+        self.err = err
+        assert self.proc.returncode == 0, err[-3000:]
+        return err
+
+    def truth(self) -> dict:
+        with open(self.csv) as f:
+            rows = list(csv.DictReader(f))
+        return {k: [r[k] for r in rows] for k in rows[0]}
+
+
+@pytest.fixture
+def vbike(tmp_path, bike_elf):
+    started = []
+
+    def start(*args, name="bike", firmware=bike_elf):
+        fw = ["--firmware", firmware] if firmware else []
+        v = Vbike(tmp_path, *args, *fw, name=name)
+        started.append(v)
+        return v
+    yield start
+    for v in started:
+        if v.proc.poll() is None:
+            v.proc.kill()
+            v.proc.communicate()
+
+
+def record(bike: Vbike, log, ride_s: float, during=None):
+    """`bikectl monitor --port PTY --arm --headless --record LOG` until the bike has ridden ride_s seconds of
+    bike time (then Ctrl-C, the monitor's normal end: the log is complete). Stopped by bike time rather than
+    by --duration (wall time): on a loaded machine the bike runs slower than real time. during(bike) runs
+    once the bike rides (it may return a new ride_s)."""
+    mon = subprocess.Popen([sys.executable, "-m", "bikectl.cli", "monitor", "--port", str(bike.pty), "--arm",
+                            "--headless", "--duration", "120", "--record", str(log)], env=ENV,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        bike.wait(lambda s: s["state"] == "riding", what="the release at the monitor's ARM")
+        if during is not None:
+            ride_s = during(bike) or ride_s
+        bike.wait(lambda s: s["state"] != "riding" or s["ride_s"] >= ride_s, timeout=120, what=f"{ride_s} s of ride")
+        mon.send_signal(signal.SIGINT)
+        out, err = mon.communicate(timeout=30)
+    finally:
+        if mon.poll() is None:
+            mon.kill()
+            mon.communicate()
+    assert mon.returncode == 0, err[-3000:]
+    return out
+
+
+def armed_stretches(log) -> list[dict]:
+    """The TELEMETRY of each armed stretch of a log: t (s from its first sample, firmware time), phi, delta,
+    delta_ref, motor_cmd, faults (the union over the stretch)."""
+    out, cur = [], None
+    for rec in LogReader(log).messages("TELEMETRY"):
+        m = rec.message
+        if m.status & ARMED:
+            if cur is None:
+                cur = {"t0": m.time_ms, "t": [], "phi": [], "delta": [], "delta_ref": [], "motor": [], "faults": 0}
+                out.append(cur)
+            cur["t"].append((m.time_ms - cur["t0"]) / 1000.0)
+            cur["phi"].append(m.phi_deg)
+            cur["delta"].append(m.delta_deg)
+            cur["delta_ref"].append(m.delta_ref_deg)
+            cur["motor"].append(m.motor_cmd)
+        elif cur is not None:
+            cur["faults"] |= m.faults
+            cur = None
+    for s in out:
+        for k in ("t", "phi", "delta", "delta_ref", "motor"):
+            s[k] = np.array(s[k])
+    return out
+
+
+def report_segments(log, band=0.5):
+    r = json.loads(bikectl("report", log, "--json", "--no-figures", "--band", band).stdout)
+    return [s for s in r["segments"] if s["armed"]]
+
+
+def truncated_metrics(t, phi, span_s, band):
+    keep = np.asarray(t) <= span_s + 1e-9
+    t, phi = np.asarray(t)[keep], np.asarray(phi)[keep]
+    return compute_metrics(t, phi, np.zeros_like(phi), np.zeros_like(phi), band_deg=band).as_dict()
+
+
+# ------------------------------------------------------------------------------------------- acceptance
+# The vbike against `bikectl hil --peripherals` on the same scenario (same build, same physics; the vbike
+# paced and behind a real pty, its metrics from the firmware's telemetry via `bikectl report`, the hil's
+# from the plant). What differs, and why the tolerances: the hold (hil: 1 s; the vbike: until the monitor's
+# ARM, right after the gyro calibration, so the Kalman starts from fewer samples), the noise draws, the
+# motor's 1 ms step (the vbike applies the pins' duty over the next 1 ms step, the hil over the same tick)
+# and the estimate's 100 Hz telemetry against the plant's 500 Hz truth. Measured (docs/vbike.md): overshoot
+# within 0.2 deg, settling (0.5 deg band) within 0.25 s, rise time within 0.1 s, RMS error within 0.35 deg.
+HIL_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.4, "rise_time_s": 0.15, "rms_error_deg": 0.5}
+TRUTH_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.3, "rise_time_s": 0.1, "rms_error_deg": 0.3}
+
+
+def test_monitor_record_report_agrees_with_hil(tmp_path, vbike, bike_elf):
+    sc = tmp_path / "tilt10.toml"
+    sc.write_text(TILT10)
+    bike = vbike(sc)
+    log = tmp_path / "run.bikelog"
+    record(bike, log, 6.0)
+    bike.stop()
+    assert "the firmware armed: released at -10 deg, 10 km/h" in bike.err
+    seg, = report_segments(log)
+    m = seg["metrics"]
+    assert m["balanced"] and m["settling_time_s"] is not None and seg["faults_at_end"] == [], seg
+    span = seg["duration_s"]
+    assert span > 5.0, seg
+    # the same scenario with the firmware in the loop, lockstep (`bikectl hil --peripherals`)
+    hil_csv = tmp_path / "hil.csv"
+    hil = json.loads(bikectl("hil", sc, "--peripherals", "--firmware", bike_elf, "--json", "--csv", hil_csv).stdout)
+    assert hil["balanced"]
+    h = np.genfromtxt(hil_csv, delimiter=",", names=True)
+    ref = truncated_metrics(h["t_s"], h["phi_deg"], span, 0.5)
+    # the bike's own truth over the same ride (a second measurement of the same run: plant, not estimate)
+    tr = bike.truth()
+    ride = np.array([r != "" for r in tr["ride_s"]])
+    truth = truncated_metrics(np.array(tr["ride_s"])[ride].astype(float), np.array(tr["phi_deg"])[ride].astype(float),
+                              span, 0.5)
+    print(f"\nvbike report {m}\nvbike truth {truth}\nhil {ref}")
+    for key, tol in HIL_TOL.items():
+        assert m[key] == pytest.approx(ref[key], abs=tol), (key, m[key], ref[key])
+    for key, tol in TRUTH_TOL.items():
+        assert m[key] == pytest.approx(truth[key], abs=tol), (key, m[key], truth[key])
+
+
+def test_params_change_the_next_arm_and_survive_a_restart(tmp_path, vbike):
+    """pid_kp 1000 (default 40): the steering PID saturates at every encoder count, the motor runs bang-bang
+    (measured: RMS motor command 0.53 -> 1.00 of full duty, after the first second at full duty 0-5 % of the
+    time -> 97-100 %); the saved value is there after a restart of the vbike with the same --eeprom-file."""
+    sc = tmp_path / "tilt10.toml"
+    sc.write_text(TILT10)
+    eeprom = tmp_path / "bike.eeprom"
+    bike = vbike(sc, "--eeprom-file", eeprom)
+    a, b = tmp_path / "a.bikelog", tmp_path / "b.bikelog"
+    record(bike, a, 3.0)
+    assert "picked up" in bikectl("vbike", "--pty", bike.pty, "--pick-up").stdout
+    # `--save`: today every open resets the board, so the next command would boot without an unsaved value
+    bikectl("params", "set", "pid_kp", "1000", "--save", "--port", bike.pty)
+    record(bike, b, 3.0)
+    bike.stop()
+    sa, = report_segments(a)
+    sb, = report_segments(b)
+    print(f"\npid_kp 40: {sa['rms_motor_cmd']:.3f} rms motor, {sa['metrics']}\n"
+          f"pid_kp 1000: {sb['rms_motor_cmd']:.3f} rms motor, {sb['metrics']}")
+    assert sa["metrics"]["balanced"] and sb["metrics"]["balanced"]
+    assert sb["rms_motor_cmd"] > sa["rms_motor_cmd"] + 0.2
+    assert sb["rms_motor_cmd"] > 0.9
+    # after the first second (the recovery from -10 deg saturates the motor either way): how often at full duty
+    full = [float(np.mean(np.abs(st["motor"][st["t"] > 1.0]) > 0.99)) for st in (armed_stretches(a)[0], armed_stretches(b)[0])]
+    print(f"share of telemetry at full duty after 1 s: {full}")
+    assert full[0] < 0.2 and full[1] > 0.8
+    again = vbike(sc, "--eeprom-file", eeprom, name="bike2")
+    got = bikectl("params", "get", "pid_kp", "--json", "--port", again.pty).stdout
+    assert json.loads(got) == {"pid_kp": 1000.0}
+    again.stop()
+
+
+def test_flash_onto_a_bootloader_vbike_then_it_balances(tmp_path, vbike, bike_elf, hil_elf):
+    """A --bootloader vbike running the HIL build (not a bike firmware: it never reads its MPU6050); `bikectl
+    flash --port` writes the bike build through optiboot; the new build balances it."""
+    flash_file = tmp_path / "bike.flash"
+    sc = tmp_path / "tilt10.toml"
+    sc.write_text(TILT10)
+    bike = vbike(sc, "--bootloader", "--flash-file", flash_file, firmware=hil_elf)
+    hex_path = Path(bike_elf).with_suffix(".hex")
+    assert hex_path.is_file()
+    out = bikectl("flash", "--port", bike.pty, "--hex", hex_path, timeout=180)
+    assert "firmware answers: " in out.stdout and "BIKE" in out.stdout, out.stdout
+    log = tmp_path / "run.bikelog"
+    record(bike, log, 3.0)
+    bike.stop()
+    reader = LogReader(log)
+    list(reader)
+    assert reader.firmware["variant"] == SCHEMA.enums["variant"]["BIKE"]
+    seg, = report_segments(log)
+    assert seg["metrics"]["balanced"] and seg["metrics"]["settling_time_s"] is not None, seg
+
+
+def test_a_command_line_push_is_a_rejected_roll_disturbance(tmp_path, vbike):
+    """Upright at 10 km/h; `bikectl vbike --pty P --push 10` from another shell while the monitor records: the
+    roll (the firmware's estimate) swings out about 5.5 deg and is back within 0.75 deg 2.5 s later (as
+    `bikectl hil --peripherals` with the same push in a scenario: 5.5 deg, under 0.5 deg 2.25 s after); the
+    bike stays armed."""
+    bike = vbike()
+    log = tmp_path / "push.bikelog"
+    pushed = {}
+
+    def push(bike):
+        bike.wait(lambda s: s["ride_s"] is not None and s["ride_s"] > 1.0, what="riding for 1 s")
+        pushed["reply"] = bikectl("vbike", "--pty", bike.pty, "--push", "10").stdout
+        return bike.status()["ride_s"] + 3.6       # record 3.6 s of ride after it
+    record(bike, log, 4.0, during=push)
+    bike.stop()
+    assert pushed["reply"].startswith("push +10 N m for 0.2 s"), pushed
+    push_t = float(pushed["reply"].split("at t ")[1].split(" s")[0])
+    seg, = armed_stretches(log)
+    tr = bike.truth()
+    t = np.array(tr["t_s"], dtype=float)
+    torque = np.array(tr["roll_torque_Nm"], dtype=float)
+    assert torque.max() == 10.0 and 0.15 < np.ptp(t[torque > 0]) < 0.25       # the push, in the truth
+    release_t = t[np.array(tr["ride_s"]) != ""][0]
+    at = push_t - release_t                  # the push in the stretch's time (both from the release)
+    before = np.abs(seg["phi"][(seg["t"] > at - 0.8) & (seg["t"] < at)])
+    swing = np.abs(seg["phi"][(seg["t"] > at) & (seg["t"] < at + 1.0)])
+    after = np.abs(seg["phi"][seg["t"] > at + 2.5])
+    print(f"\n|roll| before {before.max():.2f} deg, swing {swing.max():.2f} deg, 2.5 s after {after.max():.2f} deg")
+    assert before.max() < 1.0 and swing.max() > 4.0 and after.max() < 0.75
+    assert seg["t"][-1] > at + 3.0 and not seg["faults"]
+
+
+def test_sigterm_stops_the_virtual_uno_and_removes_the_sockets(tmp_path, vbike):
+    bike = vbike()
+    kids = children(bike.proc.pid)
+    assert any("vuno" in name for _, name in kids), kids
+    sockets = [bike.client.path, Path(str(bike.pty) + ".ctl")]
+    bike.stop()
+    assert not any(Path(f"/proc/{pid}").exists() for pid, _ in kids)
+    assert not bike.pty.exists() and not any(p.exists() for p in sockets)
+    assert "s of bike time in" in bike.err
+
+
+def children(pid) -> list[tuple[int, str]]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        name = text[text.index("(") + 1:text.rindex(")")]
+        ppid = int(text[text.rindex(")") + 2:].split()[1])
+        if ppid == pid:
+            out.append((int(stat.parent.name), name))
+    return out
+
+
+def test_client_errors_name_the_problem(tmp_path, vbike):
+    r = bikectl("vbike", "--pty", tmp_path / "nothing", "--push", "10", check=False)
+    assert r.returncode == 2 and "no virtual bike serves" in r.stderr and "bikectl vbike --pty" in r.stderr
+    bike = vbike()
+    r = bikectl("vbike", "--pty", bike.pty, "--push", "10", check=False)
+    assert r.returncode == 2 and "held" in r.stderr and "Traceback" not in r.stderr
+    r = bikectl("vbike", "--pty", bike.pty, "--set-speed", "99", check=False)
+    assert r.returncode == 2 and "speed must be 0 to 40 km/h" in r.stderr
+    r = bikectl("vbike", "--pty", bike.pty, check=False)    # a second vbike on the same path
+    assert r.returncode == 2 and "another virtual bike serves" in r.stderr
+    assert bike.status()["state"] == "held"
+    bike.stop()
+
+
+def test_monitor_keys_reach_the_virtual_bike(tmp_path, vbike):
+    """The monitor's vbike keys, as its window's key handler calls on_key, go over the side channel: push,
+    speed, pick-up; the status line shows the bike's state."""
+    from bikectl.connection import connect
+    from bikectl.monitor import Monitor
+    bike = vbike()
+    link = connect(str(bike.pty), handshake=False)
+
+    def until(pred, mon, what):
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            mon.poll(0.05)
+            st = bike.status()
+            if pred(st):
+                return st
+        raise AssertionError(f"{what}: {bike.status()}, reply {mon.reply_text!r}")
+    try:
+        with Monitor(link, ["phi_deg"], vbike=find_vbike(str(bike.pty))) as mon:
+            mon.handshake()
+            mon.wait_ready(30)
+            mon.command("ARM")
+            until(lambda s: s["state"] == "riding", mon, "released")
+            mon.on_key("]")
+            until(lambda s: s["pushes"] == 1, mon, "pushed")
+            mon.on_key("+")
+            until(lambda s: s["speed_kmh"] == 11.0, mon, "faster")
+            mon.on_key("u")
+            until(lambda s: s["state"] == "held", mon, "picked up")
+            mon.start_vbike_status()
+            deadline = time.monotonic() + 30
+            while "vbike held, 11 km/h" not in mon.status() and time.monotonic() < deadline:
+                mon.poll(0.1)
+            assert "vbike held, 11 km/h, true roll +0.0 deg" in mon.status()
+            assert mon.reply_text.startswith("vbike: picked up")
+    finally:
+        link.close()
+    err = bike.stop()
+    assert "push +10 N m for 0.2 s" in err and "speed 11 km/h" in err and "picked up (riding)" in err
