@@ -1,6 +1,6 @@
 """hil_sim.vbike's parts: the IMU mounting, the firmware watch (from the tapped serial traffic), and the
 bike itself stepped in lockstep without pacing (deterministic, fast): held until ARM, pushes, falls,
-pick-up, the control socket's answers. End to end with a paced vbike and the host tools: tests/hil/test_vbike.py."""
+pick-up, the control socket's answers. End to end with a paced vbike and the host tools: tests/hil/test_vbike_acceptance.py."""
 from __future__ import annotations
 
 import json

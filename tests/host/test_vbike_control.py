@@ -1,5 +1,5 @@
 """bikectl.vbike_control: where a virtual bike's control socket is, and finding one (the server and its
-answers: tests/hil_sim/test_vbike.py; the monitor's keys against a running vbike: tests/hil/test_vbike.py)."""
+answers: tests/hil_sim/test_vbike.py; the monitor's keys against a running vbike: tests/hil/test_vbike_acceptance.py)."""
 import os
 import socket
 
