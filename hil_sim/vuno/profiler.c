@@ -44,6 +44,7 @@ void profiler_init(profiler_t *p, avr_t *avr, const uint64_t *cycle_base)
 	memset(p, 0, sizeof(*p));
 	p->avr = avr;
 	p->cycle_base = cycle_base;
+	p->min_sp = p->main_min_sp = 0xFFFF;
 	avr_register_io_write(avr, GPIOR0_DATA, gpior0_write, p);
 }
 
@@ -62,35 +63,23 @@ void profiler_reset_open(profiler_t *p)
 		p->r[i].is_open = 0;
 }
 
-void profiler_stack(const profiler_t *p, unsigned *used, unsigned *low, int *free_known, int *free_bytes)
+/* The second method, for checking the first: the lowest painted byte that is no longer paint, scanning up
+ * from the end of .bss. It cannot see a stack byte that was reserved but never written (a local buffer
+ * used only in part), nor one that was written with the paint value, so it may only report less stack than
+ * SP tracking, never more (unless something other than the stack writes above .bss: the firmware has no
+ * heap). Scanning down from RAMEND for the first untouched run, as this profiler once did, stops at the
+ * first partly written buffer and under-counts badly. */
+static unsigned painted_lowest(const profiler_t *p)
 {
 	const uint8_t *d = p->avr->data;
-	unsigned top = p->avr->ramend, a = top, run = 0;
-	unsigned lowest = top + 1;
-	/* Walk down from RAMEND; the stack ends where 8 paint bytes in a row begin (a pushed byte may equal
-	 * the paint by chance, 8 in a row practically never). */
-	for (a = top; a >= p->paint_from && a > 0; a--) {
-		if (d[a] == PROF_PAINT) {
-			if (++run == 8)
-				break;
-		} else {
-			run = 0;
-			lowest = a;
-		}
-	}
-	if (run < 8) /* no untouched run: everything painted was used */
-		lowest = p->paint_from;
-	*low = lowest;
-	*used = top + 1 - lowest;
-	*free_known = p->bss_known;
-	*free_bytes = p->bss_known ? (int)lowest - (int)p->paint_from : -1;
+	unsigned a = p->paint_from;
+	while (a <= p->avr->ramend && d[a] == PROF_PAINT)
+		a++;
+	return a;   /* RAMEND + 1: nothing touched */
 }
 
 void profiler_json(const profiler_t *p, FILE *f, uint64_t now)
 {
-	unsigned used, low;
-	int fk, fb;
-	profiler_stack(p, &used, &low, &fk, &fb);
 	fprintf(f, "{\"cycles\": %llu, \"frequency\": %u, \"regions\": {", (unsigned long long)now, p->avr->frequency);
 	int first = 1;
 	for (int i = 1; i < PROF_REGIONS; i++) {
@@ -111,11 +100,19 @@ void profiler_json(const profiler_t *p, FILE *f, uint64_t now)
 		fprintf(f, "\"cpu_load\": %.6f, ", (double)c->sum / (double)(now - c->first_open));
 	else
 		fprintf(f, "\"cpu_load\": null, ");
-	fprintf(f, "\"unmatched_closes\": %llu, \"stack\": {\"used\": %u, \"lowest_sp\": %u, \"ramend\": %u, \"painted_from\": %u, \"free\": ",
-			(unsigned long long)p->unmatched_closes, used, low, p->avr->ramend, p->paint_from);
-	if (fk)
-		fprintf(f, "%d", fb);
-	else
-		fprintf(f, "null");
-	fprintf(f, "}}");
+	unsigned ramend = p->avr->ramend;
+	unsigned low = p->min_sp > ramend ? ramend : p->min_sp;          /* no instruction run yet: nothing used */
+	unsigned main_low = p->main_min_sp > ramend ? ramend : p->main_min_sp;
+	unsigned bound_used = ramend - main_low + p->isr_max;
+	fprintf(f, "\"unmatched_closes\": %llu, \"stack\": {\"used\": %u, \"lowest_sp\": %u, \"ramend\": %u, "
+			"\"painted_from\": %u, \"deepest_pc\": %u, \"main_used\": %u, \"isr_max\": %u, \"bound_used\": %u, ",
+			(unsigned long long)p->unmatched_closes, ramend - low, low, ramend, p->paint_from, (unsigned)p->deepest_pc,
+			ramend - main_low, p->isr_max, bound_used);
+	if (p->bss_known) {
+		unsigned pl = painted_lowest(p);
+		fprintf(f, "\"free\": %d, \"bound_free\": %d, \"painted\": {\"lowest\": %u, \"used\": %u, \"free\": %u}}}",
+				(int)low + 1 - (int)p->paint_from, (int)(ramend + 1 - p->paint_from) - (int)bound_used, pl,
+				ramend + 1 - pl, pl - p->paint_from);
+	} else
+		fprintf(f, "\"free\": null, \"bound_free\": null, \"painted\": null}}");
 }

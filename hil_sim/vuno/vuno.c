@@ -318,9 +318,13 @@ static int load_firmware(const char *path, uint16_t *bss_end, int *bss_known)
 #if ELF_SYMBOLS
 	for (uint32_t i = 0; i < elf.symbolcount; i++) {
 		const avr_symbol_t *s = elf.symbol[i];
-		/* Data symbols carry the 0x800000 offset of avr-ld's data segment. */
-		if (!strcmp(s->symbol, "__heap_start") || (!*bss_known && !strcmp(s->symbol, "__bss_end"))) {
-			*bss_end = (uint16_t)(s->addr & 0xffff);
+		/* Data symbols carry the 0x800000 offset of avr-ld's data segment. The end of static RAM is the
+		 * highest of these: .noinit (the firmware's watchdog marker) lies after __bss_end, and a program
+		 * without malloc has no __heap_start. */
+		if (!strcmp(s->symbol, "__heap_start") || !strcmp(s->symbol, "_end") || !strcmp(s->symbol, "__bss_end")) {
+			uint16_t a = (uint16_t)(s->addr & 0xffff);
+			if (!*bss_known || a > *bss_end)
+				*bss_end = a;
 			*bss_known = 1;
 		}
 	}
@@ -410,7 +414,9 @@ static void run_until(uint64_t target)
 			end = opt_max_cycles;
 		while (total_cycles() < end) {
 			uint64_t before = avr->cycle;
+			avr_flashaddr_t pc = avr->pc;
 			int st = avr_run(avr);
+			profiler_track_sp(&prof, pc);   /* the stack's low-water mark, after every instruction */
 			if (avr->cycle < before) /* the watchdog reset the core (and its cycle counter) */
 				cycle_base += before;
 			if (st == cpu_Done) {

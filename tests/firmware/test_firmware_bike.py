@@ -66,7 +66,8 @@ def pid(name):
 def test_fits_the_uno_with_margin(env, bike_fw, hil_fw):
     r = bike_fw if env == "uno" else hil_fw
     assert r.flash_max == FLASH_MAX and r.ram_max == RAM_MAX
-    # margin: >= 1 KiB of flash free; >= 600 B of RAM left for the stack (measured use: < 100 B)
+    # margin: >= 1 KiB of flash free; >= 600 B of RAM above the static data (the stack's worst case, about
+    # 320 B, and its 400 B floor are tested in test_firmware_stack.py)
     assert r.flash_used <= FLASH_MAX - 1024, r.summary()
     assert r.ram_used <= RAM_MAX - 600, r.summary()
 
@@ -471,7 +472,7 @@ def test_stack_headroom_and_load(bike):
     bike.send("CONSEQUENTS_GET", group=255)
     bike.seconds(0.5)
     prof = bike.uno.profile()
-    assert prof["stack"]["free"] >= 600, prof["stack"]
+    assert prof["stack"]["free"] >= 400, prof["stack"]   # the worst case: test_firmware_stack.py
     regions = prof["regions"]
     assert regions["2"]["count"] > 0 and regions["3"]["count"] > 0 and regions["4"]["count"] > 0
     assert len(bike.take("CONSEQUENTS")) == 3

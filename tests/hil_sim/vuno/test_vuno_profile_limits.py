@@ -72,3 +72,25 @@ def test_usage_errors(tmp_path):
     bad.write_text(":10000000ZZ\n")
     with pytest.raises(VunoError, match="did not start"):
         VirtualUno(bad)
+
+
+def test_stack_low_water_mark_is_exact(firmware):
+    """SP tracked after every instruction: the lowest SP is the one the program saw at its deepest point,
+    although the deepest frame is a buffer written only at its top (which fooled the old top-down paint
+    scan); the deepest interrupt is measured from its entry; the painted bottom-up scan, the second method,
+    sees only what was written, so it reports less, never more."""
+    from hil_sim.vuno import symbol_address
+    elf = firmware("stack")
+    with VirtualUno(elf) as uno:
+        uno.run_cycles(200_000)
+        got = {n: int.from_bytes(uno.peek(symbol_address(elf, n), 2), "little")
+               for n in ("deep_sp", "isr_sp", "wait_sp")}
+        s = uno.profile()["stack"]
+    assert s["lowest_sp"] == got["deep_sp"]
+    assert s["used"] == 0x8FF - got["deep_sp"] and s["main_used"] == s["used"]
+    assert s["isr_max"] == got["wait_sp"] - got["isr_sp"] > 2
+    assert s["bound_used"] == s["used"] + s["isr_max"]
+    assert s["free"] == got["deep_sp"] + 1 - s["painted_from"]
+    # the buffer's unwritten bytes (199 of 200) are invisible to the paint
+    assert s["painted"]["lowest"] >= got["deep_sp"] + 1 + 190
+    assert s["painted"]["used"] <= s["used"] - 190
