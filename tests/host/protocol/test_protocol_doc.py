@@ -72,8 +72,8 @@ def test_worked_examples_are_what_the_rule_gives():
     msgs = {n: f for n, _, f in _messages_from_doc()}
     prose = DOC.split("<!-- BEGIN GENERATED TABLES")[0]
     for name in ("TELEMETRY", "CONSEQUENTS", "PARAM_SAVE"):
-        m = re.search(rf"`({name}(?: [^`]*)? )`(?: and the byte (\d+))?, c = 0x([0-9A-F]{{4}}), extra (?:0x.. \^ 0x.. = )?(\d+)",
-                      prose, re.S)
+        m = re.search(rf"`({name}(?:\s[^`]*)?\s)`(?:\s+and\s+the\s+byte\s+(\d+))?,\s+c\s+=\s+0x([0-9A-F]{{4}}),"
+                      rf"\s+extra\s+(?:0x..\s+\^\s+0x..\s+=\s+)?(\d+)", prose)
         assert m, f"the worked example of {name} is gone from docs/protocol.md"
         text = re.sub(r"\s+", " ", m.group(1)).encode() + (bytes([int(m.group(2))]) if m.group(2) else b"")
         assert text == extra_text(name, msgs[name])
