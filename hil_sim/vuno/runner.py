@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
+from bikectl import children
+
 F_CPU = 16_000_000
 
 # Exit codes of the vuno binary (docs/vuno.md).
@@ -129,8 +131,9 @@ class VirtualUno:
     def start(self) -> "VirtualUno":
         # stderr goes to a file: a pipe nobody reads would block the simulator once full.
         self._stderr = tempfile.TemporaryFile(mode="w+")
-        self._proc = subprocess.Popen(self.args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      stderr=self._stderr, text=True, bufsize=1)
+        # bikectl.children: the simulator never outlives the process that started it (signals, exceptions)
+        self._proc = children.popen(self.args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                    stderr=self._stderr, text=True, bufsize=1)
         line = self._proc.stdout.readline()
         if not line:
             rc = self._proc.wait()

@@ -661,7 +661,8 @@ static void usage(FILE *f)
 		"  --flash-file F       load flash from F at start (if it exists), save it at exit and on change\n"
 		"  --eeprom-file F      the same for the 1 KiB EEPROM\n"
 		"  --lockstep           time advances only by `run N` commands on stdin (see docs/vuno.md)\n"
-		"  --control            free-running, but stdin commands (imu, enc, motor, profile...) are served\n"
+		"  --control            free-running, but stdin commands (imu, enc, motor, profile...) are served;\n"
+		"                       the end of stdin ends the run (as in --lockstep)\n"
 		"  --realtime           pace simulated time to the wall clock (always on while in the bootloader)\n"
 		"  --max-cycles N, --max-seconds S   simulated-time limit (exit 3)\n"
 		"  --wall-timeout S     wall-clock limit (exit 4)\n"
@@ -820,6 +821,8 @@ int main(int argc, char **argv)
 			run_until(total_cycles() + 16000);
 			if (opt_control && !stdin_eof)
 				read_commands(0);
+			if (opt_control && stdin_eof) /* whoever held our stdin is gone: do not run on, orphaned */
+				set_exit(EXIT_OK, "end of commands");
 		}
 	}
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional
 
+from bikectl import children
 from bikectl.errors import BikectlError
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -165,7 +166,7 @@ def build(
 
     t0 = time.monotonic()
     try:
-        proc = subprocess.run(
+        proc = children.run(   # the build's process group is stopped on a timeout, an error or a signal
             cmd,
             cwd=str(project),
             env=run_env,

@@ -10,6 +10,7 @@ import argparse
 import importlib
 import sys
 
+from . import children
 from .errors import BikectlError
 
 # Module name under bikectl.commands for each subcommand, in the order `--help` shows them.
@@ -38,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # SIGTERM / SIGHUP unwind like Ctrl-C, and every child is stopped on the way out (bikectl.children)
+    children.signals_raise()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -45,9 +48,12 @@ def main(argv: list[str] | None = None) -> int:
     except BikectlError as exc:
         print(f"bikectl {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"bikectl {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        why = f"terminated ({exc.args[0]})" if isinstance(exc, children.Terminated) else "interrupted"
+        print(f"bikectl {args.command}: {why}", file=sys.stderr)
+        return children.exit_code(exc)
+    finally:
+        children.stop_all()
     return int(rc or 0)
 
 

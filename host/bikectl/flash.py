@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
 
+from . import children
 from .errors import BikectlError
 
 UPLOAD_BAUD = 115200          # optiboot on the UNO (an old UNO's ATmegaBOOT or a Nano's old bootloader: 57600)
@@ -207,8 +208,8 @@ def upload_hex(hex_path: os.PathLike, port: str, progress: Optional[Progress] = 
     t0 = time.monotonic()
     try:
         try:
-            proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT)
+            proc = children.popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                  stderr=subprocess.STDOUT)
         except OSError as e:
             raise FlashError(f"cannot run {exe}: {e}") from None
         fd = proc.stdout.fileno()
@@ -227,9 +228,7 @@ def upload_hex(hex_path: os.PathLike, port: str, progress: Optional[Progress] = 
                     parser.feed(chunk.decode("utf-8", "replace"))
             rc = proc.wait()
         finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+            children.stop(proc, grace=1.0)   # on an error or a signal: avrdude never outlives us
             proc.stdout.close()
     finally:
         held.close()
