@@ -52,7 +52,8 @@ int8_t ControlStep::set_gyro_scale(double lsb_per_dps) {
 
 int8_t ControlStep::set_counts_per_rev(double counts) {
     int8_t err = FX_OK;
-    if (!finite_in(counts, 16.0, 1e6, &err)) return err;
+    // 2 pi / counts in Q36 fits int32 from 202 counts (2 pi 2^5 = 201.06); fewer would saturate the scale
+    if (!finite_in(counts, 202.0, 1e6, &err)) return err;
     fx::from_real(6.283185307179586 / counts, FXQ_RAD + 8, &enc_k);
     return FX_OK;
 }

@@ -54,7 +54,8 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
     int8_t err = FX_OK;
     if (input > FX_INPUT_DE) return FX_ERR_INDEX;
     // slope*(x-c) and x/sigma must reach the tables' ends (|z| = 16, t = 8) well inside Q16.16
-    if (!finite_in(slope, 0.5, 1000.0, &err) || !finite_in(centre, 1e-4, 4.0, &err) ||
+    // the lower bounds as float32, as parameters arrive (float32(1e-4) is below the double 1e-4)
+    if (!finite_in(slope, 0.5, 1000.0, &err) || !finite_in(centre, (double)1e-4f, 4.0, &err) ||
         !finite_in(sigma, 1e-3, 4.0, &err))
         return err;
     MembershipQ m;

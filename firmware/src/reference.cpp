@@ -2,6 +2,7 @@
 #include <math.h>
 #include "app.h"
 #include "hal.h"
+#include "proto/link.h"
 #include "settings.h"
 
 namespace reference {
@@ -16,7 +17,12 @@ struct Reference {
     uint32_t delay_ticks, ticks;    // STEP: ticks from the command until ref_q applies; ticks since the command
 } ref;
 
-__attribute__((noinline)) bool finite(float x) { return x == x && x < 3.4e38f && x > -3.4e38f; }
+// 0, or the ERROR code of a float field outside its schema range [lo, hi] (schema.toml's min / max):
+// NOT_FINITE for NaN and the infinities, BAD_ARGUMENT for the rest.
+__attribute__((noinline)) uint8_t field_error(float x, float lo, float hi) {
+    if (!proto_finite(x)) return PROTO_ERROR_NOT_FINITE;
+    return x >= lo && x <= hi ? 0 : PROTO_ERROR_BAD_ARGUMENT;
+}
 
 // sin(2 pi phase / 2^32) in Q28 (FXQ_RAD's format), within 3e-7: the phase folded to [-pi/2, pi/2], then
 // the odd Taylor polynomial to x^11 by Horner in x^2 (coefficients round(c 2^28): 1, -1/3!, ..., -1/11!).
@@ -42,10 +48,17 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
     ControlStep& ctl = app::ctl;
     if (c.mode > PROTO_MODE_MANUAL) { *detail = 1; return PROTO_ERROR_BAD_ARGUMENT; }
     if (c.shape > PROTO_REF_SHAPE_SINE) { *detail = 2; return PROTO_ERROR_BAD_ARGUMENT; }
-    if (!finite(c.ref_deg) || !finite(c.amplitude_deg) || !finite(c.freq_hz) || !finite(c.delay_s)) {
-        *detail = 3;
-        return PROTO_ERROR_NOT_FINITE;
+    // Every float within its documented range, in every mode (the first one outside is reported, detail =
+    // its field index): the tick values derived from them below (Q28 angles, the 32-bit phase step, ticks)
+    // are then always representable, whatever the mode uses.
+    uint8_t err;
+    if ((err = field_error(c.ref_deg, PROTO_MIN_COMMAND_REF_DEG, PROTO_MAX_COMMAND_REF_DEG))) { *detail = 3; return err; }
+    if ((err = field_error(c.amplitude_deg, PROTO_MIN_COMMAND_AMPLITUDE_DEG, PROTO_MAX_COMMAND_AMPLITUDE_DEG))) {
+        *detail = 4;
+        return err;
     }
+    if ((err = field_error(c.freq_hz, PROTO_MIN_COMMAND_FREQ_HZ, PROTO_MAX_COMMAND_FREQ_HZ))) { *detail = 5; return err; }
+    if ((err = field_error(c.delay_s, PROTO_MIN_COMMAND_DELAY_S, PROTO_MAX_COMMAND_DELAY_S))) { *detail = 6; return err; }
     if (c.mode == PROTO_MODE_MANUAL) {
         float lim = app::params.get(PROTO_PARAM_DELTA_MAX) * 57.29578f;
         if (c.ref_deg > lim || c.ref_deg < -lim) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
@@ -53,8 +66,6 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
         // the reference must stay within the arming limit: a target beyond it is a deliberate fall
         float peak = fabsf(c.ref_deg) + (c.shape == PROTO_REF_SHAPE_SINE ? fabsf(c.amplitude_deg) : 0.0f);
         if (peak > app::params.get(PROTO_PARAM_ARM_ROLL_LIMIT_DEG)) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
-        if (c.freq_hz < 0.0f || c.freq_hz > 50.0f) { *detail = 5; return PROTO_ERROR_BAD_ARGUMENT; }
-        if (c.delay_s < 0.0f || c.delay_s > 3600.0f) { *detail = 6; return PROTO_ERROR_BAD_ARGUMENT; }
     }
     // Into or out of MANUAL (whose ticks run no outer step): the outer loop restarts its error history,
     // so the first outer tick after it takes de = 0 and judges no action it did not take (consequents kept).
@@ -79,6 +90,7 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
 // TRACK's tick values from the commanded floats, at the current loop rate.
 void prepare() {
     float rate = (float)hal::tick_rate();
+    // freq_hz and delay_s are within the schema's ranges (set_mode): both conversions are defined
     ref.phase_inc = (uint32_t)(ref.freq_hz / rate * 4294967296.0f + 0.5f);  // freq <= 50 Hz: < 0.2 turn
     ref.delay_ticks = (uint32_t)(ref.delay_s * rate + 0.5f);
 }

@@ -66,8 +66,7 @@ uint8_t firmware_check(uint8_t id, float v) {
     uint16_t rate = hal::tick_rate(), div = v_.telemetry_divider;
     if (id == PROTO_PARAM_LOOP_RATE_HZ) rate = (uint16_t)v;          // (both integral and in range: the
     else if (id == PROTO_PARAM_TELEMETRY_DIVIDER) div = (uint16_t)v;  // schema's check came first)
-    if (div != 0 && rate > 500UL * div) return PROTO_ERROR_OUT_OF_RANGE;  // TELEMETRY above 500 Hz: no room
-    if (id == PROTO_PARAM_STEER_COUNTS_PER_REV && v < 16.0f) return PROTO_ERROR_OUT_OF_RANGE;  // core's limit
+    if (div != 0 && rate > (uint32_t)PROTO_MAX_TELEMETRY_HZ * div) return PROTO_ERROR_OUT_OF_RANGE;  // no room
     return 0;
 }
 }  // namespace
@@ -100,8 +99,10 @@ void load_defaults() {
     apply_all();
 }
 
+// Callers pass documented values only (parameter and field ranges: a few hundred degrees at most, well
+// inside FXQ_RAD's +-8 rad after saturation); 0 rather than an unwritten value should one ever be refused.
 int32_t deg_to_rad_q(float deg) {
-    int32_t q;
+    int32_t q = 0;
     fx::from_real(deg * 0.017453292519943295, FXQ_RAD, &q);
     return q;
 }

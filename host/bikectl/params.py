@@ -51,8 +51,8 @@ class FirmwareRefused(BikectlError):
 # What to do about each ERROR code the firmware can send to a parameter request.
 HINTS = {
     "UNKNOWN_PARAM": "the firmware was built from another schema: flash the firmware of this checkout (bikectl flash)",
-    "OUT_OF_RANGE": "the firmware's own limit is tighter than the schema's here (telemetry above 500 Hz, "
-                    "steer_counts_per_rev below 16: docs/host.md)",
+    "OUT_OF_RANGE": "the firmware's own limit is tighter than the schema's here (TELEMETRY above "
+                    f"max_telemetry_hz = {SCHEMA.max_telemetry_hz} Hz, loop_rate_hz / telemetry_divider: docs/host.md)",
     "NOT_FINITE": "give a finite number",
     "NOT_INTEGER": "this parameter takes whole numbers",
     "BAD_STATE": "disarm first (this parameter, saving and loading defaults cannot change while armed)",

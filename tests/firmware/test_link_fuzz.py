@@ -317,3 +317,84 @@ def test_parameter_checks_match_the_schema(tmp_path):
     defaults = [float(x) for x in lines[-1].split()[1:]]
     assert defaults[:-1] == pytest.approx([p.default for p in SCHEMA.params], rel=1e-7)
     assert defaults[-1] == 0.0
+
+
+# ---------------------------------------------------------------- the whole command path, sanitized
+HOST_HAL = REPO / "tests" / "firmware" / "fixtures" / "host_hal"
+
+
+def firmware_host_sources(root: Path = REPO):
+    """The bike firmware's application, link and core sources as the host builds them: everything but the
+    AVR's hal_avr.cpp and main.cpp (hal_host.cpp stands in) and the core's C API for hil_sim."""
+    src = root / "firmware" / "src"
+    return ([p for p in sorted(src.glob("*.cpp")) if p.name not in ("hal_avr.cpp", "main.cpp")]
+            + [src / "proto" / "link.cpp"]
+            + [p for p in sorted((root / "firmware" / "core").glob("*.cpp")) if p.name != "core_api.cpp"])
+
+
+def build_firmware_on_host(out: Path, root: Path = REPO, hil: bool = False) -> Path:
+    """The whole firmware (the bike build, or with hil the HIL build) with hal_host.cpp and fuzz_main.cpp,
+    under ASan and UBSan (float to integer conversions out of range included: gcc's -fsanitize=undefined
+    leaves them out). UBSan does not see a read of an unwritten variable (that needs clang's MSan): the
+    virtual UNO's tests pin those answers (test_firmware_limits.py)."""
+    cmd = ["g++", "-std=gnu++11", "-O1", "-g", "-Wall", "-Wextra", "-Wno-implicit-fallthrough", "-Werror",
+           "-fsanitize=address,undefined,float-cast-overflow", "-fno-sanitize-recover=all",
+           "-fno-omit-frame-pointer", f"-DBIKE_HIL={int(hil)}", "-I", str(HOST_HAL), "-I", str(root / "firmware" / "src"),
+           "-I", str(root / "firmware" / "src" / "proto"), "-I", str(root / "firmware" / "core"),
+           *map(str, firmware_host_sources(root)), str(HOST_HAL / "hal_host.cpp"), str(HOST_HAL / "fuzz_main.cpp"),
+           "-o", str(out), "-lm"]
+    subprocess.run(cmd, check=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def whole_firmware(tmp_path_factory):
+    return build_firmware_on_host(tmp_path_factory.mktemp("fw_host") / "fw_fuzz")
+
+
+@pytest.fixture(scope="module")
+def whole_hil_firmware(tmp_path_factory):
+    return build_firmware_on_host(tmp_path_factory.mktemp("fw_host_hil") / "fw_fuzz_hil", hil=True)
+
+
+def run_whole(exe, data: bytes):
+    r = subprocess.run([str(exe)], input=data, capture_output=True, timeout=600)
+    head, _, tx = r.stdout.partition(b"\n")
+    return r.returncode, r.stderr.decode(errors="replace"), head.decode(), tx
+
+
+@pytest.mark.parametrize("build,seed", [("uno", 1), ("uno", 2), ("uno_hil", 3)])
+def test_the_whole_command_path_under_sanitizers(whole_firmware, whole_hil_firmware, build, seed):
+    """Structure-aware frames of every host -> firmware message (valid CRCs, random and adversarial payloads:
+    NaN, infinities, FLT_MAX, huge finite values, every parameter's bounds and neighbours; no ARM, no
+    REBOOT) and frames the parser must reject, through the firmware's whole receive and command path (in
+    the HIL build every HIL_SENSOR, random sensor words included, runs a control step): no sanitizer
+    report, never armed, the motor never driven, every parameter in range after every frame
+    (fuzz_main.cpp), the rejections counted exactly, every reply a valid frame."""
+    from bikectl.protocol.fuzz import FrameFuzzer
+    fz = FrameFuzzer(random.Random(seed))
+    chunks = [fz.next(2) for _ in range(20000)]
+    data = b"".join(c.data for c in chunks)
+    rc, err, head, tx = run_whole(whole_firmware if build == "uno" else whole_hil_firmware, data)
+    assert rc == 0, err[-3000:]
+    _, rejected, overflows, tx_len = head.split()
+    assert int(rejected) == fz.bad % 65536 and int(overflows) == 0
+    assert all(n > 100 for n in fz.sent.values()), fz.sent          # every message, many times
+    dec = FrameDecoder(accept=[m.name for m in FROM_FW])
+    replies = dec.feed(tx)
+    assert len(tx) == int(tx_len) and dec.counters.rejected == 0
+    names = {m.name for m in replies}
+    assert {"VERSION", "PARAM_VALUE", "ACK", "ERROR", "CONSEQUENTS", "FAULT_COUNTS", "TELEMETRY"} <= names
+    if build == "uno_hil":
+        assert "HIL_ACTUATOR" in names
+
+
+def test_set_mode_out_of_range_in_balance_is_refused_on_the_host_build(whole_firmware):
+    """Issue 15 item 2 on the sanitized host build: BALANCE with a ref_deg beyond 5.7e31 or a huge freq_hz
+    (a float to uint32 conversion out of range before the fix) answers ERROR BAD_ARGUMENT."""
+    frames = b"".join(encode("COMMAND", seq=i, command="SET_MODE", mode="BALANCE", **kw)
+                      for i, kw in enumerate([dict(ref_deg=1e35), dict(freq_hz=1e35), dict(amplitude_deg=-1e35)]))
+    rc, err, head, tx = run_whole(whole_firmware, frames)
+    assert rc == 0, err[-3000:]
+    errs = [m for m in FrameDecoder().feed(tx) if m.name == "ERROR"]
+    assert [(m.code, m.detail) for m in errs] == [(SCHEMA.enums["error"]["BAD_ARGUMENT"], d) for d in (3, 5, 4)]

@@ -140,10 +140,11 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         assert list(board) == [p.name for p in SCHEMA.params]
         assert board == {p.name: params.format_value(p, params.f32(p.default)) for p in SCHEMA.params}
 
-        # a value inside the schema that the firmware itself refuses: its ERROR is shown, named, with the hint
-        r = bikectl("params", "set", "steer_counts_per_rev=8", *port)
+        # values inside the schema that the firmware itself refuses together (TELEMETRY at 1 kHz): its ERROR
+        # is shown, named, with the hint
+        r = bikectl("params", "set", "loop_rate_hz=1000", "telemetry_divider=1", *port)
         assert r.returncode == 2
-        assert "the firmware refused PARAM_SET steer_counts_per_rev: OUT_OF_RANGE — the firmware's own limit" in r.stderr
+        assert "the firmware refused PARAM_SET telemetry_divider: OUT_OF_RANGE — the firmware's own limit" in r.stderr
 
         # every connection resets the board: only what was saved to EEPROM survives it
         r = bikectl("params", "set", "pid_kp", "55.5", *port)
@@ -194,10 +195,11 @@ def test_library_on_one_connection(fw):
         params.load_defaults(link)
         assert params.get_all(link) == params.defaults()
         with pytest.raises(params.PartialApply) as e:
-            params.apply(link, {"pid_kp": SCHEMA.param("pid_kp").default + 1, "steer_counts_per_rev": 8,
-                                "pid_ki": SCHEMA.param("pid_ki").default + 0.5})
-        assert [c.name for c in e.value.done] == ["pid_kp"]
-        assert "set before it: pid_kp; not set: steer_counts_per_rev and the 1 after it" in str(e.value)
+            # TELEMETRY at 1 kHz: inside both ranges, refused by the firmware's limit of the two together
+            params.apply(link, {"pid_kp": SCHEMA.param("pid_kp").default + 1, "loop_rate_hz": 1000,
+                                "telemetry_divider": 1, "pid_ki": SCHEMA.param("pid_ki").default + 0.5})
+        assert [c.name for c in e.value.done] == ["pid_kp", "loop_rate_hz"]
+        assert "set before it: pid_kp, loop_rate_hz; not set: telemetry_divider and the 1 after it" in str(e.value)
         assert params.get(link, "pid_ki") == params.f32(SCHEMA.param("pid_ki").default)
 
 

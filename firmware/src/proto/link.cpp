@@ -160,10 +160,16 @@ float proto_param_default(uint8_t id) {
     return proto_param_info(id, &p) ? p.def : 0.0f;
 }
 
+bool proto_finite(float value) {
+    uint32_t u;
+    memcpy(&u, &value, 4);
+    return (u & 0x7F800000UL) != 0x7F800000UL;  // exponent all ones: an infinity or a NaN
+}
+
 uint8_t proto_param_check(uint8_t id, float value, bool armed) {
     ProtoParamInfo p;
     if (!proto_param_info(id, &p)) return PROTO_ERROR_UNKNOWN_PARAM;
-    if (!(value == value) || value > 3.4e38f || value < -3.4e38f) return PROTO_ERROR_NOT_FINITE;
+    if (!proto_finite(value)) return PROTO_ERROR_NOT_FINITE;
     // range before the integer test: the cast below is defined only for values inside int32's range
     if (value < p.min || value > p.max) return PROTO_ERROR_OUT_OF_RANGE;
     if ((p.flags & PROTO_PARAM_FLAG_INT) && value != (float)(int32_t)value) return PROTO_ERROR_NOT_INTEGER;

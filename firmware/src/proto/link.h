@@ -83,6 +83,9 @@ private:
 // Parameters (table in protocol_gen.h). proto_param_check: 0 if `value` may be stored now, else the
 // PROTO_ERROR_* code to answer (UNKNOWN_PARAM, NOT_FINITE, NOT_INTEGER, OUT_OF_RANGE, BAD_STATE).
 bool proto_param_info(uint8_t id, ProtoParamInfo* out);
+// Not NaN and not an infinity: every finite float32 up to FLT_MAX is (the exponent bits, not a compare
+// against a constant such as 3.4e38, which lies below FLT_MAX).
+bool proto_finite(float value);
 uint8_t proto_param_check(uint8_t id, float value, bool armed);
 float proto_param_default(uint8_t id);  // 0 for an unknown id
 

@@ -34,9 +34,10 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0xFA4F3D84UL
+#define PROTO_SCHEMA_HASH 0x2110C6C8UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
+#define PROTO_MAX_TELEMETRY_HZ 500  // loop_rate_hz / telemetry_divider refused above it
 #define PROTO_HEADER_SIZE 2  // msg_id, seq
 #define PROTO_CRC_SIZE 2     // CRC-16/MCRF4XX, little-endian, over id+seq+payload then crc_extra
 
@@ -219,6 +220,16 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_SCALE_TELEMETRY_CRITIC_R 0.0001f  // rad per LSB
 #define PROTO_SCALE_TELEMETRY_LOOP_LOAD_PCT 0.5f  // % per LSB
 
+// ---- field limits: the firmware refuses a value outside [MIN, MAX] (ERROR BAD_ARGUMENT, detail = index)
+#define PROTO_MIN_COMMAND_REF_DEG -90.0f  // field 3
+#define PROTO_MAX_COMMAND_REF_DEG 90.0f
+#define PROTO_MIN_COMMAND_AMPLITUDE_DEG -90.0f  // field 4
+#define PROTO_MAX_COMMAND_AMPLITUDE_DEG 90.0f
+#define PROTO_MIN_COMMAND_FREQ_HZ 0.0f  // field 5
+#define PROTO_MAX_COMMAND_FREQ_HZ 50.0f
+#define PROTO_MIN_COMMAND_DELAY_S 0.0f  // field 6
+#define PROTO_MAX_COMMAND_DELAY_S 3600.0f
+
 // ---- little-endian field access (explicit bytes: no packing or endianness assumed)
 static inline void proto_put_u8(uint8_t* p, uint8_t v) { p[0] = v; }
 static inline void proto_put_u16(uint8_t* p, uint16_t v) { p[0] = (uint8_t)v; p[1] = (uint8_t)(v >> 8); }
@@ -396,7 +407,7 @@ static inline void proto_unpack_param_get(ProtoParamGet* m, const uint8_t* p) {
     m->param_id = (uint8_t)proto_get_u8(p + 0);
 }
 
-// PARAM_SET (to_fw, id 7, 5-byte payload): Validated (finite, integer for int params, range, allowed set, armed) before it is stored. Reply: PARAM_VALUE or ERROR.
+// PARAM_SET (to_fw, id 7, 5-byte payload): Checked before it is stored, in this order, each refusal an ERROR with the parameter id as detail: known id (else UNKNOWN_PARAM), finite (NOT_FINITE), inside [min, max] (OUT_OF_RANGE), integral for int params (NOT_INTEGER), one of `allowed` if listed (OUT_OF_RANGE), live if armed (BAD_STATE), the firmware's own limit (TELEMETRY at most max_telemetry_hz: OUT_OF_RANGE). Reply: PARAM_VALUE (the value stored) or ERROR.
 struct ProtoParamSet {
     uint8_t param_id;
     float value;  // float32 for every parameter (ints exact below 2^24)
@@ -500,7 +511,7 @@ struct ProtoCommand {
     uint8_t command;  // PROTO_COMMAND_*
     uint8_t mode;  // PROTO_MODE_*; SET_MODE only
     uint8_t shape;  // PROTO_REF_SHAPE_*; TRACK only
-    float ref_deg;  // deg; TRACK: constant / step / sine offset; MANUAL: steering angle
+    float ref_deg;  // deg; TRACK: constant / step / sine offset (with the amplitude within arm_roll_limit_deg); MANUAL: steering angle (within delta_max)
     float amplitude_deg;  // deg; SINE amplitude
     float freq_hz;  // Hz; SINE frequency
     float delay_s;  // s; STEP delay
@@ -527,7 +538,7 @@ static inline void proto_unpack_command(ProtoCommand* m, const uint8_t* p) {
     m->delay_s = proto_get_f32(p + 15);
 }
 
-// HIL_SENSOR (to_fw, id 14, 23-byte payload): HIL build: one control tick's sensor words, as the chips give them. Reply: HIL_ACTUATOR.
+// HIL_SENSOR (to_fw, id 14, 23-byte payload): HIL build: one control tick's sensor words, as the chips give them. Reply: HIL_ACTUATOR. The bike build (uno) answers ERROR UNSUPPORTED (detail 0) and runs nothing.
 struct ProtoHilSensor {
     uint32_t tick;  // simulator tick, echoed
     int16_t accel[3];  // MPU6050 ACCEL_XOUT..ZOUT counts
@@ -923,7 +934,7 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_ADAPTATION 13  // int, 1: 1: critic adaptation on; 0: fixed consequents (the paper's Fuzzy FIS baseline)
 #define PROTO_PARAM_LOOP_RATE_HZ 14  // int, Hz: control loop rate (Timer2)
 #define PROTO_PARAM_OUTER_DECIMATION 15  // int, ticks: outer (fuzzy) loop every this many control ticks: 5 at 500 Hz = 100 Hz
-#define PROTO_PARAM_TELEMETRY_DIVIDER 16  // int, ticks: TELEMETRY every this many control ticks; 0 = off. The firmware refuses a rate above 500 Hz
+#define PROTO_PARAM_TELEMETRY_DIVIDER 16  // int, ticks: TELEMETRY every this many control ticks; 0 = off. The firmware refuses a rate above max_telemetry_hz (loop_rate_hz / telemetry_divider)
 #define PROTO_PARAM_FALL_LIMIT_DEG 17  // float, deg: disarm and latch FALL when |roll| exceeds this while armed
 #define PROTO_PARAM_ARM_ROLL_LIMIT_DEG 18  // float, deg: ARM refused when |roll| exceeds this (the bench starts at -18 deg)
 #define PROTO_PARAM_IMU_TIMEOUT_MS 19  // int, ms: IMU_STALE when no new sample arrives for this long
@@ -935,7 +946,7 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_KALMAN_Q_ANGLE 25  // float, deg^2/s: Kalman process noise of the angle (eq 25-36, per second)
 #define PROTO_PARAM_KALMAN_Q_BIAS 26  // float, (deg/s)^2/s: Kalman process noise of the gyro bias (per second)
 #define PROTO_PARAM_KALMAN_R 27  // float, deg^2: Kalman measurement noise of the accelerometer roll
-#define PROTO_PARAM_STEER_COUNTS_PER_REV 28  // int, counts: steering encoder counts per steering revolution (200 ppr x4, no gearing)
+#define PROTO_PARAM_STEER_COUNTS_PER_REV 28  // int, counts: steering encoder counts per steering revolution (200 ppr x4, no gearing); at least 202: the core's encoder scale 2 pi / counts is Q36 and saturates below
 #define PROTO_PARAM_SPEED_MPS 29  // float, m/s: forward speed for the accelerometer-roll compensation (v psi'); 0 with imu_height_m 0: plain atan2
 #define PROTO_PARAM_IMU_HEIGHT_M 30  // float, m: IMU height above the ground for the compensation's roll-acceleration term (h phi'')
 #define PROTO_PARAM_FLAG_INT 1      // value must be integral
@@ -974,7 +985,7 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {0.001f, 1e-06f, 1.0f, 0},  // 25 kalman_q_angle
     {0.003f, 1e-06f, 1.0f, 0},  // 26 kalman_q_bias
     {0.03f, 1e-06f, 1.0f, 0},  // 27 kalman_r
-    {800.0f, 4.0f, 60000.0f, PROTO_PARAM_FLAG_INT},  // 28 steer_counts_per_rev
+    {800.0f, 202.0f, 60000.0f, PROTO_PARAM_FLAG_INT},  // 28 steer_counts_per_rev
     {2.778f, 0.0f, 20.0f, PROTO_PARAM_FLAG_LIVE},  // 29 speed_mps
     {0.4f, 0.0f, 2.0f, 0},  // 30 imu_height_m
 };

@@ -89,6 +89,7 @@ def generate(schema: Schema) -> str:
     w(f"#define PROTO_SCHEMA_HASH 0x{schema.schema_hash:08X}UL")
     w(f"#define PROTO_BAUD {schema.baud}UL")
     w(f"#define PROTO_MAX_ENCODED_FRAME {schema.max_encoded_frame}  // bytes on the wire incl. the 0x00 delimiter")
+    w(f"#define PROTO_MAX_TELEMETRY_HZ {schema.max_telemetry_hz}  // loop_rate_hz / telemetry_divider refused above it")
     w(f"#define PROTO_HEADER_SIZE {HEADER_SIZE}  // msg_id, seq")
     w(f"#define PROTO_CRC_SIZE {CRC_SIZE}     // CRC-16/MCRF4XX, little-endian, over id+seq+payload then crc_extra")
     w("")
@@ -112,6 +113,13 @@ def generate(schema: Schema) -> str:
         for f in m.fields:
             if f.scale is not None:
                 w(f"#define PROTO_SCALE_{m.name}_{f.name.upper()} {_float(f.scale)}  // {f.unit} per LSB")
+    w("")
+    w("// ---- field limits: the firmware refuses a value outside [MIN, MAX] (ERROR BAD_ARGUMENT, detail = index)")
+    for m in schema.messages:
+        for i, f in enumerate(m.fields):
+            if f.min is not None:
+                w(f"#define PROTO_MIN_{m.name}_{f.name.upper()} {_float(f.min)}  // field {i}")
+                w(f"#define PROTO_MAX_{m.name}_{f.name.upper()} {_float(f.max)}")
     w("")
     w("// ---- little-endian field access (explicit bytes: no packing or endianness assumed)")
     w("static inline void proto_put_u8(uint8_t* p, uint8_t v) { p[0] = v; }")
@@ -321,9 +329,14 @@ DOC_BEGIN = "<!-- BEGIN GENERATED TABLES (python -m bikectl.protocol.gen_firmwar
 DOC_END = "<!-- END GENERATED TABLES -->"
 
 
+def _num(v: float) -> str:
+    return f"{v:g}"
+
+
 def markdown_tables(schema: Schema) -> str:
     """The messages, enums and parameters of the schema as Markdown (docs/protocol.md's reference part)."""
-    L = [DOC_BEGIN, "", f"Protocol version {schema.version}, schema hash `0x{schema.schema_hash:08X}`.", ""]
+    L = [DOC_BEGIN, "", f"Protocol version {schema.version}, schema hash `0x{schema.schema_hash:08X}`; "
+         f"TELEMETRY at most {schema.max_telemetry_hz} Hz (`max_telemetry_hz`).", ""]
     L += ["### Messages", "", "| id | name | direction | payload | on the wire | description |", "|---|---|---|---|---|---|"]
     for m in schema.messages:
         d = "host -> fw" if m.direction == "to_fw" else "fw -> host"
@@ -338,7 +351,9 @@ def markdown_tables(schema: Schema) -> str:
         for f in m.fields:
             t = f"{f.type}[{f.count}]" if f.count > 1 else f.type
             notes = "; ".join(x for x in (f"enum `{f.enum}`" if f.enum else "",
-                                          f"default {f.default}" if f.default is not None else "", f.description) if x)
+                                          f"default {f.default}" if f.default is not None else "",
+                                          f"{_num(f.min)} .. {_num(f.max)}" if f.min is not None else "",
+                                          f.description) if x)
             L.append(f"| {off} | `{f.name}` | {t} | {f.scale if f.scale is not None else ''} | {f.unit} | {notes} |")
             off += f.size
     L += ["", "### Enums and bit sets", ""]

@@ -53,6 +53,8 @@ class FieldDef:
     enum: Optional[str] = None
     default: object = None
     description: str = ""
+    min: Optional[float] = None   # the firmware refuses a value outside [min, max] (BAD_ARGUMENT)
+    max: Optional[float] = None
 
     @property
     def size(self) -> int:
@@ -135,6 +137,7 @@ class Schema:
     version: int
     baud: int
     max_encoded_frame: int
+    max_telemetry_hz: int
     enums: Dict[str, Dict[str, int]]
     messages: List[MessageDef]
     params: List[ParamDef]
@@ -184,13 +187,14 @@ def crc_extra(name: str, fields) -> int:
     return (c & 0xFF) ^ (c >> 8)
 
 
-def _canonical(version, enums, messages, params) -> bytes:
+def _canonical(version, enums, messages, params, max_telemetry_hz) -> bytes:
     """What the schema hash covers: everything that changes bytes or their meaning, not the prose."""
     doc = {
         "version": version,
         "enums": enums,
-        "messages": [[m.name, m.id, m.direction, [[f.name, f.type, f.count, f.scale] for f in m.fields]]
-                     for m in messages],
+        "messages": [[m.name, m.id, m.direction, [[f.name, f.type, f.count, f.scale, f.min, f.max]
+                                                  for f in m.fields]] for m in messages],
+        "max_telemetry_hz": max_telemetry_hz,
         "params": [[p.name, p.id, p.type, p.default, p.min, p.max, list(p.allowed), p.live] for p in params],
     }
     return json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()
@@ -221,6 +225,7 @@ def parse_schema(doc: dict) -> Schema:
     version = _need(proto, "version", "[protocol]", int)
     baud = _need(proto, "baud", "[protocol]", int)
     max_enc = _need(proto, "max_encoded_frame", "[protocol]", int)
+    max_tel = _need(proto, "max_telemetry_hz", "[protocol]", int)
 
     enums: Dict[str, Dict[str, int]] = {}
     for ename, table in doc.get("enum", {}).items():
@@ -269,11 +274,21 @@ def parse_schema(doc: dict) -> Schema:
             enum = f.get("enum")
             if enum is not None and enum not in enums:
                 raise SchemaError(f"{fw}: unknown enum {enum!r}")
-            unknown = set(f) - {"name", "type", "count", "scale", "unit", "enum", "default", "description"}
+            unknown = set(f) - {"name", "type", "count", "scale", "unit", "enum", "default", "description",
+                                "min", "max"}
             if unknown:
                 raise SchemaError(f"{fw}: unknown keys {sorted(unknown)}")
+            lim = []
+            for k in ("min", "max"):
+                v = f.get(k)
+                if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or count != 1
+                                      or direction != "to_fw"):
+                    raise SchemaError(f"{fw}: '{k}' is a number, on a single field of a host -> fw message")
+                lim.append(None if v is None else float(v))
+            if (lim[0] is None) != (lim[1] is None) or (lim[0] is not None and not lim[0] <= lim[1]):
+                raise SchemaError(f"{fw}: give both min and max, min <= max")
             fields_.append(FieldDef(fname, ftype, count, scale, f.get("unit", ""), enum, f.get("default"),
-                                    f.get("description", "")))
+                                    f.get("description", ""), lim[0], lim[1]))
         if len({f.name for f in fields_}) != len(fields_):
             raise SchemaError(f"{where}: a field name is used twice")
         fmt = "<" + "".join(f"{f.count}{TYPES[f.type][0]}" if f.count > 1 else TYPES[f.type][0] for f in fields_)
@@ -317,8 +332,8 @@ def parse_schema(doc: dict) -> Schema:
     if len({p.name for p in params}) != len(params):
         raise SchemaError("parameter names must be unique")
 
-    s = Schema(version, baud, max_enc, enums, messages, params)
-    s.schema_hash = zlib.crc32(_canonical(version, enums, messages, params)) & 0xFFFFFFFF
+    s = Schema(version, baud, max_enc, max_tel, enums, messages, params)
+    s.schema_hash = zlib.crc32(_canonical(version, enums, messages, params, max_tel)) & 0xFFFFFFFF
     s.by_name = {m.name: m for m in messages}
     s.by_id = {m.id: m for m in messages}
     s.param_by_name = {p.name: p for p in params}
