@@ -6,7 +6,7 @@ return, an exception, Ctrl-C (SIGINT), SIGTERM (`timeout`, a service manager, a 
 SIGHUP (the terminal closed). Python's default for SIGTERM and SIGHUP ends the process at once without
 running a single `finally`, which is how `bikectl vuno` used to leave its simulator running, orphaned. So:
 
-- `signals_raise()` (the CLI calls it first): SIGTERM and SIGHUP raise `Terminated`, a KeyboardInterrupt,
+- `signals_raise()` (the CLI's `command_scope()` calls it first): SIGTERM and SIGHUP raise `Terminated`, a KeyboardInterrupt,
   in the main thread, so every `finally` and `with` closes its children as on Ctrl-C; SIGINT gets Python's
   own KeyboardInterrupt handler. A signal the caller chose to ignore (`nohup`, a shell's background job)
   stays ignored. Only the first signal raises: a second one during the clean-up does not abort it.
@@ -14,9 +14,9 @@ running a single `finally`, which is how `bikectl vuno` used to leave its simula
   session (process group) of its own and, on Linux, gets PR_SET_PDEATHSIG = SIGTERM when spawned from a
   single-threaded process (the kernel stops it when bikectl dies without running anything: SIGKILL, a
   crash; preexec_fn is not safe in a threaded process, where the next two layers remain).
-- `stop_all()` (the CLI runs it on every way out, and atexit for library use) stops each registered child
-  still running: SIGTERM to its process group, then SIGKILL after a grace period. `stop(proc)` does the
-  same for one.
+- `stop_all()` (`command_scope()` runs it on every way out for the children started inside it, and atexit
+  for library use) stops each registered child still running: SIGTERM to its process group, then SIGKILL
+  after a grace period. `stop(proc)` does the same for one.
 
 Use: `from bikectl.children import popen, run, stop`; a command's `run(args)` needs nothing else, the CLI
 has installed the rest.
@@ -24,6 +24,7 @@ has installed the rest.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import ctypes
 import ctypes.util
 import os
@@ -59,12 +60,39 @@ def _raise(signum, frame):
     raise Terminated(signum)
 
 
-def signals_raise() -> None:
+def signals_raise() -> dict:
     """SIGTERM, SIGHUP and SIGINT raise in the main thread (Terminated / KeyboardInterrupt) unless they are
-    ignored by the caller's choice. Call from the main thread, before starting children."""
+    ignored by the caller's choice. Call from the main thread, before starting children. Returns the
+    handlers it replaced."""
+    global _signalled
+    _signalled = None
+    old = {}
+    if threading.current_thread() is not threading.main_thread():
+        return old
     for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
-        if signal.getsignal(s) is not signal.SIG_IGN:
+        h = signal.getsignal(s)
+        if h is not signal.SIG_IGN:
+            old[s] = h
             signal.signal(s, _raise)
+    return old
+
+
+@contextlib.contextmanager
+def command_scope():
+    """What the CLI runs a command in: signals raise (signals_raise), and on the way out every child
+    started inside is stopped and the previous signal handlers come back. Children that existed before
+    (a caller's own, when main() is called in-process) are left alone."""
+    with _lock:
+        before = set(_children)
+    old = signals_raise()
+    try:
+        yield
+    finally:
+        try:
+            stop_all(exclude=before)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
 
 
 def exit_code(exc: BaseException) -> int:
@@ -139,10 +167,10 @@ def stop(proc: subprocess.Popen, grace: float = GRACE_S) -> int:
     return proc.returncode
 
 
-def stop_all(grace: float = GRACE_S) -> None:
-    """Stop every registered child still running (the CLI's way out, and atexit)."""
+def stop_all(grace: float = GRACE_S, exclude=()) -> None:
+    """Stop every registered child still running but those in `exclude` (command_scope's way out; atexit)."""
     with _lock:
-        procs = list(_children)
+        procs = [p for p in _children if p not in exclude]
     for p in procs:
         if p.poll() is None:
             _signal(p, signal.SIGTERM)

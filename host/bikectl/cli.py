@@ -39,12 +39,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    # SIGTERM / SIGHUP unwind like Ctrl-C, and every child is stopped on the way out (bikectl.children)
-    children.signals_raise()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        rc = args.func(args)
+        # SIGTERM / SIGHUP unwind like Ctrl-C; the command's children are stopped on the way out
+        with children.command_scope():
+            rc = args.func(args)
     except BikectlError as exc:
         print(f"bikectl {args.command}: error: {exc}", file=sys.stderr)
         return 2
@@ -52,8 +52,6 @@ def main(argv: list[str] | None = None) -> int:
         why = f"terminated ({exc.args[0]})" if isinstance(exc, children.Terminated) else "interrupted"
         print(f"bikectl {args.command}: {why}", file=sys.stderr)
         return children.exit_code(exc)
-    finally:
-        children.stop_all()
     return int(rc or 0)
 
 

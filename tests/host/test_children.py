@@ -181,3 +181,17 @@ def test_a_signal_ignored_by_the_caller_stays_ignored():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30,
                        preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
     assert r.stdout.strip() == "alive", r.stderr
+
+
+def test_main_called_in_process_leaves_the_callers_children_and_handlers_alone(capsys):
+    """cli.main() inside another program (the tests do it): only the command's own children are stopped,
+    and the signal handlers are the caller's again afterwards."""
+    from bikectl import children, cli
+    before = signal.getsignal(signal.SIGTERM)
+    mine = children.popen(["sleep", "60"])
+    try:
+        assert cli.main(["ports", "--json"]) == 0
+        assert mine.poll() is None
+        assert signal.getsignal(signal.SIGTERM) is before
+    finally:
+        children.stop(mine)
