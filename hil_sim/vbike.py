@@ -22,6 +22,10 @@ person holding a bike does: let go when the firmware arms. States:
   (t = 0), and pushes / speed changes from the control socket any time.
 - fallen: past the plant's fall limit (hil_sim.metrics FALL_LIMIT_DEG) it lies at that roll, still (the
   firmware's fall detection sees it), until picked up: held again until the next ARM.
+
+A held bike is also the bring-up's bike on a stand (docs/bringup.md): a hand can tilt it (`tilt`: the IMU sees
+the motion, rate and roll acceleration included), turn the fork (`turn_fork`, up to the stops) and let the
+fork go (`free_fork`: the front wheel off the ground, only the motor turns it: MOTOR_TEST).
 """
 from __future__ import annotations
 
@@ -54,6 +58,7 @@ CSV_EVERY = 10                 # steps between rows of the true-state CSV (100 H
 CSV_COLUMNS = ("t_s", "state", "ride_s", "phi_deg", "delta_deg", "phi_dot_dps", "speed_kmh", "roll_torque_Nm",
                "duty", "firmware_armed")
 MAX_SPEED_KMH = 40.0           # the plant is linear: far beyond the bench's speeds it means little
+STEER_STOP_DEG = 60.0          # the fork's mechanical stops, either way (the hand and the motor on the stand)
 HELD, RIDING, FALLEN = "held", "riding", "fallen"
 
 
@@ -177,7 +182,7 @@ class VirtualBike:
     def __init__(self, scenario: Scenario, firmware=None, *, bootloader: bool = False, pty=None,
                  flash_file=None, eeprom_file=None, speed_kmh: Optional[float] = None,
                  mistakes: Mistakes = Mistakes(), realtime: bool = True, on_event: Optional[Callable] = None,
-                 csv=None):
+                 csv=None, steer_stop_deg: float = STEER_STOP_DEG):
         """firmware: an ELF or HEX to program (default: the `uno` build, built on demand), unless flash_file
         exists and no firmware is given: then the flash image is what the bike runs (a vbike flashed
         through its bootloader keeps its new firmware). on_event(text) hears releases, falls, pushes...
@@ -205,7 +210,13 @@ class VirtualBike:
         self.stats = VbikeStats()
         self.state = HELD
         self.held_phi_rad = self.start_phi_rad
+        self.held_rate = self.held_accel = 0.0    # rad/s, rad/s^2 of the held roll while a hand tilts it
         self.fallen_phi_rad = 0.0
+        if not (math.isfinite(steer_stop_deg) and 5.0 <= steer_stop_deg <= 90.0):
+            raise VbikeError(f"the steering stops must be 5 to 90 deg, got {steer_stop_deg!r}")
+        self.steer_stop_rad = steer_stop_deg * DEG
+        self.fork_free = False          # held: the hand holds the handlebars (False) or has let go (on a stand)
+        self.motion = None              # a hand's motion: (what, t0, t1, from, to), bike time
         self.t = 0.0                    # bike time: simulated seconds since start
         self.release_t = None           # bike time of the last release
         self._speed_events = []         # the scenario's speed changes still to come in this ride
@@ -288,6 +299,7 @@ class VirtualBike:
         self.held_phi_rad = self.start_phi_rad
         self.state = HELD
         self.pushes.clear()
+        self.fork_free, self.motion, self.held_rate, self.held_accel = False, None, 0.0, 0.0
         self._arm_edges_seen = self.watch.arm_edges   # only a new ARM releases it
         self.stats.pick_ups += 1
         self._event(f"picked up ({was}), held at {self.start_phi_rad / DEG:g} deg until the firmware arms")
@@ -300,6 +312,61 @@ class VirtualBike:
         self._event(f"speed {self.speed_kmh:g} km/h")
         return f"speed {self.speed_kmh:g} km/h"
 
+    def _held(self, what: str) -> None:
+        if self.state != HELD:
+            raise VbikeError(f"a hand can {what} only a held bike (it is {self.state}: pick it up first)")
+
+    def tilt(self, roll_deg: float, duration_s: float = 0.5) -> str:
+        """A hand tilts the held bike to roll_deg (positive right) over duration_s, then holds it there."""
+        self._held("tilt")
+        if not (math.isfinite(roll_deg) and abs(roll_deg) <= 30.0 and 0.05 <= duration_s <= 10.0):
+            raise VbikeError("tilt needs a roll of at most 30 deg either way and a duration of 0.05 to 10 s")
+        self.motion = ("tilt", self.t, self.t + duration_s, self.held_phi_rad, roll_deg * DEG)
+        self._event(f"a hand tilts the bike to {roll_deg:+g} deg")
+        return f"tilting to {roll_deg:+g} deg in {duration_s:g} s"
+
+    def turn_fork(self, steer_deg: float, duration_s: float = 0.5) -> str:
+        """A hand turns the held bike's fork to steer_deg (positive right; stopped at the stops), then holds it."""
+        self._held("turn the fork of")
+        if not (math.isfinite(steer_deg) and 0.05 <= duration_s <= 10.0):
+            raise VbikeError("turn-fork needs a finite angle (deg) and a duration of 0.05 to 10 s")
+        to = max(-self.steer_stop_rad, min(self.steer_stop_rad, steer_deg * DEG))
+        self.fork_free = False
+        self.plant.set_state(delta_dot_rad_s=0.0)
+        self.motion = ("steer", self.t, self.t + duration_s, self.plant.delta_rad, to)
+        self._event(f"a hand turns the fork to {to / DEG:+g} deg")
+        return f"turning the fork to {to / DEG:+g} deg in {duration_s:g} s"
+
+    def free_fork(self) -> str:
+        """The hand lets go of the handlebars (the bike on a stand, front wheel off the ground)."""
+        self._held("let go of the fork of")
+        self.fork_free, self.motion = True, None
+        self._event("the fork is free (on a stand: only the motor turns it)")
+        return "fork free"
+
+    def hold_fork(self) -> str:
+        self._held("hold the fork of")
+        self.fork_free = False
+        self.plant.set_state(delta_dot_rad_s=0.0)
+        return f"fork held at {self.plant.delta_rad / DEG:+.2f} deg"
+
+    def _move_hand(self) -> None:
+        """The hand's motion one step on: a half-cosine from `from` to `to` (smooth: rate and acceleration
+        zero at both ends)."""
+        what, t0, t1, a, b = self.motion
+        u = min(1.0, (self.t + STEP_S - t0) / (t1 - t0))
+        x = a + (b - a) * (1.0 - math.cos(math.pi * u)) / 2.0
+        rate = 0.0 if u >= 1.0 else (b - a) * math.pi / (2.0 * (t1 - t0)) * math.sin(math.pi * u)
+        accel = 0.0 if u >= 1.0 else (b - a) * math.pi ** 2 / (2.0 * (t1 - t0) ** 2) * math.cos(math.pi * u)
+        if what == "tilt":
+            self.held_phi_rad, self.held_rate, self.held_accel = x, rate, accel
+            self.plant.set_state(phi_rad=x)
+        else:
+            self.plant.set_state(delta_rad=x, delta_dot_rad_s=rate)
+        if u >= 1.0:
+            self.motion = None
+            self.plant.set_state(delta_dot_rad_s=0.0)
+
     def status(self) -> dict:
         p = self.plant
         tel = self.watch.telemetry
@@ -310,16 +377,19 @@ class VirtualBike:
                 "releases": self.stats.releases, "falls": self.stats.falls, "pushes": self.stats.pushes,
                 "loop_rate_hz": None if self.watch.version is None else self.watch.version.loop_rate_hz,
                 "firmware_faults": None if tel is None else self.watch.schema.bit_names("fault", tel.faults),
-                "port": self.link or self.port, "mistakes": self.mistakes.names()}
+                "port": self.link or self.port, "mistakes": self.mistakes.names(),
+                "hand": "moving" if self.motion else "still", "fork": "free" if self.fork_free else "held"}
 
     # -- one physics step
     def _sample(self):
         p, dt = self.plant, STEP_S
         if self.state == RIDING:
             counts = self.imu.sample_bicycle(p, dt)
-        else:   # held or lying: still at its attitude (no rate, no acceleration), as hil.run_hil's hold
-            phi = self.held_phi_rad if self.state == HELD else self.fallen_phi_rad
-            counts = self.imu.sample(phi, 0.0, 0.0, 0.0, dt_s=dt)
+        elif self.state == HELD:   # still at its attitude, as hil.run_hil's hold (or tilted by a hand)
+            counts = self.imu.sample(self.held_phi_rad, self.held_rate, 0.0, self.bike.imu_height_m * self.held_accel,
+                                     dt_s=dt)
+        else:                      # lying still
+            counts = self.imu.sample(self.fallen_phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
         return mounted(counts, self.mistakes.imu_yaw_deg)
 
     def _ride_t(self) -> Optional[float]:
@@ -364,8 +434,16 @@ class VirtualBike:
         if self.state == HELD and self.watch.arm_edges > self._arm_edges_seen:
             self._release()
         self._arm_edges_seen = self.watch.arm_edges
-        if self.state in (FALLEN, HELD):
-            return 0.0      # held still, the handlebars too: nothing moves (hil_sim.hil's held start)
+        if self.state == HELD:
+            # held still, the handlebars too (hil_sim.hil's held start): only a hand moves it, or the motor
+            # the fork once the hand has let go of it
+            if self.motion is not None:
+                self._move_hand()
+            elif self.fork_free:
+                self._turn_fork(self._volts(active))
+            return 0.0
+        if self.state == FALLEN:
+            return 0.0
         t = self.t - self.release_t
         while self._speed_events and self._speed_events[0][0] <= t:
             self.set_speed(self._speed_events.pop(0)[1])
@@ -399,8 +477,10 @@ class VirtualBike:
         w0, w_inf, tau = self.plant.delta_dot_rad_s, kv * volts / b, j / b
         e = math.exp(-STEP_S / tau)
         delta = self.plant.delta_rad + w_inf * STEP_S + (w0 - w_inf) * tau * (1.0 - e)
-        self.plant.set_state(phi_rad=self.held_phi_rad, phi_dot_rad_s=0.0, delta_rad=delta,
-                             delta_dot_rad_s=w_inf + (w0 - w_inf) * e)
+        rate = w_inf + (w0 - w_inf) * e
+        if abs(delta) >= self.steer_stop_rad:       # at a stop: it holds the fork there
+            delta, rate = math.copysign(self.steer_stop_rad, delta), 0.0
+        self.plant.set_state(delta_rad=delta, delta_dot_rad_s=rate)
 
     # -- the loop
     def serve(self, duration_s: Optional[float] = None, server: Optional["ControlServer"] = None) -> None:
@@ -537,10 +617,18 @@ class ControlServer:
                 return "ok " + bike.set_speed(nums[0])
             if cmd == "speed-by" and len(nums) == 1:
                 return "ok " + bike.set_speed(min(MAX_SPEED_KMH, max(0.0, bike.speed_kmh + nums[0])))
+            if cmd == "tilt" and len(nums) in (1, 2):
+                return "ok " + bike.tilt(*nums)
+            if cmd == "turn-fork" and len(nums) in (1, 2):
+                return "ok " + bike.turn_fork(*nums)
+            if cmd == "free-fork" and not args:
+                return "ok " + bike.free_fork()
+            if cmd == "hold-fork" and not args:
+                return "ok " + bike.hold_fork()
         except VbikeError as e:
             return f"err {e}"
         return (f"err unknown request {line.strip()!r}: ping | status | push NM [S] | pick-up | speed KMH | "
-                "speed-by DKMH")
+                "speed-by DKMH | tilt DEG [S] | turn-fork DEG [S] | free-fork | hold-fork")
 
     def close(self) -> None:
         for conn in list(self.pending):

@@ -4,6 +4,7 @@
 #include "hal.h"
 #include "link_tx.h"
 #include "motor.h"
+#include "sensor.h"
 #include "settings.h"
 #include "tick.h"
 
@@ -17,6 +18,7 @@ uint8_t dump_cons = 0xFF, dump_cons_end;
 
 void on_msg(const ProtoMsg* m, void*) {
     Params& params = app::params;
+    motor::interrupt();  // any frame ends a running motor test (MOTOR_TEST_RESULT goes before the reply)
     switch (m->id) {
     case PROTO_ID_HELLO:
         rx.reset_seq();
@@ -61,6 +63,15 @@ void on_msg(const ProtoMsg* m, void*) {
     case PROTO_ID_FAULT_COUNTS_GET:
         link_tx::fault_counts();
         break;
+    case PROTO_ID_SENSOR_GET:
+        sensor::send_raw(tick::encoder_raw());
+        break;
+    case PROTO_ID_MOTOR_TEST: {
+        uint8_t err = motor::test_start(m->u.motor_test);
+        if (err) link_tx::error(m, err, 0);
+        else link_tx::ack(m);
+        break;
+    }
     case PROTO_ID_HIL_SENSOR:
 #if BIKE_HIL
         tick::hil_frame(m->u.hil_sensor);

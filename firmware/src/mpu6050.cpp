@@ -16,7 +16,7 @@ int8_t Mpu6050::begin(uint8_t dlpf) {
     if (dlpf > DLPF_MAX) dlpf = 0;
     uint8_t w = 0;
     int8_t e = hal::twi_read_regs(addr, (uint8_t)Reg::WHO_AM_I, &w, 1);
-    if (e) { bus_err = e; return ERR_BUS; }
+    if (e) { bus_err = e; who = 0; return ERR_BUS; }
     who = w;
     if (w != WHO_GENUINE && w != WHO_CLONE_98 && w != WHO_CLONE_70) return ERR_WHO_AM_I;
     clone = (w != WHO_GENUINE);

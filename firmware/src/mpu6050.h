@@ -29,6 +29,8 @@ public:
     uint8_t who_am_i() const { return who; }
     bool is_clone() const { return clone; }  // 0x98 / 0x70 accepted and noted
     int8_t last_bus_error() const { return bus_err; }
+    uint8_t address() const { return addr; }
+    void set_address(uint8_t addr7) { addr = addr7; }  // imu_address: probe there from the next begin()
 private:
     int8_t write_verify(Reg r, uint8_t v);
     uint8_t addr, who;

@@ -2,6 +2,7 @@
 #include <string.h>
 #include "app.h"
 #include "hal.h"
+#include "link_tx.h"
 #include "motor.h"
 #include "pins.h"
 
@@ -11,10 +12,33 @@ const uint16_t IMU_RETRY_TICKS = 250;  // re-probe an absent MPU6050 this often 
 
 mpu6050::Mpu6050 imu(MPU6050_ADDR);
 bool imu_init_ok, imu_ok;
-mpu6050::Sample last_sample;
+mpu6050::Sample last_sample;   // in the bike's axes (what the stale check compares)
+mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW)
 uint16_t same_ticks, stale_ticks, retry_ticks;
+int8_t probe_result;           // mpu6050::begin()'s last result (bike build)
 
 bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO_FAULT_IMU_ABSENT)) != 0; }
+
+// The four axes the core reads (accelerometer Y and Z: the roll; gyro X and Z: roll and yaw rate) in the
+// bike's frame, each a chip axis (bits 0-1) and a sign (bit 2), set by set_mount(). The registers saturate,
+// so does the negation.
+const uint8_t NEG = 4;
+uint8_t sel_ay = 1, sel_az = 2, sel_gx = 0, sel_gz = 2;
+
+__attribute__((noinline)) int16_t axis(const int16_t* v, uint8_t sel) {
+    int16_t x = v[sel & 3];
+    return !(sel & NEG) ? x : x == -32768 ? 32767 : (int16_t)-x;
+}
+
+// The sample the rest of the firmware sees: the bike's axes on the four the core reads (accel X and gyro Y
+// stay the chip's: nothing reads them); the raw one is kept for SENSOR_RAW.
+void mount(mpu6050::Sample* s) {
+    raw_sample = *s;
+    s->accel[1] = axis(raw_sample.accel, sel_ay);
+    s->accel[2] = axis(raw_sample.accel, sel_az);
+    s->gyro[0] = axis(raw_sample.gyro, sel_gx);
+    s->gyro[2] = axis(raw_sample.gyro, sel_gz);
+}
 }  // namespace
 
 bool ok() { return imu_ok; }
@@ -26,7 +50,7 @@ void begin() {
     imu_init_ok = imu_ok = true;  // the simulator's frames decide
 #else
     hal::twi_init(400000UL);
-    imu_init_ok = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF)) == mpu6050::OK;
+    imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
     imu_ok = imu_init_ok;
     if (!imu_init_ok) app::safety.raise(PROTO_FAULT_IMU_ABSENT);
 #endif
@@ -36,7 +60,7 @@ void begin() {
 bool read(mpu6050::Sample* out) {
     if (!imu_init_ok && !app::safety.armed && ++retry_ticks >= IMU_RETRY_TICKS) {
         retry_ticks = 0;
-        imu_init_ok = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF)) == mpu6050::OK;
+        imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
         imu_ok = imu_init_ok && !imu_faulted();
     }
     *out = last_sample;   // nothing read: the last sample is held, the motor stays off
@@ -47,7 +71,10 @@ bool read(mpu6050::Sample* out) {
         MARK_CLOSE(REGION_I2C);
         if (!read_ok) {
             imu_init_ok = false;  // re-probed while disarmed
+            probe_result = mpu6050::ERR_BUS;
             *out = last_sample;
+        } else {
+            mount(out);
         }
     }
     if (!imu_init_ok) imu_ok = false;
@@ -64,6 +91,7 @@ bool from_hil(const ProtoHilSensor& in, mpu6050::Sample* out) {
         s.temp = in.temp;
     }
     if (!read_ok) s = last_sample;
+    else if (!(in.fault_inject & PROTO_HIL_FAULT_IMU_FROZEN)) mount(out);
     return read_ok;
 }
 #endif
@@ -91,7 +119,7 @@ void check(const mpu6050::Sample& s, bool read_ok) {
 
 void set_dlpf(uint8_t dlpf) {
 #if !BIKE_HIL
-    if (imu_init_ok && hal::twi_write_reg(MPU6050_ADDR, (uint8_t)mpu6050::Reg::CONFIG, dlpf)) {
+    if (imu_init_ok && hal::twi_write_reg(imu.address(), (uint8_t)mpu6050::Reg::CONFIG, dlpf)) {
         imu_ok = false;
         app::safety.raise(PROTO_FAULT_IMU_ABSENT);
     }
@@ -104,6 +132,41 @@ void clear_faults() {
     same_ticks = 0;
     if (BIKE_HIL) imu_ok = imu_init_ok = true;  // the next HIL_SENSOR decides
     else retry_ticks = IMU_RETRY_TICKS;          // re-probe at the next tick
+}
+
+void set_address(uint8_t addr7) {
+    imu.set_address(addr7);
+#if !BIKE_HIL
+    imu_init_ok = imu_ok = false;   // probed there at the next tick (setup(): by begin())
+    retry_ticks = IMU_RETRY_TICKS;
+#endif
+}
+
+// bike = R(yaw) chip after the board is turned over about X (the chip's Y and Z negated): per quarter turn
+// the bike's Y is the chip's Y, X, -Y, -X and its X the chip's X, -Y, -X, Y (90 deg: the chip's X on the
+// bike's Y).
+void set_mount(uint8_t quarter_turns, bool upside_down) {
+    static const uint8_t BIKE_Y[4] = {1, 0, 1 | NEG, 0 | NEG}, BIKE_X[4] = {0, 1 | NEG, 0 | NEG, 1};
+    uint8_t t = quarter_turns & 3, flip = upside_down ? NEG : 0;
+    sel_ay = BIKE_Y[t];
+    sel_gx = BIKE_X[t];
+    if (sel_ay & 1) sel_ay ^= flip;   // the chip's Y (index 1) is negated when turned over, its X is not
+    if (sel_gx & 1) sel_gx ^= flip;
+    sel_az = sel_gz = 2 | flip;
+}
+
+void send_raw(int32_t encoder_raw) {
+    ProtoSensorRaw r;
+    for (uint8_t i = 0; i < 3; i++) { r.accel[i] = raw_sample.accel[i]; r.gyro[i] = raw_sample.gyro[i]; }
+    r.temp = raw_sample.temp;
+    r.encoder = encoder_raw;
+    r.imu_address = imu.address();
+    r.who_am_i = imu.who_am_i();
+    r.imu_state = BIKE_HIL ? PROTO_IMU_STATE_OK
+                  : probe_result == mpu6050::ERR_BUS ? PROTO_IMU_STATE_NO_ANSWER
+                  : probe_result == mpu6050::ERR_WHO_AM_I ? PROTO_IMU_STATE_UNKNOWN_CHIP
+                  : probe_result == mpu6050::ERR_VERIFY ? PROTO_IMU_STATE_NOT_CONFIGURED : PROTO_IMU_STATE_OK;
+    link_tx::send(PROTO_ID_SENSOR_RAW, &r);
 }
 
 }  // namespace sensor

@@ -21,6 +21,12 @@ void check(const mpu6050::Sample& s, bool read_ok);
 void set_stale_ticks(uint16_t ticks);  // imu_timeout_ms in ticks of the loop
 void set_dlpf(uint8_t dlpf);           // imu_dlpf now (bike: a failed write is IMU_ABSENT)
 void clear_faults();                   // CLEAR_FAULTS: stale count restarts, re-probe (bike) at the next tick
+// Bring-up (docs/bringup.md): the chip's address (re-probed at the next tick), how the board is mounted
+// (imu_upside_down, then imu_yaw_deg in quarter turns: the samples are turned into the bike's axes), and
+// SENSOR_RAW (the last burst as the chip gave it, the encoder as counted, what the probe found).
+void set_address(uint8_t addr7);
+void set_mount(uint8_t quarter_turns, bool upside_down);
+void send_raw(int32_t encoder_raw);
 }
 
 #endif

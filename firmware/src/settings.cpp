@@ -57,6 +57,15 @@ int8_t apply(uint8_t id) {
     case PROTO_PARAM_TELEMETRY_DIVIDER: v_.telemetry_divider = (uint16_t)v; return FX_OK;
     case PROTO_PARAM_MAX_OVERRUNS: v_.max_overruns = (uint16_t)v; return FX_OK;
     case PROTO_PARAM_HIL_TIMEOUT_MS: v_.hil_timeout_ms = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_IMU_ADDRESS: sensor::set_address((uint8_t)v); return FX_OK;
+    case PROTO_PARAM_IMU_YAW_DEG: case PROTO_PARAM_IMU_UPSIDE_DOWN:
+        sensor::set_mount((uint8_t)((uint16_t)params.get_int(PROTO_PARAM_IMU_YAW_DEG) / 90u),
+                          params.get_int(PROTO_PARAM_IMU_UPSIDE_DOWN) != 0);
+        return FX_OK;
+    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_MOTOR_TEST_DUTY: v_.test_duty = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_MOTOR_TEST_MAX_COUNTS: v_.test_max_counts = (uint16_t)v; return FX_OK;
     default: return FX_OK;
     }
 }

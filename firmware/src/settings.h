@@ -10,6 +10,8 @@ struct TickValues {
     int32_t fall_limit_q, arm_limit_q;  // FXQ_RAD
     uint16_t duty_limit, slew_limit;    // duty counts, counts per tick (0: no slew limit)
     uint16_t telemetry_divider, max_overruns, hil_timeout_ms;
+    uint16_t test_duty, test_max_counts;     // motor_test_duty, motor_test_max_counts
+    uint8_t encoder_reverse, motor_reverse;  // 0 or 1
 };
 const TickValues& values();
 bool adaptation();  // the `adaptation` parameter; the critic learns only when app::adapting() too

@@ -17,6 +17,8 @@ uint32_t last_tick;   // Timer2's tick count at the last step (HIL: frames pace 
 #endif
 uint32_t tick_ms;     // millis() at the start of the current control step
 uint16_t overrun_count;
+int32_t raw_encoder;  // the last step's count before encoder_reverse (SENSOR_RAW)
+int32_t steer_count;  // and after it (where a motor test starts)
 
 #if BIKE_HIL
 bool frame_pending;
@@ -45,9 +47,13 @@ bool core_state_invalid(bool fuzzy_done) {
 }
 
 // One control tick on sample s (read_ok false: the bus failed): sensors checks, core step, fall and state
-// checks, motor. Ends with the motor written: every fault found here has stopped it.
+// checks, motor. Ends with the motor written: every fault found here has stopped it. enc: the encoder as
+// counted (encoder_reverse applies here).
 void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us, uint16_t* duty, uint8_t* dir) {
     ControlStep& ctl = app::ctl;
+    raw_encoder = enc;
+    if (settings::values().encoder_reverse) enc = -enc;
+    steer_count = enc;
     Safety& safety = app::safety;
     tick_ms = hal::millis_now();
     sensor::check(s, read_ok);
@@ -79,7 +85,7 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
     if (core_state_invalid(fuzzy_done)) safety.raise(PROTO_FAULT_NOT_FINITE);
     // Every blocking fault above has disarmed: run is false and the motor is written off in this tick.
     bool run = safety.armed && sensor::ok() && reference::mode() != PROTO_MODE_MOTOR_OFF;
-    motor::drive(run, duty, dir);
+    motor::drive(run, enc, duty, dir);
 }
 
 // Load and overruns of the tick that began at `start` (tick_stamp()) and had to end by late_stamp.
@@ -96,7 +102,7 @@ void finish(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
     if (late) overrun_count++;
     if (late && safety.armed) {
         safety.tick_overrun(true, settings::values().max_overruns);
-        if (!safety.armed) motor::drive(false, duty, dir);
+        if (!safety.armed) motor::drive(false, 0, duty, dir);
     } else {
         safety.tick_overrun(false, 0);
     }
@@ -104,6 +110,8 @@ void finish(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
 }  // namespace
 
 uint32_t time_ms() { return tick_ms; }
+int32_t encoder_raw() { return raw_encoder; }
+int32_t encoder() { return steer_count; }
 uint16_t overruns() { return overrun_count; }
 void resync() {
 #if !BIKE_HIL

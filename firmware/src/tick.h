@@ -11,6 +11,8 @@ void run_bike();          // a step if Timer2 has ticked since the last one (dt:
 void resync();            // the tick clock restarts now: the time before (an EEPROM write, a new rate) is no overrun
 uint32_t time_ms();       // millis() at the start of the current step (TELEMETRY.time_ms)
 uint16_t overruns();      // ticks that ended after the next one began, since boot (wraps)
+int32_t encoder_raw();    // the last step's encoder count before encoder_reverse (SENSOR_RAW)
+int32_t encoder();        // and after it
 // HIL: a frame to step on (handled from the receive loop), its step, and the link's silence check.
 void hil_frame(const ProtoHilSensor& in);
 bool hil_pending();

@@ -372,3 +372,86 @@ def test_monitor_keys_reach_the_virtual_bike(tmp_path, vbike):
         link.close()
     err = bike.stop()
     assert "push +10 N m for 0.2 s" in err and "speed 11 km/h" in err and "picked up (riding)" in err
+
+
+# ------------------------------------------------------------------------------------------- bring-up
+def bringup(bike: Vbike, tmp_path, name: str) -> tuple[dict, str]:
+    report = tmp_path / f"{name}.bringup.json"
+    r = bikectl("bringup", "--port", bike.pty, "--save", "--report", report, timeout=300, check=False)
+    assert r.returncode == 0, r.stdout + r.stderr[-3000:]
+    return json.loads(report.read_text()), r.stdout
+
+
+def step(report, name):
+    return next(s for s in report["steps"] if s["name"] == name)
+
+
+def rides_balanced(bike, tmp_path, name, seconds=2.5):
+    log = tmp_path / f"{name}.bikelog"
+    record(bike, log, seconds)
+    seg, = armed_stretches(log)
+    assert not seg["faults"] and seg["t"][-1] > seconds - 0.5, seg["faults"]
+    assert np.abs(seg["phi"][seg["t"] > seconds - 1.0]).max() < 1.5, "not balanced after the fix"
+    return seg
+
+
+def test_bringup_passes_a_bike_without_mistakes(tmp_path, vbike):
+    bike = vbike()
+    report, out = bringup(bike, tmp_path, "clean")
+    assert report["ok"] and report["virtual_bike"] and report["params"] == {}, out
+    assert [s["name"] for s in report["steps"]] == ["firmware", "IMU answers", "IMU axes", "gyro noise and bias",
+                                                    "steering encoder", "steer limit", "motor direction", "loop load"]
+    assert all(s["result"] == "pass" for s in report["steps"]), out
+    m = step(report, "motor direction")["measured"]
+    assert 2.0 < m["right_moved_deg"] < 4.5 and -4.5 < m["left_moved_deg"] < -2.0      # 3 deg each way asked
+    enc = step(report, "steering encoder")["measured"]
+    assert enc["counts_per_rev"] == pytest.approx(800, rel=0.02)
+    noise = step(report, "gyro noise and bias")["measured"]
+    assert 0.05 < noise["x_noise_dps"] < 0.2            # the sensor model's 0.1 deg/s rms at DLPF 0
+    bike.stop()
+
+
+MISTAKES = {
+    # option: (step that names it, words it uses, the parameter it sets)
+    "--swap-encoder": ("steering encoder", "counts backwards", {"encoder_reverse": 1}),
+    "--reverse-motor": ("motor direction", "leads are swapped", {"motor_reverse": 1}),
+    "--imu-yaw-deg=180": ("IMU axes", "rotated 180 deg about Z", {"imu_yaw_deg": 180}),
+    "--imu-address=0x69": ("IMU answers", "answers at 0x69", {"imu_address": 105}),
+}
+
+
+@pytest.mark.parametrize("option", list(MISTAKES))
+def test_bringup_names_the_mistake_and_after_its_fix_the_vbike_balances(tmp_path, vbike, option):
+    name, words, fix = MISTAKES[option]
+    bike = vbike(option, "--eeprom-file", tmp_path / "bike.eeprom")
+    report, out = bringup(bike, tmp_path, option.strip("-").split("=")[0])
+    s = step(report, name)
+    assert s["result"] == "fixed" and words in s["text"], out
+    for k, v in fix.items():
+        assert s["params"][k] == v and report["params"][k] == v
+    assert report["ok"] and report["saved"]
+    assert all(x["result"] == "pass" for x in report["steps"] if x["name"] != name), out
+    rides_balanced(bike, tmp_path, "after")      # the firmware boots with the saved fix
+    bike.stop()
+
+
+def test_bringup_names_a_clone_imu_and_it_balances(tmp_path, vbike):
+    bike = vbike("--who-am-i", "0x98")
+    report, out = bringup(bike, tmp_path, "clone")
+    s = step(report, "IMU answers")
+    assert s["result"] == "pass" and "clone" in s["text"] and "0x98" in s["text"] and s["measured"]["who_am_i"] == 0x98
+    assert report["ok"] and report["params"] == {}
+    rides_balanced(bike, tmp_path, "clone")
+    bike.stop()
+
+
+def test_with_the_motor_leads_swapped_the_vbike_falls(tmp_path, vbike):
+    """Why the motor step matters: unfixed, the first ARM steers away from the lean and the bike goes down."""
+    bike = vbike("--reverse-motor")
+    log = tmp_path / "fall.bikelog"
+    record(bike, log, 3.0)
+    st = bike.status()
+    bike.stop()
+    assert st["falls"] == 1 and st["state"] == "fallen"
+    seg, = armed_stretches(log)
+    assert seg["faults"] & SCHEMA.enums["fault"]["FALL"]

@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0xFA4F3D84UL
+#define PROTO_SCHEMA_HASH 0x47AF7571UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_HEADER_SIZE 2  // msg_id, seq
@@ -103,6 +103,16 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 
 #define PROTO_HIL_FAULT_IMU_NACK 1
 #define PROTO_HIL_FAULT_IMU_FROZEN 2
+
+#define PROTO_IMU_STATE_OK 0
+#define PROTO_IMU_STATE_NO_ANSWER 1
+#define PROTO_IMU_STATE_UNKNOWN_CHIP 2
+#define PROTO_IMU_STATE_NOT_CONFIGURED 3
+
+#define PROTO_MOTOR_TEST_STOP_TIME 0
+#define PROTO_MOTOR_TEST_STOP_MOVED 1
+#define PROTO_MOTOR_TEST_STOP_INTERRUPTED 2
+#define PROTO_MOTOR_TEST_STOP_FAULT 3
 
 // ---- messages: id, payload size, CRC extra, direction (1 = host -> firmware)
 #define PROTO_ID_HELLO 1
@@ -207,6 +217,30 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_TO_FW_FAULT_COUNTS 0
 #define PROTO_RX_FAULT_COUNTS (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_FAULT_COUNTS)   // firmware decodes it
 #define PROTO_TX_FAULT_COUNTS (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_FAULT_COUNTS)  // firmware encodes it
+#define PROTO_ID_SENSOR_GET 20
+#define PROTO_LEN_SENSOR_GET 0
+#define PROTO_CRC_EXTRA_SENSOR_GET 240
+#define PROTO_TO_FW_SENSOR_GET 1
+#define PROTO_RX_SENSOR_GET (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_SENSOR_GET)   // firmware decodes it
+#define PROTO_TX_SENSOR_GET (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_SENSOR_GET)  // firmware encodes it
+#define PROTO_ID_SENSOR_RAW 21
+#define PROTO_LEN_SENSOR_RAW 21
+#define PROTO_CRC_EXTRA_SENSOR_RAW 137
+#define PROTO_TO_FW_SENSOR_RAW 0
+#define PROTO_RX_SENSOR_RAW (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_SENSOR_RAW)   // firmware decodes it
+#define PROTO_TX_SENSOR_RAW (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_SENSOR_RAW)  // firmware encodes it
+#define PROTO_ID_MOTOR_TEST 22
+#define PROTO_LEN_MOTOR_TEST 4
+#define PROTO_CRC_EXTRA_MOTOR_TEST 28
+#define PROTO_TO_FW_MOTOR_TEST 1
+#define PROTO_RX_MOTOR_TEST (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_MOTOR_TEST)   // firmware decodes it
+#define PROTO_TX_MOTOR_TEST (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_MOTOR_TEST)  // firmware encodes it
+#define PROTO_ID_MOTOR_TEST_RESULT 23
+#define PROTO_LEN_MOTOR_TEST_RESULT 11
+#define PROTO_CRC_EXTRA_MOTOR_TEST_RESULT 170
+#define PROTO_TO_FW_MOTOR_TEST_RESULT 0
+#define PROTO_RX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_MOTOR_TEST_RESULT)   // firmware decodes it
+#define PROTO_TX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_MOTOR_TEST_RESULT)  // firmware encodes it
 
 // ---- scaled fields: physical value = raw * SCALE (unit in the comment)
 #define PROTO_SCALE_TELEMETRY_PHI_DEG 0.01f  // deg per LSB
@@ -613,6 +647,89 @@ static inline void proto_unpack_fault_counts(ProtoFaultCounts* m, const uint8_t*
     m->rx_overflows = (uint16_t)proto_get_u16(p + 24);
 }
 
+// SENSOR_GET (to_fw, id 20, 0-byte payload): Bring-up: asks for SENSOR_RAW.
+struct ProtoSensorGet {
+    uint8_t unused_;  // empty payload
+};
+static inline void proto_pack_sensor_get(const ProtoSensorGet* m, uint8_t* p) {
+    (void)m; (void)p;
+}
+static inline void proto_unpack_sensor_get(ProtoSensorGet* m, const uint8_t* p) {
+    m->unused_ = 0; (void)p;
+}
+
+// SENSOR_RAW (from_fw, id 21, 21-byte payload): The last MPU6050 burst as the chip gave it (before imu_upside_down and imu_yaw_deg), the encoder as counted (before encoder_reverse), and what the last probe of the chip found.
+struct ProtoSensorRaw {
+    int16_t accel[3];  // ACCEL_XOUT..ZOUT counts (16384 per g)
+    int16_t temp;  // TEMP_OUT counts
+    int16_t gyro[3];  // GYRO_XOUT..ZOUT counts (131 per deg/s)
+    int32_t encoder;  // x4 count since boot, before encoder_reverse
+    uint8_t imu_address;  // the 7-bit address probed
+    uint8_t who_am_i;  // what WHO_AM_I read (0: nothing answered)
+    uint8_t imu_state;  // PROTO_IMU_STATE_*
+};
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_sensor_raw_is_its_payload[sizeof(ProtoSensorRaw) == 21 ? 1 : -1];
+#endif
+static inline void proto_pack_sensor_raw(const ProtoSensorRaw* m, uint8_t* p) {
+    for (uint8_t i = 0; i < 3; i++) proto_put_u16(p + 0 + 2 * i, (uint16_t)m->accel[i]);
+    proto_put_u16(p + 6, (uint16_t)m->temp);
+    for (uint8_t i = 0; i < 3; i++) proto_put_u16(p + 8 + 2 * i, (uint16_t)m->gyro[i]);
+    proto_put_u32(p + 14, (uint32_t)m->encoder);
+    proto_put_u8(p + 18, m->imu_address);
+    proto_put_u8(p + 19, m->who_am_i);
+    proto_put_u8(p + 20, m->imu_state);
+}
+static inline void proto_unpack_sensor_raw(ProtoSensorRaw* m, const uint8_t* p) {
+    for (uint8_t i = 0; i < 3; i++) m->accel[i] = (int16_t)proto_get_u16(p + 0 + 2 * i);
+    m->temp = (int16_t)proto_get_u16(p + 6);
+    for (uint8_t i = 0; i < 3; i++) m->gyro[i] = (int16_t)proto_get_u16(p + 8 + 2 * i);
+    m->encoder = (int32_t)proto_get_u32(p + 14);
+    m->imu_address = (uint8_t)proto_get_u8(p + 18);
+    m->who_am_i = (uint8_t)proto_get_u8(p + 19);
+    m->imu_state = (uint8_t)proto_get_u8(p + 20);
+}
+
+// MOTOR_TEST (to_fw, id 22, 4-byte payload): Bring-up: the steering PID holds MANUAL's steering angle with the bike disarmed, its duty capped at duty, for duration_ms; ends early once the encoder has moved motor_test_max_counts from where it started (a motor that runs away), at any frame received, or when a fault or command stops the motor. Reply: ACK then MOTOR_TEST_RESULT, or ERROR (BAD_STATE: armed or not MANUAL; BAD_ARGUMENT: duty 0 or above motor_test_duty, duration 0 or above 1000 ms; UNSUPPORTED in the HIL build).
+struct ProtoMotorTest {
+    uint16_t duty;  // the duty cap, Timer1 counts, 1..motor_test_duty
+    uint16_t duration_ms;  // ms; 1..1000
+};
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_motor_test_is_its_payload[sizeof(ProtoMotorTest) == 4 ? 1 : -1];
+#endif
+static inline void proto_pack_motor_test(const ProtoMotorTest* m, uint8_t* p) {
+    proto_put_u16(p + 0, m->duty);
+    proto_put_u16(p + 2, m->duration_ms);
+}
+static inline void proto_unpack_motor_test(ProtoMotorTest* m, const uint8_t* p) {
+    m->duty = (uint16_t)proto_get_u16(p + 0);
+    m->duration_ms = (uint16_t)proto_get_u16(p + 2);
+}
+
+// MOTOR_TEST_RESULT (from_fw, id 23, 11-byte payload): How a MOTOR_TEST went: the encoder count (after encoder_reverse) at its start and end, the time it drove and why it stopped.
+struct ProtoMotorTestResult {
+    int32_t encoder_start;
+    int32_t encoder_end;
+    uint16_t elapsed_ms;  // ms
+    uint8_t stop;  // PROTO_MOTOR_TEST_STOP_*
+};
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_motor_test_result_is_its_payload[sizeof(ProtoMotorTestResult) == 11 ? 1 : -1];
+#endif
+static inline void proto_pack_motor_test_result(const ProtoMotorTestResult* m, uint8_t* p) {
+    proto_put_u32(p + 0, (uint32_t)m->encoder_start);
+    proto_put_u32(p + 4, (uint32_t)m->encoder_end);
+    proto_put_u16(p + 8, m->elapsed_ms);
+    proto_put_u8(p + 10, m->stop);
+}
+static inline void proto_unpack_motor_test_result(ProtoMotorTestResult* m, const uint8_t* p) {
+    m->encoder_start = (int32_t)proto_get_u32(p + 0);
+    m->encoder_end = (int32_t)proto_get_u32(p + 4);
+    m->elapsed_ms = (uint16_t)proto_get_u16(p + 8);
+    m->stop = (uint8_t)proto_get_u8(p + 10);
+}
+
 // One decoded message: id, seq and the typed body (u.<lower-case name>).
 struct ProtoMsg {
     uint8_t id;
@@ -635,6 +752,10 @@ struct ProtoMsg {
         ProtoHilActuator hil_actuator;
         ProtoFaultCountsGet fault_counts_get;
         ProtoFaultCounts fault_counts;
+        ProtoSensorGet sensor_get;
+        ProtoSensorRaw sensor_raw;
+        ProtoMotorTest motor_test;
+        ProtoMotorTestResult motor_test_result;
     } u;
 };
 
@@ -718,6 +839,18 @@ static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #if PROTO_RX_FAULT_COUNTS
     case 17: *len = 26; *crc_extra = 3; return true;
 #endif
+#if PROTO_RX_SENSOR_GET
+    case 20: *len = 0; *crc_extra = 240; return true;
+#endif
+#if PROTO_RX_SENSOR_RAW
+    case 21: *len = 21; *crc_extra = 137; return true;
+#endif
+#if PROTO_RX_MOTOR_TEST
+    case 22: *len = 4; *crc_extra = 28; return true;
+#endif
+#if PROTO_RX_MOTOR_TEST_RESULT
+    case 23: *len = 11; *crc_extra = 170; return true;
+#endif
     default: *len = 0; *crc_extra = 0; return false;
     }
 }
@@ -773,6 +906,18 @@ static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #endif
 #if PROTO_TX_FAULT_COUNTS
     case 17: *len = 26; *crc_extra = 3; return true;
+#endif
+#if PROTO_TX_SENSOR_GET
+    case 20: *len = 0; *crc_extra = 240; return true;
+#endif
+#if PROTO_TX_SENSOR_RAW
+    case 21: *len = 21; *crc_extra = 137; return true;
+#endif
+#if PROTO_TX_MOTOR_TEST
+    case 22: *len = 4; *crc_extra = 28; return true;
+#endif
+#if PROTO_TX_MOTOR_TEST_RESULT
+    case 23: *len = 11; *crc_extra = 170; return true;
 #endif
     default: *len = 0; *crc_extra = 0; return false;
     }
@@ -835,6 +980,18 @@ static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #endif
 #if PROTO_RX_FAULT_COUNTS
     case 17: proto_unpack_fault_counts(&m->u.fault_counts, payload); return true;
+#endif
+#if PROTO_RX_SENSOR_GET
+    case 20: proto_unpack_sensor_get(&m->u.sensor_get, payload); return true;
+#endif
+#if PROTO_RX_SENSOR_RAW
+    case 21: proto_unpack_sensor_raw(&m->u.sensor_raw, payload); return true;
+#endif
+#if PROTO_RX_MOTOR_TEST
+    case 22: proto_unpack_motor_test(&m->u.motor_test, payload); return true;
+#endif
+#if PROTO_RX_MOTOR_TEST_RESULT
+    case 23: proto_unpack_motor_test_result(&m->u.motor_test_result, payload); return true;
 #endif
     default: return false;
     }
@@ -899,13 +1056,25 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #if PROTO_TX_FAULT_COUNTS
     case 17: proto_pack_fault_counts((const ProtoFaultCounts*)msg, payload); return true;
 #endif
+#if PROTO_TX_SENSOR_GET
+    case 20: proto_pack_sensor_get((const ProtoSensorGet*)msg, payload); return true;
+#endif
+#if PROTO_TX_SENSOR_RAW
+    case 21: proto_pack_sensor_raw((const ProtoSensorRaw*)msg, payload); return true;
+#endif
+#if PROTO_TX_MOTOR_TEST
+    case 22: proto_pack_motor_test((const ProtoMotorTest*)msg, payload); return true;
+#endif
+#if PROTO_TX_MOTOR_TEST_RESULT
+    case 23: proto_pack_motor_test_result((const ProtoMotorTestResult*)msg, payload); return true;
+#endif
     default: (void)msg; (void)payload; return false;
     }
 #endif
 }
 
 // ---- parameters: ids, and one table of type, default and range (the only place ranges live)
-#define PROTO_PARAM_COUNT 31
+#define PROTO_PARAM_COUNT 41
 #define PROTO_PARAM_ALL 255  // PARAM_GET: every parameter
 #define PROTO_PARAM_PID_KP 0  // float, 1/rad: steering PID proportional gain: duty (-1..1) per rad of steering error
 #define PROTO_PARAM_PID_KI 1  // float, 1/(rad s): steering PID integral gain
@@ -938,6 +1107,16 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_STEER_COUNTS_PER_REV 28  // int, counts: steering encoder counts per steering revolution (200 ppr x4, no gearing)
 #define PROTO_PARAM_SPEED_MPS 29  // float, m/s: forward speed for the accelerometer-roll compensation (v psi'); 0 with imu_height_m 0: plain atan2
 #define PROTO_PARAM_IMU_HEIGHT_M 30  // float, m: IMU height above the ground for the compensation's roll-acceleration term (h phi'')
+#define PROTO_PARAM_RESERVED_31 31  // int, 1: reserved (issue 12)
+#define PROTO_PARAM_RESERVED_32 32  // int, 1: reserved (issue 12)
+#define PROTO_PARAM_RESERVED_33 33  // int, 1: reserved (issue 12)
+#define PROTO_PARAM_IMU_ADDRESS 34  // int, 1: MPU6050 7-bit I2C address: 104 = 0x68 (AD0 low), 105 = 0x69 (AD0 high)
+#define PROTO_PARAM_IMU_YAW_DEG 35  // int, deg: the IMU board's rotation about its Z axis from X forward / Y left, counter-clockwise seen from above (after imu_upside_down)
+#define PROTO_PARAM_IMU_UPSIDE_DOWN 36  // int, 1: 1: the board turned over about its X axis (Z down): the chip's Y and Z are negated
+#define PROTO_PARAM_ENCODER_REVERSE 37  // int, 1: 1: the encoder counts backwards (A and B swapped): the count is negated
+#define PROTO_PARAM_MOTOR_REVERSE 38  // int, 1: 1: the motor leads are swapped: the DIR pin is inverted
+#define PROTO_PARAM_MOTOR_TEST_DUTY 39  // int, counts: largest duty cap of a MOTOR_TEST (120 = 15 % of full; the bring-up's current limit)
+#define PROTO_PARAM_MOTOR_TEST_MAX_COUNTS 40  // int, counts: a MOTOR_TEST stops once the encoder has moved this many counts from where it started (18 = 8 deg at 800 counts/rev)
 #define PROTO_PARAM_FLAG_INT 1      // value must be integral
 #define PROTO_PARAM_FLAG_LIVE 2     // may change while armed
 #define PROTO_PARAM_FLAG_ALLOWED 4  // only the values listed in proto_param_allowed[]
@@ -977,16 +1156,30 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {800.0f, 4.0f, 60000.0f, PROTO_PARAM_FLAG_INT},  // 28 steer_counts_per_rev
     {2.778f, 0.0f, 20.0f, PROTO_PARAM_FLAG_LIVE},  // 29 speed_mps
     {0.4f, 0.0f, 2.0f, 0},  // 30 imu_height_m
+    {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 31 reserved_31
+    {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 32 reserved_32
+    {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 33 reserved_33
+    {104.0f, 104.0f, 105.0f, PROTO_PARAM_FLAG_INT},  // 34 imu_address
+    {0.0f, 0.0f, 270.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_ALLOWED},  // 35 imu_yaw_deg
+    {0.0f, 0.0f, 1.0f, PROTO_PARAM_FLAG_INT},  // 36 imu_upside_down
+    {0.0f, 0.0f, 1.0f, PROTO_PARAM_FLAG_INT},  // 37 encoder_reverse
+    {0.0f, 0.0f, 1.0f, PROTO_PARAM_FLAG_INT},  // 38 motor_reverse
+    {120.0f, 0.0f, 400.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 39 motor_test_duty
+    {18.0f, 1.0f, 2000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 40 motor_test_max_counts
 };
 struct ProtoParamAllowed {
     uint8_t id;
     float value;
 };
-#define PROTO_PARAM_ALLOWED_COUNT 3
-static const ProtoParamAllowed proto_param_allowed[3] PROTO_PROGMEM = {
+#define PROTO_PARAM_ALLOWED_COUNT 7
+static const ProtoParamAllowed proto_param_allowed[7] PROTO_PROGMEM = {
     {14, 250.0f},  // loop_rate_hz
     {14, 500.0f},  // loop_rate_hz
     {14, 1000.0f},  // loop_rate_hz
+    {35, 0.0f},  // imu_yaw_deg
+    {35, 90.0f},  // imu_yaw_deg
+    {35, 180.0f},  // imu_yaw_deg
+    {35, 270.0f},  // imu_yaw_deg
 };
 
 #endif  // PROTOCOL_GEN_H

@@ -23,6 +23,8 @@ def register(sub):
     p.add_argument("--firmware", metavar="ELF", help="program this firmware (default: the uno build, built on demand; "
                    "with an existing --flash-file and no --firmware, the flash file's)")
     p.add_argument("--duration", type=float, metavar="S", help="end after S seconds of bike time (default: Ctrl-C)")
+    p.add_argument("--steer-stop-deg", type=float, default=60.0, metavar="DEG",
+                   help="the fork's mechanical stops either way (default 60)")
     p.add_argument("--csv", metavar="FILE", help="write the bike's true state (plant, not the firmware's estimate) "
                    "at 100 Hz to FILE (a new file)")
     m = p.add_argument_group("wiring and mounting mistakes (for bikectl bringup, docs/bringup.md)")
@@ -110,7 +112,7 @@ def _serve(args) -> int:
     try:
         bike = VirtualBike(sc, args.firmware, bootloader=args.bootloader, pty=args.pty, flash_file=args.flash_file,
                            eeprom_file=args.eeprom_file, speed_kmh=args.speed_kmh, mistakes=mistakes, on_event=say,
-                           csv=args.csv)
+                           csv=args.csv, steer_stop_deg=args.steer_stop_deg)
         server = ControlServer(bike)
         print(args.pty or bike.port, flush=True)
         say(f"{bike.port}" + (f" (-> {args.pty})" if args.pty else "") + f": scenario {sc.name}, "
