@@ -156,6 +156,22 @@ def every_message(t: Tour, armed: bool):
         assert r.name == "ERROR", (kw, r)
     t.ok("COMMAND", command="RESET_ADAPTATION")
     t.refused("COMMAND", "UNKNOWN_COMMAND", command=99)
+    # bring-up: SENSOR_GET in any state; MOTOR_TEST runs only disarmed in MANUAL (bike build), its refusals
+    b.request("SENSOR_GET", reply=("SENSOR_RAW",))
+    hil = b.request("MOTOR_TEST", reply=("ACK", "ERROR"), duty=1, duration_ms=1)
+    if hil.name == "ERROR" and hil.code == E["UNSUPPORTED"]:
+        pass                                          # the HIL build has no motor
+    elif armed:
+        assert hil.name == "ERROR" and hil.code == E["BAD_STATE"], hil
+    else:
+        t.refused("MOTOR_TEST", "BAD_STATE", duty=60, duration_ms=100)   # mode BALANCE: not MANUAL
+        t.ok("COMMAND", command="SET_MODE", mode="MANUAL", ref_deg=3.0)
+        t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=0, duration_ms=100)
+        t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=60, duration_ms=5000)
+        t.ok("MOTOR_TEST", duty=60, duration_ms=40)
+        b.encoder += 5
+        b.wait_for("MOTOR_TEST_RESULT", max_ticks=200)
+        t.ok("COMMAND", command="SET_MODE", mode="BALANCE")
     if armed:
         t.refused("COMMAND", "BAD_STATE", command="REBOOT")
         t.refused("PARAM_SAVE", "BAD_STATE")
