@@ -205,7 +205,9 @@ class FixedFuzzy(_Obj):
             for m, v in enumerate(row):
                 _check(self.lib.fxc_fuzzy_set_consequent(self.ptr, j, m, float(v)), f"consequent a{m}{j}")
 
-    def step(self, phi_ref_rad, phi_rad):
+    def step(self, phi_ref_rad, phi_rad, roll_rate_rad_s=None, delta_rad=None):
+        """One outer tick (the loops pass the roll rate and steering angle as they do to the reference's
+        FixedFIS.step; the paper's form does not use them)."""
         return from_q(self.lib.fxc_fuzzy_step(self.ptr, to_q(phi_ref_rad, "RAD"), to_q(phi_rad, "RAD")), "RAD")
 
     @property
@@ -346,7 +348,7 @@ class FixedCore(_Obj):
 class FixedTwin:
     """hil_sim.loop.FirmwareTwin's interface around the fixed-point ControlStep: the closed loop with the
     firmware's own arithmetic (`run_scenario(..., twin_factory=FixedTwin.factory(critic, lib))`).
-    The gyro-bias calibration and the release are the firmware's app-level steps (firmware/src/app.cpp)."""
+    The gyro-bias calibration and the release are the firmware's app-level steps (firmware/src/calibration.cpp, tick.cpp)."""
 
     def __init__(self, cfg, outer, counts_per_rad, speed_mps=0.0, imu_height_m=0.0, critic=True, lib=None):
         import math

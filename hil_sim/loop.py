@@ -241,11 +241,11 @@ def _plant_row(plant) -> dict:
 
 
 ACCEL_COMPENSATIONS = ("full", "yaw", "none")
-GYRO_CAL_SAMPLES = 256   # firmware/src/app.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
+GYRO_CAL_SAMPLES = 256   # firmware/src/calibration.cpp CAL_SAMPLES: the still samples averaged for the gyro biases
 
 
 def mean_counts(values) -> int:
-    """app.cpp's bias average (mean256): floor(sum / n + 1/2), an arithmetic shift for n = 256."""
+    """calibration.cpp's bias average (mean256): floor(sum / n + 1/2), an arithmetic shift for n = 256."""
     n, s = len(values), int(sum(values))
     return (s + n // 2) // n
 
@@ -259,11 +259,20 @@ class FirmwareTwin:
     `calibrate()` takes the gyro biases from still samples and restarts the filter, the filter then runs while
     the bike is held, and `release()` (RESET_ADAPTATION + ARM) clears the controller and PID history.
 
-    The firmware spreads each outer tick over FUZZY_SLICES steps (docs/fixed_point.md): the delta_ref of
-    an outer tick applies from the step FUZZY_SLICES - 1 after it (at once if an outer period has fewer
-    steps than that)."""
+    The firmware spreads each outer tick over the steps after it (docs/fixed_point.md, "The outer tick in
+    slices"): its delta_ref applies `outer_latency_steps(decimation)` steps after the outer tick."""
 
     FUZZY_SLICES = 10  # firmware/core/fuzzy_q.h FX_FUZZY_SLICES (a test checks they agree)
+
+    @classmethod
+    def outer_latency_steps(cls, decimation: int) -> int:
+        """Steps from an outer tick to the step its delta_ref applies on (ControlStep::run_step): one slice
+        per step when the outer period has room for all (FUZZY_SLICES - 1), half of them on the outer tick
+        and the rest on the next step when it is shorter (1: the 500 Hz firmware, so that its reply is in
+        time), the whole tick at once at decimation 1."""
+        if decimation >= cls.FUZZY_SLICES:
+            return cls.FUZZY_SLICES - 1
+        return 0 if decimation == 1 else 1
 
     def __init__(self, cfg: ControllerConfig, outer, counts_per_rad: float, speed_mps: float = 0.0,
                  imu_height_m: float = 0.0):
@@ -274,7 +283,7 @@ class FirmwareTwin:
         self.outer = outer
         self.dt = cfg.loop_period_s
         self.decimation = max(1, int(round(cfg.outer_period_s / cfg.loop_period_s)))
-        self.outer_latency = self.FUZZY_SLICES - 1 if self.decimation >= self.FUZZY_SLICES else 0
+        self.outer_latency = self.outer_latency_steps(self.decimation)
         self.kalman = KalmanRoll()
         self.pid = PID(cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, -1.0, 1.0)
         comp = cfg.accel_compensation
@@ -282,6 +291,9 @@ class FirmwareTwin:
                                     imu_height_m if comp == "full" else 0.0)
         self.counts_per_rad = counts_per_rad
         self.gyro_bias_lsb = (0, 0)   # X, Z
+        # The firmware's critic learns only while armed in BALANCE or TRACK (app::adapting()); disarmed
+        # (the held start) its outer loop still runs, without the update. held_start and TwinHil set this.
+        self.adapting = True
         self.reset()
 
     def reset(self):
@@ -300,11 +312,30 @@ class FirmwareTwin:
         self.gyro_bias_lsb = (mean_counts([c[4] for c in samples]), mean_counts([c[6] for c in samples]))
         self.reset()
 
-    def release(self) -> None:
-        """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running)."""
+    def _outer_step(self, phi_ref_rad: float, phi_rad: float, rate_rad_s: float, delta_rad: float) -> float:
+        """One outer tick; while not adapting the same tick without the critic's update (FuzzyQ with the
+        critic off). Its delta_ref is what the firmware holds over into the first step after release."""
+        args = (phi_ref_rad, phi_rad, rate_rad_s, delta_rad)
+        if self.adapting or type(self.outer)._adapt is FixedFIS._adapt:
+            return self.outer.step(*args)
+        self.outer._adapt = lambda e, de: None
+        try:
+            return self.outer.step(*args)
+        finally:
+            del self.outer._adapt
+
+    def reset_adaptation(self) -> None:
+        """RESET_ADAPTATION: the outer controller restarts from its initial table; like the firmware's fuzzy
+        reset it drops an outer tick in progress (its delta_ref never applies; the last one stays)."""
         self.outer.reset()
+        self._pending_delta_ref = None
+
+    def release(self) -> None:
+        """The bike is let go: RESET_ADAPTATION and ARM (the PID restarts; the filter keeps running, the
+        critic learns from here)."""
+        self.reset_adaptation()
         self.pid.reset()
-        self._pending_delta_ref = None  # the firmware's fuzzy reset drops a tick in progress
+        self.adapting = True
 
     def step(self, counts, encoder_count: int, phi_ref_rad: float):
         ax, ay, az, _temp, gx, _gy, gz = counts
@@ -319,8 +350,8 @@ class FirmwareTwin:
         phase = self.tick % self.decimation
         if phase == 0:
             # the outer tick samples roll, roll rate (the filter's, bias removed) and steering angle together
-            self._pending_delta_ref = self.outer.step(phi_ref_rad, self.phi_est_rad,
-                                                      self.kalman.rate_dps * DEG, delta)
+            self._pending_delta_ref = self._outer_step(phi_ref_rad, self.phi_est_rad, self.kalman.rate_dps * DEG,
+                                                       delta)
         if self._pending_delta_ref is not None and phase == self.outer_latency:
             self.delta_ref, self._pending_delta_ref = self._pending_delta_ref, None
         self.tick += 1
@@ -336,6 +367,7 @@ def held_start(twin, imu, plant, enc, sc, dt) -> None:
         return
     still = lambda: imu.sample(plant.phi_rad, 0.0, 0.0, 0.0, dt_s=dt)
     n_cal = min(GYRO_CAL_SAMPLES, n)
+    twin.adapting = False    # held: disarmed, as the firmware (release() turns it on)
     twin.calibrate([still() for _ in range(n_cal)])
     for _ in range(n - n_cal):
         twin.step(still(), enc.count(plant.delta_rad), sc.reference.at(0.0) * DEG)
