@@ -85,6 +85,9 @@ def load_library(path: str | os.PathLike | None = None):
         "fxc_fuzzy_set_consequent": (i32, [vp, i32, i32, d]), "fxc_fuzzy_step": (i32, [vp, i32, i32]),
         "fxc_fuzzy_consequents": (None, [vp, vp]), "fxc_fuzzy_wn": (None, [vp, vp]),
         "fxc_fuzzy_state": (None, [vp, vp]),
+        "fxc_fuzzy_step_ext": (i32, [vp, i32, i32, i32, i32]), "fxc_fuzzy_set_form": (i32, [vp, i32]),
+        "fxc_fuzzy_set_speed": (i32, [vp, d]), "fxc_fuzzy_set_outer_period": (i32, [vp, i32, i32]),
+        "fxc_fuzzy_schedule": (None, [vp, vp]),
         "fxc_pid_size": (u16, []), "fxc_pid_init": (None, [vp]), "fxc_pid_set_gains": (i32, [vp, d, d, d]),
         "fxc_pid_set_limits": (i32, [vp, d, d]), "fxc_pid_reset": (None, [vp]),
         "fxc_pid_set_manual": (None, [vp, i32]), "fxc_pid_set_auto": (None, [vp]),
@@ -205,10 +208,37 @@ class FixedFuzzy(_Obj):
             for m, v in enumerate(row):
                 _check(self.lib.fxc_fuzzy_set_consequent(self.ptr, j, m, float(v)), f"consequent a{m}{j}")
 
+    FORMS = {"paper": 0, "lowspeed": 1}  # fuzzy_q.h FX_FORM_*
+
+    def set_form(self, form):
+        """"paper" or "lowspeed" (hil_sim.control.fuzzy CONTROLLER_FORMS)."""
+        if form not in self.FORMS:
+            raise FixedCoreError(f"form must be one of {', '.join(self.FORMS)}, got {form!r}")
+        _check(self.lib.fxc_fuzzy_set_form(self.ptr, self.FORMS[form]), "form")
+
+    def set_speed(self, v_mps):
+        _check(self.lib.fxc_fuzzy_set_speed(self.ptr, v_mps), "speed_mps")
+
+    def set_outer_period(self, dt_us, decimation):
+        _check(self.lib.fxc_fuzzy_set_outer_period(self.ptr, int(dt_us), int(decimation)), "outer period")
+
+    @property
+    def schedule(self):
+        """(active, k_delta, g_e, g_de, T pi/180) in force, as floats."""
+        out = (ctypes.c_int32 * 5)()
+        self.lib.fxc_fuzzy_schedule(self.ptr, out)
+        w, shift = out[4] & 0xFFFF, out[4] >> 16
+        return (bool(out[0]), from_q(out[1], "K"), from_q(out[2], "K"), from_q(out[3], "K"),
+                w / float(1 << (22 + shift)))
+
     def step(self, phi_ref_rad, phi_rad, roll_rate_rad_s=None, delta_rad=None):
-        """One outer tick (the loops pass the roll rate and steering angle as they do to the reference's
-        FixedFIS.step; the paper's form does not use them)."""
-        return from_q(self.lib.fxc_fuzzy_step(self.ptr, to_q(phi_ref_rad, "RAD"), to_q(phi_rad, "RAD")), "RAD")
+        """One outer tick. The loops pass the roll rate (rad/s) and steering angle (rad) as they do to the
+        reference's FixedFIS.step; the low-speed form uses them, the paper's does not."""
+        if roll_rate_rad_s is None and delta_rad is None:
+            return from_q(self.lib.fxc_fuzzy_step(self.ptr, to_q(phi_ref_rad, "RAD"), to_q(phi_rad, "RAD")), "RAD")
+        rate_dps = (roll_rate_rad_s or 0.0) * 57.29577951308232
+        return from_q(self.lib.fxc_fuzzy_step_ext(self.ptr, to_q(phi_ref_rad, "RAD"), to_q(phi_rad, "RAD"),
+                                                  to_q(rate_dps, "DEG"), to_q(delta_rad or 0.0, "RAD")), "RAD")
 
     @property
     def consequents(self):

@@ -13,15 +13,7 @@
 #include "float_twin.h"
 #include "../core/control_step.h"
 
-#ifdef __AVR__
-#define T_START() (TCNT1 = 0)
-#define T_READ() (TCNT1)
-static void timer_init() { TCCR1A = 0; TCCR1B = (1 << CS10); }
-#else
-#define T_START() ((void)0)
-#define T_READ() (0)
-static void timer_init() {}
-#endif
+#include "bench_inputs.h"  // Timer1 cycle counter, the synthetic sensor words
 
 static float ar_gx_prev_f;
 
@@ -78,26 +70,6 @@ static bool first;  // the first step: the whole step goes to ST_STEP_FIRST, the
         if (!first && (which) == 0 && ((stage) == ST_STEP || (stage) == ST_STEP_INNER) && t_ > phase_worst[cur_phase]) \
             phase_worst[cur_phase] = t_; \
     } while (0)
-
-// a tilted bike falling back: deterministic synthetic sensor words around phi0 = -15 deg
-struct Inputs {
-    int16_t ay, az, gx, noise;
-    int32_t enc;
-};
-static volatile int16_t in_ay, in_az, in_gx;
-static volatile int32_t in_enc;
-static void make_inputs(uint16_t i, uint32_t* lcg, Inputs* in) {
-    *lcg = *lcg * 1103515245UL + 12345UL;
-    int16_t noise = (int16_t)((*lcg >> 16) & 0x1FF) - 256;
-    // roll sweeps between -15 and +5 deg: ay = g sin(phi), az = g cos(phi) in 16384 LSB/g
-    int32_t phi_centi = -1500 + (int32_t)(i % 200) * 10;
-    float ph = phi_centi * 0.01f * 0.0174533f;
-    in_ay = (int16_t)(16384.0f * sinf(ph)) + noise;
-    in_az = (int16_t)(16384.0f * cosf(ph)) - noise / 2;
-    in_gx = (int16_t)(1310 + noise);
-    in_enc = (int32_t)(i % 50) - 25;
-    in->ay = in_ay; in->az = in_az; in->gx = in_gx; in->enc = in_enc; in->noise = noise;
-}
 
 // The fixed and the float objects together (1,830 B of .data/.bss) left the stack ~200 B of the 2 KiB:
 // it ran into the ControlStep and overwrote its gyro and encoder scales (and at times its cached dt)

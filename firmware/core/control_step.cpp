@@ -27,6 +27,7 @@ int8_t ControlStep::set_decimation(uint8_t n) {
     if (n < 1 || n > 100) return FX_ERR_RANGE;
     decimation = n;
     phase = 0;
+    if (dt_us_cached) fuzzy.set_outer_period(dt_us_cached, decimation);
     return FX_OK;
 }
 
@@ -58,13 +59,18 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
     return FX_OK;
 }
 
-int8_t ControlStep::set_speed(double v) { return accel.set_speed(v); }
+// the speed serves the compensated roll and the low-speed extension's schedule alike
+int8_t ControlStep::set_speed(double v) {
+    int8_t err = accel.set_speed(v);
+    return err ? err : fuzzy.set_speed(v);
+}
 int8_t ControlStep::set_imu_height(double h) { return accel.set_imu_height(h); }
 
 // dt_us * 2^31 / 1e6 = dt_us * (2^50 / 1e6) / 2^19, once per change of the loop period
 void ControlStep::set_dt(uint16_t dt_us) {
     dt_q = fx::mul((int32_t)dt_us, 1125899907L, 19);  // round(2^50 / 1e6): within 1 LSB of the exact ratio
     dt_us_cached = dt_us;
+    fuzzy.set_outer_period(dt_us, decimation);  // the low-speed extension's T (its gyro de)
 }
 
 int8_t ControlStep::set_loop_period(uint16_t dt_us) {
@@ -112,7 +118,12 @@ __attribute__((noinline)) int32_t ControlStep::run_step() {
     //   which the reference loop pays for (docs/fixed_point.md, "The outer tick in slices");
     // - decimation 1: every step is an outer tick, the whole tick at once.
     outer_tick = (phase == 0);
-    if (outer_tick) fuzzy.begin(phi_ref, phi);
+    if (outer_tick) {
+        // the low-speed extension's tick samples the roll rate (the filter's, bias removed) and the steering
+        // angle with the roll
+        if (fuzzy.ext) fuzzy.set_inputs(kalman.rate, delta);
+        fuzzy.begin(phi_ref, phi);
+    }
     if (fuzzy.busy()) {
         bool done;
         if (decimation >= FX_FUZZY_SLICES) {

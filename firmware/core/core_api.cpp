@@ -45,6 +45,20 @@ int32_t fxc_fuzzy_set_consequent(void* f, int32_t j, int32_t m, double v) {
     return (j < 0 || j > 8 || m < 0 || m > 2) ? FX_ERR_INDEX : ((FuzzyQ*)f)->set_consequent((uint8_t)j, (uint8_t)m, v);
 }
 int32_t fxc_fuzzy_step(void* f, int32_t r, int32_t p) { return ((FuzzyQ*)f)->step(r, p); }
+int32_t fxc_fuzzy_step_ext(void* f, int32_t r, int32_t p, int32_t rate, int32_t steer) {
+    return ((FuzzyQ*)f)->step(r, p, rate, steer);
+}
+int32_t fxc_fuzzy_set_form(void* f, int32_t form) { return form < 0 || form > 255 ? FX_ERR_RANGE : ((FuzzyQ*)f)->set_form((uint8_t)form); }
+int32_t fxc_fuzzy_set_speed(void* f, double v) { return ((FuzzyQ*)f)->set_speed(v); }
+int32_t fxc_fuzzy_set_outer_period(void* f, int32_t dt_us, int32_t decimation) {
+    if (dt_us < 1 || dt_us > 65535 || decimation < 1 || decimation > 100) return FX_ERR_RANGE;
+    ((FuzzyQ*)f)->set_outer_period((uint16_t)dt_us, (uint8_t)decimation);
+    return FX_OK;
+}
+void fxc_fuzzy_schedule(const void* fv, int32_t o[5]) {
+    const FuzzyQ* f = (const FuzzyQ*)fv;
+    o[0] = f->ext; o[1] = f->k_delta; o[2] = f->g_e; o[3] = f->g_de; o[4] = (int32_t)f->kT_w | ((int32_t)f->kT_shift << 16);
+}
 void fxc_fuzzy_consequents(const void* fv, int32_t o[27]) {
     const FuzzyQ* f = (const FuzzyQ*)fv;
     for (uint8_t j = 0; j < 9; ++j)

@@ -7,6 +7,13 @@
 #define FX_INPUT_E 0
 #define FX_INPUT_DE 1
 
+// The controller's two forms (hil_sim/control/fuzzy.py CONTROLLER_FORMS): the paper's, exactly, and our
+// low-speed extension (docs/controllers.md, section 9): below the schedule's last knot (10 km/h) delta_ref =
+// k_delta delta + u, the consequents see (g_e e, g_de de), de comes from the gyro and a0 is not tuned.
+#define FX_FORM_PAPER 0
+#define FX_FORM_LOWSPEED 1
+#define FX_SCHEDULE_KNOTS 8
+
 // Membership slopes and 1/sigma (1/rad, <= 1000): Q12, so that slope * x (FXQ_RAD) is FXQ_Z after a
 // shift by 24, the one product shift the fuzzy tick's fast mulq24 has (fuzzy_q.cpp).
 #define FXQ_MF 12
@@ -36,10 +43,25 @@ public:
     // Initial consequent (also applied to the current table): rule j 0..8, coefficient m 0..2
     int8_t set_consequent(uint8_t j, uint8_t m, double value);  // |value| <= 500
     void set_critic_enabled(bool on) { critic = on; }
+    // The low-speed extension (ours, not the paper's): the form, the speed its schedule is read at, and the
+    // outer period T of its gyro de (ControlStep sets T from the loop period and the decimation).
+    int8_t set_form(uint8_t form);             // FX_FORM_PAPER (the default) or FX_FORM_LOWSPEED
+    int8_t set_speed(double v_mps);            // [0, 20] m/s, as ControlStep::set_speed
+    void set_outer_period(uint16_t dt_us, uint8_t decimation);
 
     // One outer tick: phi_ref, phi in FXQ_RAD; returns delta_ref (FXQ_RAD), clamped.
     // = begin() and run_slice() until it returns true.
-    int32_t step(int32_t phi_ref, int32_t phi);
+    int32_t step(int32_t phi_ref, int32_t phi) { return step(phi_ref, phi, 0, 0); }
+    // The same with the tick's roll rate (FXQ_DEG, the filter's: bias removed) and steering angle (FXQ_RAD),
+    // which the low-speed form uses (the paper's ignores them).
+    int32_t step(int32_t phi_ref, int32_t phi, int32_t rate, int32_t steer) {
+        set_inputs(rate, steer);
+        begin(phi_ref, phi);
+        while (!run_slice()) {}
+        return delta_ref;
+    }
+    // The extension's inputs of the next begin(): only its schedule uses them (ControlStep sets them when ext)
+    void set_inputs(int32_t rate, int32_t steer) { rate_in = rate; steer_in = steer; }
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
     // final. Slices (balanced by their worst cost, all 9 rules firing; the critic reads the previous
@@ -50,8 +72,9 @@ public:
     void begin(int32_t phi_ref, int32_t phi);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }
-    // The stages of step(), callable one by one (the cycle benchmark times them):
-    void errors(int32_t phi_ref, int32_t phi);  // e, de
+    // The stages of step() in the paper's form, callable one by one (the cycle benchmark times them; the
+    // low-speed extension's parts run in run_slice only):
+    void errors(int32_t phi_ref, int32_t phi);  // e, de (de from the gyro in the extension: ext_de())
     void adapt();                               // critic update (needs errors())
     int32_t infer();                            // memberships, weights, u, delta_ref
     void finish();                              // keep e, de, wn for the next tick
@@ -66,6 +89,17 @@ public:
     int32_t e, de, e_prev, de_prev, r, u, delta_ref;  // FXQ_RAD
     uint16_t wn[9];                 // FXQ_W
     uint16_t ticks;                 // saturates at 65535 (only "first tick or not" matters)
+    // the low-speed extension
+    uint8_t form;                   // FX_FORM_*
+    bool ext;                       // its schedule is in force: form lowspeed below the last knot
+    int32_t k_delta, g_e, g_de;     // the schedule at the set speed, FXQ_K
+    uint16_t kT_w;                  // the gyro de's factor T pi/180 2^(22 + kT_shift) (set_outer_period)
+    uint8_t kT_shift;
+    int32_t phi_ref_prev;           // FXQ_RAD
+    int32_t rate_in;                // this tick's roll rate (FXQ_DEG)
+    int32_t steer_in;               // this tick's steering angle, k_delta times it from slice 7 (FXQ_RAD)
+    int32_t xe, xde;                // the consequents' inputs g_e e, g_de de (FXQ_RAD)
+    int32_t t_de;                   // the extension's de / sigma (FXQ_Z), between slices 0 and 4
 private:
     uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
     uint16_t mu_e[3], mu_de[3], w[9];  // this tick's memberships, weights (normalized in place)
@@ -79,6 +113,10 @@ private:
     void adapt_rules(uint8_t j0, uint8_t j1);
     void accumulate(uint8_t j0, uint8_t j1);
     int32_t output();
+    void ext_de();       // de = (phi_ref - phi_ref_prev) - T rate (the extension's, slice 0)
+    bool run_slice_ext();
+    void schedule_at(uint16_t v_cmh);
+    uint16_t speed_cmh;  // the schedule's speed, km/h x 100
 };
 
 #endif

@@ -79,14 +79,15 @@ class ScheduleKnot:
 # values outside. The last knot is the paper's controller: at and above LOWSPEED_PAPER_FROM_KMH the
 # extension changes nothing.
 LOWSPEED_SCHEDULE = (
-    ScheduleKnot(3.0, 1.2, 2.5, 6.25),
-    ScheduleKnot(4.0, 1.0, 2.0, 10.0),
-    ScheduleKnot(5.0, 1.0, 1.5, 10.0),
-    ScheduleKnot(6.0, 1.0, 1.0, 10.0),
-    ScheduleKnot(7.0, 1.0, 0.75, 10.0),
-    ScheduleKnot(8.0, 1.0, 0.5, 10.0),
-    ScheduleKnot(9.0, 1.0, 0.5, 6.25),
-    ScheduleKnot(10.0, 0.0, 1.0, 1.0),
+    #            km/h  k_delta  g_e    g_de       kp (rad/rad)  kd (s)  = 2 g_e, 0.08 g_de
+    ScheduleKnot(3.0, 1.2, 2.5, 8.125),    # 5.0         0.65
+    ScheduleKnot(4.0, 1.0, 2.0, 10.0),     # 4.0         0.8
+    ScheduleKnot(5.0, 1.0, 1.25, 10.0),    # 2.5         0.8
+    ScheduleKnot(6.0, 1.0, 1.0, 10.0),     # 2.0         0.8
+    ScheduleKnot(7.0, 1.0, 0.75, 10.0),    # 1.5         0.8
+    ScheduleKnot(8.0, 1.0, 0.5, 10.0),     # 1.0         0.8
+    ScheduleKnot(9.0, 1.0, 0.5, 6.25),     # 1.0         0.5
+    ScheduleKnot(10.0, 0.0, 1.0, 1.0),     # 2.0         0.08: the paper's bench controller
 )
 LOWSPEED_PAPER_FROM_KMH = LOWSPEED_SCHEDULE[-1].speed_kmh
 

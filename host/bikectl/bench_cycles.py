@@ -19,6 +19,10 @@ from .errors import BikectlError
 REPO = Path(__file__).resolve().parents[2]
 FIRMWARE = REPO / "firmware"
 BUDGET_CYCLES = 4000
+# The steps the budget holds for: the paper's controller (outer tick, the others, the first, all 9 rules firing)
+# and our low-speed extension (with the default memberships and with all 9 rules firing)
+BUDGET_STAGES = ("control_step", "control_step_inner", "control_step_first", "control_step_all_rules",
+                 "control_step_lowspeed", "control_step_lowspeed_all_rules")
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
 
 
@@ -87,7 +91,9 @@ def _run_bench(work_dir: str | Path | None) -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         elf = build_avr("bench", Path(work_dir or tmp), [FIRMWARE / "bench" / "float_twin.cpp"])
         lines = run_simavr(elf)
-    check_stack_margin(lines)
+        check_stack_margin(lines)
+        # the low-speed extension's rows: their own program (bench.cpp with its float twin fills the flash)
+        lines += run_simavr(build_avr("bench_lowspeed", Path(work_dir or tmp)))
     return lines
 
 
@@ -104,12 +110,13 @@ def measure_cycles(work_dir: str | Path | None = None) -> dict:
     return out
 
 
-def measure_step_phases(work_dir: str | Path | None = None) -> list[int]:
-    """The fixed control step's worst cycles at each step of the outer period (index 0: the outer tick)."""
+def measure_step_phases(work_dir: str | Path | None = None, row: str = "phase") -> list[int]:
+    """The fixed control step's worst cycles at each step of the outer period (index 0: the outer tick);
+    row "phase_lowspeed": the low-speed extension's step with all 9 rules firing."""
     phases = {}
     for s in _run_bench(work_dir):
         parts = s.split()
-        if len(parts) == 3 and parts[0] == "phase":
+        if len(parts) == 3 and parts[0] == row:
             phases[int(parts[1])] = int(parts[2])
     if not phases:
         raise BikectlError("the benchmark printed no per-phase figures")
@@ -117,19 +124,20 @@ def measure_step_phases(work_dir: str | Path | None = None) -> list[int]:
 
 
 def format_table(res: dict) -> str:
-    rows = [f"{'stage':<26}{'fixed':>8}{'float':>8}   (cycles at 16 MHz, worst of a 400-step run)"]
+    rows = [f"{'stage':<34}{'fixed':>8}{'float':>8}   (cycles at 16 MHz, worst of a 400-step run)"]
     for k, v in res.items():
-        rows.append(f"{k:<26}{v['fixed']:>8}{v['float']:>8}")
+        # the low-speed extension's rows have no float twin (0): shown as "-"
+        rows.append(f"{k:<34}{v['fixed']:>8}{(v['float'] or '-'):>8}")
     # the budget holds for every step: an outer tick's fuzzy work runs on the steps after it; the first
     # step counts too (the bench prepares the loop period as the firmware does), and so does the fuzzy
     # tick's worst case (all 9 rules firing)
-    budget_stages = [k for k in ("control_step", "control_step_inner", "control_step_first", "control_step_all_rules")
-                     if k in res]
+    budget_stages = [k for k in BUDGET_STAGES if k in res]
     fx = max(res[k]["fixed"] for k in budget_stages)
     rows.append(f"budget for every control step (fixed): {BUDGET_CYCLES} -> "
                 f"{'OK' if fx <= BUDGET_CYCLES else 'OVER'} (worst {fx}, {fx / 16:.0f} us, over "
                 f"{', '.join(budget_stages)})")
-    variants = {"control_step_compensated": "with the compensated accelerometer roll (speed, IMU height set)"}
+    variants = {"control_step_compensated": "with the compensated accelerometer roll (speed, IMU height set)",
+                "control_step_lowspeed_compensated": "the low-speed extension with the compensated roll (5 km/h)"}
     for stage, what in variants.items():
         if stage in res:
             fc = res[stage]["fixed"]

@@ -11,7 +11,9 @@ from bikectl.errors import BikectlError
 # does: ControlStep::set_loop_period), and the fuzzy tick's worst case (all 9 rules firing). The step with
 # the compensated accelerometer roll (speed and IMU height set) is over it (docs/fixed_point.md): its
 # ceiling is measured + ~15 %, within 375 us, so that a 1 kHz loop keeps 60 % of its period.
-BUDGET_STAGES = ("control_step", "control_step_inner", "control_step_first", "control_step_all_rules")
+# The same budget holds for our low-speed extension (FX_FORM_LOWSPEED at 5 km/h, its own bench program), with the
+# default memberships and with all 9 rules firing; with the compensated roll it is under the same ceiling.
+BUDGET_STAGES = bench_cycles.BUDGET_STAGES
 COMPENSATED_STEP_CYCLES_MAX = 6000
 # per-stage ceilings, measured + about 20 %: a slow path taken by mistake shows here (a negative Kalman
 # gain once went to the 32x32 fallback because -0xFFFF is an unsigned 1 with the AVR's 16-bit int)
@@ -32,7 +34,8 @@ def test_every_stage_reported_for_fixed_and_float(cycles):
 
 @pytest.mark.vuno
 def test_compensated_step_within_its_ceiling_and_far_below_float(cycles):
-    assert cycles["control_step_compensated"]["fixed"] <= COMPENSATED_STEP_CYCLES_MAX, cycles["control_step_compensated"]
+    for stage in ("control_step_compensated", "control_step_lowspeed_compensated"):
+        assert cycles[stage]["fixed"] <= COMPENSATED_STEP_CYCLES_MAX, (stage, cycles[stage])
     # and well below the float build of the same step
     assert cycles["control_step"]["fixed"] * 10 < cycles["control_step"]["float"]
 
@@ -71,6 +74,18 @@ def test_step_phases_reported_and_consistent_with_the_worst_steps(cycles):
     slices = int(re.search(r"#define FX_FUZZY_SLICES (\d+)", header).group(1))
     if slices < len(phases):
         assert max(phases[slices:]) < min(phases[:slices])
+
+
+@pytest.mark.vuno
+def test_lowspeed_step_phases_within_budget(cycles):
+    # the extension's tick with all 9 rules firing, step by step of the outer period: every step in the budget,
+    # and the worst of them is the row's figure
+    phases = bench_cycles.measure_step_phases(row="phase_lowspeed_all_rules")
+    assert len(phases) == 10
+    assert max(phases) == cycles["control_step_lowspeed_all_rules"]["fixed"]
+    assert max(phases) <= bench_cycles.BUDGET_CYCLES
+    # the extension's parts cost something (it is not silently off): its step against the paper's
+    assert cycles["control_step_lowspeed"]["fixed"] > cycles["control_step"]["fixed"]
 
 
 @pytest.mark.vuno

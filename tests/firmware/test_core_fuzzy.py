@@ -109,8 +109,92 @@ def test_avr_tick_matches_host_bit_for_bit(tmp_path):
     prog = Path(__file__).parent / "fixtures" / "fuzzy_vectors.cpp"
     avr, host = run_on_avr_and_host(tmp_path, prog, [CORE / "fuzzy_q.cpp", CORE / "fixed.cpp", CORE / "tables.cpp"],
                                     ("fz ",))
-    assert len(host) == 3 * 4 * 60
+    assert len(host) == 3 * 4 * 60 + 4 * 2 * 40
     assert avr == host
     # the ticks reach both limits of delta_ref (0.6 rad) and vary
     outs = {int(s.split()[1]) for s in host}
     assert 161061274 in outs and -161061274 in outs and len(outs) > 100
+
+
+# --- the low-speed extension (ours; hil_sim/control/fuzzy.py form "lowspeed") ---------------------------------
+
+def test_schedule_knots_are_generated_from_the_reference():
+    # firmware/core/gen_schedule.py writes fuzzy_q.cpp's knots from LOWSPEED_SCHEDULE: up to date
+    import subprocess, sys
+    gen = CORE / "gen_schedule.py"
+    assert subprocess.run([sys.executable, str(gen), "--check"], capture_output=True).returncode == 0
+    header = (CORE / "fuzzy_q.h").read_text()
+    assert f"#define FX_SCHEDULE_KNOTS {len(ref.LOWSPEED_SCHEDULE)}" in header
+
+
+@pytest.mark.parametrize("kmh", [0.0, 2.0, 3.0, 3.7, 5.0, 6.25, 8.9, 9.5, 9.99, 10.0, 15.0])
+def test_schedule_matches_reference(fxlib, kmh):
+    f = fc.FixedFuzzy(True, lib=fxlib)
+    f.set_form("lowspeed")
+    f.set_speed(kmh / 3.6)
+    active, kd, ge, gde, _ = f.schedule
+    r_kd, r_ge, r_gde, r_active = ref.lowspeed_schedule(kmh / 3.6)
+    assert active == r_active
+    # the firmware reads the speed to 0.01 km/h: the gains agree to that resolution of the interpolation
+    assert (kd, ge, gde) == pytest.approx((r_kd, r_ge, r_gde), abs=3e-3)
+    f.set_form("paper")
+    assert f.schedule[:4] == (False, 0.0, 1.0, 1.0)
+
+
+def test_gyro_de_factor(fxlib):
+    # de's gyro part: T pi/180 from the loop period and the decimation, within 5e-5 of the exact factor
+    f = fc.FixedFuzzy(True, lib=fxlib)
+    for dt_us, dec in ((1000, 10), (2000, 5), (500, 7), (4000, 25), (65535, 100)):
+        f.set_outer_period(dt_us, dec)
+        exact = dt_us * dec * 1e-6 * math.pi / 180
+        got = f.schedule[4]
+        assert got == pytest.approx(min(exact, 0xFFFF / 2 ** 22), rel=5e-5), (dt_us, dec)
+
+
+def _run_lowspeed(critic, kmh, fxlib, n=600, seed=1):
+    """The extension in fixed point and in the reference on the same ticks (roll, roll rate, steering angle
+    of a wobbling recovery): worst delta_ref and consequent differences."""
+    kw = dict(k1=0.02, k2=0.3, eta=1.0) if critic else {}
+    cls = ref.CriticNeuroFuzzy if critic else ref.FixedFIS
+    r = cls(consequents=ref.BENCH_CONSEQUENTS, form="lowspeed", speed_mps=kmh / 3.6, **kw)
+    f = fc.FixedFuzzy(critic, lib=fxlib)
+    f.set_consequents(ref.BENCH_CONSEQUENTS)
+    if critic:
+        f.set_critic(0.02, 0.3, 1.0)
+    f.set_form("lowspeed")
+    f.set_speed(kmh / 3.6)
+    f.set_outer_period(1000, 10)
+    rng = np.random.default_rng(seed)
+    phi, rate, delta = math.radians(-12), 0.0, 0.0
+    worst_u = worst_a = 0.0
+    for k in range(n):
+        rate = 0.9 * rate + 0.3 * rng.standard_normal()
+        phi += 0.01 * rate
+        delta = 0.9 * delta + 0.05 * rng.standard_normal()
+        phi_ref = 0.05 * math.sin(0.01 * k)
+        a, b = r.step(phi_ref, phi, rate, delta), f.step(phi_ref, phi, rate, delta)
+        worst_u = max(worst_u, abs(a - b))
+        worst_a = max(worst_a, float(np.max(np.abs(np.array(f.consequents) - r.consequents))))
+    return worst_u, worst_a
+
+
+@pytest.mark.parametrize("critic", [True, False])
+@pytest.mark.parametrize("kmh", [3.0, 4.5, 7.0, 9.5, 10.0])
+def test_lowspeed_tracks_reference(fxlib, critic, kmh):
+    # the same bounds as the paper's form: delta_ref within 0.1 % of delta_max, consequents within 1e-3
+    wu, wa = _run_lowspeed(critic, kmh, fxlib)
+    assert wu < 0.001 * ref.DEFAULT_DELTA_MAX_RAD, wu
+    assert wa < 1e-3, wa
+    if not critic:
+        assert wa == 0.0
+
+
+def test_lowspeed_setters_reject(fxlib):
+    f = fc.FixedFuzzy(True, lib=fxlib)
+    with pytest.raises(fc.FixedCoreError):
+        f.set_form("other")
+    for bad in (-0.1, 20.01, math.nan, math.inf):
+        with pytest.raises(fc.FixedCoreError):
+            f.set_speed(bad)
+    assert fxlib.fxc_fuzzy_set_form(f.ptr, 2) != 0
+    assert f.schedule[:4] == (False, 0.0, 1.0, 1.0)  # still the paper's, at 10 km/h
