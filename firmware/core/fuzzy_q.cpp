@@ -152,31 +152,35 @@ int8_t FuzzyQ::set_speed(double v) {
 }
 
 // The schedule at v (km/h x 100): linear between knots, the end knots' values outside; off (and the
-// paper's controller) at and above the last knot or in the paper's form.
+// paper's controller) at and above the last knot or in the paper's form. Cold (a parameter change): the two
+// knots around v are copied out of flash and interpolated in double (a 32-bit float on the AVR, as every
+// setter's argument: within a few LSB of FXQ_K).
 void FuzzyQ::schedule_at(uint16_t v) {
-    const ScheduleKnot* hi = &SCHEDULE[FX_SCHEDULE_KNOTS - 1];
-    ext = form == FX_FORM_LOWSPEED && v < FX_READ_U16(&hi->v_cmh);
-    if (!ext) {
-        k_delta = 0;
-        g_e = g_de = ONE_K;
-        return;
+    ScheduleKnot k[2];
+    FX_MEMCPY_FLASH(&k[1], &SCHEDULE[FX_SCHEDULE_KNOTS - 1], sizeof k[1]);
+    ext = form == FX_FORM_LOWSPEED && v < k[1].v_cmh;
+    k_delta = 0;
+    g_e = g_de = ONE_K;
+    if (!ext) return;
+    uint8_t i = 0;
+    for (;; ++i) {  // the first knot at or above v (the last one is above: ext)
+        FX_MEMCPY_FLASH(&k[1], &SCHEDULE[i], sizeof k[1]);
+        if (v <= k[1].v_cmh) break;
     }
-    const ScheduleKnot* k = SCHEDULE;
-    if (v <= FX_READ_U16(&k->v_cmh)) {
-        k_delta = FX_READ_I32(&k->k_delta);
-        g_e = FX_READ_I32(&k->g_e);
-        g_de = FX_READ_I32(&k->g_de);
-        return;
+    double f = 0;  // the position between knot i - 1 and knot i
+    if (i) {
+        FX_MEMCPY_FLASH(&k[0], &SCHEDULE[i - 1], sizeof k[0]);
+        f = (double)(v - k[0].v_cmh) / (double)(k[1].v_cmh - k[0].v_cmh);
+    } else {
+        k[0] = k[1];
     }
-    while (v > FX_READ_U16(&k[1].v_cmh)) ++k;
-    uint16_t v0 = FX_READ_U16(&k->v_cmh);
-    int32_t f = ((int32_t)(v - v0) << 16) / (int32_t)(FX_READ_U16(&k[1].v_cmh) - v0);  // Q16, [0, 1]
-    const int32_t* lo = &k->k_delta;
-    const int32_t* up = &k[1].k_delta;
-    int32_t* out[3] = {&k_delta, &g_e, &g_de};
-    for (uint8_t i = 0; i < 3; ++i) {
-        int32_t a = FX_READ_I32(&lo[i]);
-        *out[i] = fx::add(a, fx::mul(fx::sub(FX_READ_I32(&up[i]), a), f, 16));
+    int32_t* out = &k_delta;  // k_delta, g_e, g_de in this order (fuzzy_q.h)
+    const int32_t* lo = &k[0].k_delta;
+    const int32_t* hi = &k[1].k_delta;
+    for (uint8_t m = 0; m < 3; ++m) {
+        int32_t d;
+        fx::from_real((double)(hi[m] - lo[m]) * f, 0, &d);  // |hi - lo| < 2^28: no overflow
+        out[m] = lo[m] + d;
     }
 }
 
@@ -641,43 +645,28 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
 // them (slice 6); the inference reads a[j] after its update. The e memberships and finish() (which only
 // the next tick's errors() and critic read) fill slice 5; rules 0..2 / 3..6 / 7..8 and u: the output
 // slice takes one rule fewer.
+// The low-speed extension's parts (ext) where the all-rules worst case has room (docs/fixed_point.md, "The
+// low-speed extension"): de from the gyro first (slice 0, a 32x16 product), so that the de memberships come
+// after it: their sigmoids and the Gaussian's argument in slice 0, its lookup in slice 4; the consequents'
+// inputs g_de de (slice 1) and g_e e (slice 3), k_delta delta (slice 7). One switch for both forms (a second
+// copy of the slices cost ~1.6 KB of flash); the paper's form pays a branch per part.
 bool FuzzyQ::run_slice() {
-    if (ext) return run_slice_ext();
     switch (slice) {
-    case 0: memberships_np(de, mf[FX_INPUT_DE], mu_de); membership_z(de, mf[FX_INPUT_DE], mu_de); break;
-    case 1: critic_r(); critic_g(); break;
-    case 2: adapt_rules(0, 3); break;
-    case 3: adapt_rules(3, 6); break;
-    case 4: adapt_rules(6, 9); break;
-    case 5: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(e, mf[FX_INPUT_E], mu_e); finish(); break;
-    case 6: normalize(); break;
-    case 7: accumulate(0, 3); break;
-    case 8: accumulate(3, 7); break;
-    case 9: accumulate(7, 9); output(); break;
-    default: return false;
-    }
-    ++slice;
-    return slice == FX_FUZZY_SLICES;
-}
-
-// The low-speed extension's tick: the paper's slices with its parts where the all-rules worst case has room
-// (docs/fixed_point.md, "The low-speed extension"): de from the gyro first (slice 0, a 32x16 product), so
-// the de memberships follow it (the sigmoids and the Gaussian's argument in slice 0, its lookup in slice 4);
-// the consequents' inputs g_de de (slice 1) and g_e e (slice 3), k_delta delta (slice 7).
-__attribute__((noinline)) bool FuzzyQ::run_slice_ext() {
-    switch (slice) {
-    case 0:
-        ext_de();
+    case 0: {
+        if (ext) ext_de();
         memberships_np(de, mf[FX_INPUT_DE], mu_de);
-        t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // membership_z's argument; its lookup in slice 4
+        int32_t t = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // membership_z's argument
+        if (ext) t_de = t;
+        else mu_de[1] = fx::gauss(t);
         break;
-    case 1: critic_r(); critic_g(); xde = mulq24(g_de, de); break;
+    }
+    case 1: critic_r(); critic_g(); if (ext) xde = mulq24(g_de, de); break;
     case 2: adapt_rules(0, 3); break;
-    case 3: adapt_rules(3, 6); xe = mulq24(g_e, e); break;
-    case 4: adapt_rules(6, 9); mu_de[1] = fx::gauss(t_de); break;
+    case 3: adapt_rules(3, 6); if (ext) xe = mulq24(g_e, e); break;
+    case 4: adapt_rules(6, 9); if (ext) mu_de[1] = fx::gauss(t_de); break;
     case 5: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(e, mf[FX_INPUT_E], mu_e); finish(); break;
     case 6: normalize(); break;
-    case 7: accumulate(0, 3); steer_in = mulq24(k_delta, steer_in); break;
+    case 7: accumulate(0, 3); if (ext) steer_in = mulq24(k_delta, steer_in); break;
     case 8: accumulate(3, 7); break;
     case 9: accumulate(7, 9); output(); break;
     default: return false;

@@ -114,7 +114,6 @@ private:
     void accumulate(uint8_t j0, uint8_t j1);
     int32_t output();
     void ext_de();       // de = (phi_ref - phi_ref_prev) - T rate (the extension's, slice 0)
-    bool run_slice_ext();
     void schedule_at(uint16_t v_cmh);
     uint16_t speed_cmh;  // the schedule's speed, km/h x 100
 };

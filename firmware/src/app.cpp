@@ -48,7 +48,8 @@ void setup() {
     if (cause & PROTO_RESET_CAUSE_BROWN_OUT) safety.raise(PROTO_FAULT_BROWNOUT_RESET);
     ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
     // The bench's initial table (hil_sim/control/fuzzy.py BENCH_CONSEQUENTS, docs/controllers.md "Bench
-    // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A. RESET_ADAPTATION returns here.
+    // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A, for both controller forms
+    // (the low-speed extension's schedule scales its inputs). RESET_ADAPTATION returns here.
     for (uint8_t j = 0; j < 9; ++j) {
         ctl.fuzzy.a_init[j][0] = 0;
         ctl.fuzzy.a_init[j][1] = -8388608L;

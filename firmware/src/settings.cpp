@@ -50,7 +50,8 @@ int8_t apply(uint8_t id) {
         return ctl.kalman.set_params(params.get(PROTO_PARAM_KALMAN_Q_ANGLE), params.get(PROTO_PARAM_KALMAN_Q_BIAS),
                                      params.get(PROTO_PARAM_KALMAN_R));
     case PROTO_PARAM_STEER_COUNTS_PER_REV: return ctl.set_counts_per_rev(v);
-    case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);
+    case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);  // the compensated roll and the extension's schedule
+    case PROTO_PARAM_CONTROLLER_FORM: return ctl.fuzzy.set_form((uint8_t)v);  // 0 the paper's, 1 ours
     case PROTO_PARAM_IMU_HEIGHT_M: return ctl.set_imu_height(v);
     case PROTO_PARAM_MOTOR_DUTY_LIMIT: v_.duty_limit = (uint16_t)v; return FX_OK;
     case PROTO_PARAM_MOTOR_SLEW_LIMIT: v_.slew_limit = (uint16_t)v; return FX_OK;

@@ -18,6 +18,7 @@ from typing import Optional
 import numpy as np
 
 from ..bikes import get_bike, scale_mass
+from ..control.fuzzy import CONTROLLER_FORMS, lowspeed_schedule
 from ..events import LINK_KINDS, FaultState, expectation
 from ..loop import (DEG, ControllerConfig, RunResult, _Log, _fallen, _plant_row, _scenario_inputs, _steps,
                     run_scenario)
@@ -64,12 +65,22 @@ def firmware_params(cfg: ControllerConfig, controller: str, speed_mps: float = 2
         raise HilError(f"the firmware in the loop runs at its default 500 Hz; loop_period_s {cfg.loop_period_s} "
                        "would need loop_rate_hz saved to EEPROM and a reset")
     comp = getattr(cfg, "accel_compensation", "full")
+    form = cfg.controller_form or "paper"
+    if comp == "none" and form == "lowspeed":
+        # the firmware has one speed parameter, for the compensation and the extension's schedule alike:
+        # "none" sends 0, where the schedule is in force. Where the reference's schedule is off (from its last
+        # knot) the paper's form is the same controller; below it the run cannot be the reference's.
+        if lowspeed_schedule(speed_mps)[3]:
+            raise HilError("accel_compensation 'none' sends speed_mps 0, which the low-speed extension's schedule "
+                           "would read: use controller_form 'paper' or a compensation")
+        form = "paper"
     return {"pid_kp": cfg.pid_kp, "pid_ki": cfg.pid_ki, "pid_kd": cfg.pid_kd, "eta": cfg.eta,
             "critic_k1": cfg.k1, "critic_k2": cfg.k2, "delta_max": cfg.delta_max_rad,
             "outer_decimation": float(int(round(cfg.outer_period_s / cfg.loop_period_s))),
             "adaptation": 1.0 if controller == "critic" else 0.0,
             "speed_mps": speed_mps if comp != "none" else 0.0,
-            "imu_height_m": imu_height_m if comp == "full" else 0.0}
+            "imu_height_m": imu_height_m if comp == "full" else 0.0,
+            "controller_form": float(CONTROLLER_FORMS.index(form))}
 
 
 def _mode_command(sc: Scenario) -> dict:

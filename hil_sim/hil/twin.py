@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import Optional
 
+from ..control.fuzzy import CONTROLLER_FORMS
 from ..loop import DEG, ControllerConfig
 from ..sensors import QuadratureEncoder
 from .interface import MOTOR_TOP, TickReply, host_protocol
@@ -66,12 +67,14 @@ class TwinHil:
         return ControllerConfig(loop_period_s=1.0 / self.rate,
                                 outer_period_s=p["outer_decimation"] / self.rate, k1=p["critic_k1"],
                                 k2=p["critic_k2"], eta=p["eta"], delta_max_rad=p["delta_max"], pid_kp=p["pid_kp"],
-                                pid_ki=p["pid_ki"], pid_kd=p["pid_kd"], consequents=self.table)
+                                pid_ki=p["pid_ki"], pid_kd=p["pid_kd"], consequents=self.table,
+                                controller_form=CONTROLLER_FORMS[int(p["controller_form"])])
 
     def _new_twin(self):
         from ..loop import FirmwareTwin, make_outer_controller
         cfg = self._config()
-        outer = make_outer_controller("critic" if self.params["adaptation"] else "fis", cfg)
+        outer = make_outer_controller("critic" if self.params["adaptation"] else "fis", cfg,
+                                      speed_mps=self.params["speed_mps"])
         self.twin = FirmwareTwin(cfg, outer, QuadratureEncoder().counts_per_rad,
                                  speed_mps=self.params["speed_mps"], imu_height_m=self.params["imu_height_m"])
 

@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0xCFEF54E1UL
+#define PROTO_SCHEMA_HASH 0xAB441D50UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_MAX_TELEMETRY_HZ 500  // loop_rate_hz / telemetry_divider refused above it
@@ -1118,7 +1118,7 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_STEER_COUNTS_PER_REV 28  // int, counts: steering encoder counts per steering revolution (200 ppr x4, no gearing); at least 202: the core's encoder scale 2 pi / counts is Q36 and saturates below
 #define PROTO_PARAM_SPEED_MPS 29  // float, m/s: forward speed for the accelerometer-roll compensation (v psi'); 0 with imu_height_m 0: plain atan2
 #define PROTO_PARAM_IMU_HEIGHT_M 30  // float, m: IMU height above the ground for the compensation's roll-acceleration term (h phi'')
-#define PROTO_PARAM_RESERVED_31 31  // int, 1: reserved (issue 12)
+#define PROTO_PARAM_CONTROLLER_FORM 31  // int, 1: 0: the paper's controller exactly; 1: our low-speed extension (below 10 km/h, by speed_mps: steering angle fed back, consequent inputs scheduled, de from the gyro, a0 not tuned; docs/controllers.md section 9), the paper's from 10 km/h
 #define PROTO_PARAM_RESERVED_32 32  // int, 1: reserved (issue 12)
 #define PROTO_PARAM_RESERVED_33 33  // int, 1: reserved (issue 12)
 #define PROTO_PARAM_IMU_ADDRESS 34  // int, 1: MPU6050 7-bit I2C address: 104 = 0x68 (AD0 low), 105 = 0x69 (AD0 high)
@@ -1167,7 +1167,7 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {800.0f, 202.0f, 60000.0f, PROTO_PARAM_FLAG_INT},  // 28 steer_counts_per_rev
     {2.778f, 0.0f, 20.0f, PROTO_PARAM_FLAG_LIVE},  // 29 speed_mps
     {0.4f, 0.0f, 2.0f, 0},  // 30 imu_height_m
-    {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 31 reserved_31
+    {1.0f, 0.0f, 1.0f, PROTO_PARAM_FLAG_INT},  // 31 controller_form
     {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 32 reserved_32
     {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 33 reserved_33
     {104.0f, 104.0f, 105.0f, PROTO_PARAM_FLAG_INT},  // 34 imu_address
