@@ -227,9 +227,7 @@ class FixedFuzzy(_Obj):
         """(active, k_delta, g_e, g_de, T pi/180) in force, as floats."""
         out = (ctypes.c_int32 * 5)()
         self.lib.fxc_fuzzy_schedule(self.ptr, out)
-        w, shift = out[4] & 0xFFFF, out[4] >> 16
-        return (bool(out[0]), from_q(out[1], "K"), from_q(out[2], "K"), from_q(out[3], "K"),
-                w / float(1 << (22 + shift)))
+        return (bool(out[0]), from_q(out[1], "K"), from_q(out[2], "K"), from_q(out[3], "K"), out[4] / float(1 << 30))
 
     def step(self, phi_ref_rad, phi_rad, roll_rate_rad_s=None, delta_rad=None):
         """One outer tick. The loops pass the roll rate (rad/s) and steering angle (rad) as they do to the

@@ -57,7 +57,7 @@ int32_t fxc_fuzzy_set_outer_period(void* f, int32_t dt_us, int32_t decimation) {
 }
 void fxc_fuzzy_schedule(const void* fv, int32_t o[5]) {
     const FuzzyQ* f = (const FuzzyQ*)fv;
-    o[0] = f->ext; o[1] = f->k_delta; o[2] = f->g_e; o[3] = f->g_de; o[4] = (int32_t)f->kT_w | ((int32_t)f->kT_shift << 16);
+    o[0] = f->ext; o[1] = f->k_delta; o[2] = f->g_e; o[3] = f->g_de; o[4] = f->kT;
 }
 void fxc_fuzzy_consequents(const void* fv, int32_t o[27]) {
     const FuzzyQ* f = (const FuzzyQ*)fv;

@@ -36,7 +36,7 @@ int32_t fxc_fuzzy_set_a_max(void* f, double a_max);
 int32_t fxc_fuzzy_set_consequent(void* f, int32_t j, int32_t m, double value);
 int32_t fxc_fuzzy_step(void* f, int32_t phi_ref, int32_t phi);
 // the low-speed extension: a tick with the roll rate (FXQ_DEG) and steering angle (FXQ_RAD); form, speed, T;
-// the schedule in force: ext, k_delta, g_e, g_de (FXQ_K), the gyro de's factor w | shift << 16 (w / 2^(22 + shift))
+// the schedule in force: ext, k_delta, g_e, g_de (FXQ_K), the gyro de's factor T pi/180 2^30
 int32_t fxc_fuzzy_step_ext(void* f, int32_t phi_ref, int32_t phi, int32_t rate, int32_t steer);
 int32_t fxc_fuzzy_set_form(void* f, int32_t form);
 int32_t fxc_fuzzy_set_speed(void* f, double v_mps);

@@ -16,13 +16,10 @@
 #define FX_PROGMEM PROGMEM
 #define FX_READ_U16(p) pgm_read_word(p)
 #define FX_READ_I32(p) ((int32_t)pgm_read_dword(p))
-#define FX_MEMCPY_FLASH(d, s, n) memcpy_P((d), (s), (n))
 #else
-#include <string.h>
 #define FX_READ_I32(p) (*(p))
 #define FX_PROGMEM
 #define FX_READ_U16(p) (*(p))
-#define FX_MEMCPY_FLASH(d, s, n) memcpy((d), (s), (n))
 #endif
 
 // Q formats (number of fraction bits) per quantity.

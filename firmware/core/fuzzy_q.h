@@ -93,8 +93,7 @@ public:
     uint8_t form;                   // FX_FORM_*
     bool ext;                       // its schedule is in force: form lowspeed below the last knot
     int32_t k_delta, g_e, g_de;     // the schedule at the set speed, FXQ_K
-    uint16_t kT_w;                  // the gyro de's factor T pi/180 2^(22 + kT_shift) (set_outer_period)
-    uint8_t kT_shift;
+    int32_t kT;                     // the gyro de's factor T pi/180 2^30 (set_outer_period)
     int32_t phi_ref_prev;           // FXQ_RAD
     int32_t rate_in;                // this tick's roll rate (FXQ_DEG)
     int32_t steer_in;               // this tick's steering angle, k_delta times it from slice 7 (FXQ_RAD)

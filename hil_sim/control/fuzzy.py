@@ -73,14 +73,15 @@ class ScheduleKnot:
     de_gain: float
 
 
-# Knots of the schedule, measured on the bench model (DC motor, MPU6050 + Kalman, held start): at each
+# Knots of the schedule (every 1 km/h: the firmware stores them so, in Q12: every value a multiple of 1/4096),
+# measured on the bench model (DC motor, MPU6050 + Kalman, held start): at each
 # speed the gains that balance from the largest start against the recoverable envelope with a quiet motor
 # at rest (docs/controllers.md, section 9, "The schedule"). Linear in speed between knots, the end knots'
 # values outside. The last knot is the paper's controller: at and above LOWSPEED_PAPER_FROM_KMH the
 # extension changes nothing.
 LOWSPEED_SCHEDULE = (
     #            km/h  k_delta  g_e    g_de       kp (rad/rad)  kd (s)  = 2 g_e, 0.08 g_de
-    ScheduleKnot(3.0, 1.2, 2.5, 8.125),    # 5.0         0.65
+    ScheduleKnot(3.0, 1.25, 2.5, 8.125),   # 5.0         0.65
     ScheduleKnot(4.0, 1.0, 2.0, 10.0),     # 4.0         0.8
     ScheduleKnot(5.0, 1.0, 1.25, 10.0),    # 2.5         0.8
     ScheduleKnot(6.0, 1.0, 1.0, 10.0),     # 2.0         0.8

@@ -142,13 +142,12 @@ def test_schedule_matches_reference(fxlib, kmh):
 
 
 def test_gyro_de_factor(fxlib):
-    # de's gyro part: T pi/180 from the loop period and the decimation, within 5e-5 of the exact factor
+    # de's gyro part: T pi/180 from the loop period and the decimation, within 1e-5 of the exact factor
     f = fc.FixedFuzzy(True, lib=fxlib)
-    for dt_us, dec in ((1000, 10), (2000, 5), (500, 7), (4000, 25), (65535, 100)):
+    for dt_us, dec in ((1000, 10), (2000, 5), (500, 7), (1000, 1), (4000, 25), (65535, 100)):
         f.set_outer_period(dt_us, dec)
         exact = dt_us * dec * 1e-6 * math.pi / 180
-        got = f.schedule[4]
-        assert got == pytest.approx(min(exact, 0xFFFF / 2 ** 22), rel=5e-5), (dt_us, dec)
+        assert f.schedule[4] == pytest.approx(exact, rel=1e-5), (dt_us, dec)
 
 
 def _run_lowspeed(critic, kmh, fxlib, n=600, seed=1):

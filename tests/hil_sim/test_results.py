@@ -121,7 +121,9 @@ def test_bench_cases_fall_with_the_uncompensated_accelerometer(case):
 # -K00/K01 * phi (roll stiffness K1 + v^2 K2), and kp = 2 is above that ratio at 10 km/h (1.16) but far
 # below it at 5 km/h (8.55 with +20 % mass, 8.14 without), so the loop has negative roll stiffness there.
 def _motor(sc, ctrl, **params):
+    """The paper's controller in motor mode (our low-speed extension, the motor-mode default, is below)."""
     from hil_sim.hil import motor_scenario
+    params = {"controller_form": "paper", **params}
     return run_scenario(motor_scenario(replace(sc, controller_params={**sc.controller_params, **params})), ctrl)
 
 
