@@ -173,3 +173,79 @@ def test_a_table_with_enough_gain_needs_more_torque_than_the_bench_motor_in_case
     sc = replace(BUILTIN["case3"], duration_s=4.0)
     assert not _motor(sc, "fis", consequents=DEFAULT_CONSEQUENTS).metrics.balanced
     assert _motor(sc, "fis", consequents=DEFAULT_CONSEQUENTS, supply_V=36.0).metrics.balanced
+
+
+# --- Our low-speed extension (hil_sim/control/fuzzy.py form "lowspeed", the motor-mode default) -----------------
+# The recoverable envelope's optimum (docs/envelope.md, `bikectl envelope`: 24 V, 0.6 rad, 35 deg fall limit;
+# pinned by tests/hil_sim/test_envelope.py) at the points checked here.
+ENVELOPE_DEG = {(3, 1.0): 7.13, (5, 1.2): 12.83, (6, 1.0): 17.71, (7, 1.2): 20.42, (9, 1.0): 31.83}
+STEER_TOL_DEG = 1.0  # the steer may pass delta_max by this much (the PID's overshoot); reported beside every figure
+
+
+def _ours(sc, ctrl, **params):
+    from hil_sim.hil import motor_scenario
+    params = {"controller_form": "lowspeed", **params}
+    return run_scenario(motor_scenario(replace(sc, controller_params={**sc.controller_params, **params})), ctrl)
+
+
+def _start(kmh, mass, phi0_deg, duration_s=6.0):
+    return replace(BUILTIN["bench1"], name="lowspeed", speed_kmh=float(kmh), mass_scale=mass, phi0_deg=phi0_deg,
+                   duration_s=duration_s)
+
+
+def _upright(r, band_deg=2.0):
+    """Balanced, ended within band_deg over the last second, and the steer within delta_max + STEER_TOL_DEG."""
+    t, phi = r.trajectory["t_s"], r.trajectory["phi_deg"]
+    steer_ok = max(abs(r.trajectory["delta_deg"])) <= 34.38 + STEER_TOL_DEG
+    return r.metrics.balanced and max(abs(phi[t >= t[-1] - 1.0])) < band_deg and steer_ok
+
+
+def test_ours_is_the_paper_controller_at_the_bench_cases():
+    # bench 1 and 2 run at 10 km/h, the schedule's last knot: the motor-mode default (ours) is the paper's
+    # controller there, the same figures bit for bit (so nothing of the bench cases changes)
+    for case in ("bench1", "bench2"):
+        for ctrl in ("critic", "fis"):
+            a = run_scenario(BUILTIN[case], ctrl)
+            b = run_scenario(replace(BUILTIN[case], controller_params={"controller_form": "paper"}), ctrl)
+            assert a.config.controller_form == "lowspeed"
+            assert (a.trajectory["phi_deg"] == b.trajectory["phi_deg"]).all()
+
+
+@pytest.mark.parametrize("kmh, mass", sorted(ENVELOPE_DEG))
+@pytest.mark.parametrize("ctrl", ["critic", "fis"])
+def test_ours_balances_from_90_percent_of_the_envelope(kmh, mass, ctrl):
+    # the target is 80 % (aim 90 %) of the envelope's optimum, capped at the arming limit (25 deg)
+    phi0 = min(0.9 * ENVELOPE_DEG[(kmh, mass)], 25.0)
+    assert _upright(_ours(_start(kmh, mass, -phi0), ctrl)), (kmh, mass, phi0)
+
+
+def test_the_paper_controller_falls_where_ours_balances():
+    # the issue's symptom: 6 km/h from a 5 deg start; the paper's controller falls, ours balances
+    sc = _start(6, 1.0, -5.0)
+    assert not _motor(sc, "critic").metrics.balanced
+    assert _upright(_ours(sc, "critic"))
+
+
+@pytest.mark.parametrize("ctrl", ["critic", "fis"])
+def test_case3_balances_from_the_envelope_we_reach_at_0_6_rad(ctrl):
+    # case 3's speed and mass (5 km/h, x1.2): the envelope allows 12.83 deg at 0.6 rad; ours balances from 12
+    r = _ours(replace(BUILTIN["case3"], phi0_deg=-12.0), ctrl)
+    assert _upright(r)
+
+
+@pytest.mark.parametrize("ctrl", ["critic", "fis"])
+def test_case3_from_15_deg_with_the_steer_limit_the_envelope_needs(ctrl):
+    # -15 deg needs delta_max 0.761 rad (hil_sim.envelope.required_delta_max); ours balances with it (its steer
+    # passes the limit by 2.1 deg: docs/controllers.md, section 9)
+    r = _ours(BUILTIN["case3"], ctrl, delta_max_rad=0.761)
+    t, phi = r.trajectory["t_s"], r.trajectory["phi_deg"]
+    assert r.metrics.balanced and max(abs(phi[t >= t[-1] - 1.0])) < 1.0
+    assert max(abs(r.trajectory["delta_deg"])) < 43.6 + 2.5
+
+
+def test_ours_is_quiet_at_rest():
+    # the motor's duty over the last 2 s of a 5 km/h run from 3 deg: small and rarely saturated (the same law with
+    # de from the difference of two filtered rolls chattered at full duty: docs/controllers.md, section 9)
+    import numpy as np
+    d = _ours(_start(5, 1.0, -3.0), "critic").trajectory["duty"][-1000:]
+    assert np.sqrt(np.mean(d ** 2)) < 0.4 and np.mean(abs(d) > 0.99) < 0.05

@@ -313,3 +313,100 @@ def test_non_finite_input_rejected_without_touching_the_state():
         c.step(float("inf"), 0.0)
     np.testing.assert_array_equal(c.consequents, a)
     assert c.ticks == 1 and c.e == pytest.approx(0.1)
+
+
+# ---------------------------------------------------------------- the low-speed extension (ours, not the paper's)
+from hil_sim.control.fuzzy import (  # noqa: E402
+    BENCH_CONSEQUENTS, CONTROLLER_FORMS, LOWSPEED_PAPER_FROM_KMH, LOWSPEED_SCHEDULE, lowspeed_schedule,
+)
+
+
+def _ticks(n=300, seed=3):
+    """Roll, roll rate, steering angle and reference of a wobbling recovery, one outer tick apart."""
+    rng = np.random.default_rng(seed)
+    phi, rate, delta = math.radians(-10), 0.0, 0.0
+    for k in range(n):
+        rate = 0.9 * rate + 0.3 * rng.standard_normal()
+        phi += 0.01 * rate
+        delta = 0.9 * delta + 0.05 * rng.standard_normal()
+        yield 0.05 * math.sin(0.01 * k), phi, rate, delta
+
+
+def test_forms():
+    assert CONTROLLER_FORMS == ("paper", "lowspeed")
+    assert FixedFIS().form == "paper"  # the paper's controller is the default
+    with pytest.raises(ParameterError, match="form must be one of paper, lowspeed"):
+        FixedFIS(form="fast")
+    with pytest.raises(ParameterError, match="roll_rate_rad_s and delta_rad"):
+        FixedFIS(form="lowspeed", speed_mps=1.0).step(0.0, 0.1)
+
+
+def test_schedule_knots_every_km_h_in_q12_ending_in_the_paper():
+    # the firmware stores them so (firmware/core/gen_schedule.py): every 1 km/h from 3, multiples of 1/4096
+    for i, k in enumerate(LOWSPEED_SCHEDULE):
+        assert k.speed_kmh == 3.0 + i
+        for v in (k.steer_feedback, k.e_gain, k.de_gain):
+            assert v * 4096 == int(v * 4096) and 0 <= v < 16
+    last = LOWSPEED_SCHEDULE[-1]
+    assert (last.speed_kmh, last.steer_feedback, last.e_gain, last.de_gain) == (LOWSPEED_PAPER_FROM_KMH, 0, 1, 1)
+
+
+def test_schedule_interpolates_and_clamps():
+    k3, k4 = LOWSPEED_SCHEDULE[0], LOWSPEED_SCHEDULE[1]
+    assert lowspeed_schedule(2.0 / 3.6) == (k3.steer_feedback, k3.e_gain, k3.de_gain, True)  # below the first
+    mid = lowspeed_schedule(3.5 / 3.6)
+    assert mid[:3] == pytest.approx(((k3.steer_feedback + k4.steer_feedback) / 2, (k3.e_gain + k4.e_gain) / 2,
+                                     (k3.de_gain + k4.de_gain) / 2)) and mid[3]
+    for kmh in (10.0, 12.0, 30.0):
+        assert lowspeed_schedule(kmh / 3.6) == (0.0, 1.0, 1.0, False)
+
+
+def test_lowspeed_from_the_last_knot_is_the_paper_controller_exactly():
+    # at and above 10 km/h the extension changes nothing: the same outputs and consequents bit for bit
+    for cls, kw in ((FixedFIS, {}), (CriticNeuroFuzzy, dict(k1=0.02, k2=0.3, eta=1.0))):
+        paper = cls(consequents=BENCH_CONSEQUENTS, **kw)
+        ours = cls(consequents=BENCH_CONSEQUENTS, form="lowspeed", speed_mps=10 / 3.6, **kw)
+        for phi_ref, phi, rate, delta in _ticks():
+            assert ours.step(phi_ref, phi, rate, delta) == paper.step(phi_ref, phi)
+        assert np.array_equal(ours.consequents, paper.consequents)
+
+
+def test_lowspeed_output_de_and_gains():
+    # delta_ref = k_delta delta + u, u = sum wn (a0 + a1 g_e e + a2 g_de de), de = dphi_ref - T rate
+    k_delta, g_e, g_de, active = lowspeed_schedule(5 / 3.6)
+    assert active
+    f = FixedFIS(consequents=BENCH_CONSEQUENTS, form="lowspeed", speed_mps=5 / 3.6, delta_max_rad=10.0)
+    f.step(0.01, -0.05, 0.0, 0.0)  # the first tick: de = 0
+    assert f.de == 0.0
+    phi_ref, phi, rate, delta = 0.015, -0.04, 0.7, 0.12
+    out = f.step(phi_ref, phi, rate, delta)
+    e = phi_ref - phi
+    assert f.de == pytest.approx((0.015 - 0.01) - 0.01 * rate)  # T = 10 ms
+    u, _ = infer(e, f.de, BENCH_CONSEQUENTS, e_gain=g_e, de_gain=g_de)
+    assert f.u == pytest.approx(u)
+    assert out == pytest.approx(k_delta * delta + u)
+
+
+def test_lowspeed_critic_leaves_a0_and_updates_a1_a2_as_eq_20_24():
+    c = CriticNeuroFuzzy(consequents=BENCH_CONSEQUENTS, k1=0.5, k2=0.5, eta=1.0, form="lowspeed", speed_mps=5 / 3.6)
+    ticks = list(_ticks(40))
+    c.step(*ticks[0])
+    for t in ticks[1:]:
+        a_before, e_prev, de_prev, wn_prev = c.consequents.copy(), c.e, c.de, c.wn.copy()
+        c.step(*t)
+        # unscaled inputs in the gradient (the schedule stands for 1/|dy/du|: docs/controllers.md, section 9)
+        expected = a_before + (-1 * 1.0 * c.r) * np.outer(wn_prev, [0.0, e_prev, de_prev])
+        np.testing.assert_allclose(c.consequents, expected, atol=1e-15)
+    assert np.array_equal(c.consequents[:, 0], np.zeros(9))
+    assert not np.allclose(c.consequents[:, 1:], np.array(BENCH_CONSEQUENTS)[:, 1:])
+
+
+def test_lowspeed_speed_is_validated_and_keeps_the_schedule():
+    f = FixedFIS(form="lowspeed", speed_mps=5 / 3.6)
+    before = f.schedule
+    with pytest.raises(ParameterError):
+        f.speed_mps = -1.0
+    assert f.schedule == before
+    f.speed_mps = 12 / 3.6
+    assert f.schedule == (0.0, 1.0, 1.0, False)
+    assert FixedFIS(form="paper", speed_mps=3 / 3.6).schedule == (0.0, 1.0, 1.0, False)
