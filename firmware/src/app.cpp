@@ -39,22 +39,23 @@ void setup() {
     hal::motor_init();  // first: the H-bridge input is driven low before anything else can fail
     hal::encoder_init();
     hal::serial_begin(PROTO_BAUD);
-    bool from_eeprom = params.load_eeprom();
+    ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
+    // The bench's initial table (hil_sim/control/fuzzy.py BENCH_CONSEQUENTS, docs/controllers.md "Bench
+    // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A, for both controller forms
+    // (the low-speed extension's schedule scales its inputs); a table saved with the parameters (CONSEQUENTS_SET,
+    // PARAM_SAVE: a learned one) replaces it. RESET_ADAPTATION returns here.
+    for (uint8_t j = 0; j < 9; ++j) {
+        ctl.fuzzy.a_init[j][0] = 0;
+        ctl.fuzzy.a_init[j][1] = -8388608L;
+        ctl.fuzzy.a_init[j][2] = -33554432L;
+    }
+    bool from_eeprom = params.load_eeprom(&ctl.fuzzy.a_init[0][0]);
     if (!from_eeprom && params.source != PROTO_PARAM_SOURCE_DEFAULTS_BLANK) safety.raise(PROTO_FAULT_EEPROM_FALLBACK);
     uint8_t cause = hal::reset_cause();
     // a REBOOT's watchdog reset was asked for: shown in VERSION.reset_cause, not a fault
     if ((cause & PROTO_RESET_CAUSE_WATCHDOG) && !(cause & PROTO_RESET_CAUSE_REQUESTED))
         safety.raise(PROTO_FAULT_WATCHDOG_RESET);
     if (cause & PROTO_RESET_CAUSE_BROWN_OUT) safety.raise(PROTO_FAULT_BROWNOUT_RESET);
-    ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
-    // The bench's initial table (hil_sim/control/fuzzy.py BENCH_CONSEQUENTS, docs/controllers.md "Bench
-    // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A, for both controller forms
-    // (the low-speed extension's schedule scales its inputs). RESET_ADAPTATION returns here.
-    for (uint8_t j = 0; j < 9; ++j) {
-        ctl.fuzzy.a_init[j][0] = 0;
-        ctl.fuzzy.a_init[j][1] = -8388608L;
-        ctl.fuzzy.a_init[j][2] = -33554432L;
-    }
     ctl.fuzzy.reset();
     if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(500);
     settings::apply_all();

@@ -39,7 +39,7 @@ void on_msg(const ProtoMsg* m, void*) {
     case PROTO_ID_PARAM_SAVE:
         if (app::safety.armed) { link_tx::error(m, PROTO_ERROR_BAD_STATE, 0); break; }
         motor::stop();
-        if (params.save_eeprom()) {
+        if (params.save_eeprom(&app::ctl.fuzzy.a_init[0][0])) {
             params.source = PROTO_PARAM_SOURCE_EEPROM;
             link_tx::ack(m);
         } else {
@@ -57,6 +57,13 @@ void on_msg(const ProtoMsg* m, void*) {
         else if (m->u.consequents_get.group < 3) { dump_cons = m->u.consequents_get.group; dump_cons_end = dump_cons + 1; }
         else link_tx::error(m, PROTO_ERROR_BAD_ARGUMENT, 0);
         break;
+    case PROTO_ID_CONSEQUENTS_SET: {
+        uint8_t detail = 0;
+        uint8_t err = settings::set_consequents(m->u.consequents_set.group, m->u.consequents_set.a, &detail);
+        if (err) link_tx::error(m, err, detail);
+        else link_tx::ack(m);
+        break;
+    }
     case PROTO_ID_COMMAND:
         commands::handle(m);
         break;

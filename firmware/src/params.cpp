@@ -10,19 +10,23 @@ struct Header {
     uint32_t schema_hash;
 };
 const uint16_t IMAGE_VALUES = sizeof(Header);
-const uint16_t IMAGE_CRC = sizeof(Header) + 4 * PROTO_PARAM_COUNT;
+const uint16_t IMAGE_TABLE = sizeof(Header) + 4 * PROTO_PARAM_COUNT;
+const uint16_t IMAGE_CRC = IMAGE_TABLE + 4 * PARAMS_TABLE_WORDS;
+const int32_t TABLE_LIMIT = 500L << 22;  // FuzzyQ::set_consequent's +-500 in FXQ_A
 }  // namespace
 
 void Params::load_defaults() {
     for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = proto_param_default(i);
 }
 
-static uint16_t image_crc(const Header& h, const float* vals) {
+static uint16_t image_crc(const Header& h, const float* vals, const int32_t* table) {
     uint16_t crc = proto_crc16((const uint8_t*)&h, sizeof h, PROTO_CRC_INIT);
-    return proto_crc16((const uint8_t*)vals, 4 * PROTO_PARAM_COUNT, crc);
+    crc = proto_crc16((const uint8_t*)vals, 4 * PROTO_PARAM_COUNT, crc);
+    return proto_crc16((const uint8_t*)table, 4 * PARAMS_TABLE_WORDS, crc);
 }
 
-bool Params::load_eeprom() {
+
+bool Params::load_eeprom(int32_t table[PARAMS_TABLE_WORDS]) {
     Header h;
     hal::eeprom_read(PARAMS_EEPROM_ADDR, &h, sizeof h);
     load_defaults();
@@ -37,34 +41,41 @@ bool Params::load_eeprom() {
         return false;
     }
     float img[PROTO_PARAM_COUNT];
+    int32_t tab[PARAMS_TABLE_WORDS];  // at boot only: the stack is shallow there
     uint16_t crc;
     hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_VALUES, img, sizeof img);
+    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_TABLE, tab, sizeof tab);
     hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_CRC, &crc, sizeof crc);
-    if (crc != image_crc(h, img)) {
+    if (crc != image_crc(h, img, tab)) {
         source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
         return false;
     }
-    // A good CRC over a value the schema refuses (written by a buggy build) is corrupt too: all or nothing.
-    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) {
-        if (proto_param_check(i, img[i], false)) {
+    // A good CRC over a value the schema or the core refuses (written by a buggy build) is corrupt too: all or
+    // nothing.
+    for (uint8_t i = 0; i < PROTO_PARAM_COUNT + PARAMS_TABLE_WORDS; i++) {
+        bool bad = i < PROTO_PARAM_COUNT ? proto_param_check(i, img[i], false) != 0
+                                         : tab[i - PROTO_PARAM_COUNT] > TABLE_LIMIT || tab[i - PROTO_PARAM_COUNT] < -TABLE_LIMIT;
+        if (bad) {
             source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
             return false;
         }
     }
     for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = img[i];
+    for (uint8_t i = 0; i < PARAMS_TABLE_WORDS; i++) table[i] = tab[i];
     source = PROTO_PARAM_SOURCE_EEPROM;
     return true;
 }
 
-bool Params::save_eeprom() const {
+bool Params::save_eeprom(const int32_t table[PARAMS_TABLE_WORDS]) const {
     Header h;
     h.magic = PARAMS_MAGIC;
     h.layout = PARAMS_LAYOUT_VERSION;
     h.count = PROTO_PARAM_COUNT;
     h.schema_hash = PROTO_SCHEMA_HASH;
-    uint16_t crc = image_crc(h, v);
+    uint16_t crc = image_crc(h, v, table);
     // CRC last: a power cut mid-write leaves a CRC mismatch, never a half-new image taken as good.
     return hal::eeprom_write(PARAMS_EEPROM_ADDR + IMAGE_VALUES, v, 4 * PROTO_PARAM_COUNT) &&
+           hal::eeprom_write(PARAMS_EEPROM_ADDR + IMAGE_TABLE, table, 4 * PARAMS_TABLE_WORDS) &&
            hal::eeprom_write(PARAMS_EEPROM_ADDR, &h, sizeof h) &&
            hal::eeprom_write(PARAMS_EEPROM_ADDR + IMAGE_CRC, &crc, sizeof crc);
 }

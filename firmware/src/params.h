@@ -1,6 +1,8 @@
 // The firmware's parameters (table, defaults and ranges: proto/protocol_gen.h, from schema.toml) and their
-// EEPROM image: a header (magic, layout version, schema hash, count), every value as float32, CRC-16.
-// A blank, corrupt or other-schema EEPROM falls back to defaults and says why (param_source).
+// EEPROM image: a header (magic, layout version, schema hash, count), every value as float32, the fuzzy
+// controller's initial consequents (27 FXQ_A words: CONSEQUENTS_SET, a learned table), CRC-16 over all.
+// A blank, corrupt or other-schema EEPROM falls back to defaults (and the built-in table) and says why
+// (param_source).
 #ifndef BIKE_PARAMS_H
 #define BIKE_PARAMS_H
 #include <stdint.h>
@@ -8,16 +10,18 @@
 
 #define PARAMS_EEPROM_ADDR 0
 #define PARAMS_MAGIC 0x4B42u       // "BK"
-#define PARAMS_LAYOUT_VERSION 1    // bump when the image layout (not the schema) changes
+#define PARAMS_LAYOUT_VERSION 2    // bump when the image layout (not the schema) changes (2: the consequents)
+#define PARAMS_TABLE_WORDS 27      // the consequents a[9][3] in the image
 
 class Params {
 public:
     // No constructor (static instance, zero-initialized): setup() calls load_eeprom() before any use, which
     // sets every value and source.
     void load_defaults();
-    // Reads the EEPROM image: true and source EEPROM if good; else defaults and source says why.
-    bool load_eeprom();
-    bool save_eeprom() const;      // write + verify
+    // Reads the EEPROM image: true and source EEPROM if good (its consequents into table); else defaults,
+    // table untouched, and source says why.
+    bool load_eeprom(int32_t table[PARAMS_TABLE_WORDS]);
+    bool save_eeprom(const int32_t table[PARAMS_TABLE_WORDS]) const;  // write + verify
     float get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }
     int32_t get_int(uint8_t id) const { return (int32_t)get(id); }
     void put(uint8_t id, float value) { if (id < PROTO_PARAM_COUNT) v[id] = value; }  // caller validated

@@ -100,6 +100,20 @@ uint8_t set(uint8_t id, float v) {
     return err;
 }
 
+uint8_t set_consequents(uint8_t group, const float a[9], uint8_t* detail) {
+    if (app::safety.armed) return PROTO_ERROR_BAD_STATE;
+    if (group > 2) return PROTO_ERROR_BAD_ARGUMENT;
+    for (uint8_t k = 0; k < 9; k++) {
+        float v = a[k];
+        *detail = k;
+        if (v != v || v > 3.4e38f || v < -3.4e38f) return PROTO_ERROR_NOT_FINITE;  // NaN, +-inf
+        if (v > 500.0f || v < -500.0f) return PROTO_ERROR_OUT_OF_RANGE;              // set_consequent's range
+    }
+    for (uint8_t k = 0; k < 9; k++) app::ctl.fuzzy.set_consequent((uint8_t)(3 * group + k / 3), k % 3, a[k]);
+    *detail = 0;
+    return 0;
+}
+
 void apply_all() {
     for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) apply(i);
 }

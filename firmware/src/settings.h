@@ -20,6 +20,9 @@ bool adaptation();  // the `adaptation` parameter; the critic learns only when a
 // value. 0 or the PROTO_ERROR_* to answer.
 uint8_t set(uint8_t id, float v);
 void apply_all();       // every parameter (after load from EEPROM or defaults)
+// CONSEQUENTS_SET: rules 3 group .. 3 group + 2 of the initial (and current) table, disarmed only; every value
+// checked before any is stored. 0 or the PROTO_ERROR_* to answer (detail: the bad value's index 0..8).
+uint8_t set_consequents(uint8_t group, const float a[9], uint8_t* detail);
 void load_defaults();   // PARAM_LOAD_DEFAULTS
 
 int32_t deg_to_rad_q(float deg);  // degrees (a parameter or command) to FXQ_RAD

@@ -80,15 +80,15 @@ class ScheduleKnot:
 # values outside. The last knot is the paper's controller: at and above LOWSPEED_PAPER_FROM_KMH the
 # extension changes nothing.
 LOWSPEED_SCHEDULE = (
-    #            km/h  k_delta  g_e    g_de       kp (rad/rad)  kd (s)  = 2 g_e, 0.08 g_de
-    ScheduleKnot(3.0, 1.25, 2.5, 8.125),   # 5.0         0.65
-    ScheduleKnot(4.0, 1.0, 2.0, 10.0),     # 4.0         0.8
-    ScheduleKnot(5.0, 1.0, 1.25, 10.0),    # 2.5         0.8
-    ScheduleKnot(6.0, 1.0, 1.0, 10.0),     # 2.0         0.8
-    ScheduleKnot(7.0, 1.0, 0.75, 10.0),    # 1.5         0.8
-    ScheduleKnot(8.0, 1.0, 0.5, 10.0),     # 1.0         0.8
-    ScheduleKnot(9.0, 1.0, 0.5, 6.25),     # 1.0         0.5
-    ScheduleKnot(10.0, 0.0, 1.0, 1.0),     # 2.0         0.08: the paper's bench controller
+    #            km/h  k_delta  g_e     g_de       kp (rad/rad)  kd (s)  = 2 g_e, 0.08 g_de
+    ScheduleKnot(3.0, 1.25, 2.25, 5.625),     # 4.5         0.45
+    ScheduleKnot(4.0, 1.0, 1.375, 5.0),       # 2.75        0.4
+    ScheduleKnot(5.0, 1.0, 0.875, 5.0),       # 1.75        0.4
+    ScheduleKnot(6.0, 1.0, 0.6875, 5.0),      # 1.375       0.4
+    ScheduleKnot(7.0, 1.0, 0.5, 5.0),         # 1.0         0.4
+    ScheduleKnot(8.0, 1.0, 0.375, 5.0),       # 0.75        0.4
+    ScheduleKnot(9.0, 1.0, 0.375, 3.125),     # 0.75        0.25
+    ScheduleKnot(10.0, 0.0, 1.0, 1.0),        # 2.0         0.08: the paper's bench controller
 )
 LOWSPEED_PAPER_FROM_KMH = LOWSPEED_SCHEDULE[-1].speed_kmh
 
@@ -276,6 +276,15 @@ class FixedFIS:
         v = self._initial.view()
         v.flags.writeable = False
         return v
+
+    def set_consequent(self, j, m, value):
+        """Initial consequent a_mj of rule j, also applied to the current table (the firmware's
+        FuzzyQ::set_consequent, CONSEQUENTS_SET)."""
+        if not (isinstance(j, int) and 0 <= j < 9 and isinstance(m, int) and 0 <= m < 3):
+            raise ParameterError(f"consequent index must be rule 0..8, coefficient 0..2, got ({j!r}, {m!r})")
+        v = _finite(f"consequent a{m}{j}", value)
+        self._initial[j, m] = v
+        self._a[j, m] = v
 
     @property
     def e(self):

@@ -32,6 +32,19 @@ class TickReply:
     latency_s: Optional[float]   # frame sent -> reply complete (simulated s on the vuno, wall s on a port)
 
 
+def write_consequents(fw, table) -> None:
+    """Set the firmware's initial (and current) consequents through CONSEQUENTS_SET: 9 rules x (a0, a1, a2)."""
+    rows = [list(map(float, r)) for r in table]
+    if len(rows) != 9 or any(len(r) != 3 for r in rows):
+        raise HilError("consequents must be 9 rules of (a0, a1, a2)")
+    for g in range(3):
+        m = fw.request("CONSEQUENTS_SET", reply=("ACK", "ERROR"), group=g,
+                       a=[v for r in rows[3 * g:3 * g + 3] for v in r])
+        if m.name != "ACK":
+            err = host_protocol()[0].enum_name("error", m.code)
+            raise HilError(f"the firmware refused CONSEQUENTS_SET {g}: {err} (value {m.detail} of the group)")
+
+
 def read_consequents(fw):
     """The firmware's current consequents (9 rules x (a0, a1, a2)) through CONSEQUENTS_GET."""
     table = []

@@ -135,11 +135,13 @@ class VunoHil:
     name = "virtual UNO, uno_hil, HIL frames"
     deterministic = True
 
-    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None):
+    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None,
+                 eeprom_file=None):
         """elf: the uno_hil ELF; or flash_file: a flash image the virtual UNO boots (e.g. one avrdude wrote
-        through optiboot)."""
+        through optiboot); eeprom_file: its EEPROM, loaded at start and saved at close (the parameters and a
+        saved table outlive the run: `bikectl learn`)."""
         from ..vuno import VirtualUno
-        self.uno = VirtualUno(elf, flash_file=flash_file)
+        self.uno = VirtualUno(elf, flash_file=flash_file, eeprom_file=eeprom_file)
         self.link = _VunoSerial(self.uno, loop_rate_hz)
         self.period = self.link.period
         self.max_late = max_late_periods

@@ -27,7 +27,7 @@ from ..motor import DCMotor
 from ..plant import Bicycle
 from ..scenario import Scenario
 from ..sensors import MPU6050Model, QuadratureEncoder
-from .interface import HilError, host_protocol
+from .interface import HilError, host_protocol, write_consequents
 from .link import VunoHil, VunoPeripherals
 
 CAL_MAX_TICKS = 1500           # gyro calibration needs 256 still samples; 3 s at 500 Hz is its own timeout
@@ -115,9 +115,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     sc = motor_scenario(sc)
     base = cfg or ControllerConfig()
     base = replace(base, **sc.controller_params) if sc.controller_params else base
-    if base.consequents is not None:
-        raise HilError("the firmware has no parameter for initial consequents: remove 'consequents' from "
-                       "[controller_params] for a HIL run")
+    table = base.consequents  # a scenario's own initial table goes to the firmware by CONSEQUENTS_SET
     cfg = base.resolved("motor")
     bike = scale_mass(get_bike(sc.bike), sc.mass_scale)
     params = firmware_params(cfg, sc.controller,
@@ -141,6 +139,8 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         r = fw.request("PARAM_SET", param_id=SCHEMA.param(name).id, value=float(value))
         if r.name != "PARAM_VALUE":
             raise HilError(f"the firmware refused {name} = {value}: {SCHEMA.enum_name('error', r.code)}")
+    if table is not None:
+        write_consequents(fw, table)
     hil_timeout_ms = int(fw.request("PARAM_GET", param_id=SCHEMA.param("hil_timeout_ms").id).value)
     imu_timeout_ms = int(fw.request("PARAM_GET", param_id=SCHEMA.param("imu_timeout_ms").id).value)
     fall_limit = fw.request("PARAM_GET", param_id=SCHEMA.param("fall_limit_deg").id).value
@@ -165,7 +165,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     r = fw.request("COMMAND", command="RESET_ADAPTATION")
     if r.name != "ACK":
         raise HilError(f"the firmware refused RESET_ADAPTATION: {SCHEMA.enum_name('error', r.code)}")
-    # the firmware's built-in initial table (no parameter sets it): the run's config says which it was
+    # the firmware's initial table (its own, a saved one, or the scenario's): the run's config says which it was
     cfg = replace(cfg, consequents=fw.consequents())
     r = fw.request("COMMAND", command="ARM")
     if r.name != "ACK":

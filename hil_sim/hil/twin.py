@@ -79,9 +79,37 @@ class TwinHil:
                                  speed_mps=self.params["speed_mps"], imu_height_m=self.params["imu_height_m"])
 
     def consequents(self):
+        """The current (adapted) table, as the firmware's CONSEQUENTS_GET; the initial one before a twin runs."""
+        if self.twin is not None:
+            return [list(map(float, r)) for r in self.twin.outer.consequents]
         return [list(r) for r in self.table]
 
+    def _consequents_set(self, group, a):
+        """CONSEQUENTS_SET as the firmware's settings::set_consequents: disarmed, group 0..2, every value
+        finite and within +-500 before any is stored; the initial and the current table."""
+        err = self.schema.enums["error"]
+        if self.armed:
+            return _Reply("ERROR", code=err["BAD_STATE"], detail=0)
+        if not 0 <= group <= 2:
+            return _Reply("ERROR", code=err["BAD_ARGUMENT"], detail=0)
+        for k, v in enumerate(a):
+            if not math.isfinite(v):
+                return _Reply("ERROR", code=err["NOT_FINITE"], detail=k)
+            if abs(v) > 500.0:
+                return _Reply("ERROR", code=err["OUT_OF_RANGE"], detail=k)
+        for k, v in enumerate(a):
+            j, m = 3 * group + k // 3, k % 3
+            self.table[j][m] = float(v)
+            if self.twin is not None:
+                self.twin.outer.set_consequent(j, m, float(v))
+        return _Reply("ACK")
+
     def request(self, name, reply=None, **fields):
+        if name == "CONSEQUENTS_SET":
+            return self._consequents_set(fields["group"], list(fields["a"]))
+        if name == "CONSEQUENTS_GET":
+            g = fields.get("group", 255)
+            return _Reply("CONSEQUENTS", group=g, a=[v for r in self.consequents()[3 * g:3 * g + 3] for v in r])
         if name == "PARAM_SET":
             pname = self.schema.param(fields["param_id"]).name
             self.params[pname] = fields["value"]

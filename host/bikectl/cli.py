@@ -15,7 +15,7 @@ from .errors import BikectlError
 
 # Module name under bikectl.commands for each subcommand, in the order `--help` shows them.
 COMMAND_MODULES = [
-    "demo", "model", "sim", "envelope", "sweep", "bench", "vuno", "hil", "vbike",
+    "demo", "model", "sim", "envelope", "sweep", "bench", "vuno", "hil", "learn", "vbike",
     "ports", "flash", "bringup", "monitor", "export", "replay", "report", "params",
 ]
 

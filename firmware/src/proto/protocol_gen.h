@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0xAB441D50UL
+#define PROTO_SCHEMA_HASH 0x139FB2D8UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_MAX_TELEMETRY_HZ 500  // loop_rate_hz / telemetry_divider refused above it
@@ -242,6 +242,12 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_TO_FW_MOTOR_TEST_RESULT 0
 #define PROTO_RX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_MOTOR_TEST_RESULT)   // firmware decodes it
 #define PROTO_TX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_MOTOR_TEST_RESULT)  // firmware encodes it
+#define PROTO_ID_CONSEQUENTS_SET 18
+#define PROTO_LEN_CONSEQUENTS_SET 37
+#define PROTO_CRC_EXTRA_CONSEQUENTS_SET 45
+#define PROTO_TO_FW_CONSEQUENTS_SET 1
+#define PROTO_RX_CONSEQUENTS_SET (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_CONSEQUENTS_SET)   // firmware decodes it
+#define PROTO_TX_CONSEQUENTS_SET (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_CONSEQUENTS_SET)  // firmware encodes it
 
 // ---- scaled fields: physical value = raw * SCALE (unit in the comment)
 #define PROTO_SCALE_TELEMETRY_PHI_DEG 0.01f  // deg per LSB
@@ -741,6 +747,23 @@ static inline void proto_unpack_motor_test_result(ProtoMotorTestResult* m, const
     m->stop = (uint8_t)proto_get_u8(p + 10);
 }
 
+// CONSEQUENTS_SET (to_fw, id 18, 37-byte payload): Sets the initial consequents of rules 3*group .. 3*group+2 (the table RESET_ADAPTATION returns to; the current table too), disarmed only; PARAM_SAVE saves the whole table with the parameters (the same image, version and CRC). All 9 values are checked before any is stored. Reply: ACK or ERROR (BAD_STATE while armed; BAD_ARGUMENT for a group above 2; NOT_FINITE or OUT_OF_RANGE, beyond +-500, with the value's index 0..8 as detail).
+struct ProtoConsequentsSet {
+    uint8_t group;
+    float a[9];  // a0,a1,a2 of rule 3g, then 3g+1, then 3g+2, as CONSEQUENTS
+};
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_consequents_set_is_its_payload[sizeof(ProtoConsequentsSet) == 37 ? 1 : -1];
+#endif
+static inline void proto_pack_consequents_set(const ProtoConsequentsSet* m, uint8_t* p) {
+    proto_put_u8(p + 0, m->group);
+    for (uint8_t i = 0; i < 9; i++) proto_put_f32(p + 1 + 4 * i, m->a[i]);
+}
+static inline void proto_unpack_consequents_set(ProtoConsequentsSet* m, const uint8_t* p) {
+    m->group = (uint8_t)proto_get_u8(p + 0);
+    for (uint8_t i = 0; i < 9; i++) m->a[i] = proto_get_f32(p + 1 + 4 * i);
+}
+
 // One decoded message: id, seq and the typed body (u.<lower-case name>).
 struct ProtoMsg {
     uint8_t id;
@@ -767,12 +790,13 @@ struct ProtoMsg {
         ProtoSensorRaw sensor_raw;
         ProtoMotorTest motor_test;
         ProtoMotorTestResult motor_test_result;
+        ProtoConsequentsSet consequents_set;
     } u;
 };
 
 // largest RX frame of the firmware's side / of all messages: decoded (id+seq+payload+crc), encoded (no 0x00)
-#define PROTO_RX_MAX_DECODED_FW 27
-#define PROTO_RX_MAX_ENCODED_FW 28
+#define PROTO_RX_MAX_DECODED_FW 41
+#define PROTO_RX_MAX_ENCODED_FW 42
 #define PROTO_RX_MAX_DECODED_ALL 41
 #define PROTO_RX_MAX_ENCODED_ALL 42
 #if PROTO_ALL_DIRECTIONS
@@ -862,6 +886,9 @@ static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #if PROTO_RX_MOTOR_TEST_RESULT
     case 23: *len = 11; *crc_extra = 170; return true;
 #endif
+#if PROTO_RX_CONSEQUENTS_SET
+    case 18: *len = 37; *crc_extra = 45; return true;
+#endif
     default: *len = 0; *crc_extra = 0; return false;
     }
 }
@@ -929,6 +956,9 @@ static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
 #endif
 #if PROTO_TX_MOTOR_TEST_RESULT
     case 23: *len = 11; *crc_extra = 170; return true;
+#endif
+#if PROTO_TX_CONSEQUENTS_SET
+    case 18: *len = 37; *crc_extra = 45; return true;
 #endif
     default: *len = 0; *crc_extra = 0; return false;
     }
@@ -1004,6 +1034,9 @@ static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #if PROTO_RX_MOTOR_TEST_RESULT
     case 23: proto_unpack_motor_test_result(&m->u.motor_test_result, payload); return true;
 #endif
+#if PROTO_RX_CONSEQUENTS_SET
+    case 18: proto_unpack_consequents_set(&m->u.consequents_set, payload); return true;
+#endif
     default: return false;
     }
 #endif
@@ -1078,6 +1111,9 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #endif
 #if PROTO_TX_MOTOR_TEST_RESULT
     case 23: proto_pack_motor_test_result((const ProtoMotorTestResult*)msg, payload); return true;
+#endif
+#if PROTO_TX_CONSEQUENTS_SET
+    case 18: proto_pack_consequents_set((const ProtoConsequentsSet*)msg, payload); return true;
 #endif
     default: (void)msg; (void)payload; return false;
     }
