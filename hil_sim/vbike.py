@@ -55,6 +55,7 @@ STEP_S = 0.001                 # physics step: 16,000 AVR cycles, one lockstep r
 STEP_CYCLES = int(round(STEP_S * F_CPU))
 POLL_EVERY = 10                # steps between looks at the control socket (10 ms)
 CSV_EVERY = 10                 # steps between rows of the true-state CSV (100 Hz, the telemetry's rate at 500 Hz)
+STDERR_EVERY = 500             # steps between looks at the virtual UNO's messages (its baud-rate warning...)
 CSV_COLUMNS = ("t_s", "state", "ride_s", "phi_deg", "delta_deg", "phi_dot_dps", "speed_kmh", "roll_torque_Nm",
                "duty", "firmware_armed")
 MAX_SPEED_KMH = 40.0           # the plant is linear: far beyond the bench's speeds it means little
@@ -225,6 +226,7 @@ class VirtualBike:
         self._mpu_fault = "none"
         self._arm_edges_seen = 0
         self._stop = False
+        self._stderr_seen = 0
         self._csv = None
         if csv is not None:
             try:
@@ -490,6 +492,16 @@ class VirtualBike:
             self.step()
             if server is not None and self.stats.steps % POLL_EVERY == 0:
                 server.poll()
+            if self.stats.steps % STDERR_EVERY == 0:
+                self.pass_on_uno_messages()
+
+    def pass_on_uno_messages(self) -> None:
+        """What the virtual UNO said since the last look (a client at the wrong baud rate ...) to on_event."""
+        text = self.uno.stderr
+        new, self._stderr_seen = text[self._stderr_seen:], len(text)
+        for line in new.splitlines():
+            if line.strip():
+                self._event(line.strip().removeprefix("vuno: "))
 
     def summary(self) -> str:
         """Bike time against wall time and the CPU both processes took (after close(): the virtual UNO's CPU

@@ -455,3 +455,14 @@ def test_with_the_motor_leads_swapped_the_vbike_falls(tmp_path, vbike):
     assert st["falls"] == 1 and st["state"] == "fallen"
     seg, = armed_stretches(log)
     assert seg["faults"] & SCHEMA.enums["fault"]["FALL"]
+
+
+def test_a_client_at_the_wrong_baud_rate_is_told(tmp_path, vbike):
+    """The UNO's baud check as the vuno makes it (the client's termios against UBRR0), passed on by the vbike."""
+    import serial
+    bike = vbike()
+    with serial.Serial(str(bike.pty), 115200, timeout=0.1):
+        t0 = bike.status()["t_s"]
+        bike.wait(lambda s: s["t_s"] > t0 + 1.5, what="1.5 s of bike time with the port open at 115200")
+    err = bike.stop()
+    assert "at 115200 baud but the firmware runs UART0 at 500000 baud" in err, err[-2000:]
