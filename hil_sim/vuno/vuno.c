@@ -319,9 +319,13 @@ static int load_firmware(const char *path, uint16_t *bss_end, int *bss_known)
 #if ELF_SYMBOLS
 	for (uint32_t i = 0; i < elf.symbolcount; i++) {
 		const avr_symbol_t *s = elf.symbol[i];
-		/* Data symbols carry the 0x800000 offset of avr-ld's data segment. */
-		if (!strcmp(s->symbol, "__heap_start") || (!*bss_known && !strcmp(s->symbol, "__bss_end"))) {
-			*bss_end = (uint16_t)(s->addr & 0xffff);
+		/* Data symbols carry the 0x800000 offset of avr-ld's data segment. The end of static RAM is the
+		 * highest of these: .noinit (the firmware's watchdog marker) lies after __bss_end, and a program
+		 * without malloc has no __heap_start. */
+		if (!strcmp(s->symbol, "__heap_start") || !strcmp(s->symbol, "_end") || !strcmp(s->symbol, "__bss_end")) {
+			uint16_t a = (uint16_t)(s->addr & 0xffff);
+			if (!*bss_known || a > *bss_end)
+				*bss_end = a;
 			*bss_known = 1;
 		}
 	}
@@ -420,7 +424,9 @@ static void run_until(uint64_t target)
 		}
 		while (total_cycles() < end) {
 			uint64_t before = avr->cycle;
+			avr_flashaddr_t pc = avr->pc;
 			int st = avr_run(avr);
+			profiler_track_sp(&prof, pc);   /* the stack's low-water mark, after every instruction */
 			if (avr->cycle < before) /* the watchdog reset the core (and its cycle counter) */
 				cycle_base += before;
 			if (st == cpu_Done) {
@@ -821,7 +827,8 @@ static void usage(FILE *f)
 		"  --flash-file F       load flash from F at start (if it exists), save it at exit and on change\n"
 		"  --eeprom-file F      the same for the 1 KiB EEPROM\n"
 		"  --lockstep           time advances only by `run N` commands on stdin (see docs/vuno.md)\n"
-		"  --control            free-running, but stdin commands (imu, enc, motor, profile...) are served\n"
+		"  --control            free-running, but stdin commands (imu, enc, motor, profile...) are served;\n"
+		"                       the end of stdin ends the run (as in --lockstep)\n"
 		"  --realtime           pace simulated time to the wall clock (always on while in the bootloader)\n"
 		"  --max-cycles N, --max-seconds S   simulated-time limit (exit 3)\n"
 		"  --wall-timeout S     wall-clock limit (exit 4)\n"
@@ -991,6 +998,8 @@ int main(int argc, char **argv)
 			run_until(total_cycles() + 16000);
 			if (opt_control && !stdin_eof)
 				read_commands(0);
+			if (opt_control && stdin_eof) /* whoever held our stdin is gone: do not run on, orphaned */
+				set_exit(EXIT_OK, "end of commands");
 		}
 	}
 
