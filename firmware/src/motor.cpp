@@ -16,21 +16,20 @@ const uint16_t TEST_MAX_MS = 1000;
 struct Test {
     bool active;
     uint16_t duty, duration_ms, t0;   // duty: the cap; t0: millis() (low 16 bits) at the start
-    int32_t start, last;              // encoder counts (after encoder_reverse)
+    int32_t start;                    // encoder count (after encoder_reverse) at the start
 } test;
 
-void test_end(uint8_t why) {
+__attribute__((noinline)) void test_end(uint8_t why) {  // its frame off the callers' (the stack)
     if (!test.active) return;
     test.active = false;
     hal::motor_off();
-    ProtoMotorTestResult r = {test.start, test.last, (uint16_t)((uint16_t)tick::time_ms() - test.t0), why};
+    ProtoMotorTestResult r = {test.start, tick::encoder(), (uint16_t)((uint16_t)tick::time_ms() - test.t0), why};
     link_tx::send(PROTO_ID_MOTOR_TEST_RESULT, &r);
 }
 
 // One tick of the test: how far the fork has gone (further than a few degrees: a motor that runs away) and
 // how long it ran. True while it goes on.
 bool test_tick(int32_t enc) {
-    test.last = enc;
     int32_t moved = enc - test.start;
     if (moved < 0) moved = -moved;
     if (moved >= settings::values().test_max_counts) test_end(PROTO_MOTOR_TEST_STOP_MOVED);
@@ -65,7 +64,7 @@ uint8_t test_start(const ProtoMotorTest& t) {
     test.duty = t.duty;
     test.duration_ms = t.duration_ms;
     test.t0 = (uint16_t)tick::time_ms();
-    test.start = test.last = tick::encoder();
+    test.start = tick::encoder();
     app::ctl.pid.reset();  // as ARM: no history from the time the motor was off
     test.active = true;
     return 0;
@@ -74,7 +73,7 @@ uint8_t test_start(const ProtoMotorTest& t) {
 
 // Duty from the PID output (FXQ_OUT, -1..1 of full duty): limit, slew, then the pins or HIL. A motor test
 // runs the PID disarmed (MANUAL: it holds the commanded steering angle) with its own duty cap.
-__attribute__((noinline)) void drive(bool run, int32_t enc, uint16_t* duty_out, uint8_t* dir_out) {
+void drive(bool run, int32_t enc, uint16_t* duty_out, uint8_t* dir_out) {
     const int32_t out = app::ctl.out;
     uint16_t limit = settings::values().duty_limit;
 #if !BIKE_HIL

@@ -1,4 +1,5 @@
 #include "sensor.h"
+#include <stddef.h>
 #include <string.h>
 #include "app.h"
 #include "hal.h"
@@ -155,17 +156,25 @@ void set_mount(uint8_t quarter_turns, bool upside_down) {
     sel_az = sel_gz = 2 | flip;
 }
 
-void send_raw(int32_t encoder_raw) {
+static_assert(PROTO_IMU_STATE_NO_ANSWER == -mpu6050::ERR_BUS && PROTO_IMU_STATE_UNKNOWN_CHIP == -mpu6050::ERR_WHO_AM_I &&
+              PROTO_IMU_STATE_NOT_CONFIGURED == -mpu6050::ERR_VERIFY, "imu_state is the probe's result negated");
+#if PROTO_WIRE_IS_STRUCT
+static_assert(sizeof(mpu6050::Sample) == 14 && offsetof(ProtoSensorRaw, encoder) == 14, "SENSOR_RAW starts with the burst");
+#endif
+
+__attribute__((noinline)) void send_raw(int32_t encoder_raw) {  // its frame off on_msg's (the stack)
     ProtoSensorRaw r;
+#if PROTO_WIRE_IS_STRUCT
+    memcpy(&r, &raw_sample, sizeof raw_sample);  // accel[3], temp, gyro[3]: the burst's layout (no padding on AVR)
+#else
     for (uint8_t i = 0; i < 3; i++) { r.accel[i] = raw_sample.accel[i]; r.gyro[i] = raw_sample.gyro[i]; }
     r.temp = raw_sample.temp;
+#endif
     r.encoder = encoder_raw;
     r.imu_address = imu.address();
     r.who_am_i = imu.who_am_i();
-    r.imu_state = BIKE_HIL ? PROTO_IMU_STATE_OK
-                  : probe_result == mpu6050::ERR_BUS ? PROTO_IMU_STATE_NO_ANSWER
-                  : probe_result == mpu6050::ERR_WHO_AM_I ? PROTO_IMU_STATE_UNKNOWN_CHIP
-                  : probe_result == mpu6050::ERR_VERIFY ? PROTO_IMU_STATE_NOT_CONFIGURED : PROTO_IMU_STATE_OK;
+    // the enum's values are the driver's results negated (OK 0, ERR_BUS -1, ERR_WHO_AM_I -2, ERR_VERIFY -3)
+    r.imu_state = (uint8_t)-probe_result;
     link_tx::send(PROTO_ID_SENSOR_RAW, &r);
 }
 

@@ -62,10 +62,11 @@ int8_t apply(uint8_t id) {
         sensor::set_mount((uint8_t)((uint16_t)params.get_int(PROTO_PARAM_IMU_YAW_DEG) / 90u),
                           params.get_int(PROTO_PARAM_IMU_UPSIDE_DOWN) != 0);
         return FX_OK;
-    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = v != 0.0f; return FX_OK;
-    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = (uint8_t)v; return FX_OK;   // 0 or 1 (the schema)
+    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = (uint8_t)v; return FX_OK;
     case PROTO_PARAM_MOTOR_TEST_DUTY: v_.test_duty = (uint16_t)v; return FX_OK;
     case PROTO_PARAM_MOTOR_TEST_MAX_COUNTS: v_.test_max_counts = (uint16_t)v; return FX_OK;
+
     default: return FX_OK;
     }
 }

@@ -17,8 +17,7 @@ uint32_t last_tick;   // Timer2's tick count at the last step (HIL: frames pace 
 #endif
 uint32_t tick_ms;     // millis() at the start of the current control step
 uint16_t overrun_count;
-int32_t raw_encoder;  // the last step's count before encoder_reverse (SENSOR_RAW)
-int32_t steer_count;  // and after it (where a motor test starts)
+int32_t steer_count;  // the last step's encoder count, after encoder_reverse (a motor test's start and end)
 
 #if BIKE_HIL
 bool frame_pending;
@@ -51,7 +50,6 @@ bool core_state_invalid(bool fuzzy_done) {
 // counted (encoder_reverse applies here).
 void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us, uint16_t* duty, uint8_t* dir) {
     ControlStep& ctl = app::ctl;
-    raw_encoder = enc;
     if (settings::values().encoder_reverse) enc = -enc;
     steer_count = enc;
     Safety& safety = app::safety;
@@ -102,7 +100,11 @@ void finish(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
     if (late) overrun_count++;
     if (late && safety.armed) {
         safety.tick_overrun(true, settings::values().max_overruns);
-        if (!safety.armed) motor::drive(false, 0, duty, dir);
+        if (!safety.armed) {  // off now (drive(false) does the same; one call site keeps drive inline)
+            motor::stop();
+            *duty = 0;
+            *dir = 0;
+        }
     } else {
         safety.tick_overrun(false, 0);
     }
@@ -110,7 +112,7 @@ void finish(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
 }  // namespace
 
 uint32_t time_ms() { return tick_ms; }
-int32_t encoder_raw() { return raw_encoder; }
+int32_t encoder_raw() { return settings::values().encoder_reverse ? -steer_count : steer_count; }
 int32_t encoder() { return steer_count; }
 uint16_t overruns() { return overrun_count; }
 void resync() {
