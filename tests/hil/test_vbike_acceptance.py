@@ -79,9 +79,9 @@ class Vbike:
             time.sleep(0.05)
         raise AssertionError(f"{what} not reached within {timeout} s: {self.status()}")
 
-    def stop(self) -> str:
+    def stop(self, sig=signal.SIGTERM) -> str:
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+            self.proc.send_signal(sig)
         out, err = self.proc.communicate(timeout=30)
         self.err = err
         assert self.proc.returncode == 0, err[-3000:]
@@ -295,12 +295,15 @@ def test_a_command_line_push_is_a_rejected_roll_disturbance(tmp_path, vbike):
     assert seg["t"][-1] > at + 3.0 and not seg["faults"]
 
 
-def test_sigterm_stops_the_virtual_uno_and_removes_the_sockets(tmp_path, vbike):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_signal_stops_the_virtual_uno_and_removes_the_sockets(tmp_path, vbike, sig):
+    """`bikectl vbike` ends on a signal as on Ctrl-C, a normal stop (exit 0, as `bikectl vuno`): no child left
+    (bikectl.children), the control sockets and the --pty symlink gone, its summary printed."""
     bike = vbike()
     kids = children(bike.proc.pid)
     assert any("vuno" in name for _, name in kids), kids
     sockets = [bike.client.path, Path(str(bike.pty) + ".ctl")]
-    bike.stop()
+    bike.stop(sig)
     assert not any(Path(f"/proc/{pid}").exists() for pid, _ in kids)
     assert not bike.pty.exists() and not any(p.exists() for p in sockets)
     assert "s of bike time in" in bike.err

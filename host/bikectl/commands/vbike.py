@@ -2,7 +2,6 @@
 --pick-up / --set-speed / --status, a request to the vbike that serves --pty (bikectl.vbike_control)."""
 from __future__ import annotations
 
-import signal
 import sys
 
 from ..errors import BikectlError
@@ -75,17 +74,6 @@ def _client(args) -> int:
     return 0
 
 
-class _Stop(BaseException):
-    """SIGTERM / SIGHUP: end like Ctrl-C (the virtual UNO and the sockets are closed on the way out)."""
-
-
-def _on_signal(signum, frame):
-    # once: `timeout` and process-group kills deliver a signal twice; the second must not cut the clean-up
-    for s in (signal.SIGTERM, signal.SIGHUP):
-        signal.signal(s, signal.SIG_IGN)
-    raise _Stop(signal.Signals(signum).name)
-
-
 def _serve(args) -> int:
     from hil_sim.scenario import Scenario, ScenarioError, get_scenario
     from hil_sim.vbike import ControlServer, Mistakes, VbikeError, VbikeStopped, VirtualBike
@@ -104,7 +92,6 @@ def _serve(args) -> int:
                                "(--push / --pick-up / --set-speed / --status talk to it)")
     mistakes = Mistakes(swap_encoder=args.swap_encoder, reverse_motor=args.reverse_motor,
                         imu_yaw_deg=args.imu_yaw_deg, imu_address=args.imu_address, who_am_i=args.who_am_i)
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGHUP)}
     bike = server = None
 
     def say(text):
@@ -123,20 +110,15 @@ def _serve(args) -> int:
             say("the scenario's [controller_params] do not apply: the firmware's parameters are the bike's "
                 "(`bikectl params`)")
         bike.serve(args.duration, server)
-    except (KeyboardInterrupt, _Stop, VbikeStopped):
-        pass      # Ctrl-C, SIGTERM, SIGHUP (which reach the virtual UNO too): the normal end
+    except (KeyboardInterrupt, VbikeStopped):
+        # Ctrl-C, or SIGTERM / SIGHUP (bikectl.children raises them as KeyboardInterrupt, once): the normal end
+        pass
     except (VbikeError, VunoError) as e:
         raise BikectlError(str(e)) from None
     finally:
-        sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not cut the clean-up
-        for s in old:
-            signal.signal(s, signal.SIG_IGN)
         if server is not None:
             server.close()
         if bike is not None:
             bike.close()
             say(bike.summary())
-        for s, h in old.items():
-            signal.signal(s, h)
-        signal.signal(signal.SIGINT, sigint)
     return 0
