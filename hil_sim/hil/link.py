@@ -135,11 +135,13 @@ class VunoHil:
     name = "virtual UNO, uno_hil, HIL frames"
     deterministic = True
 
-    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None):
+    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None, uno=None):
         """elf: the uno_hil ELF; or flash_file: a flash image the virtual UNO boots (e.g. one avrdude wrote
-        through optiboot)."""
+        through optiboot); or uno: a VirtualUno already running it, fresh or power-cycled (not closed by
+        close(): a sweep worker keeps one for many runs)."""
         from ..vuno import VirtualUno
-        self.uno = VirtualUno(elf, flash_file=flash_file)
+        self.own = uno is None
+        self.uno = VirtualUno(elf, flash_file=flash_file) if uno is None else uno
         self.link = _VunoSerial(self.uno, loop_rate_hz)
         self.period = self.link.period
         self.max_late = max_late_periods
@@ -153,7 +155,8 @@ class VunoHil:
         self.unanswered = 0
 
     def close(self):
-        self.uno.close()
+        if self.own:
+            self.uno.close()
 
     def boot(self):
         got = self.link.wait(lambda m: m.name == "VERSION", 200 * self.period)
@@ -261,9 +264,12 @@ class VunoPeripherals:
     name = "virtual UNO, uno (bike build), registers and pins"
     deterministic = True
 
-    def __init__(self, elf, loop_rate_hz: int = 500):
+    def __init__(self, elf=None, loop_rate_hz: int = 500, uno=None):
+        """elf: the bike build's ELF; or uno: a VirtualUno already running it, fresh or power-cycled (not
+        closed by close())."""
         from ..vuno import VirtualUno
-        self.uno = VirtualUno(elf)
+        self.own = uno is None
+        self.uno = VirtualUno(elf) if uno is None else uno
         self.link = _VunoSerial(self.uno, loop_rate_hz)
         self.period = self.link.period
         self.last_counts = (0, 0, 16384, -1500, 0, 0, 0)
@@ -271,7 +277,8 @@ class VunoPeripherals:
         self.ticks = 0
 
     def close(self):
-        self.uno.close()
+        if self.own:
+            self.uno.close()
 
     def boot(self):
         self.uno.set_imu(*self.last_counts)

@@ -106,3 +106,15 @@ void mpu6050_set_sample(mpu6050_t *m, const int16_t v[7])
 {
 	memcpy(m->sample, v, sizeof(m->sample));
 }
+
+void mpu6050_power_on(mpu6050_t *m)
+{
+	/* As mpu6050_init leaves it, on the bus it is attached to: a power cycle of the board. */
+	uint8_t addr = m->addr;
+	avr_irq_t *irq = m->irq;
+	memset(m, 0, sizeof(*m));
+	m->addr = addr;
+	m->irq = irq;
+	m->who_am_i = 0x68;
+	mpu_power_on_reset(m);
+}

@@ -31,4 +31,5 @@ typedef struct mpu6050_t {
 void mpu6050_init(avr_t *avr, mpu6050_t *m, uint8_t addr);
 void mpu6050_attach(avr_t *avr, mpu6050_t *m);
 void mpu6050_set_sample(mpu6050_t *m, const int16_t v[7]);
+void mpu6050_power_on(mpu6050_t *m);   /* state as after mpu6050_init (a board power cycle), IRQs kept */
 #endif

@@ -303,6 +303,12 @@ class VirtualUno:
     def reset(self) -> None:
         self.command("reset")
 
+    def power_cycle(self) -> None:
+        """The board as when this process started: RAM, registers and cycle count zeroed, flash and EEPROM as
+        loaded, the MPU6050 at power-on, the encoder at 0, profile and serial channel cleared; a run after it
+        is the run a fresh VirtualUno gives (a sweep reuses one per worker). Not with flash/EEPROM files."""
+        self.command("power-cycle")
+
     # -- the simulated-time serial channel (docs/vuno.md) ---------------------------------------
     def serial_on(self) -> None:
         """Make the command channel the UNO's serial port: bytes reach the UART at the cycle they are sent

@@ -207,6 +207,41 @@ static void do_reset(void)
 		enc_schedule(16000);
 }
 
+/* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
+static int stop_on_delim;
+static uint64_t delim_mark;
+
+/* ---- power cycle: the board as when this process started (a sweep reuses one vuno for many runs) ---- */
+static uint8_t initial_flash[32768], initial_eeprom[1024];
+
+static void power_cycle(void)
+{
+	/* The encoder back at 0 with its pins low: lowered through their IRQs (simavr filters a raise to the
+	 * level an IRQ already has, so a pin left high would swallow the next rising edge); the interrupts
+	 * this may flag are cleared by the reset below. */
+	enc_pos = enc_target = 0;
+	avr_raise_irq(enc_irq_a, 0);
+	avr_raise_irq(enc_irq_b, 0);
+	memcpy(avr->flash, initial_flash, sizeof(initial_flash));
+	avr_eeprom_desc_t d = { .ee = initial_eeprom, .offset = 0, .size = sizeof(initial_eeprom) };
+	avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &d);
+	memset(avr->data, 0, avr->ramend + 1);       /* registers, I/O and RAM as avr_init leaves them */
+	profiler_paint(&prof, prof.paint_from);        /* and the stack paint, as at start */
+	memset(prof.r, 0, sizeof(prof.r));
+	prof.unmatched_closes = 0;
+	avr->cycle = 0;                                /* before the reset: what it schedules counts from 0 */
+	cycle_base = 0;
+	do_reset();                                    /* everything a reset does for the board's parts */
+	avr->data[MCUSR_DATA] = opt_bootloader ? 1 << EXTRF : 1;   /* as at start: PORF, or EXTRF for optiboot */
+	mpu6050_power_on(&mpu);
+	mpu.who_am_i = opt_who;
+	pty.ch_in_head = pty.ch_in_len = pty.ch_out_len = pty.ch_delims = 0;
+	pty.ch_delim_total = pty.ch_dropped = 0;
+	pty.rx_ready = 1;
+	stop_on_delim = 0;
+	bad_opcodes = 0;
+}
+
 /* ---- persistence ---- */
 static int load_file(const char *path, uint8_t *buf, size_t size)
 {
@@ -392,9 +427,6 @@ static void service(void)
 		set_exit(EXIT_OK, "signal");
 }
 
-/* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
-static int stop_on_delim;
-static uint64_t delim_mark;
 
 /* Run until total cycle `target` (or an exit condition). Services the pty every `chunk` cycles. */
 static void run_until(uint64_t target)
@@ -725,6 +757,13 @@ static void command(char *line)
 	} else if (!strcmp(cmd, "reset")) {
 		do_reset();
 		reply("ok");
+	} else if (!strcmp(cmd, "power-cycle")) {
+		if (opt_flash_file || opt_eeprom_file) {
+			reply("err power-cycle restores the flash and EEPROM of the start: not with --flash-file/--eeprom-file");
+			return;
+		}
+		power_cycle();
+		reply("ok");
 	} else if (!strcmp(cmd, "quit")) {
 		reply("ok");
 		set_exit(EXIT_OK, "quit command");
@@ -892,6 +931,8 @@ int main(int argc, char **argv)
 	}
 	memcpy(saved_flash, avr->flash, sizeof(saved_flash));
 	eeprom_get(saved_eeprom);
+	memcpy(initial_flash, saved_flash, sizeof(initial_flash));
+	memcpy(initial_eeprom, saved_eeprom, sizeof(initial_eeprom));
 
 	mpu6050_init(avr, &mpu, 0x68);
 	mpu.who_am_i = opt_who;
