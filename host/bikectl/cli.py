@@ -14,7 +14,7 @@ from .errors import BikectlError
 
 # Module name under bikectl.commands for each subcommand, in the order `--help` shows them.
 COMMAND_MODULES = [
-    "demo", "model", "sim", "envelope", "sweep", "bench", "vuno", "hil",
+    "demo", "model", "sim", "envelope", "sweep", "sweep_report", "bench", "vuno", "hil",
     "ports", "flash", "monitor", "export", "replay", "report", "params",
 ]
 

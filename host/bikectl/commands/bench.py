@@ -80,6 +80,35 @@ def _hil_args(p):
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
+def _sweep(args):
+    from bikectl.bench_sweep import bench_sweep, format_table
+    from hil_sim.hil import HilError
+    from hil_sim.vuno import VunoError
+
+    from ..errors import BikectlError
+    engines = [e.strip() for e in args.engine.split(",") if e.strip()]
+    if not engines or any(e not in ("pool", "dask") for e in engines):
+        raise BikectlError("--engine: pool, dask or pool,dask")
+    if args.workers < 0 or args.points < 0:
+        raise BikectlError("--workers and --points need N >= 0 (0: the default)")
+    try:
+        res = bench_sweep(hil=args.hil, workers=args.workers, points=args.points, engines=engines,
+                          duration_s=args.duration)
+    except (HilError, VunoError, ValueError) as exc:
+        raise BikectlError(f"bench sweep: {exc}") from None
+    print(json.dumps(res, indent=2) if args.json else format_table(res))
+    return 0
+
+
+def _sweep_args(p):
+    p.add_argument("--hil", action="store_true", help="the firmware in the loop (uno_hil) instead of the reference")
+    p.add_argument("--workers", type=int, default=0, help="N of the second measurement (default: all cores)")
+    p.add_argument("--points", type=int, default=0, help="random points in the batch (default 4 x workers)")
+    p.add_argument("--engine", default="pool", help="pool, dask or pool,dask (default pool)")
+    p.add_argument("--duration", type=float, default=4.0, help="seconds per run (case 1 shortened; default 4)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
 # name -> (help, add_arguments(parser), run(args))
 SUBBENCHES = {
     "cycles": ("cycles per stage of the control step on the simulated ATmega328P, fixed point vs float",
@@ -90,6 +119,8 @@ SUBBENCHES = {
               lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _codec),
     "hil": ("simulated seconds per wall second and per CPU second of a lockstep HIL run: HIL frames (uno_hil) "
             "and --peripherals (uno)", _hil_args, _hil),
+    "sweep": ("runs per hour and simulated seconds per wall second of a sweep on 1 and N workers "
+              "(--hil: firmware in the loop; --engine pool,dask)", _sweep_args, _sweep),
     "monitor": ("frames per second drawn by the live plot (Agg, blitting) with 500 Hz telemetry on 8 channels",
                 _monitor_args, _monitor),
 }
