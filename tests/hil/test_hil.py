@@ -163,7 +163,9 @@ def _check_safe_end(res, kind):
         assert e.fault in sf["faults"], sf
         assert not sf["armed_at_end"] and sf["motor_off_at_end"]
         assert off is not None and off <= sf["fault_onset_tick"] + e.deadline_ticks, sf
-    elif res.metrics.balanced:
+    elif sf["fell_at_tick"] is None:
+        # stayed up (balanced, or upright but not settled back: `balanced` asks that the bike ends within
+        # 10 deg, hil_sim.metrics): nothing to latch, or the motor off if something was
         assert sf["fault_latched"] is False or sf["motor_off_at_end"]
     else:
         # the bike went down: FALL latched and the motor off from the tick the firmware saw it
