@@ -68,9 +68,13 @@ def run_sweep(base: Scenario, points: list, controllers, jobs: int = 0, progress
     skip the runs already in it (by run_key) and return theirs with the new ones. executor: pool (default),
     dask or serial; scheduler: a Dask scheduler address (means dask); jobs: workers (0: all cores)."""
     engines = engines_for(hil, compare_reference)
-    blobs = firmware_blobs(engines, firmware)
+    writer = ResultsWriter(out, resume=resume) if out is not None else None     # a bad --out fails first
+    try:
+        blobs = firmware_blobs(engines, firmware)
+    except BaseException:
+        writer is not None and writer.abandon()
+        raise
     tasks = make_tasks(base, points, controllers, engines, blobs)
-    writer = ResultsWriter(out, resume=resume) if out is not None else None
     done = {}
     if writer is not None and writer.done:
         done = {r["run_key"]: r for r in read_rows(out) if r["run_key"] in {t.key for t in tasks}}
@@ -78,7 +82,7 @@ def run_sweep(base: Scenario, points: list, controllers, jobs: int = 0, progress
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit="run", desc="sweep", smoothing=0.1)
+        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), unit=" runs", desc="sweep", smoothing=0.1)
     rows = dict(done)
     t0 = time.perf_counter()
     try:

@@ -99,6 +99,7 @@ class ResultsWriter:
         if exists and not resume:
             raise ResultsError(f"{self.path} exists: --resume to continue that sweep, or give another --out")
         self.done = {r["run_key"] for r in read_rows(self.path)} if exists else set()
+        self.created = not exists
         if self.fmt == ".csv":
             new = not self.path.is_file() or self.path.stat().st_size == 0
             if not new:
@@ -122,6 +123,12 @@ class ResultsWriter:
         else:
             self._fh.write(json.dumps(out) + "\n")
         self._fh.flush()         # a killed sweep keeps every row written so far
+
+    def abandon(self) -> None:
+        """Close before any row (the sweep could not start): a file this writer created goes again."""
+        self._fh.close()
+        if self.created:
+            Path(self._fh.name).unlink(missing_ok=True)
 
     def close(self) -> None:
         self._fh.close()

@@ -152,6 +152,9 @@ def run_task(task: Task, blob: Optional[FirmwareBlob] = None) -> dict:
     from ..hil import HilError
     from ..vuno import VunoError
     sc = task.scenario()
+    if task.engine != "reference":
+        from ..hil import motor_scenario
+        sc = motor_scenario(sc)      # what the firmware runs (and the reference beside it): motor, MPU6050
     row = {"run_key": task.key, "engine": task.engine, "controller": task.controller,
            **scenario_fields(sc, task.point), "firmware_sha256": task.firmware_sha256}
     why = not_applicable(task)
@@ -169,9 +172,6 @@ def run_task(task: Task, blob: Optional[FirmwareBlob] = None) -> dict:
                       "armed_at_end": bool(s["armed_at_end"]), "late_ticks": st.get("late_ticks")}
         else:
             from ..loop import run_scenario
-            if task.engine == "reference_motor":
-                from ..hil import motor_scenario
-                sc = motor_scenario(sc)
             res = run_scenario(sc)
             safety = dict(EMPTY_SAFETY)
         return {**row, **_metrics_row(res.metrics), **safety, "error": None}

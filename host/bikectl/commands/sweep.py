@@ -94,7 +94,8 @@ def run(args) -> int:
     except (sweep.ResultsError, HilError, VunoError, ValueError) as exc:
         raise BikectlError(str(exc)) from None
     except OSError as exc:      # a Dask scheduler that does not answer, an unwritable --out
-        raise BikectlError(f"sweep: {exc}") from None
+        hint = " (is a Dask scheduler running there? docs/sweep.md)" if args.scheduler else ""
+        raise BikectlError(f"{exc}{hint}") from None
     summ = sweep.summary(rows)
     if args.plot:
         sweep.success_map(rows, args.plot, axes)
