@@ -23,9 +23,9 @@ _blobs: dict = {}        # worker process: sha256 -> FirmwareBlob (pool initiali
 
 
 def _pool_init(blobs):
+    # The worker's virtual UNOs live as long as it does: when it ends, their command pipes close and each
+    # vuno ends at the end of its input (docs/vuno.md), so nothing is left behind.
     _blobs.update({b.sha256: b for b in blobs})
-    import atexit
-    atexit.register(close_worker_unos)
 
 
 def _pool_run(task: Task) -> dict:
