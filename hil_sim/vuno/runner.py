@@ -323,6 +323,12 @@ class VirtualUno:
     def reset(self) -> None:
         self.command("reset")
 
+    def power_cycle(self) -> None:
+        """The board as when this process started: RAM, registers and cycle count zeroed, flash and EEPROM as
+        loaded, the MPU6050 at power-on, the encoder at 0, profile and serial channel cleared; a run after it
+        is the run a fresh VirtualUno gives (a sweep reuses one per worker). Not with flash/EEPROM files."""
+        self.command("power-cycle")
+
     def uart_tap(self, on: bool = True) -> None:
         """Start (or stop) copying the pty's traffic for uart_tapped(); the client keeps the port."""
         self.command("uart tap " + ("on" if on else "off"))
