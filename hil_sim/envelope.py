@@ -466,30 +466,49 @@ def format_table(env: dict) -> str:
 
 
 def plot_envelope(env: dict, path, arm_limit_deg: Optional[float] = None) -> None:
-    """Max recoverable |phi0| against speed: one line per method (optimal, LQR) and mass scale."""
-    from .figures import pyplot
+    """Max recoverable |phi0| against speed, one panel per mass scale: one line per method (optimal, LQR)
+    and, when the rows carry them (hil_sim.controller_limits), one line per controller measured in the
+    reference loop, its firmware-in-the-loop runs as markers (filled: balanced, x: fell), and the target
+    (80 % of the optimum, capped at the arming limit)."""
+    from .figures import STYLE, pyplot
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
     masses = list(dict.fromkeys(r["mass_scale"] for r in env["rows"]))
-    colors = dict(zip(masses, ("k", "tab:purple", "tab:brown", "tab:olive")))
-    for m in masses:
+    fig, axs = plt.subplots(1, len(masses), figsize=(7.5 * len(masses), 5), squeeze=False, sharey=True,
+                            constrained_layout=True)
+    for ax, m in zip(axs[0], masses):
         rs = [r for r in env["rows"] if r["mass_scale"] == m]
         s = [r["speed_kmh"] for r in rs]
-        col = colors.get(m, None)
-        ax.plot(s, [r["max_phi0_deg_optimal"] for r in rs], "-", color=col, lw=2,
-                label=f"envelope (optimal), mass x{m:g}")
+        ax.plot(s, [r["max_phi0_deg_optimal"] for r in rs], "-", color="k", lw=2.2, label="envelope (optimal)")
         if any(r["max_phi0_deg_lqr"] is not None for r in rs):
-            ax.plot(s, [r["max_phi0_deg_lqr"] for r in rs], ":", color=col, lw=1.5,
-                    label=f"LQR with saturation, mass x{m:g}")
-    for level, what in ((arm_limit_deg, "arming limit"), (env["fall_limit_deg"], "fall limit")):
-        if level and level < 60:
-            ax.axhline(level, color="0.5", lw=0.8, ls="--")
-            ax.text(ax.get_xlim()[0], level, f" {what} {level:g} deg", va="bottom", fontsize=8, color="0.4")
-    ax.set_xlabel("speed (km/h)")
-    ax.set_ylabel("largest recoverable |initial roll| (deg)")
-    ax.set_title(f"bike {env['bike']}: {env['supply_V']:g} V motor, steer limit {env['delta_max_rad']:g} rad")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
-    fig.savefig(path, dpi=120)
+            ax.plot(s, [r["max_phi0_deg_lqr"] for r in rs], ":", color="k", lw=1.5, label="LQR with saturation")
+        if any("target_phi0_deg" in r for r in rs):
+            ax.plot(s, [r["target_phi0_deg"] for r in rs], "--", color="tab:green", lw=1.0,
+                    label="target: 80 % of the envelope (capped)")
+        ctrls = env.get("controllers", [])
+        for j, c in enumerate(ctrls):
+            style = STYLE.get(c, {})
+            col = style.get("color")
+            ax.plot(s, [r["controllers"][c]["reference"]["max_phi0_deg"] for r in rs], ls=style.get("ls", "-"),
+                    marker=".", color=col, lw=1.3, label=f"{style.get('label', c)}: reference loop (0: falls from "
+                                                          "every start)")
+            dx = 0.12 * (j - (len(ctrls) - 1) / 2)      # side by side, so that both controllers' markers show
+            runs = [(r["speed_kmh"] + dx, -f["phi0_deg"], f["balanced"]) for r in rs
+                    for f in r["controllers"][c]["firmware"]]
+            ok = [(x, y) for x, y, b in runs if b]
+            bad = [(x, y) for x, y, b in runs if not b]
+            if ok:
+                ax.plot(*zip(*ok), "o", color=col, ms=5, label=f"{c}: firmware in the loop balanced")
+            if bad:
+                ax.plot(*zip(*bad), "x", color=col, ms=6, mew=1.5, label=f"{c}: firmware in the loop fell")
+        for level, what in ((arm_limit_deg, "arming limit"), (env["fall_limit_deg"], "fall limit")):
+            if level and level < 60:
+                ax.axhline(level, color="0.5", lw=0.8, ls="--")
+                ax.text(min(s), level, f" {what} {level:g} deg", va="bottom", fontsize=8, color="0.4")
+        ax.set_xlabel("speed (km/h)")
+        ax.set_title(f"mass x{m:g}")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    axs[0][0].set_ylabel("largest recoverable |initial roll| (deg)")
+    fig.suptitle(f"bike {env['bike']}: {env['supply_V']:g} V motor, steer limit {env['delta_max_rad']:g} rad")
+    fig.savefig(path, dpi=110)
     plt.close(fig)
-

@@ -20,16 +20,18 @@ Definitions (e(t) = phi_ref(t) - phi(t), e0 = e(0)):
   1. |phi| never exceeded the fall limit (`fall_limit_deg`, default FALL_LIMIT_DEG);
   2. |e| stayed within UPRIGHT_BAND_DEG (10 deg) over the last second (e, not phi, so that a run tracking a
      lean reference counts as upright on the reference; with phi_ref = 0 it is the roll);
-  3. it is not diverging: the peak |e| over the last half second is not more than DIVERGENCE_RATIO (3) times
-     the peak over the half second before it, or is below DIVERGENCE_FLOOR_DEG (1 deg).
+  3. it is not diverging: the peak |e| over the last W is at most DIVERGENCE_RATIO (1.5) times the peak over
+     the W before it, or below DIVERGENCE_FLOOR_DEG (1 deg). W = DIVERGENCE_WINDOW_S (3 s), or half the
+     reference's period when that is longer, or half the run when the run is shorter than 2 W.
   Why these numbers (docs/envelope.md, "balanced"): a run that ends at 32 deg and falling used to count
   as balanced because only the fall limit was checked. 10 deg is wider than the worst error of any run that
   holds the bike up (the fixed FIS tracking the bench-2 sine: 6.3 deg over the last second) and far below the
-  arming limit (25 deg) and the firmware's fall limit (35 deg). The ratio test catches a fall that is under
-  way but still inside the band: an exponential escape at rate lambda grows by e^(lambda/2) per half second,
-  more than 3x for lambda > 2.2 1/s (the paper's bike at 5 km/h escapes at 3.1 1/s), while an error that
-  passes through zero at a steady rate (a tracked sine, a linear drift) grows by at most 3x from one half
-  second to the next. A slower escape is caught only once it leaves the band: run long enough.
+  arming limit (25 deg) and the firmware's fall limit (35 deg). The growth test compares windows longer than
+  half the slowest closed-loop oscillation (|e| of a 6 s oscillation peaks every 3 s, so each window holds a
+  peak: a steady or decaying oscillation, or a tracked sine, gives a ratio near or below 1), and it catches
+  a slow escape that is still inside the band: of the bench runs in docs/envelope.md, those that were up at
+  8 s but fell within 20 s had ratios of 4.0 to 8.8 at 8 s; those still up at 20 s (above the floor) 1.15 or
+  less.
 - tracking_rms_deg: for a periodic reference (a sine: pass its period), the RMS of e(t) over the last
   `tracking_periods` whole periods of the run (default 1): how well the loop tracks once it has converged,
   without the start-up transient that rms_error_deg includes. None without a period, or when the run is
@@ -55,12 +57,15 @@ UPRIGHT_BAND_DEG = 10.0
 UPRIGHT_WINDOW_S = 1.0
 """balanced: the final stretch of the run that must be upright."""
 
-DIVERGENCE_RATIO = 3.0
-"""balanced: growth of the peak |e| from one half of the final window to the next that counts as a fall
-under way (above DIVERGENCE_FLOOR_DEG)."""
+DIVERGENCE_WINDOW_S = 3.0
+"""balanced: the windows of the growth test (at least half the reference's period)."""
+
+DIVERGENCE_RATIO = 1.5
+"""balanced: growth of the peak |e| from one window to the next that counts as diverging (above
+DIVERGENCE_FLOOR_DEG)."""
 
 DIVERGENCE_FLOOR_DEG = 1.0
-"""balanced: below this peak |e| in the last half window no growth counts (sensor-noise-level wobble)."""
+"""balanced: below this peak |e| in the last window no growth counts (sensor-noise-level wobble)."""
 
 
 @dataclass
@@ -118,21 +123,23 @@ def tracking_rms(t: np.ndarray, err: np.ndarray, period_s: float, periods: int =
 
 
 def ends_upright(t: np.ndarray, err: np.ndarray, band_deg: float = UPRIGHT_BAND_DEG,
-                 window_s: float = UPRIGHT_WINDOW_S) -> tuple[bool, float]:
+                 window_s: float = UPRIGHT_WINDOW_S, period_s: Optional[float] = None) -> tuple[bool, float]:
     """(upright, peak |err| over the last window_s): conditions 2 and 3 of `balanced` (module docstring).
 
-    The window is the samples with t > t_end - window_s (all of them for a shorter run); its two halves are
-    compared for the divergence test."""
+    The band applies to the samples with t > t_end - window_s (all of them for a shorter run); the growth
+    test compares the peaks over the last W and the W before it."""
     t = np.asarray(t, dtype=float)
     a = np.abs(np.asarray(err, dtype=float))
-    end = float(t[-1])
+    start, end = float(t[0]), float(t[-1])
     eps = 1e-9 * max(1.0, abs(end))
     last = t > end - window_s + eps
     if not last.any():
         last[-1] = True
     peak = float(np.max(a[last]))
-    late = t > end - window_s / 2 + eps
-    early = last & ~late
+    w = max(DIVERGENCE_WINDOW_S, 0.5 * period_s if period_s else 0.0)
+    w = min(w, 0.5 * (end - start))
+    late = t > end - w + eps
+    early = (t > end - 2 * w + eps) & ~late
     diverging = False
     if late.any() and early.any():
         late_peak, early_peak = float(np.max(a[late])), float(np.max(a[early]))
@@ -165,7 +172,7 @@ def compute_metrics(t_s, phi_deg, phi_ref_deg, torque_Nm=None, band_deg: Optiona
         effort = float(np.sum(tau ** 2 * dt))
         peak = float(np.max(np.abs(tau)))
     max_roll = float(np.max(np.abs(phi)))
-    upright, end_error = ends_upright(t, err)
+    upright, end_error = ends_upright(t, err, period_s=period_s)
     return Metrics(
         overshoot_deg=overshoot,
         settling_time_s=settling_time(t, err, band_deg),

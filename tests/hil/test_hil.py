@@ -163,7 +163,9 @@ def _check_safe_end(res, kind):
         assert e.fault in sf["faults"], sf
         assert not sf["armed_at_end"] and sf["motor_off_at_end"]
         assert off is not None and off <= sf["fault_onset_tick"] + e.deadline_ticks, sf
-    elif res.metrics.balanced:
+    elif sf["fell_at_tick"] is None:
+        # still up when the run ended (balanced, or not: a stalled motor leaves the bike weaving +-17 deg at
+        # 10 km/h, which `balanced` no longer counts as upright): no fault latched, or the motor off if one is
         assert sf["fault_latched"] is False or sf["motor_off_at_end"]
     else:
         # the bike went down: FALL latched and the motor off from the tick the firmware saw it

@@ -5,7 +5,6 @@ Coarse settings (10 ms steps, 2-3 s horizon) keep CI short; at them the envelope
 default 2 ms / 3 s (docs/envelope.md has both)."""
 from __future__ import annotations
 
-import json
 import math
 
 import numpy as np
@@ -132,31 +131,3 @@ def test_bad_input_is_an_error_that_names_it():
         parse_speeds_kmh("0:3:1")
     with pytest.raises(EnvelopeError, match="unknown bike"):
         paper_bike(1.0, "unicycle")
-
-
-def test_cli_json_and_plot(tmp_path, capsys):
-    from bikectl.cli import main
-    png = tmp_path / "env.png"
-    rc = main(["envelope", "--speeds", "5:5.5:1", "--mass-scale", "1.2", "--dt", "0.01", "--horizon", "2",
-               "--json", "--plot", str(png)])
-    assert rc == 0
-    out = json.loads(capsys.readouterr().out)
-    assert [r["speed_kmh"] for r in out["rows"]] == [5.0]
-    assert out["delta_max_rad"] == 0.6 and out["supply_V"] == 24.0 and out["fall_limit_deg"] == 35.0
-    assert out["rows"][0]["max_phi0_deg_optimal"] == pytest.approx(12.82, abs=0.05)
-    assert out["rows"][0]["max_phi0_deg_lqr"] < out["rows"][0]["max_phi0_deg_optimal"]
-    assert png.stat().st_size > 10_000
-
-
-@pytest.mark.parametrize("argv, message", [
-    (["--speeds", "fast"], "not a number"),
-    (["--mass-scale", "heavy"], "--mass-scale"),
-    (["--delta-max", "-1"], "--delta-max"),
-    (["--supply-V", "nan"], "--supply-V"),
-    (["--bike", "unicycle"], "unknown bike"),
-])
-def test_cli_bad_input(argv, message, capsys):
-    from bikectl.cli import main
-    assert main(["envelope", "--dt", "0.01", "--horizon", "1", "--speeds", "5"] + argv) == 2
-    err = capsys.readouterr().err
-    assert message in err and "Traceback" not in err

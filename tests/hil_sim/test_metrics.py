@@ -104,8 +104,20 @@ def test_a_fall_under_way_inside_the_band_is_not_balanced():
     phi = -5.0 * np.exp(3.0 * (t - 6.0))                 # escaping at 3 1/s, at -5 deg when the run ends
     m = _end(t, phi)
     assert m.end_abs_error_deg == pytest.approx(5.0) and not m.balanced
-    slow = -5.0 * np.exp(1.0 * (t - 6.0))                # 1 1/s: inside the band and below the ratio
-    assert _end(t, slow).balanced
+    slow = -5.0 * np.exp(0.5 * (t - 6.0))                # 0.5 1/s: 4.5x from one 3 s window to the next
+    assert not _end(t, slow).balanced
+
+
+def test_a_slowly_growing_oscillation_is_not_balanced_a_decaying_one_is():
+    # the bench at 6 km/h from 0.8 deg: an oscillation growing from 1 to 4.5 deg in 8 s, which falls at 9.7 s
+    t = np.arange(0, 8.0 + 1e-9, 0.002)
+    growing = -0.8 * np.exp(0.22 * t) * np.cos(2 * np.pi * t / 2.5)
+    assert np.max(np.abs(growing[t > 7])) < 10.0 and not _end(t, growing).balanced
+    # 7 km/h from -17.6 deg: a slow oscillation (4.7 s) decaying from 6.5 to 5 deg over the run
+    decaying = -17.6 * np.exp(-0.08 * t) * np.cos(2 * np.pi * t / 4.7) * np.where(t < 0.5, 1.0, 0.35)
+    assert _end(t, decaying).balanced
+    # a steady limit cycle of 4 deg is up, and stays "balanced" however long it runs
+    assert _end(t, 4.0 * np.sin(2 * np.pi * t / 4.7)).balanced
 
 
 def test_tracking_a_sine_with_a_large_error_is_balanced():
@@ -118,6 +130,13 @@ def test_tracking_a_sine_with_a_large_error_is_balanced():
         assert m.balanced, lag
     # an error past the band over the last second is not
     assert not _end(t, ref - 11.0 * np.cos(np.pi / 3 * t), ref).balanced
+    # a slow reference (24 s period): the growth test's window is half its period, so it is judged on whole
+    # swings of the error (with 3 s windows the error's own rise would look like a divergence)
+    t2 = np.arange(0, 48.0 + 1e-9, 0.002)
+    ref2 = 5.0 * np.sin(2 * np.pi / 24 * t2)
+    err2 = 6.0 * np.sin(2 * np.pi / 24 * (t2 - 43.5))    # through zero at 43.5 s, rising to 5.5 deg at the end
+    assert compute_metrics(t2, ref2 - err2, ref2, band_deg=0.5, period_s=24.0).balanced
+    assert not compute_metrics(t2, ref2 - err2, ref2, band_deg=0.5).balanced
 
 
 def test_a_settled_run_with_noise_is_balanced_and_a_short_run_uses_what_it_has():
