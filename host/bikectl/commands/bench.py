@@ -55,6 +55,29 @@ def _monitor_args(p):
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
+def _fuzz(args):
+    from pathlib import Path
+
+    from bikectl.bench_fuzz import format_result, run
+    from bikectl.errors import BikectlError
+    if args.firmware and not Path(args.firmware).is_file():
+        raise BikectlError(f"no firmware at {args.firmware}: build it with `python -m bikectl.build uno`")
+
+    def progress(chunks, fz):
+        if not args.json:
+            print(f"  {chunks:,} chunks, {sum(fz.sent.values()) + fz.bad:,} frames", flush=True)
+    res = run(args.firmware, seconds=args.seconds, seed=args.seed, progress=progress)
+    print(json.dumps(res, indent=2) if args.json else format_result(res))
+    return 0
+
+
+def _fuzz_args(p):
+    p.add_argument("--seconds", type=float, default=60.0, help="wall seconds of fuzz traffic (default 60)")
+    p.add_argument("--seed", type=int, default=1, help="random seed of the frames (default 1)")
+    p.add_argument("--firmware", metavar="ELF", help="the uno build to fuzz (default: build it from this checkout)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
 # name -> (help, add_arguments(parser), run(args))
 SUBBENCHES = {
     "cycles": ("cycles per stage of the control step on the simulated ATmega328P, fixed point vs float",
@@ -65,6 +88,8 @@ SUBBENCHES = {
               lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _codec),
     "monitor": ("frames per second drawn by the live plot (Agg, blitting) with 500 Hz telemetry on 8 channels",
                 _monitor_args, _monitor),
+    "fuzz": ("structure-aware fuzz of the bike firmware on the virtual UNO: frames, bytes and outcomes",
+             _fuzz_args, _fuzz),
 }
 
 

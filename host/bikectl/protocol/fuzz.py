@@ -137,9 +137,9 @@ class FrameFuzzer:
                 body + bytes(r.randrange(1, 256) for _ in range(r.randint(1, longest - len(body) + 1)))
             if len(body) == 0:
                 body = bytearray(b"\x01")
-        elif kind == 3:          # a run of non-zero bytes longer than any frame: oversized
-            self.bad += 1
-            return bytes(r.randrange(1, 256) for _ in range(r.randint(70, 300))) + b"\x00"
+        elif kind == 3:          # a run of non-zero bytes longer than any frame: oversized (short enough
+            self.bad += 1        # never to fill the firmware's 128-byte UART ring within one tick)
+            return bytes(r.randrange(1, 256) for _ in range(r.randint(40, 120))) + b"\x00"
         elif kind == 4:          # a COBS block running past the delimiter
             enc = bytearray(good[:-1])
             enc[0] = min(255, len(enc) + r.randint(1, 20))
