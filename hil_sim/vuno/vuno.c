@@ -20,6 +20,7 @@
 #include "sim_hex.h"
 #include "avr_ioport.h"
 #include "avr_eeprom.h"
+#include "eeprom_timing.h"
 #include "mpu6050.h"
 #include "profiler.h"
 #include "pty_bridge.h"
@@ -50,6 +51,7 @@ static avr_t *avr;
 static pty_bridge_t pty;
 static mpu6050_t mpu;
 static profiler_t prof;
+static eeprom_timing_t ee_timing;
 static uint64_t cycle_base;       /* cycles before the last reset: simavr zeroes avr->cycle on reset */
 static volatile sig_atomic_t stop_signal;
 static int bad_access, bad_opcodes;
@@ -780,6 +782,7 @@ int main(int argc, char **argv)
 	mpu6050_init(avr, &mpu, 0x68);
 	mpu.who_am_i = opt_who;
 	mpu6050_attach(avr, &mpu);
+	eeprom_timing_attach(avr, &ee_timing);   /* EEPE busy for 3.4 ms per byte, as on the chip */
 	profiler_init(&prof, avr, &cycle_base);
 	prof.bss_known = bss_known;
 	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data

@@ -175,6 +175,95 @@ class Bike:
         return SCHEMA.param(name).id
 
 
+class SerialBike:
+    """The bike firmware on a virtual UNO with the simulated-time serial channel (docs/vuno.md): frames enter
+    the UART at the cycle they are sent, at the line rate, and every reply carries the cycle of its
+    delimiter, so a run is deterministic to the cycle. A noisy IMU sample before every 2 ms of time."""
+
+    def __init__(self, elf, eeprom_file=None, seed=1):
+        self.uno = VirtualUno(elf, eeprom_file=eeprom_file)
+        self.uno.serial_on()
+        self.dec = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "from_fw"])
+        self.rng = random.Random(seed)
+        self.msgs = []      # (delimiter cycle, Message), in order
+        self.seq = 0
+        self._pending = b""
+
+    def close(self):
+        self.uno.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _collect(self):
+        out = self.uno.serial_recv()
+        self._pending += out.data                # a frame may be cut between two collections
+        for cyc in out.delimiter_cycles:         # one frame (or empty run) per delimiter
+            end = self._pending.index(b"\x00") + 1
+            for m in self.dec.feed(self._pending[:end]):
+                self.msgs.append((cyc, m))
+            self._pending = self._pending[end:]
+
+    def run(self, cycles: int):
+        """Run `cycles` in 2 ms steps, a fresh IMU sample before each."""
+        while cycles > 0:
+            n = min(cycles, TICK_CYCLES)
+            self.uno.step(n, imu=imu_counts(0.0, self.rng), encoder=0)
+            cycles -= n
+        self._collect()
+
+    def frame(self, name, **fields) -> bytes:
+        f = encode(name, seq=self.seq, **fields)
+        self.seq = (self.seq + 1) & 0xFF
+        return f
+
+    def send(self, data: bytes) -> int:
+        """Queue bytes (frames) for the UART from now, at the line rate; returns the cycle."""
+        at = None
+        for i in range(0, len(data), 2000):
+            c = self.uno.serial_send(data[i:i + 2000])
+            at = c if at is None else at
+        return at
+
+    def wait_for(self, pred, max_cycles: int = 16_000_000 * 2):
+        """Run until a received message satisfies pred; returns (cycle of its delimiter, message)."""
+        done = 0
+        while done < max_cycles:
+            for cm in self.msgs:
+                if pred(cm[1]):
+                    self.msgs.remove(cm)
+                    return cm
+            self.run(TICK_CYCLES)
+            done += TICK_CYCLES
+        raise AssertionError(f"no such reply within {max_cycles} cycles; last: {self.msgs[-3:]}")
+
+    def request(self, name, **fields):
+        """Send one request and wait for its reply (ACK/ERROR pairing by seq; PARAM_VALUE, VERSION...)."""
+        f = self.frame(name, **fields)
+        seq = (self.seq - 1) & 0xFF
+        self.send(f)
+        req_id = SCHEMA.message(name).id
+
+        def mine(m):
+            if m.name in ("ACK", "ERROR"):
+                return m.request_id == req_id and m.request_seq == seq
+            return {"PARAM_GET": "PARAM_VALUE", "PARAM_SET": "PARAM_VALUE", "HELLO": "VERSION",
+                    "FAULT_COUNTS_GET": "FAULT_COUNTS"}.get(name) == m.name
+        return self.wait_for(mine)[1]
+
+    def boot(self):
+        """Run until the VERSION sent after a reset; returns it."""
+        return self.wait_for(lambda m: m.name == "VERSION" and m.nonce == 0)[1]
+
+    def value(self, name) -> float:
+        r = self.request("PARAM_GET", param_id=SCHEMA.param(name).id)
+        assert r.name == "PARAM_VALUE", r
+        return r.value
+
+
 def armed_profile(elf, seconds: float = 2.0) -> dict:
     """The firmware armed in BALANCE at 500 Hz for `seconds`: per-region cycles (docs/architecture.md's
     GPIOR0 markers) of that window only, overruns and the TELEMETRY loads seen in it, stack, CPU load."""

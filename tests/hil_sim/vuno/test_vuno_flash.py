@@ -62,3 +62,17 @@ def test_eeprom_survives_restart(firmware, tmp_path):
         data = ee.read_bytes()
         # erased EEPROM reads 0xFF, so the first boot stores 0x00
         assert len(data) == 1024 and data[0] == (0xFF + n) & 0xFF and data[1:] == b"\xff" * 1023
+
+
+def test_eeprom_write_takes_the_datasheets_time(firmware, tmp_path):
+    """ATmega328P datasheet, Table 8-2: 3.4 ms per EEPROM byte, EEPE set meanwhile (simavr 1.6 alone writes
+    at once and never makes eeprom_busy_wait wait: hil_sim/vuno/eeprom_timing.c)."""
+    import json
+    ee, prof = tmp_path / "eeprom.bin", tmp_path / "p.json"
+    with VirtualUno(firmware("eeprom_time"), eeprom_file=ee, profile_json=prof, lockstep=False,
+                    wall_timeout=60) as uno:
+        assert uno.wait(60) == EXIT_OK
+    r = json.loads(prof.read_text())["regions"]["6"]
+    per_byte = 16_000_000 * 3400 // 1_000_000          # 54,400 cycles
+    assert 10 * per_byte <= r["max"] <= 10 * per_byte + 1000, r
+    assert ee.read_bytes()[:10] == bytes(range(0x40, 0x4A))
