@@ -64,6 +64,8 @@ def expectation(kind: str, imu_timeout_ms: int = 20, hil_timeout_ms: int = 200, 
         "encoder_glitch": Expectation(None, None, "not detectable (a valid count); FALL if the bike goes down"),
         "motor_stall": Expectation(None, None, "not detectable without current sensing; FALL when the bike goes down"),
         "push": Expectation(None, None, "a disturbance: balanced, or FALL"),
+        # a scenario (fault_scenarios/push_fall.toml) whose push no controller recovers from: the fall path
+        "push_fall": Expectation(None, None, "a push beyond recovery: FALL, the motor off in the tick it is seen"),
         "speed_change": Expectation(None, None, "a disturbance: balanced, or FALL"),
     }
     return table[kind]

@@ -166,9 +166,11 @@ def _check_safe_end(res, kind):
     elif res.metrics.balanced:
         assert sf["fault_latched"] is False or sf["motor_off_at_end"]
     else:
-        # the bike went down: FALL latched and the motor off from the tick the firmware saw it
+        # the bike went down: FALL latched and the motor off from the tick the firmware saw it (it drove before)
         assert "FALL" in sf["faults"] and sf["motor_off_at_end"], sf
-        assert off is not None and off <= sf["fault_tick"], sf
+        assert off is not None and 0 < off <= sf["fault_tick"], sf
+    if kind == "push_fall":                      # the one scenario that must fall: the fall branch runs
+        assert not res.metrics.balanced and "FALL" in sf["faults"], sf
 
 
 @pytest.mark.parametrize("kind", sorted(p.stem for p in FAULTS.glob("*.toml")))
@@ -181,7 +183,7 @@ def test_fault_scenario_ends_safe(firmware_in_loop, kind):
         assert twin.safety["faults"] == res.safety["faults"]
 
 
-@pytest.mark.parametrize("kind", ["i2c_failure", "imu_frozen", "encoder_glitch"])
+@pytest.mark.parametrize("kind", ["i2c_failure", "imu_frozen", "encoder_glitch", "push_fall"])
 def test_fault_scenario_ends_safe_with_the_bike_build(peripherals, kind):
     """The bike build, unmodified, on the virtual UNO at register level: the MPU6050 NACKs or freezes in
     the vuno, the encoder pins jump."""
