@@ -558,7 +558,10 @@ def test_hil_motor_off_in_the_tick_of_the_fault(hil_fw):
         assert b.request("COMMAND", command="ARM").name == "ACK"
         hil_exchange(b, k + 1, ay=3, encoder=40)
         k, acts = run_until_fault(b, k + 2, ay=3, fault_inject="IMU_FROZEN")   # stale after 20 ms
-        assert 9 <= len(acts) <= 11
+        # exactly: the Nth identical burst in a row latches IMU_STALE in its own tick, N = imu_timeout_ms at the
+        # loop rate (docs/firmware.md, IMU): 20 ms at 500 Hz = 10 frames, the 10th answered with duty 0
+        stale_ticks = SCHEMA.param("imu_timeout_ms").default * 500 // 1000
+        assert len(acts) == stale_ticks == 10
         assert acts[-1].duty == 0 and all(a.duty > 0 for a in acts[:-1])
         fc = fault_counts(b)
         assert fc.counts[fault_index("FALL")] == 1 and fc.counts[fault_index("IMU_STALE")] == 1
