@@ -84,6 +84,29 @@ def test_saturates_never_wraps(fxlib, angle, rate, dt):
             assert out < 0
 
 
+@pytest.mark.parametrize("sign", [1, -1])
+def test_the_angle_saturates_at_the_q_limit_and_stays_there(fxlib, sign):
+    """The state is driven past the Q9.22 limit (+-512 deg): measured at the limit, rate at the limit, the
+    longest period; the prediction overflows every step. It must sit at INT32_MAX / INT32_MIN, never wrap to
+    the other sign (a wrapping add gives about -508 deg at the first overflow)."""
+    fx = fc.FixedKalman(fxlib)
+    limit = (2 ** 31 - 1) / 2 ** 22
+    at_limit = 0
+    for _ in range(200):
+        out = fx.step(sign * 600.0, sign * 600.0, 0.06)      # inputs saturate to +-512 on the way in
+        assert sign * out > 0, out
+        at_limit += abs(fx.state_q()[0]) >= 2 ** 31 - 2
+    assert at_limit > 100 and abs(fx.angle_deg) >= limit - 1e-6
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.integers(-2 ** 31, 2 ** 31 - 1), st.integers(-2 ** 31, 2 ** 31 - 1))
+def test_add_saturates(fxlib, a, b):
+    """fx::add, the core's every accumulation: the exact sum clamped to int32, never wrapped."""
+    assert fxlib.fxc_add(a, b) == max(-2 ** 31, min(2 ** 31 - 1, a + b))
+    assert fxlib.fxc_add(2 ** 31 - 1, 1) == 2 ** 31 - 1 and fxlib.fxc_add(-2 ** 31, -1) == -2 ** 31
+
+
 def test_steady_covariance_shortcut_is_bit_exact(fxlib):
     # Once P reaches its fixed point (~2,600 steps of 1 ms with the defaults) KalmanQ skips the covariance
     # and the gains. A twin that re-applies the same parameters every step (which forces the full update)

@@ -233,6 +233,13 @@ def test_cli_port_vanishing_is_a_clear_error(fake, tmp_path, capsys):
     assert sum(1 for _ in LogReader(log).messages("TELEMETRY")) == 60
 
 
+def sigint_default():
+    """preexec_fn of the children a test stops with SIGINT: a test run started with SIGINT ignored (a
+    background job, nohup) passes the ignore on, and the child would never see the Ctrl-C it is sent."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_ends_a_recording_cleanly(fake, tmp_path):
     """SIGINT (Ctrl-C) to a real `bikectl monitor --headless --record` process: exit 0, the log complete
     (every frame in order, the end event with the counters)."""
@@ -243,7 +250,8 @@ def test_ctrl_c_ends_a_recording_cleanly(fake, tmp_path):
     repo = Path(__file__).resolve().parents[2]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(repo / "host"), str(repo)]))
     proc = subprocess.Popen([sys.executable, "-m", "bikectl.cli", "monitor", "--headless", "--port", fw.port,
-                             "--record", str(log)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--record", str(log)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=sigint_default)
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
@@ -574,7 +582,7 @@ def run_bikectl(args, display, **kw):
     env = dict(os.environ, DISPLAY=display, PYTHONPATH=os.pathsep.join([str(repo / "host"), str(repo)]))
     env.pop("MPLBACKEND", None)
     return subprocess.Popen([sys.executable, "-m", "bikectl.cli"] + args, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=sigint_default, **kw)
 
 
 def test_monitor_window_draws_and_records(fake, tmp_path, xdisplay):
