@@ -37,8 +37,8 @@ class Mutant:
 
 MUTANTS: List[Mutant] = [
     Mutant("eeprom_range", "a CRC-valid image is taken without the range check of its values (all or nothing)",
-           (("firmware/src/params.cpp", "        if (proto_param_check(i, img[i], false)) {",
-             "        if (false && proto_param_check(i, img[i], false)) {"),),
+           (("firmware/src/params.cpp", "good = proto_param_check(i, v[i], false) == 0;",
+             "good = true || proto_param_check(i, v[i], false) == 0;"),),
            ("tests/firmware/test_firmware_params.py", "-k", "refused_whole and pid_kp")),
     Mutant("crc_header_only", "the image's CRC covers the header only: a reset mid-save boots a mix of values",
            (("firmware/src/params.cpp", "    return proto_crc16((const uint8_t*)vals, 4 * PROTO_PARAM_COUNT, crc);",

@@ -105,9 +105,10 @@ void profiler_json(const profiler_t *p, FILE *f, uint64_t now)
 	unsigned main_low = p->main_min_sp > ramend ? ramend : p->main_min_sp;
 	unsigned bound_used = ramend - main_low + p->isr_max;
 	fprintf(f, "\"unmatched_closes\": %llu, \"stack\": {\"used\": %u, \"lowest_sp\": %u, \"ramend\": %u, "
-			"\"painted_from\": %u, \"deepest_pc\": %u, \"main_used\": %u, \"isr_max\": %u, \"bound_used\": %u, ",
+			"\"painted_from\": %u, \"deepest_pc\": %u, \"main_deepest_pc\": %u, \"main_used\": %u, \"isr_max\": %u, "
+			"\"bound_used\": %u, ",
 			(unsigned long long)p->unmatched_closes, ramend - low, low, ramend, p->paint_from, (unsigned)p->deepest_pc,
-			ramend - main_low, p->isr_max, bound_used);
+			(unsigned)p->main_deepest_pc, ramend - main_low, p->isr_max, bound_used);
 	if (p->bss_known) {
 		unsigned pl = painted_lowest(p);
 		fprintf(f, "\"free\": %d, \"bound_free\": %d, \"painted\": {\"lowest\": %u, \"used\": %u, \"free\": %u}}}",

@@ -31,6 +31,7 @@ typedef struct profiler_t {
 	uint16_t isr_entry_sp;        /* SP before the PC push of the interrupt being served, 0: none */
 	uint16_t isr_max;             /* most bytes one interrupt (with what nests in it) put on the stack */
 	uint32_t deepest_pc;          /* byte address of the instruction after the one that reached min_sp */
+	uint32_t main_deepest_pc;     /* the same for main_min_sp (outside interrupt handlers) */
 	int sp_half;                  /* SPH written, SPL not yet: SP is in transit */
 } profiler_t;
 
@@ -79,7 +80,9 @@ static inline void profiler_track_sp(profiler_t *p, avr_flashaddr_t pc_before)
 		else if (p->isr_entry_sp - sp > p->isr_max)
 			p->isr_max = (uint16_t)(p->isr_entry_sp - sp);
 	}
-	if (!p->isr_entry_sp && sp < p->main_min_sp)
+	if (!p->isr_entry_sp && sp < p->main_min_sp) {
 		p->main_min_sp = sp;
+		p->main_deepest_pc = avr->pc;
+	}
 }
 #endif

@@ -112,7 +112,7 @@ class Tour:
         assert t and not t.faults & ~F["EEPROM_FALLBACK"], t
 
 
-def every_message(t: Tour, armed: bool):
+def every_message(t: Tour, armed: bool, hil: bool = False):
     """Each host -> firmware message and each of its branches (as far as the state allows)."""
     b = t.b
     b.send("HELLO", nonce=7)
@@ -156,6 +156,15 @@ def every_message(t: Tour, armed: bool):
         assert r.name == "ERROR", (kw, r)
     t.ok("COMMAND", command="RESET_ADAPTATION")
     t.refused("COMMAND", "UNKNOWN_COMMAND", command=99)
+    if "SENSOR_GET" in SCHEMA.by_name:                 # bring-up (docs/bringup.md)
+        b.request("SENSOR_GET", reply=("SENSOR_RAW", "ERROR"))
+        t.refused("MOTOR_TEST", "UNSUPPORTED" if hil else "BAD_STATE", duty=50, duration_ms=100)
+        if not armed and not hil:                      # a whole test in MANUAL: ACK, drive, MOTOR_TEST_RESULT
+            t.ok("COMMAND", command="SET_MODE", mode="MANUAL", ref_deg=2.0)
+            t.ok("MOTOR_TEST", duty=50, duration_ms=100)
+            b.wait_for("MOTOR_TEST_RESULT", max_ticks=300)
+            t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=0, duration_ms=100)
+            t.ok("COMMAND", command="SET_MODE", mode="BALANCE")
     if armed:
         t.refused("COMMAND", "BAD_STATE", command="REBOOT")
         t.refused("PARAM_SAVE", "BAD_STATE")
@@ -284,7 +293,7 @@ def hil_tour(elf, log: list):
         fc = b.request("FAULT_COUNTS_GET", reply=("FAULT_COUNTS",))
         assert fc.counts[F["HIL_TIMEOUT"].bit_length() - 1] == 1, fc
         t.mark("HIL_TIMEOUT")
-        every_message(t, armed=False)
+        every_message(t, armed=False, hil=True)
         t.mark("every message")
 
 

@@ -276,6 +276,13 @@ class SerialBike:
                     "FAULT_COUNTS_GET": "FAULT_COUNTS"}.get(name) == m.name
         return self.wait_for(mine)[1]
 
+    def reset(self):
+        """Reset the AVR (as its reset pin): a frame it was sending is cut, so what is pending is dropped."""
+        self._collect()
+        self._pending = b""
+        self.dec.feed(b"\x00")
+        self.uno.reset()
+
     def boot(self):
         """Run until the VERSION sent after a reset; returns it."""
         return self.wait_for(lambda m: m.name == "VERSION" and m.nonce == 0)[1]

@@ -79,7 +79,7 @@ def save_then_reset(fw, tmp_path, cut_cycles):
         else:
             b.uno.run_cycles(cut_cycles)
             took = None
-        b.uno.reset()
+        b.reset()
         b.msgs.clear()
         v = b.boot()
         return v.param_source, {k: b.value(k) for k in OLD}, took

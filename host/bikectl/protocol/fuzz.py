@@ -8,7 +8,9 @@ frames the firmware's parser must reject, each counted once by it (TELEMETRY.rx_
                           # must reject in it, the valid requests in it (names)
 
 Commands in `exclude` (ARM and REBOOT by default: a fuzz must not arm the bike nor reset it) are never sent
-valid: a generated or random payload that would decode as one is changed. Used by the host-built
+valid: a generated or random payload that would decode as one is changed. Fields in `pinned` keep one value
+(by default MOTOR_TEST's duty is 0: the bring-up's motor test drives the motor by design, so the fuzz sends it
+only in a form the firmware refuses, as it never sends ARM). Used by the host-built
 firmware's sanitized fuzz (tests/firmware/test_link_fuzz.py) and the virtual UNO's
 (bikectl.bench_fuzz, `bikectl bench fuzz`)."""
 from __future__ import annotations
@@ -17,12 +19,12 @@ import math
 import random
 import struct
 from dataclasses import dataclass, field
-from typing import List, Sequence
+from typing import Dict, List, Optional, Sequence
 
 from .codec import SCHEMA
 from .crc import crc16, crc_accumulate
 from .framing import cobs_encode
-from .schema import MessageDef
+from .schema import TYPES, MessageDef
 
 FLT_MAX = struct.unpack("<f", b"\xff\xff\x7f\x7f")[0]
 ADVERSARIAL_F32 = (math.nan, math.inf, -math.inf, FLT_MAX, -FLT_MAX, 3.4e38, -3.4e38, 1e35, -1e35, 5.8e31,
@@ -71,10 +73,14 @@ class Chunk:
 class FrameFuzzer:
     """Chunks of fuzz traffic; each chunk ends with a 0x00, so chunks can be sent in any grouping."""
 
-    def __init__(self, rng: random.Random, exclude: Sequence[str] = ("ARM", "REBOOT"), p_bad: float = 0.3):
+    def __init__(self, rng: random.Random, exclude: Sequence[str] = ("ARM", "REBOOT"), p_bad: float = 0.3,
+                 pinned: Optional[Dict[str, Dict[str, int]]] = None):
         self.rng = rng
         self.p_bad = p_bad
         self.excluded = {SCHEMA.enums["command"][c] for c in exclude}
+        if pinned is None:
+            pinned = {"MOTOR_TEST": {"duty": 0}} if "MOTOR_TEST" in SCHEMA.by_name else {}
+        self.pinned = pinned
         self.seq = 0
         self.sent = {m.name: 0 for m in TO_FW}
         self.bad = 0
@@ -94,6 +100,17 @@ class FrameFuzzer:
         return r.choice([lo, hi, 0, 1, 255, r.randint(lo, hi)]) if r.random() < 0.3 else r.randint(lo, hi)
 
     def _payload(self, md: MessageDef) -> bytes:
+        raw = self._raw_payload(md)
+        for name, v in self.pinned.get(md.name, {}).items():
+            off, f = 0, None
+            for f in md.fields:
+                if f.name == name:
+                    break
+                off += f.size
+            raw = raw[:off] + struct.pack("<" + TYPES[f.type][0], v) + raw[off + f.size:]
+        return raw
+
+    def _raw_payload(self, md: MessageDef) -> bytes:
         r = self.rng
         if r.random() < 0.2:                              # random bytes of the right length
             return bytes(r.randrange(256) for _ in range(md.payload_size))
