@@ -79,7 +79,14 @@ def _expects(msg):
         return lambda m: m.name == "CONSEQUENTS" and m.group == g
     if msg.name == "FAULT_COUNTS_GET":
         return lambda m: m.name == "FAULT_COUNTS"
-    return answer
+    if msg.name == "SENSOR_GET":
+        return lambda m: m.name == "SENSOR_RAW"
+    if msg.name in ("HIL_SENSOR", "PARAM_GET", "PARAM_SET", "CONSEQUENTS_GET", "PARAM_SAVE", "PARAM_LOAD_DEFAULTS",
+                    "COMMAND", "MOTOR_TEST"):
+        return answer
+    # a message this table does not know yet (add it above): its ACK / ERROR, or any reply but the
+    # periodic and unasked ones
+    return lambda m: answer(m) or m.name not in ("TELEMETRY", "FAULT_COUNTS", "VERSION")
 
 
 class _Session:
