@@ -6,11 +6,18 @@ MPU6050 + Kalman, the firmware twin) with critic and fis only, because the loop 
 Our figures come from hil_sim.metrics.compute_metrics (the one definition); the paper's from Scenario.paper.
 
     .venv/bin/python scripts/results_table.py [--cases case1,case3]
+    .venv/bin/python scripts/results_table.py --pin    # re-measure and rewrite tests/hil_sim/results_pinned.json
+
+--pin writes every figure at full precision (and the critic-versus-FIS margin of each) to the file that
+tests/hil_sim/test_results.py holds the runs to, within 1e-6: after a deliberate change of a controller, the
+plant or the metrics, re-pin and commit the file with the change (its diff shows what moved and by how much).
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 from hil_sim.loop import run_scenario
 from hil_sim.scenario import BUILTIN
@@ -60,10 +67,35 @@ def markdown(result_rows) -> str:
     return "\n".join(lines)
 
 
+PINNED = Path(__file__).resolve().parents[1] / "tests" / "hil_sim" / "results_pinned.json"
+PINNED_FIGURES = ("overshoot_deg", "settling_time_s", "rms_error_deg", "tracking_rms_deg", "peak_torque_Nm")
+
+
+def pin(result_rows) -> dict:
+    """Every figure of every (case, controller) at full precision, and per case the critic's margin over
+    the FIS on each figure (critic - fis: negative = the critic lower)."""
+    runs = {f"{r['case']}/{r['controller']}": {"balanced": r["balanced"], **{k: r[k] for k in PINNED_FIGURES}}
+            for r in result_rows}
+    margins = {}
+    for key, c in runs.items():
+        case, ctrl = key.split("/")
+        f = runs.get(f"{case}/fis")
+        if ctrl == "critic" and f is not None and c["balanced"] and f["balanced"]:
+            margins[case] = {k: (None if c[k] is None or f[k] is None else c[k] - f[k]) for k in PINNED_FIGURES}
+    return {"note": "written by scripts/results_table.py --pin; held to 1e-6 by tests/hil_sim/test_results.py",
+            "runs": runs, "critic_minus_fis": margins}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", default=",".join(BUILTIN), help="comma-separated built-in scenario names")
+    ap.add_argument("--pin", action="store_true", help=f"rewrite {PINNED.relative_to(PINNED.parents[2])} "
+                                                       "from a fresh measurement of every case")
     args = ap.parse_args(argv)
+    if args.pin:
+        PINNED.write_text(json.dumps(pin(rows(list(BUILTIN))), indent=1, sort_keys=True) + "\n")
+        print(f"wrote {PINNED}")
+        return 0
     names = [n for n in args.cases.split(",") if n]
     unknown = [n for n in names if n not in BUILTIN]
     if unknown:

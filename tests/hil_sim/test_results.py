@@ -7,7 +7,9 @@ cannot reach a paper figure the test pins down what happens instead (see docs/co
 """
 from __future__ import annotations
 
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -49,6 +51,50 @@ FIGURES = {
 }
 STEP_CASES = ("case1", "case3", "bench1")          # judged on overshoot, settling and RMS
 TRACKING_CASES = ("case2", "case3_sine", "bench2")  # judged on tracking_rms_deg (and RMS)
+
+
+# Every figure at full precision, re-measured by `scripts/results_table.py --pin` (which rewrites the file):
+# the runs are deterministic to about 1e-9 on one machine; 1e-6 leaves room for another machine's libm and
+# BLAS (expm, summation order), while a one-tick slip of the critic's update moves figures by 1e-4 or more.
+# Settling times are times of samples: exact. The rounded FIGURES above are the README's claims.
+PINNED = json.loads((Path(__file__).with_name("results_pinned.json")).read_text())
+PIN_TOL = 1e-6
+PINNED_FIGURES = ("overshoot_deg", "settling_time_s", "rms_error_deg", "tracking_rms_deg", "peak_torque_Nm")
+
+
+def _close(got, want, tol):
+    return (got is None and want is None) or (got is not None and want is not None and abs(got - want) <= tol)
+
+
+@pytest.mark.parametrize("key", sorted(PINNED["runs"]))
+def test_figures_pinned(key):
+    case, ctrl = key.split("/")
+    want = PINNED["runs"][key]
+    m = metrics(case, ctrl)
+    assert m.balanced == want["balanced"]
+    got = {k: getattr(m, k) for k in PINNED_FIGURES}
+    bad = {k: (got[k], want[k]) for k in PINNED_FIGURES
+           if not _close(got[k], want[k], 1e-9 if k == "settling_time_s" else PIN_TOL)}
+    assert not bad, f"{key} moved (got, pinned): {bad}; if meant, re-pin: scripts/results_table.py --pin"
+
+
+@pytest.mark.parametrize("case", sorted(PINNED["critic_minus_fis"]))
+def test_critic_versus_fis_margin_pinned(case):
+    """The critic's lead (or lag) over the FIS, figure by figure: the comparison the README reports, held to
+    the same 1e-6 (a change that moves both sides alike keeps it; one that favours either shows here)."""
+    c, f = metrics(case, "critic"), metrics(case, "fis")
+    for k, want in PINNED["critic_minus_fis"][case].items():
+        got = None if getattr(c, k) is None or getattr(f, k) is None else getattr(c, k) - getattr(f, k)
+        assert _close(got, want, 2 * PIN_TOL), f"{case} {k}: critic - fis = {got}, pinned {want}"
+
+
+def test_the_pinned_file_covers_every_case_and_controller():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "results_table", Path(__file__).resolve().parents[2] / "scripts" / "results_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    assert set(PINNED["runs"]) == {f"{n}/{c}" for n, sc in BUILTIN.items() for c in table.controllers_for(sc)}
 
 
 @pytest.mark.parametrize("case, ctrl", sorted(FIGURES))
