@@ -1,5 +1,5 @@
 """No child outlives its command (bikectl.children): each command that starts one (vuno, hil, demo, flash's
-avrdude) is stopped by a signal while its child runs, and afterwards none of its descendants is left.
+avrdude, vbike) is stopped by a signal while its child runs, and afterwards none of its descendants is left.
 Plus the helper itself: an exception, a signal, and the parent's SIGKILL (PR_SET_PDEATHSIG)."""
 from __future__ import annotations
 
@@ -131,6 +131,16 @@ def test_flash_leaves_no_avrdude(tmp_path_factory):
         seen = wait_for_child(p, {"avrdude"})
         time.sleep(1.0)                               # avrdude is writing
         stop_and_check(p, seen, signal.SIGTERM, 128 + signal.SIGTERM)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_vbike_leaves_no_simulator(tmp_path_factory, sig):
+    """`bikectl vbike` ends on a signal as on Ctrl-C, a normal end (exit 0), its virtual UNO stopped."""
+    elf = uno_build(tmp_path_factory.getbasetemp(), "uno").elf
+    p = start(["vbike", "--firmware", str(elf)])
+    seen = wait_for_child(p, {"vuno"})
+    assert p.stdout.readline().startswith("/dev/pts/")
+    stop_and_check(p, seen, sig, 0)
 
 
 def test_demo_leaves_no_simulator_nor_avrdude(tmp_path):
