@@ -36,14 +36,15 @@ bool Params::load_eeprom() {
         source = PROTO_PARAM_SOURCE_DEFAULTS_OLD_VERSION;
         return false;
     }
-    // Straight into the values (no image on the stack: 4 B a parameter), checked, defaults again if bad.
+    // Read straight into the values (no image buffer on the stack: setup() is inlined into main(), so its
+    // frame would hold the stack down for the whole run) and put the defaults back if the image is refused.
     uint16_t crc;
     hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_VALUES, v, sizeof v);
     hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_CRC, &crc, sizeof crc);
-    bool bad = crc != image_crc(h, v);
+    bool good = crc == image_crc(h, v);
     // A good CRC over a value the schema refuses (written by a buggy build) is corrupt too: all or nothing.
-    for (uint8_t i = 0; i < PROTO_PARAM_COUNT && !bad; i++) bad = proto_param_check(i, v[i], false) != 0;
-    if (bad) {
+    for (uint8_t i = 0; good && i < PROTO_PARAM_COUNT; i++) good = proto_param_check(i, v[i], false) == 0;
+    if (!good) {
         load_defaults();
         source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
         return false;

@@ -20,6 +20,7 @@
 #include "sim_hex.h"
 #include "avr_ioport.h"
 #include "avr_eeprom.h"
+#include "eeprom_timing.h"
 #include "mpu6050.h"
 #include "profiler.h"
 #include "pty_bridge.h"
@@ -50,6 +51,7 @@ static avr_t *avr;
 static pty_bridge_t pty;
 static mpu6050_t mpu;
 static profiler_t prof;
+static eeprom_timing_t ee_timing;
 static uint64_t cycle_base;       /* cycles before the last reset: simavr zeroes avr->cycle on reset */
 static volatile sig_atomic_t stop_signal;
 static int bad_access, bad_opcodes;
@@ -206,6 +208,41 @@ static void do_reset(void)
 	enc_output();          /* the encoder keeps its position across the AVR's reset */
 	if (enc_pos != enc_target)
 		enc_schedule(16000);
+}
+
+/* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
+static int stop_on_delim;
+static uint64_t delim_mark;
+
+/* ---- power cycle: the board as when this process started (a sweep reuses one vuno for many runs) ---- */
+static uint8_t initial_flash[32768], initial_eeprom[1024];
+
+static void power_cycle(void)
+{
+	/* The encoder back at 0 with its pins low: lowered through their IRQs (simavr filters a raise to the
+	 * level an IRQ already has, so a pin left high would swallow the next rising edge); the interrupts
+	 * this may flag are cleared by the reset below. */
+	enc_pos = enc_target = 0;
+	avr_raise_irq(enc_irq_a, 0);
+	avr_raise_irq(enc_irq_b, 0);
+	memcpy(avr->flash, initial_flash, sizeof(initial_flash));
+	avr_eeprom_desc_t d = { .ee = initial_eeprom, .offset = 0, .size = sizeof(initial_eeprom) };
+	avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &d);
+	memset(avr->data, 0, avr->ramend + 1);       /* registers, I/O and RAM as avr_init leaves them */
+	profiler_paint(&prof, prof.paint_from);        /* and the stack paint, as at start */
+	memset(prof.r, 0, sizeof(prof.r));
+	prof.unmatched_closes = 0;
+	avr->cycle = 0;                                /* before the reset: what it schedules counts from 0 */
+	cycle_base = 0;
+	do_reset();                                    /* everything a reset does for the board's parts */
+	avr->data[MCUSR_DATA] = opt_bootloader ? 1 << EXTRF : 1;   /* as at start: PORF, or EXTRF for optiboot */
+	mpu6050_power_on(&mpu);
+	mpu.who_am_i = opt_who;
+	pty.ch_in_head = pty.ch_in_len = pty.ch_out_len = pty.ch_delims = 0;
+	pty.ch_delim_total = pty.ch_dropped = 0;
+	pty.rx_ready = 1;
+	stop_on_delim = 0;
+	bad_opcodes = 0;
 }
 
 /* ---- persistence ---- */
@@ -398,9 +435,6 @@ static void service(void)
 		set_exit(EXIT_OK, "signal");
 }
 
-/* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
-static int stop_on_delim;
-static uint64_t delim_mark;
 
 /* Run until total cycle `target` (or an exit condition). Services the pty every `chunk` cycles. */
 static void run_until(uint64_t target)
@@ -774,6 +808,13 @@ static void command(char *line)
 	} else if (!strcmp(cmd, "reset")) {
 		do_reset();
 		reply("ok");
+	} else if (!strcmp(cmd, "power-cycle")) {
+		if (opt_flash_file || opt_eeprom_file) {
+			reply("err power-cycle restores the flash and EEPROM of the start: not with --flash-file/--eeprom-file");
+			return;
+		}
+		power_cycle();
+		reply("ok");
 	} else if (!strcmp(cmd, "quit")) {
 		reply("ok");
 		set_exit(EXIT_OK, "quit command");
@@ -952,10 +993,13 @@ int main(int argc, char **argv)
 	}
 	memcpy(saved_flash, avr->flash, sizeof(saved_flash));
 	eeprom_get(saved_eeprom);
+	memcpy(initial_flash, saved_flash, sizeof(initial_flash));
+	memcpy(initial_eeprom, saved_eeprom, sizeof(initial_eeprom));
 
 	mpu6050_init(avr, &mpu, opt_imu_addr);
 	mpu.who_am_i = opt_who;
 	mpu6050_attach(avr, &mpu);
+	eeprom_timing_attach(avr, &ee_timing);   /* EEPE busy for 3.4 ms per byte, as on the chip */
 	profiler_init(&prof, avr, &cycle_base);
 	prof.bss_known = bss_known;
 	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data
