@@ -77,7 +77,7 @@ def open_port(port: str, baud: int = DEFAULT_BAUD, exclusive: bool = True) -> "s
         text = str(e)
         if code == errno.ENOENT or "No such file" in text:
             raise LinkError(f"no such port {port}: is the board plugged in? `bikectl ports` lists the serial "
-                            "ports (the virtual UNO's is the /dev/pts/N that `bikectl vuno` prints)") from None
+                            "ports (a virtual UNO's or virtual bike's is the path `bikectl vuno` or `bikectl vbike` prints)") from None
         if code in (errno.EACCES, errno.EPERM):
             raise PortPermissionError(
                 f"permission denied opening {port}: add your user to the serial port's group "
