@@ -57,6 +57,15 @@ int8_t apply(uint8_t id) {
     case PROTO_PARAM_TELEMETRY_DIVIDER: v_.telemetry_divider = (uint16_t)v; return FX_OK;
     case PROTO_PARAM_MAX_OVERRUNS: v_.max_overruns = (uint16_t)v; return FX_OK;
     case PROTO_PARAM_HIL_TIMEOUT_MS: v_.hil_timeout_ms = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_IMU_ADDRESS: sensor::set_address((uint8_t)v); return FX_OK;
+    case PROTO_PARAM_IMU_YAW_DEG: case PROTO_PARAM_IMU_UPSIDE_DOWN:
+        sensor::set_mount((uint8_t)((uint16_t)params.get_int(PROTO_PARAM_IMU_YAW_DEG) / 90u),
+                          params.get_int(PROTO_PARAM_IMU_UPSIDE_DOWN) != 0);
+        return FX_OK;
+    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_MOTOR_TEST_DUTY: v_.test_duty = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_MOTOR_TEST_MAX_COUNTS: v_.test_max_counts = (uint16_t)v; return FX_OK;
     default: return FX_OK;
     }
 }
@@ -66,8 +75,7 @@ uint8_t firmware_check(uint8_t id, float v) {
     uint16_t rate = hal::tick_rate(), div = v_.telemetry_divider;
     if (id == PROTO_PARAM_LOOP_RATE_HZ) rate = (uint16_t)v;          // (both integral and in range: the
     else if (id == PROTO_PARAM_TELEMETRY_DIVIDER) div = (uint16_t)v;  // schema's check came first)
-    if (div != 0 && rate > 500UL * div) return PROTO_ERROR_OUT_OF_RANGE;  // TELEMETRY above 500 Hz: no room
-    if (id == PROTO_PARAM_STEER_COUNTS_PER_REV && v < 16.0f) return PROTO_ERROR_OUT_OF_RANGE;  // core's limit
+    if (div != 0 && rate > (uint32_t)PROTO_MAX_TELEMETRY_HZ * div) return PROTO_ERROR_OUT_OF_RANGE;  // no room
     return 0;
 }
 }  // namespace
@@ -100,8 +108,10 @@ void load_defaults() {
     apply_all();
 }
 
+// Callers pass documented values only (parameter and field ranges: a few hundred degrees at most, well
+// inside FXQ_RAD's +-8 rad after saturation); 0 rather than an unwritten value should one ever be refused.
 int32_t deg_to_rad_q(float deg) {
-    int32_t q;
+    int32_t q = 0;
     fx::from_real(deg * 0.017453292519943295, FXQ_RAD, &q);
     return q;
 }

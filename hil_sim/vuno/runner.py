@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Sequence
 
+from bikectl import children
+
 F_CPU = 16_000_000
 
 # Exit codes of the vuno binary (docs/vuno.md).
@@ -94,6 +96,7 @@ class VirtualUno:
                  realtime: bool = False, max_seconds: Optional[float] = None,
                  max_cycles: Optional[int] = None, wall_timeout: Optional[float] = None,
                  profile_json: Optional[os.PathLike | str] = None, who_am_i: int = 0x68,
+                 imu_address: int = 0x68, swap_encoder: bool = False,
                  extra_args: Sequence[str] = (), start: bool = True):
         if firmware is None and not bootloader and flash_file is None:
             raise VunoError("nothing to run: give a firmware, bootloader=True or a flash_file")
@@ -101,6 +104,8 @@ class VirtualUno:
             raise VunoError(f"firmware not found: {firmware}")
         if not 0 <= who_am_i <= 0xFF:
             raise VunoError(f"who_am_i must be a byte, got {who_am_i!r}")
+        if not 0x08 <= imu_address <= 0x77:
+            raise VunoError(f"imu_address must be a 7-bit I2C address 0x08..0x77, got {imu_address!r}")
         args = [str(binary_path())]
         if firmware is not None:
             args += ["--firmware", str(firmware)]
@@ -112,6 +117,10 @@ class VirtualUno:
             if value is not None:
                 args += [flag, str(value)]
         args += ["--who-am-i", hex(who_am_i)]
+        if imu_address != 0x68:
+            args += ["--imu-address", hex(imu_address)]
+        if swap_encoder:
+            args.append("--swap-encoder")
         args += ["--lockstep"] if lockstep else ["--control"]
         if realtime:
             args.append("--realtime")
@@ -122,6 +131,7 @@ class VirtualUno:
         self.returncode: Optional[int] = None
         self._proc: Optional[subprocess.Popen] = None
         self._stderr = None
+        self.round_trips = 0      # writes to the command channel answered (each a wait for the simulator)
         if start:
             self.start()
 
@@ -129,8 +139,9 @@ class VirtualUno:
     def start(self) -> "VirtualUno":
         # stderr goes to a file: a pipe nobody reads would block the simulator once full.
         self._stderr = tempfile.TemporaryFile(mode="w+")
-        self._proc = subprocess.Popen(self.args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                      stderr=self._stderr, text=True, bufsize=1)
+        # bikectl.children: the simulator never outlives the process that started it (signals, exceptions)
+        self._proc = children.popen(self.args, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                    stderr=self._stderr, text=True, bufsize=1)
         line = self._proc.stdout.readline()
         if not line:
             rc = self._proc.wait()
@@ -207,6 +218,7 @@ class VirtualUno:
             p.stdin.flush()
         except BrokenPipeError as exc:
             raise VunoError(f"vuno ended: {self.stderr.strip()[-500:]}") from exc
+        self.round_trips += 1
         replies = []
         for _ in lines:
             r = p.stdout.readline()
@@ -223,6 +235,10 @@ class VirtualUno:
     def command(self, line: str) -> str:
         """Send one raw command line (docs/vuno.md) and return its reply after 'ok '."""
         return self._send(line)[0]
+
+    def commands(self, *lines: str) -> list[str]:
+        """Several command lines in one round trip; their replies after 'ok ', in order."""
+        return self._send(*lines)
 
     @staticmethod
     def _step(reply: str) -> Step:
@@ -244,6 +260,12 @@ class VirtualUno:
             lines.append(f"enc {int(encoder)}")
         lines.append(f"run {int(n)}")
         return self._step(self._send(*lines)[-1])
+
+    def step_tapped(self, n: int, imu: Sequence[int], encoder: int) -> tuple[Step, tuple[bytes, bytes, int]]:
+        """step() and uart_tapped() in one round trip (after uart_tap()): the state after the n cycles and
+        the pty's traffic during them."""
+        r = self._send(self._imu_line(imu), f"enc {int(encoder)}", f"run {int(n)}", "uart tap")
+        return self._step(r[2]), self.tapped(r[3])
 
     @staticmethod
     def _imu_line(v: Sequence[int]) -> str:
@@ -301,6 +323,26 @@ class VirtualUno:
     def reset(self) -> None:
         self.command("reset")
 
+    def power_cycle(self) -> None:
+        """The board as when this process started: RAM, registers and cycle count zeroed, flash and EEPROM as
+        loaded, the MPU6050 at power-on, the encoder at 0, profile and serial channel cleared; a run after it
+        is the run a fresh VirtualUno gives (a sweep reuses one per worker). Not with flash/EEPROM files."""
+        self.command("power-cycle")
+
+    def uart_tap(self, on: bool = True) -> None:
+        """Start (or stop) copying the pty's traffic for uart_tapped(); the client keeps the port."""
+        self.command("uart tap " + ("on" if on else "off"))
+
+    @staticmethod
+    def tapped(reply: str) -> tuple[bytes, bytes, int]:
+        """The reply of `uart tap`: (AVR -> client bytes, client -> AVR bytes, bytes dropped so far)."""
+        out, inp, dropped = reply.split()
+        return (b"" if out == "-" else bytes.fromhex(out)), (b"" if inp == "-" else bytes.fromhex(inp)), int(dropped)
+
+    def uart_tapped(self) -> tuple[bytes, bytes, int]:
+        """The pty's traffic since the last call: (from the AVR, to the AVR, dropped so far)."""
+        return self.tapped(self.command("uart tap"))
+
     # -- the simulated-time serial channel (docs/vuno.md) ---------------------------------------
     def serial_on(self) -> None:
         """Make the command channel the UNO's serial port: bytes reach the UART at the cycle they are sent
@@ -320,6 +362,30 @@ class VirtualUno:
         data, stamps, dropped = self.command("serial recv").split()
         return SerialOutput(b"" if data == "-" else bytes.fromhex(data),
                             () if stamps == "-" else tuple(int(x) for x in stamps.split(",")), int(dropped))
+
+    def exchange(self, n: int, imu: Optional[Sequence[int]] = None, encoder: Optional[int] = None,
+                 send: bytes = b"", until_delimiter: bool = False) -> tuple[Step, SerialOutput]:
+        """One lockstep step in one command and one reply (vuno `step`, docs/vuno.md): queue `send` for the
+        UART at this cycle (serial channel only), set the IMU sample and the encoder count, run n cycles (or
+        until the first 0x00 the AVR sends, with until_delimiter), and return the state after it with what
+        the AVR sent meanwhile (as serial_recv; empty without the serial channel)."""
+        if int(n) <= 0:
+            raise VunoError(f"exchange needs a positive cycle count, got {n!r}")
+        parts = [f"step {int(n)}"]
+        if imu is not None:
+            parts.append(self._imu_line(imu))
+        if encoder is not None:
+            parts.append(f"enc {int(encoder)}")
+        if send:
+            if len(send) > 2000:
+                raise VunoError(f"exchange sends at most 2000 bytes per step, got {len(send)}")
+            parts.append("send " + bytes(send).hex())
+        if until_delimiter:
+            parts.append("delim")
+        c, d, r, e, x, data, stamps, dropped = self.command(" ".join(parts)).split()
+        step = Step(int(c), float(d), int(r), int(e), None if int(x) < 0 else int(x))
+        return step, SerialOutput(b"" if data == "-" else bytes.fromhex(data),
+                                  () if stamps == "-" else tuple(int(s) for s in stamps.split(",")), int(dropped))
 
     def run_until_delimiter(self, n: int) -> Step:
         """Run at most n cycles, stopping after the instruction that sends a 0x00 on the serial channel."""

@@ -10,12 +10,13 @@ import argparse
 import importlib
 import sys
 
+from . import children
 from .errors import BikectlError
 
 # Module name under bikectl.commands for each subcommand, in the order `--help` shows them.
 COMMAND_MODULES = [
-    "demo", "model", "sim", "envelope", "sweep", "bench", "vuno", "hil",
-    "ports", "flash", "monitor", "export", "replay", "report", "params",
+    "demo", "model", "sim", "envelope", "sweep", "sweep_report", "bench", "vuno", "hil", "vbike",
+    "ports", "flash", "bringup", "monitor", "export", "replay", "report", "params",
 ]
 
 
@@ -41,13 +42,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        rc = args.func(args)
+        # SIGTERM / SIGHUP unwind like Ctrl-C; the command's children are stopped on the way out
+        with children.command_scope():
+            rc = args.func(args)
     except BikectlError as exc:
         print(f"bikectl {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"bikectl {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        why = f"terminated ({exc.args[0]})" if isinstance(exc, children.Terminated) else "interrupted"
+        print(f"bikectl {args.command}: {why}", file=sys.stderr)
+        return children.exit_code(exc)
     return int(rc or 0)
 
 

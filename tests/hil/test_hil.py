@@ -31,7 +31,9 @@ FAULTS = REPO / "hil_sim" / "fault_scenarios"
 OPEN_LOOP_MAX_COUNTS = 10    # open loop: every tick within 10 Timer1 counts (of 799) of the twin's duty
 OPEN_LOOP_P90_COUNTS = 5     # and 90 % of the ticks within 5 (measured: max 2 balancing, 7 tracking the sine)
 CLOSED_LOOP_DEG = 0.5        # closed loop: largest roll gap to the twin over a run (measured <= 0.30 deg)
-METRIC_TOL = {"overshoot_deg": 0.1, "settling_time_s": 0.2, "rms_error_deg": 0.15, "max_abs_roll_deg": 0.5}
+# overshoot: 0.2 deg, the sensor-noise spread of the figure itself (bench 1 FIS in the reference loop over
+# seeds 1-5: 0.146-0.315 deg, fuzzy tick in halves); 0.1 held while the outer tick applied at once
+METRIC_TOL = {"overshoot_deg": 0.2, "settling_time_s": 0.2, "rms_error_deg": 0.15, "max_abs_roll_deg": 0.5}
 SHORT = replace(BUILTIN["case1"], duration_s=2.0)   # case 1's first 2 s: release, recovery, settling
 CASES = ["case1", "case2", "case3", "bench1", "bench2"]
 
@@ -95,6 +97,21 @@ def test_firmware_follows_the_double_twin(case_runs, case):
         assert np.percentile(counts, 90) <= OPEN_LOOP_P90_COUNTS, (case, controller, np.percentile(counts, [50, 90]))
         for r in (fw, twin):      # a fall is detected and ends safe, in both
             assert r.metrics.balanced or ("FALL" in r.safety["faults"] and r.safety["motor_off_at_end"])
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_every_reply_comes_within_the_period(case_runs, case):
+    """At 500 Hz no HIL_ACTUATOR comes later than the 2 ms period after its HIL_SENSOR, on any tick, for both
+    controllers (`hil.stats.late_ticks`). The outer tick's fuzzy work is split over two steps (ControlStep:
+    half the slices on the outer tick, the rest on the next); measured on the virtual UNO: longest reply
+    28.7k of 32k cycles (1.80 ms; 32.8k when the outer tick carried the whole fuzzy tick). A board on --port
+    adds its USB latency, which the firmware does not control: checked on the virtual UNO only."""
+    for controller in ("critic", "fis"):
+        st = case_runs(case, controller)[0].stats
+        if not st["link"].startswith("virtual UNO"):
+            pytest.skip("late replies are judged on the virtual UNO (a board's USB adds its own latency)")
+        assert st["late_ticks"] == 0, (case, controller, st)
+        assert st["latency_ms_max"] < 2.0, (case, controller, st)
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -164,8 +181,8 @@ def _check_safe_end(res, kind):
         assert not sf["armed_at_end"] and sf["motor_off_at_end"]
         assert off is not None and off <= sf["fault_onset_tick"] + e.deadline_ticks, sf
     elif sf["fell_at_tick"] is None:
-        # still up when the run ended (balanced, or not: a stalled motor leaves the bike weaving +-17 deg at
-        # 10 km/h, which `balanced` no longer counts as upright): no fault latched, or the motor off if one is
+        # stayed up (balanced, or upright but not settled back: `balanced` asks that the bike ends within
+        # 10 deg, hil_sim.metrics): nothing to latch, or the motor off if something was
         assert sf["fault_latched"] is False or sf["motor_off_at_end"]
     else:
         # the bike went down: FALL latched and the motor off from the tick the firmware saw it
@@ -244,8 +261,8 @@ def test_realtime_frames_on_a_fixed_grid(hil_elf):
     for controller in ("fis", "critic"):
         r = run_hil(sc, VunoHil(hil_elf), controller, realtime=True)
         assert r.stats["link"].endswith("realtime")
-        if r.stats["late_ticks"] == 0:
-            assert r.stats["unanswered"] == 0 and r.safety["rx_rejected"] == 0
+        assert r.stats["late_ticks"] == 0           # every reply within its period (the fuzzy tick in two halves)
+        assert r.stats["unanswered"] == 0 and r.safety["rx_rejected"] == 0
         assert r.stats["unanswered"] <= r.safety["rx_rejected"]
         assert r.metrics.balanced or ("FALL" in r.safety["faults"] and r.safety["motor_off_at_end"])
         print(f"\nrealtime case 1 {controller}: latency mean {r.stats['latency_ms_mean']:.2f} ms, max "
