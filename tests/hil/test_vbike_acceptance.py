@@ -79,9 +79,9 @@ class Vbike:
             time.sleep(0.05)
         raise AssertionError(f"{what} not reached within {timeout} s: {self.status()}")
 
-    def stop(self) -> str:
+    def stop(self, sig=signal.SIGTERM) -> str:
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+            self.proc.send_signal(sig)
         out, err = self.proc.communicate(timeout=30)
         self.err = err
         assert self.proc.returncode == 0, err[-3000:]
@@ -295,12 +295,15 @@ def test_a_command_line_push_is_a_rejected_roll_disturbance(tmp_path, vbike):
     assert seg["t"][-1] > at + 3.0 and not seg["faults"]
 
 
-def test_sigterm_stops_the_virtual_uno_and_removes_the_sockets(tmp_path, vbike):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
+def test_a_signal_stops_the_virtual_uno_and_removes_the_sockets(tmp_path, vbike, sig):
+    """`bikectl vbike` ends on a signal as on Ctrl-C, a normal stop (exit 0, as `bikectl vuno`): no child left
+    (bikectl.children), the control sockets and the --pty symlink gone, its summary printed."""
     bike = vbike()
     kids = children(bike.proc.pid)
     assert any("vuno" in name for _, name in kids), kids
     sockets = [bike.client.path, Path(str(bike.pty) + ".ctl")]
-    bike.stop()
+    bike.stop(sig)
     assert not any(Path(f"/proc/{pid}").exists() for pid, _ in kids)
     assert not bike.pty.exists() and not any(p.exists() for p in sockets)
     assert "s of bike time in" in bike.err
@@ -455,3 +458,14 @@ def test_with_the_motor_leads_swapped_the_vbike_falls(tmp_path, vbike):
     assert st["falls"] == 1 and st["state"] == "fallen"
     seg, = armed_stretches(log)
     assert seg["faults"] & SCHEMA.enums["fault"]["FALL"]
+
+
+def test_a_client_at_the_wrong_baud_rate_is_told(tmp_path, vbike):
+    """The UNO's baud check as the vuno makes it (the client's termios against UBRR0), passed on by the vbike."""
+    import serial
+    bike = vbike()
+    with serial.Serial(str(bike.pty), 115200, timeout=0.1):
+        t0 = bike.status()["t_s"]
+        bike.wait(lambda s: s["t_s"] > t0 + 1.5, what="1.5 s of bike time with the port open at 115200")
+    err = bike.stop()
+    assert "at 115200 baud but the firmware runs UART0 at 500000 baud" in err, err[-2000:]
