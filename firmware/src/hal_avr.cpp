@@ -127,41 +127,30 @@ static void twi_stop() {
     }
 }
 
-// One bus step: write TWCR, wait for TWINT, return the status. simavr 1.6 (the virtual UNO) raises TWINT
-// before it updates TWSR (docs/vuno.md), so a step whose status can never equal the one before it (START,
-// SLA+R/W, the first byte read) also waits, bounded, for TWSR to change. On a chip this costs one test.
+// One bus step: write TWCR, wait for TWINT, return the status (valid once TWINT is set).
 // Returns 0xFF on a timeout (the bus has then been reset).
-static uint8_t twi_step(uint8_t twcr, bool may_repeat) {
-    uint8_t prev = TWSR & 0xF8;
+static uint8_t twi_step(uint8_t twcr) {
     TWCR = twcr;
     if (!twi_wait()) { twi_recover(); return 0xFF; }
-    uint8_t st = TWSR & 0xF8;
-    if (!may_repeat) {
-        uint16_t n = TWI_SPIN_LIMIT;
-        while (st == prev && --n) st = TWSR & 0xF8;
-        if (!n) { twi_recover(); return 0xFF; }
-    }
-    return st;
+    return TWSR & 0xF8;
 }
 
 // START (or repeated START) and SLA+R/W; returns TWI_OK or an error (after a STOP where one is due).
 static int8_t twi_start(uint8_t sla, uint8_t ack_status) {
-    uint8_t st = twi_step(_BV(TWINT) | _BV(TWSTA) | _BV(TWEN), false);
+    uint8_t st = twi_step(_BV(TWINT) | _BV(TWSTA) | _BV(TWEN));
     if (st == 0xFF) return TWI_TIMEOUT;
     if (st != 0x08 && st != 0x10) { twi_stop(); return TWI_BUS_ERROR; }
     TWDR = sla;
-    st = twi_step(_BV(TWINT) | _BV(TWEN), false);
+    st = twi_step(_BV(TWINT) | _BV(TWEN));
     if (st == 0xFF) return TWI_TIMEOUT;
-    // An acknowledged SLA+W reads 0x18 on the chip and 0x28 on simavr 1.6. A NACK is 0x20 / 0x48 on the
-    // chip; simavr reports an absent device as 0x30: anything but the ACK status is "nobody answered".
-    bool ack = st == ack_status || (ack_status == 0x18 && st == 0x28);
-    if (!ack) { twi_stop(); return TWI_NACK_ADDR; }
+    // 0x18 / 0x40: acknowledged; 0x20 / 0x48: nobody answered (0x38: arbitration lost, not on our bus).
+    if (st != ack_status) { twi_stop(); return TWI_NACK_ADDR; }
     return TWI_OK;
 }
 
 static int8_t twi_send(uint8_t b) {
     TWDR = b;
-    uint8_t st = twi_step(_BV(TWINT) | _BV(TWEN), true);
+    uint8_t st = twi_step(_BV(TWINT) | _BV(TWEN));
     if (st == 0xFF) return TWI_TIMEOUT;
     if (st != 0x28) { twi_stop(); return TWI_NACK_DATA; }
     return TWI_OK;
@@ -183,8 +172,7 @@ int8_t twi_read_regs(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n) {
     if ((r = twi_start((uint8_t)((addr7 << 1) | 1), 0x40))) return r;
     for (uint8_t i = 0; i < n; i++) {
         bool last = (i + 1 == n);
-        uint8_t st = twi_step(last ? (uint8_t)(_BV(TWINT) | _BV(TWEN)) : (uint8_t)(_BV(TWINT) | _BV(TWEN) | _BV(TWEA)),
-                              i != 0 && !last);  // only 0x50 -> 0x50 repeats
+        uint8_t st = twi_step(last ? (uint8_t)(_BV(TWINT) | _BV(TWEN)) : (uint8_t)(_BV(TWINT) | _BV(TWEN) | _BV(TWEA)));
         if (st == 0xFF) return TWI_TIMEOUT;
         if (st != (last ? 0x58 : 0x50)) { twi_stop(); return TWI_BUS_ERROR; }
         out[i] = TWDR;

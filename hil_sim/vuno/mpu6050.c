@@ -1,7 +1,6 @@
-/* MPU6050 on TWI: WHO_AM_I, PWR_MGMT_1 sleep and reset bits, stored config registers, the 14-byte
- * burst from ACCEL_XOUT_H, repeated start, and fault switches (absent: NACK; frozen: data held). */
+/* MPU6050 on the TWI bus (twi.h): WHO_AM_I, PWR_MGMT_1 sleep and reset bits, stored config registers, the
+ * 14-byte burst from ACCEL_XOUT_H, repeated start, and fault switches (absent: NACK; frozen: data held). */
 #include <string.h>
-#include "avr_twi.h"
 #include "mpu6050.h"
 
 static void mpu_power_on_reset(mpu6050_t *m)
@@ -43,63 +42,65 @@ static void mpu_write(mpu6050_t *m, uint8_t reg, uint8_t v)
 	m->regs[reg] = v;
 }
 
-static void mpu_twi_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+/* Bus callbacks (twi.h): each is called when the phase it answers ends. */
+static int mpu_bus_start(void *ctx, uint8_t sla)
 {
-	(void)irq;
-	mpu6050_t *m = (mpu6050_t *)param;
-	avr_twi_msg_irq_t v;
-	v.u.v = value;
-
-	if (v.u.twi.msg & TWI_COND_STOP)
-		m->selected = 0;
-	if (v.u.twi.msg & TWI_COND_START) {
-		/* A (repeated) start: the register pointer survives, the write count restarts. */
-		m->selected = 0;
-		m->wbytes = 0;
-		if ((v.u.twi.addr >> 1) == m->addr && m->fault != MPU_FAULT_ABSENT) {
-			m->selected = 1;
-			m->transactions++;
-			mpu_latch(m);
-			if ((v.u.twi.addr & 1) && m->ptr == MPU_REG_ACCEL_XOUT_H)
-				m->bursts++;
-			avr_raise_irq(m->irq + TWI_IRQ_INPUT, avr_twi_irq_msg(TWI_COND_ACK, v.u.twi.addr, 1));
-		}
-	}
-	if (!m->selected)
-		return;
-	if (v.u.twi.msg & TWI_COND_WRITE) {
-		avr_raise_irq(m->irq + TWI_IRQ_INPUT, avr_twi_irq_msg(TWI_COND_ACK, v.u.twi.addr, 1));
-		if (m->wbytes++ == 0)
-			m->ptr = v.u.twi.data & 0x7f;
-		else
-			mpu_write(m, m->ptr++, v.u.twi.data), m->ptr &= 0x7f;
-	}
-	if (v.u.twi.msg & TWI_COND_READ) {
-		uint8_t d = mpu_read(m, m->ptr);
-		m->ptr = (m->ptr + 1) & 0x7f;
-		avr_raise_irq(m->irq + TWI_IRQ_INPUT, avr_twi_irq_msg(TWI_COND_READ, v.u.twi.addr, d));
-	}
+	mpu6050_t *m = (mpu6050_t *)ctx;
+	/* A (repeated) start: the register pointer survives, the write count restarts. */
+	m->selected = 0;
+	m->wbytes = 0;
+	if ((sla >> 1) != m->addr || m->fault == MPU_FAULT_ABSENT)
+		return 0;
+	m->selected = 1;
+	m->transactions++;
+	mpu_latch(m);
+	if ((sla & 1) && m->ptr == MPU_REG_ACCEL_XOUT_H)
+		m->bursts++;
+	return 1;
 }
 
-static const char *mpu_irq_names[2] = {
-	[TWI_IRQ_INPUT] = "8>mpu6050.out",
-	[TWI_IRQ_OUTPUT] = "32<mpu6050.in",
-};
+static int mpu_bus_write(void *ctx, uint8_t byte)
+{
+	mpu6050_t *m = (mpu6050_t *)ctx;
+	if (!m->selected)
+		return 0;
+	if (m->wbytes++ == 0)
+		m->ptr = byte & 0x7f;
+	else {
+		mpu_write(m, m->ptr, byte);
+		m->ptr = (m->ptr + 1) & 0x7f;
+	}
+	return 1;
+}
 
-void mpu6050_init(avr_t *avr, mpu6050_t *m, uint8_t addr)
+static uint8_t mpu_bus_read(void *ctx, int master_ack)
+{
+	(void)master_ack; /* the chip sends the next register either way; a NACK just ends the burst */
+	mpu6050_t *m = (mpu6050_t *)ctx;
+	if (!m->selected)
+		return 0xFF;
+	uint8_t d = mpu_read(m, m->ptr);
+	m->ptr = (m->ptr + 1) & 0x7f;
+	return d;
+}
+
+static void mpu_bus_stop(void *ctx)
+{
+	((mpu6050_t *)ctx)->selected = 0;
+}
+
+void mpu6050_init(mpu6050_t *m, uint8_t addr)
 {
 	memset(m, 0, sizeof(*m));
 	m->addr = addr;
 	m->who_am_i = 0x68;
 	mpu_power_on_reset(m);
-	m->irq = avr_alloc_irq(&avr->irq_pool, 0, 2, mpu_irq_names);
-	avr_irq_register_notify(m->irq + TWI_IRQ_OUTPUT, mpu_twi_hook, m);
-}
-
-void mpu6050_attach(avr_t *avr, mpu6050_t *m)
-{
-	avr_connect_irq(m->irq + TWI_IRQ_INPUT, avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT));
-	avr_connect_irq(avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_OUTPUT), m->irq + TWI_IRQ_OUTPUT);
+	m->slave.addr7 = addr;
+	m->slave.ctx = m;
+	m->slave.start = mpu_bus_start;
+	m->slave.write = mpu_bus_write;
+	m->slave.read = mpu_bus_read;
+	m->slave.stop = mpu_bus_stop;
 }
 
 void mpu6050_set_sample(mpu6050_t *m, const int16_t v[7])

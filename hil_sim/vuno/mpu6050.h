@@ -1,9 +1,8 @@
-/* MPU6050 register-level model on simavr's TWI bus (our own code, modelled on the way simavr's
- * i2c_eeprom part talks to the TWI IRQs). */
+/* MPU6050 register-level model, a slave on the vuno's TWI bus (twi.h). */
 #ifndef VUNO_MPU6050_H
 #define VUNO_MPU6050_H
 #include <stdint.h>
-#include "sim_avr.h"
+#include "twi.h"
 
 enum { MPU_FAULT_NONE = 0, MPU_FAULT_ABSENT, MPU_FAULT_FROZEN };
 
@@ -15,7 +14,7 @@ enum {
 };
 
 typedef struct mpu6050_t {
-	avr_irq_t *irq;          /* [TWI_IRQ_INPUT] to the AVR, [TWI_IRQ_OUTPUT] from it */
+	twi_slave_t slave;       /* attach with twi_attach(bus, &m->slave) */
 	uint8_t addr;            /* 7-bit bus address */
 	uint8_t who_am_i;        /* 0x68 genuine; clones answer 0x98 or 0x70 */
 	int fault;               /* MPU_FAULT_* */
@@ -28,7 +27,6 @@ typedef struct mpu6050_t {
 	uint32_t bursts;         /* reads that started at ACCEL_XOUT_H */
 } mpu6050_t;
 
-void mpu6050_init(avr_t *avr, mpu6050_t *m, uint8_t addr);
-void mpu6050_attach(avr_t *avr, mpu6050_t *m);
+void mpu6050_init(mpu6050_t *m, uint8_t addr);
 void mpu6050_set_sample(mpu6050_t *m, const int16_t v[7]);
 #endif

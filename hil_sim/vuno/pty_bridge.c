@@ -10,6 +10,7 @@
 #include <unistd.h>
 #include "avr_uart.h"
 #include "pty_bridge.h"
+#include "uart_line.h"
 
 /* ATmega328P UART0 data addresses. */
 #define UCSR0A 0xC0
@@ -66,23 +67,10 @@ static void uart_out_hook(struct avr_irq_t *irq, uint32_t value, void *param)
 	b->out[b->out_len++] = (uint8_t)value;
 }
 
-static void uart_xon_hook(struct avr_irq_t *irq, uint32_t value, void *param)
-{
-	(void)irq; (void)value;
-	((pty_bridge_t *)param)->rx_ready = 1;
-}
-
-static void uart_xoff_hook(struct avr_irq_t *irq, uint32_t value, void *param)
-{
-	(void)irq; (void)value;
-	((pty_bridge_t *)param)->rx_ready = 0;
-}
-
 int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path)
 {
 	memset(b, 0, sizeof(*b));
 	b->avr = avr;
-	b->rx_ready = 1;
 	b->master = posix_openpt(O_RDWR | O_NOCTTY | O_NONBLOCK);
 	if (b->master < 0 || grantpt(b->master) || unlockpt(b->master)) {
 		perror("vuno: posix_openpt");
@@ -127,10 +115,7 @@ int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path)
 	avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &f);
 	f &= ~(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP); /* no console echo, no usleep on polling */
 	avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &f);
-	b->uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
 	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), uart_out_hook, b);
-	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XON), uart_xon_hook, b);
-	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF), uart_xoff_hook, b);
 	return 0;
 }
 
@@ -166,8 +151,8 @@ static void check_baud(pty_bridge_t *b)
 
 void pty_bridge_channel_feed(pty_bridge_t *b)
 {
-	while (b->ch_in_head < b->ch_in_len && b->rx_ready)
-		avr_raise_irq(b->uart_in, b->ch_in[b->ch_in_head++]);
+	while (b->ch_in_head < b->ch_in_len && uart_line_room())
+		uart_line_send(b->ch_in[b->ch_in_head++]);
 	if (b->ch_in_head == b->ch_in_len)
 		b->ch_in_head = b->ch_in_len = 0;
 }
@@ -224,8 +209,8 @@ void pty_bridge_service(pty_bridge_t *b)
 			}
 		}
 	}
-	while (b->in_head < b->in_len && b->rx_ready)
-		avr_raise_irq(b->uart_in, b->in[b->in_head++]);
+	while (b->in_head < b->in_len && uart_line_room())
+		uart_line_send(b->in[b->in_head++]);
 	if (b->out_len) {
 		ssize_t n = write(b->master, b->out, b->out_len);
 		if (n > 0) {

@@ -13,8 +13,6 @@ typedef struct pty_bridge_t {
 	char link_path[1024];     /* symlink made for --pty, removed at exit */
 	int connected;
 	int connect_events;       /* client opens seen; the caller resets the AVR on each */
-	int rx_ready;             /* simavr's UART RX FIFO has room (XON/XOFF IRQs) */
-	avr_irq_t *uart_in;       /* raise to deliver a byte to the AVR */
 	uint8_t out[65536]; size_t out_len;
 	uint8_t in[4096]; size_t in_head, in_len;
 	uint64_t bytes_to_client, bytes_from_client, bytes_dropped;
@@ -36,7 +34,7 @@ typedef struct pty_bridge_t {
 int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path); /* 0 or -1 with errno message printed */
 void pty_bridge_service(pty_bridge_t *b);  /* poll the pty: connection state, I/O; call from the main loop */
 void pty_bridge_close(pty_bridge_t *b);
-void pty_bridge_channel_feed(pty_bridge_t *b);                          /* injected bytes -> UART while it has room */
+void pty_bridge_channel_feed(pty_bridge_t *b);                          /* injected bytes -> the RX line while it has room */
 int pty_bridge_channel_send(pty_bridge_t *b, const uint8_t *p, size_t n); /* 0, or -1 when the queue is full */
 long pty_bridge_firmware_baud(avr_t *avr); /* from UBRR0 and U2X0; 0 when the receiver is off */
 #endif

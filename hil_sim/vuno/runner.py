@@ -294,9 +294,18 @@ class VirtualUno:
         keys = ("pwr_mgmt_1", "config", "gyro_config", "accel_config", "smplrt_div", "transactions", "bursts")
         return dict(zip(keys, v))
 
+    def twi_stats(self) -> dict:
+        """What the TWI bus did (docs/vuno.md "TWI"): transactions, bytes and NACKs since start; bus and held
+        cycles in all and for the last finished transaction (START on an idle bus to the end of its STOP);
+        the SCL period TWBR and TWPS give now, in CPU cycles."""
+        keys = ("transactions", "bytes", "nacks", "bus_cycles", "held_cycles", "last_bus_cycles",
+                "last_held_cycles", "last_cycles", "scl_period")
+        return dict(zip(keys, (int(x) for x in self.command("twi").split())))
+
     def uart_status(self) -> dict:
-        c, b, tx, rx, drop = (int(x) for x in self.command("uart").split())
-        return {"connected": bool(c), "firmware_baud": b, "to_client": tx, "from_client": rx, "dropped": drop}
+        c, b, tx, rx, drop, overruns = (int(x) for x in self.command("uart").split())
+        return {"connected": bool(c), "firmware_baud": b, "to_client": tx, "from_client": rx, "dropped": drop,
+                "rx_overruns": overruns}
 
     def reset(self) -> None:
         self.command("reset")
@@ -341,24 +350,34 @@ def symbol_address(elf: os.PathLike | str, name: str) -> int:
     raise VunoError(f"symbol {name} not in {elf}")
 
 
+def _children_cpu_s() -> float:
+    t = os.times()
+    return t.children_user + t.children_system
+
+
 def bench(firmware: os.PathLike | str, seconds: float = 5.0) -> dict:
-    """Simulated seconds per wall second for `firmware` run free (no pacing) for `seconds` of AVR time."""
-    t0 = time.perf_counter()
+    """Simulated seconds per wall second for `firmware` run free (no pacing) for `seconds` of AVR time,
+    and per CPU second of the vuno process (robust to the machine's load)."""
+    c0, t0 = _children_cpu_s(), time.perf_counter()
     with VirtualUno(firmware, lockstep=False, max_seconds=seconds) as uno:
         rc = uno.wait(timeout=max(60.0, seconds * 10))
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _children_cpu_s() - c0
     if rc not in (EXIT_SIM_LIMIT, EXIT_OK):
         raise VunoError(f"benchmark run ended with exit {rc}: {EXIT_MEANING.get(rc, '?')}")
-    return {"simulated_s": seconds, "wall_s": wall, "ratio": seconds / wall}
+    return {"simulated_s": seconds, "wall_s": wall, "ratio": seconds / wall, "cpu_s": cpu,
+            "cpu_ratio": seconds / cpu if cpu > 0 else float("inf")}
 
 
 def bench_lockstep(firmware: os.PathLike | str, seconds: float = 2.0, step_cycles: int = 16000) -> dict:
     """The same in lockstep, one command round trip per step of step_cycles (the HIL simulator's use)."""
     steps = int(seconds * F_CPU / step_cycles)
+    c0 = _children_cpu_s() + time.process_time()
     with VirtualUno(firmware) as uno:
         t0 = time.perf_counter()
         for k in range(steps):
             uno.step(step_cycles, imu=(0, 0, 16384, 0, k % 100, 0, 0), encoder=k % 50)
         wall = time.perf_counter() - t0
+    cpu = _children_cpu_s() + time.process_time() - c0   # the vuno's and this process's (start-up included)
     sim = steps * step_cycles / F_CPU
-    return {"simulated_s": sim, "wall_s": wall, "ratio": sim / wall, "steps": steps}
+    return {"simulated_s": sim, "wall_s": wall, "ratio": sim / wall, "steps": steps, "cpu_s": cpu,
+            "cpu_ratio": sim / cpu if cpu > 0 else float("inf")}

@@ -23,6 +23,8 @@
 #include "mpu6050.h"
 #include "profiler.h"
 #include "pty_bridge.h"
+#include "twi.h"
+#include "uart_line.h"
 
 enum {
 	EXIT_OK = 0,          /* firmware stopped (sleep with interrupts off), `quit`, SIGINT/SIGTERM, stdin EOF */
@@ -48,6 +50,7 @@ enum {
 
 static avr_t *avr;
 static pty_bridge_t pty;
+static twi_t twi;
 static mpu6050_t mpu;
 static profiler_t prof;
 static uint64_t cycle_base;       /* cycles before the last reset: simavr zeroes avr->cycle on reset */
@@ -188,6 +191,22 @@ static void motor_read(double *duty, int *dir)
 		*duty = pin_out ? (double)((avr->data[PORTB] >> 1) & 1) : 0.0;
 	}
 	*dir = (avr->data[DDRB] & 1) ? (avr->data[PORTB] & 1) : 0;
+}
+
+/* ---- interrupt response: the chip takes 4 cycles to enter an ISR (datasheet "Interrupt Response Time":
+ * the PC is pushed and I cleared before the vector's instruction runs); simavr 1.6 enters it in 0. Added at
+ * every entry. ---- */
+static void isr_entry(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq; (void)param;
+	if (value)
+		avr->cycle += 4;
+}
+
+static void interrupt_response_init(void)
+{
+	for (int i = 0; i < avr->interrupts.vector_count; i++)
+		avr_irq_register_notify(avr->interrupts.vector[i]->irq + AVR_INT_IRQ_RUNNING, isr_entry, NULL);
 }
 
 /* ---- reset, as the UNO's DTR line does when a client opens the port ---- */
@@ -537,10 +556,17 @@ static void command(char *line)
 					(unsigned long)mpu.transactions, (unsigned long)mpu.bursts);
 		} else
 			reply("err mpu who VALUE | mpu fault none|absent|frozen | mpu regs");
+	} else if (!strcmp(cmd, "twi")) {
+		/* ok TRANSACTIONS BYTES NACKS BUS HELD LAST_BUS LAST_HELD LAST_CYCLES SCL_PERIOD (cycles) */
+		const twi_stats_t *st = &twi.stats;
+		reply("ok %llu %llu %llu %llu %llu %llu %llu %llu %u", (unsigned long long)st->transactions,
+				(unsigned long long)st->bytes, (unsigned long long)st->nacks, (unsigned long long)st->bus_cycles,
+				(unsigned long long)st->held_cycles, (unsigned long long)st->last_bus,
+				(unsigned long long)st->last_held, (unsigned long long)st->last_cycles, twi_scl_period(&twi));
 	} else if (!strcmp(cmd, "uart")) {
-		reply("ok %d %lu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
+		reply("ok %d %lu %llu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
 				(unsigned long long)pty.bytes_to_client, (unsigned long long)pty.bytes_from_client,
-				(unsigned long long)pty.bytes_dropped);
+				(unsigned long long)pty.bytes_dropped, (unsigned long long)uart_line_overruns());
 	} else if (!strcmp(cmd, "serial")) {
 		/* The simulated-time serial channel (docs/vuno.md): `serial on`, `serial send HEX`, `serial recv`. */
 		char *what = strtok_r(NULL, " \t\r\n", &save), *arg = strtok_r(NULL, " \t\r\n", &save);
@@ -770,9 +796,14 @@ int main(int argc, char **argv)
 	memcpy(saved_flash, avr->flash, sizeof(saved_flash));
 	eeprom_get(saved_eeprom);
 
-	mpu6050_init(avr, &mpu, 0x68);
+	/* The chip's TWI and UART timing in place of simavr 1.6's (docs/vuno.md "Timing as on the chip"). */
+	twi_init(&twi, avr);
+	if (uart_line_init(avr))
+		return EXIT_USAGE;
+	mpu6050_init(&mpu, 0x68);
 	mpu.who_am_i = opt_who;
-	mpu6050_attach(avr, &mpu);
+	twi_attach(&twi, &mpu.slave);
+	interrupt_response_init(); /* after every vector (ours too) is registered */
 	profiler_init(&prof, avr, &cycle_base);
 	prof.bss_known = bss_known;
 	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data
@@ -807,6 +838,7 @@ int main(int argc, char **argv)
 				nanosleep(&ts, NULL);
 				service();
 				pty.in_len = pty.in_head = 0; /* a chip in reset receives nothing */
+				uart_line_flush();
 				if (opt_control && !stdin_eof)
 					read_commands(0);
 				continue;

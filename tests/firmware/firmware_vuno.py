@@ -175,12 +175,16 @@ class Bike:
         return SCHEMA.param(name).id
 
 
-def armed_profile(elf, seconds: float = 2.0) -> dict:
-    """The firmware armed in BALANCE at 500 Hz for `seconds`: per-region cycles (docs/architecture.md's
-    GPIOR0 markers) of that window only, overruns and the TELEMETRY loads seen in it, stack, CPU load."""
+def armed_profile(elf, seconds: float = 2.0, sine: bool = False) -> dict:
+    """The firmware armed in BALANCE (or TRACK SINE 1 + 5 sin(2 pi 2 t) deg) at 500 Hz for `seconds`:
+    per-region cycles (docs/architecture.md's GPIOR0 markers) of that window only, overruns and the
+    TELEMETRY loads seen in it, stack, CPU load."""
     with Bike(elf) as b:
         b.calibrate()
         assert b.request("COMMAND", command="ARM").name == "ACK"
+        if sine:
+            assert b.request("COMMAND", command="SET_MODE", mode="TRACK", shape="SINE", ref_deg=1.0,
+                             amplitude_deg=5.0, freq_hz=2.0).name == "ACK"
         b.encoder = 40
         t0 = b.until(lambda t: t.status & 1)
         b.take()
@@ -206,17 +210,19 @@ REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: 
 
 
 def main(argv=None):
-    """python tests/firmware/firmware_vuno.py [--seconds S]: build `uno`, run it armed, print the loop profile."""
+    """python tests/firmware/firmware_vuno.py [--seconds S] [--sine]: build `uno`, run it armed, print the loop
+    profile."""
     import argparse
     import tempfile
     ap = argparse.ArgumentParser(description=main.__doc__)
     ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--sine", action="store_true", help="TRACK SINE 1 + 5 sin(2 pi 2 t) deg instead of BALANCE")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         r = build_firmware("uno", Path(d))
         print(r.summary())
-        prof = armed_profile(r.elf, a.seconds)
-    print(f"armed {a.seconds:g} s at 500 Hz ({TICK_CYCLES} cycles per period)")
+        prof = armed_profile(r.elf, a.seconds, a.sine)
+    print(f"armed {a.seconds:g} s at 500 Hz ({TICK_CYCLES} cycles per period), {'TRACK SINE' if a.sine else 'BALANCE'}")
     print("| region | count | min | mean | max (cycles) |")
     print("|---|---|---|---|---|")
     for k, r in prof["regions"].items():

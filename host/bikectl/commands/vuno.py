@@ -36,9 +36,10 @@ def run(args) -> int:
             free = vuno.bench(args.firmware, args.bench_seconds)
             lock = vuno.bench_lockstep(args.firmware, min(args.bench_seconds, 2.0))
             print(f"free-running: {free['simulated_s']:.2f} s simulated in {free['wall_s']:.2f} s wall "
-                  f"= {free['ratio']:.2f} simulated s per wall s")
+                  f"= {free['ratio']:.2f} simulated s per wall s ({free['cpu_ratio']:.2f} per CPU s)")
             print(f"lockstep (1 ms steps, IMU + encoder each step): {lock['simulated_s']:.2f} s in "
-                  f"{lock['wall_s']:.2f} s = {lock['ratio']:.2f} simulated s per wall s")
+                  f"{lock['wall_s']:.2f} s = {lock['ratio']:.2f} simulated s per wall s "
+                  f"({lock['cpu_ratio']:.2f} per CPU s, both processes)")
             return 0
         uno = vuno.VirtualUno(args.firmware, bootloader=args.bootloader, pty=args.pty, flash_file=args.flash_file,
                               eeprom_file=args.eeprom_file, lockstep=False, realtime=args.realtime,

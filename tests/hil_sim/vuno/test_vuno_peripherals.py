@@ -52,22 +52,18 @@ def test_mpu6050_who_am_i_config_and_burst(firmware):
             uno.mpu_fault("absent")
             s.write(b"?")
             (burst,) = lines_from(uno, s, 1)
-            assert burst.split()[1] in ("20", "30")  # SLA+W not acknowledged (0x30 in simavr 1.6)
+            assert burst.split()[1] == "20"  # SLA+W not acknowledged
 
 
-@pytest.mark.parametrize("who,expect", [(0x98, "who 40 98"), (None, "who 38 00")])
+@pytest.mark.parametrize("who,expect", [(0x98, "who 40 98"), (None, "who 20 00")])
 def test_mpu6050_clone_and_absent(firmware, who, expect):
+    # The test firmware prints the SLA+W status (0x20: not acknowledged) when the address phase fails.
     with VirtualUno(firmware("twi"), who_am_i=who or 0x68) as uno:
         if who is None:
             uno.mpu_fault("absent")
         with open_and_boot(uno) as s:
             first = lines_from(uno, s, 1)[0]
-    # simavr 1.6 reports an unanswered SLA+W as 0x30 (not 0x20, see DESIGN.md): the test firmware prints
-    # the SLA+W status as the first number when the address phase fails.
-    if who is None:
-        assert first.split()[1] in ("20", "30")
-    else:
-        assert first == expect
+    assert first == expect
 
 
 def test_encoder_edges_counted(firmware):

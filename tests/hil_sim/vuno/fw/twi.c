@@ -1,12 +1,9 @@
 /* Reads the MPU6050 over TWI at register level: WHO_AM_I, wake-up, config writes read back, then the
  * 14-byte burst from 0x3B (write pointer, repeated start, read), printed as hex over UART. */
-#include <util/delay.h>
 #include <util/twi.h>
 #include "uart.h"
-/* simavr 1.6 raises TWINT at once after an address byte and updates TWSR one byte time later (and
- * reports an acknowledged SLA+W as 0x28): waiting one byte time first gives the right status on both
- * the simulator and a real chip (docs/vuno.md). */
-static uint8_t twi_wait(void) { _delay_us(30); while (!(TWCR & _BV(TWINT))) {} return TW_STATUS; }
+/* The datasheet's polled driver: TWSR is valid once TWINT is set. */
+static uint8_t twi_wait(void) { while (!(TWCR & _BV(TWINT))) {} return TW_STATUS; }
 static uint8_t twi_start(void) { TWCR = _BV(TWINT) | _BV(TWSTA) | _BV(TWEN); return twi_wait(); }
 static void twi_stop(void) { TWCR = _BV(TWINT) | _BV(TWSTO) | _BV(TWEN); }
 static uint8_t twi_tx(uint8_t b) { TWDR = b; TWCR = _BV(TWINT) | _BV(TWEN); return twi_wait(); }
@@ -16,7 +13,7 @@ static uint8_t mpu_read(uint8_t reg, uint8_t *buf, uint8_t n)
 {
 	twi_start();
 	uint8_t st = twi_tx(0x68 << 1);
-	if (st != TW_MT_SLA_ACK && st != TW_MT_DATA_ACK) { twi_stop(); return st; }
+	if (st != TW_MT_SLA_ACK) { twi_stop(); return st; }
 	twi_tx(reg);
 	twi_start(); /* repeated start */
 	st = twi_tx((0x68 << 1) | 1);
@@ -34,7 +31,7 @@ int main(void)
 {
 	uint8_t b[14];
 	uart_init();
-	TWSR = 0; TWBR = 12; /* 400 kHz (simavr 1.6 ignores TWBR) */
+	TWSR = 0; TWBR = 12; /* 400 kHz */
 	uint8_t st = mpu_read(0x75, b, 1);
 	uart_puts("who "); uart_hex8(st); uart_put(' '); uart_hex8(st == TW_MR_SLA_ACK ? b[0] : 0); uart_put('\n');
 	if (st == TW_MR_SLA_ACK) {
