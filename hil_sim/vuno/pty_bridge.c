@@ -88,14 +88,18 @@ int pty_bridge_open(pty_bridge_t *b, avr_t *avr, const char *link_path)
 	if (sfd >= 0)
 		close(sfd);
 	/* Raw mode from the start (the line discipline's settings are shared by both sides): a cooked
-	 * pty would echo the firmware's output back into its own input before a client sets raw mode. */
+	 * pty would echo the firmware's output back into its own input before a client sets raw mode. HUPCL
+	 * on, as a real serial port starts (a pty's default has it off): a client that keeps it drops DTR
+	 * when it closes. */
 	struct termios t;
 	if (tcgetattr(b->master, &t) == 0) {
 		cfmakeraw(&t);
+		t.c_cflag |= HUPCL;
 		cfsetispeed(&t, B115200);
 		cfsetospeed(&t, B115200);
 		tcsetattr(b->master, TCSANOW, &t);
 	}
+	b->hupcl_at_close = 1;
 	if (link_path && *link_path) {
 		struct stat st;
 		if (lstat(link_path, &st) == 0) {
@@ -188,16 +192,29 @@ void pty_bridge_service(pty_bridge_t *b)
 	int open_now = !(p.revents & POLLHUP);
 	if (open_now != b->connected) {
 		b->connected = open_now;
+		/* What the AVR sent that no client read is dropped, so a client never reads stale output; what a
+		 * client wrote goes on to the AVR (also bytes written right after an open that does not reset). */
 		b->out_len = 0;
-		b->in_len = b->in_head = 0;
 		b->mismatch_checks = 0;
-		tcflush(b->master, TCIOFLUSH); /* nothing from an earlier client survives */
-		if (open_now)
-			b->connect_events++;
-		return;
+		tcflush(b->master, TCOFLUSH);
+		struct termios t;
+		int hupcl = tcgetattr(b->master, &t) || (t.c_cflag & HUPCL);
+		if (open_now) {
+			/* HUPCL set since a close that kept DTR: a client we did not see (open and closed between two
+			 * polls, e.g. `stty -F PORT hupcl`) closed with it, so DTR dropped then. */
+			if (hupcl && !b->hupcl_at_close)
+				b->dtr = 0;
+			if (!b->dtr)
+				b->dtr_rises++;   /* the open raises DTR: the UNO resets */
+			b->dtr = 1;
+		} else {
+			b->hupcl_at_close = hupcl;
+			if (hupcl)
+				b->dtr = 0;       /* closed with HUPCL: DTR dropped, the next open resets */
+		}
 	}
-	if (!b->connected)
-		return;
+	/* Bytes a client wrote reach the AVR even when it has closed the port since (a UART sends what it was
+	 * given); a reset of the AVR (vuno.c) drops them. */
 	if (p.revents & POLLIN) {
 		if (b->in_head == b->in_len)
 			b->in_head = b->in_len = 0;
@@ -211,6 +228,8 @@ void pty_bridge_service(pty_bridge_t *b)
 	}
 	while (b->in_head < b->in_len && uart_line_room())
 		uart_line_send(b->in[b->in_head++]);
+	if (!b->connected)
+		return;
 	if (b->out_len) {
 		ssize_t n = write(b->master, b->out, b->out_len);
 		if (n > 0) {

@@ -1,5 +1,6 @@
 /* UART0 <-> pseudo-terminal bridge of our own (posix_openpt): a fresh path per run, client open/close
- * detection (for the UNO's auto-reset), output dropped while nobody listens, baud mismatch warning. */
+ * detection and the DTR line they move (for the UNO's auto-reset), output dropped while nobody listens,
+ * baud mismatch warning. */
 #ifndef VUNO_PTY_BRIDGE_H
 #define VUNO_PTY_BRIDGE_H
 #include <stddef.h>
@@ -12,7 +13,12 @@ typedef struct pty_bridge_t {
 	char slave_path[128];
 	char link_path[1024];     /* symlink made for --pty, removed at exit */
 	int connected;
-	int connect_events;       /* client opens seen; the caller resets the AVR on each */
+	/* DTR as a serial port's driver moves it (a pty has no modem lines): an open raises it, a close drops it
+	 * only when the port's termios has HUPCL (the client's setting, read from the master side). The UNO
+	 * resets on DTR going up; the caller resets the AVR on each rise counted here. */
+	int dtr;
+	int dtr_rises;
+	int hupcl_at_close;       /* HUPCL as the last client left it */
 	uint8_t out[65536]; size_t out_len;
 	uint8_t in[4096]; size_t in_head, in_len;
 	uint64_t bytes_to_client, bytes_from_client, bytes_dropped;

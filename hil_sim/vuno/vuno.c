@@ -372,9 +372,9 @@ static void set_exit(int code, const char *why)
 static void service(void)
 {
 	pty_bridge_service(&pty);
-	static int seen_connects;
-	if (pty.connect_events != seen_connects) {
-		seen_connects = pty.connect_events;
+	static int seen_rises;
+	if (pty.dtr_rises != seen_rises) {
+		seen_rises = pty.dtr_rises;
 		do_reset(); /* from the main loop only: avr_reset in a callback corrupts simavr's state */
 		/* Free-running, hold the AVR in reset for 50 ms of wall time, as the UNO's DTR pulse and
 		 * start-up delay do: the client finishes opening (pyserial flushes its input at the end of
@@ -675,7 +675,8 @@ static void usage(FILE *f)
 	fprintf(f,
 		"usage: vuno [options] [FIRMWARE.elf|FIRMWARE.hex]\n"
 		"  Runs FIRMWARE on a simulated ATmega328P at 16 MHz; UART0 on a new pseudo-terminal whose path is\n"
-		"  printed as the first line on stdout. A client opening it resets the AVR (the UNO's DTR reset).\n"
+		"  printed as the first line on stdout. A client opening it resets the AVR (the UNO's DTR reset)\n"
+		"  unless the previous client closed it with HUPCL cleared (DTR kept asserted).\n"
 		"  --bootloader HEX     load HEX (optiboot) at 0x7E00 and boot into it with MCUSR=EXTRF\n"
 		"  --pty PATH           also make PATH a symlink to the pty (removed at exit)\n"
 		"  --flash-file F       load flash from F at start (if it exists), save it at exit and on change\n"

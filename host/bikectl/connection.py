@@ -17,12 +17,14 @@ from typing import Optional
 
 import serial
 
+from .autoreset import keep_dtr_on_close, reset_board
 from .link import DEFAULT_BAUD, Link, LinkError
 from .ports import pick_port
 from .protocol.codec import SCHEMA, ProtocolError
 
-# A UNO resets when its port opens: optiboot runs (up to about 1 s) and the firmware initialises the IMU
-# before it answers. The handshake resends HELLO every HANDSHAKE_TIMEOUT_S / HANDSHAKE_RETRIES seconds.
+# A UNO that resets (the first open after plugging in, --reset, a port without termios) runs optiboot (up
+# to about 1 s) and the firmware initialises the IMU before it answers. The handshake resends HELLO every
+# HANDSHAKE_TIMEOUT_S / HANDSHAKE_RETRIES seconds.
 HANDSHAKE_TIMEOUT_S = 4.0
 HANDSHAKE_RETRIES = 8
 
@@ -65,9 +67,20 @@ def _holders(device: str) -> list[str]:
     return found
 
 
-def open_port(port: str, baud: int = DEFAULT_BAUD, exclusive: bool = True) -> "serial.SerialBase":
+def open_port(port: str, baud: int = DEFAULT_BAUD, exclusive: bool = True,
+              reset: bool = False) -> "serial.SerialBase":
     """Open a serial port (path or pyserial URL) with the error named. exclusive: take pyserial's lock,
-    so that two bikectl commands (or a bikectl and another pyserial program) never share a port."""
+    so that two bikectl commands (or a bikectl and another pyserial program) never share a port.
+    The port keeps DTR asserted when it is closed, so opening it does not reset the UNO unless something
+    dropped DTR before (bikectl.autoreset); reset=True resets the board through DTR."""
+    ser = _open(port, baud, exclusive)
+    if reset:
+        return reset_board(ser, lambda: _open(port, baud, exclusive))
+    keep_dtr_on_close(ser)
+    return ser
+
+
+def _open(port: str, baud: int, exclusive: bool) -> "serial.SerialBase":
     is_url = "://" in port
     kwargs = {} if is_url else {"exclusive": exclusive}
     try:
@@ -93,14 +106,15 @@ def open_port(port: str, baud: int = DEFAULT_BAUD, exclusive: bool = True) -> "s
 
 
 def connect(port: Optional[str], *, baud: int = DEFAULT_BAUD, handshake: bool = True,
-            timeout: float = HANDSHAKE_TIMEOUT_S, retries: int = HANDSHAKE_RETRIES) -> Link:
+            timeout: float = HANDSHAKE_TIMEOUT_S, retries: int = HANDSHAKE_RETRIES, reset: bool = False) -> Link:
     """pick_port + open + HELLO/VERSION handshake. The Link owns the port (close it, or use `with`).
+    reset: reset the board first (`--reset`); otherwise the open leaves it running (bikectl.autoreset).
 
     link.version is the firmware's VERSION message (None with handshake=False). Raises BikectlError
     subclasses with what to do: LinkError (no such port), PortPermissionError, PortBusyError,
     NoReplyError, ProtocolError (schema mismatch: reflash)."""
     device = pick_port(port)
-    ser = open_port(device, baud)
+    ser = open_port(device, baud, reset=reset)
     link = Link(ser, baudrate=baud, owns=True)
     link.version = None
     if not handshake:

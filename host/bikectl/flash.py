@@ -183,11 +183,13 @@ class _ProgressParser:
 
 def _hold_port(port: str):
     """Open the port with bikectl's exclusive lock for the upload's duration: a busy port is named before
-    avrdude starts, and no other bikectl command can take it in the middle of an upload."""
+    avrdude starts, and no other bikectl command can take it in the middle of an upload. The open resets
+    the board through DTR (bikectl.autoreset), so optiboot is waiting when avrdude starts (avrdude also
+    pulses DTR itself, which a pty such as the virtual UNO's cannot carry)."""
     from .connection import open_port
     if "://" in port:
         raise FlashError(f"{port}: avrdude needs a serial device path, not a pyserial URL")
-    return open_port(port, UPLOAD_BAUD)
+    return open_port(port, UPLOAD_BAUD, reset=True)
 
 
 def upload_hex(hex_path: os.PathLike, port: str, progress: Optional[Progress] = None, *,

@@ -16,6 +16,7 @@ from typing import Optional, Union
 
 import serial
 
+from .autoreset import keep_dtr_on_close
 from .errors import BikectlError
 from .protocol.codec import SCHEMA, FrameDecoder, Message, ProtocolError, encode
 
@@ -37,6 +38,7 @@ class Link:
                 self.port = serial.serial_for_url(os.fspath(port), baudrate=baudrate, timeout=open_timeout)
             except (serial.SerialException, ValueError, OSError) as e:
                 raise LinkError(f"cannot open serial port {port}: {e}") from None
+            keep_dtr_on_close(self.port)   # our close leaves the board running (bikectl.autoreset)
             self._owns = True
         else:
             self.port = port
@@ -163,7 +165,7 @@ class Link:
         """HELLO -> VERSION. Checks protocol version and schema hash; returns the VERSION message.
 
         Leads with a 0x00 so a firmware that saw half a frame resynchronizes; retries because the UNO's
-        auto-reset swallows what arrives during its bootloader."""
+        auto-reset swallows what arrives during its bootloader (when the open did reset it)."""
         nonce = int.from_bytes(os.urandom(2), "little") or 1
         for _ in range(max(1, retries)):
             self.send_raw(b"\x00")

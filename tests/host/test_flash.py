@@ -109,7 +109,10 @@ def test_build_upload_verify_and_the_new_firmware_answers(fw, tmp_path):
                            f"{r.stdout.split(', ')[-1]}"
         assert "writing    [##############################] 100%" in r.stderr and "verifying" not in r.stderr
 
-        # a real avrdude answer for the wrong chip, on the same bootloader
+        # a real avrdude answer for the wrong chip, on the same bootloader. avrdude resets a board by pulsing
+        # DTR, which a pty cannot carry; bikectl left HUPCL cleared (DTR kept), so set it as `stty hupcl`
+        # does: the vuno then resets at avrdude's open, as a UNO whose DTR dropped at the last close
+        assert subprocess.run(["stty", "-F", uno.port, "hupcl"]).returncode == 0
         bad = subprocess.run(["avrdude", "-c", "arduino", "-p", "atmega168", "-P", uno.port, "-b", "115200",
                               "-x", "attempts=1", "-U", f"flash:v:{fw.hex}:i"], capture_output=True, text=True,
                              timeout=60)

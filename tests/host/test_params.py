@@ -145,10 +145,14 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         assert r.returncode == 2
         assert "the firmware refused PARAM_SET steer_counts_per_rev: OUT_OF_RANGE — the firmware's own limit" in r.stderr
 
-        # every connection resets the board: only what was saved to EEPROM survives it
+        # opening the port leaves the board running (DTR kept asserted across bikectl's closes): a value set
+        # without --save is still there for the next command, in a new process; --reset boots the board
+        # again, and only what was saved to EEPROM survives that
         r = bikectl("params", "set", "pid_kp", "55.5", *port)
         assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\n"
-        assert bikectl("params", "get", "pid_kp", *port).stdout.split()[:2] == ["pid_kp", str(default_text("pid_kp"))]
+        assert bikectl("params", "get", "pid_kp", *port).stdout.split()[:2] == ["pid_kp", "55.5"]
+        r = bikectl("params", "get", "pid_kp", "--reset", *port)
+        assert r.returncode == 0 and r.stdout.split()[:2] == ["pid_kp", str(default_text("pid_kp"))]
         r = bikectl("params", "set", "pid_kp=55.5", "telemetry_divider=10", "--save", *port)
         assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\ntelemetry_divider = 10\nsaved to EEPROM\n"
 
@@ -176,8 +180,9 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
 
         r = bikectl("params", "defaults", *port)
         assert r.returncode == 0 and "back to its default" in r.stdout
-        # defaults are RAM only: the board boots with its EEPROM again, which holds the loaded file
-        r = bikectl("params", "diff", str(edited), *port)
+        assert bikectl("params", "diff", *port).stdout.startswith("the board matches defaults")
+        # defaults are RAM only: after a reset the board boots with its EEPROM again, which holds the loaded file
+        r = bikectl("params", "diff", str(edited), "--reset", *port)
         assert r.returncode == 0 and f"the board matches {edited} (3 parameters)" in r.stdout
     assert ee.stat().st_size == 1024
 

@@ -16,6 +16,8 @@ def register(sub):
                        epilog="keys in the window: " + ", ".join(f"{k} {v}" for k, v in KEYS.items()))
     p.add_argument("--port", help="serial port or pyserial URL (default: the single likely UNO, see bikectl ports)")
     p.add_argument("--baud", type=int, default=SCHEMA.baud, help=f"baud rate (default {SCHEMA.baud})")
+    p.add_argument("--reset", action="store_true",
+                   help="reset the board first (by default opening the port leaves it running)")
     p.add_argument("--channels", help="TELEMETRY channels to plot, comma separated (default: "
                    "phi_deg,phi_ref_deg,delta_deg,delta_ref_deg,motor_cmd,critic_r)")
     p.add_argument("--record", metavar="FILE", help="record every frame to FILE (a new file; docs/host.md)")
@@ -39,9 +41,9 @@ def register(sub):
     return p
 
 
-def open_link(port, baud):
+def open_link(port, baud, reset=False):
     from ..connection import connect
-    return connect(port, baud=baud, handshake=False)
+    return connect(port, baud=baud, handshake=False, reset=reset)
 
 
 def control_plan(args) -> list:
@@ -94,7 +96,7 @@ def run(args) -> int:
     if not args.headless or args.png:
         plot = LivePlot(TelemetryBuffer(channels, window_s=args.window), interactive=not args.headless,
                         title="bikectl monitor", control_keys=KEYS)
-    link = open_link(args.port, args.baud)
+    link = open_link(args.port, args.baud, args.reset)
     port_name = getattr(link.port, "name", None) or args.port or ""
     try:
         with Monitor(link, channels, record=args.record, port_name=str(port_name), window_s=args.window,

@@ -19,6 +19,8 @@ def register(sub):
     def common(q):
         q.add_argument("--port", help="serial port (default: the single likely UNO; the virtual UNO's "
                                       "/dev/pts/N as `bikectl vuno` prints it)")
+        q.add_argument("--reset", action="store_true", help="reset the board first (by default opening the "
+                       "port leaves it running, so values set without --save stay until a reset)")
         return q
 
     g = common(ps.add_parser("get", help="print parameters (all when no NAME), or write them to a TOML file"))
@@ -29,8 +31,8 @@ def register(sub):
 
     s = common(ps.add_parser("set", help="set parameters: NAME VALUE, or NAME=VALUE ..."))
     s.add_argument("assignments", nargs="+", metavar="NAME=VALUE")
-    s.add_argument("--save", action="store_true", help="then write the parameters to EEPROM (the board "
-                   "resets at the next connection and would otherwise boot with its saved values)")
+    s.add_argument("--save", action="store_true", help="then write the parameters to EEPROM (without it "
+                   "they last until the board resets: --reset, power, or a program that resets on open)")
     s.set_defaults(func=run_set)
 
     sv = common(ps.add_parser("save", help="the firmware writes its current parameters to EEPROM (PARAM_SAVE)"))
@@ -78,7 +80,7 @@ def run_get(args):
     from .. import params
     for n in args.names:
         params.lookup(n)
-    with connect(args.port) as link:
+    with connect(args.port, reset=args.reset) as link:
         if args.names:
             values = {n: params.get(link, n) for n in args.names}
         else:
@@ -100,7 +102,7 @@ def run_set(args):
     from .. import params
     from ..protocol import SCHEMA
     wanted = params.check_all(_split(args.assignments))
-    with connect(args.port) as link:
+    with connect(args.port, reset=args.reset) as link:
         for name, v in wanted.items():
             stored = params.set_param(link, name, v)
             print(f"{name} = {params.format_value(SCHEMA.param(name), stored)}")
@@ -112,7 +114,7 @@ def run_set(args):
 
 def run_save(args):
     from .. import params
-    with connect(args.port) as link:
+    with connect(args.port, reset=args.reset) as link:
         params.save(link)
     print("saved the parameters to the board's EEPROM")
     return 0
@@ -120,7 +122,7 @@ def run_save(args):
 
 def run_defaults(args):
     from .. import params
-    with connect(args.port) as link:
+    with connect(args.port, reset=args.reset) as link:
         params.load_defaults(link)
     print("every parameter is back to its default (RAM only: `bikectl params save` to keep them)")
     return 0
@@ -130,7 +132,7 @@ def run_load(args):
     from .. import params
     from ..protocol import SCHEMA
     values = params.read_toml(args.file)
-    with connect(args.port) as link:
+    with connect(args.port, reset=args.reset) as link:
         changes, same = params.apply(link, values)
         for c in changes:
             pd = SCHEMA.param(c.name)
@@ -147,7 +149,7 @@ def run_diff(args):
     from ..protocol import SCHEMA
     other = params.read_toml(args.file) if args.file else params.defaults()
     label = args.file or "defaults"
-    with connect(args.port) as link:
+    with connect(args.port, reset=args.reset) as link:
         board = params.get_all(link)
     if args.file:  # only the names the file lists
         board = {k: v for k, v in board.items() if k in other}

@@ -5,7 +5,8 @@ def register(subparsers):
     p = subparsers.add_parser(
         "vuno", help="run firmware on the virtual UNO (simulated ATmega328P) behind a pty; prints the port path",
         description="Runs FIRMWARE (ELF or HEX) on a simulated ATmega328P at 16 MHz. UART0 is a pseudo-terminal "
-                    "(its path is printed); opening it resets the AVR like a UNO. Ctrl-C ends the run "
+                    "(its path is printed); opening it resets the AVR as DTR resets a UNO (unless the last client "
+                    "closed it with HUPCL cleared, as bikectl does). Ctrl-C ends the run "
                     "(flash/EEPROM files and the profile are written). See docs/vuno.md.")
     p.add_argument("--firmware", help="ELF or Intel HEX to run (optional with --bootloader or --flash-file)")
     p.add_argument("--bootloader", action="store_true",

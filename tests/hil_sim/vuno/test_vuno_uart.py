@@ -1,6 +1,7 @@
-"""UART0 on the virtual UNO's pseudo-terminal: echo through pyserial, auto-reset on open, output dropped
-while nobody listens, the baud warning, the --pty symlink."""
+"""UART0 on the virtual UNO's pseudo-terminal: echo through pyserial, auto-reset on DTR (open after a
+close with HUPCL), output dropped while nobody listens, the baud warning, the --pty symlink."""
 import os
+import termios
 import time
 
 import pytest
@@ -36,8 +37,8 @@ def test_hex_firmware_runs(firmware):
 
 
 def test_open_resets_and_nothing_stale(firmware):
-    """Every open resets the AVR (the UNO's DTR): the banner comes again, and bytes echoed while the
-    port was closed never reach the next client."""
+    """Every open after a close with HUPCL (pyserial's default) resets the AVR (the UNO's DTR): the
+    banner comes again, and bytes echoed while the port was closed never reach the next client."""
     with VirtualUno(firmware("echo"), lockstep=False, wall_timeout=30) as uno:
         for _ in range(3):
             with serial.Serial(uno.port, 115200, timeout=0.2) as s:
@@ -50,6 +51,31 @@ def test_open_resets_and_nothing_stale(firmware):
             time.sleep(0.05)
         st = uno.uart_status()
         assert st["firmware_baud"] == 117647 and not st["connected"]
+
+
+def set_hupcl(port, on):
+    attr = termios.tcgetattr(port.fileno())
+    attr[2] = attr[2] | termios.HUPCL if on else attr[2] & ~termios.HUPCL
+    termios.tcsetattr(port.fileno(), termios.TCSANOW, attr)
+
+
+def test_reset_on_dtr_rising_edge_only(firmware):
+    """The vuno's DTR: an open raises it, a close drops it only with HUPCL set (as a serial port's driver
+    does); the AVR resets when it rises. A client that clears HUPCL leaves the board running for the next."""
+    with VirtualUno(firmware("echo"), lockstep=False, wall_timeout=30) as uno:
+        with serial.Serial(uno.port, 115200, timeout=0.2) as s:           # DTR was low: reset
+            assert read_until(s, b"boot\n") == b"boot\n"
+            s.write(b"a")
+            assert read_until(s, b"a") == b"a"
+            set_hupcl(s, False)                                           # close keeps DTR asserted
+        time.sleep(0.2)   # the vuno sees the close by polling
+        with serial.Serial(uno.port, 115200, timeout=0.2) as s:           # no edge: no reset, no banner
+            s.write(b"b")
+            assert read_until(s, b"b") == b"b"
+            set_hupcl(s, True)                                            # this close drops DTR
+        time.sleep(0.2)   # the vuno sees the close by polling
+        with serial.Serial(uno.port, 115200, timeout=0.2) as s:           # DTR rises again: reset
+            assert read_until(s, b"boot\n") == b"boot\n"
 
 
 def test_output_dropped_without_client_then_reset_in_lockstep(firmware):
