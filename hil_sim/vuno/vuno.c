@@ -63,7 +63,8 @@ static const char *opt_firmware, *opt_bootloader, *opt_pty, *opt_flash_file, *op
 static int opt_lockstep, opt_control, opt_realtime, opt_quiet, opt_verbose;
 static uint64_t opt_max_cycles;
 static double opt_wall_timeout;
-static uint8_t opt_who = 0x68;
+static uint8_t opt_who = 0x68, opt_imu_addr = 0x68;
+static int opt_swap_encoder;
 
 /* persistence */
 static uint8_t saved_flash[32768], saved_eeprom[1024];
@@ -337,9 +338,13 @@ static int load_firmware(const char *path, uint16_t *bss_end, int *bss_known)
 #if ELF_SYMBOLS
 	for (uint32_t i = 0; i < elf.symbolcount; i++) {
 		const avr_symbol_t *s = elf.symbol[i];
-		/* Data symbols carry the 0x800000 offset of avr-ld's data segment. */
-		if (!strcmp(s->symbol, "__heap_start") || (!*bss_known && !strcmp(s->symbol, "__bss_end"))) {
-			*bss_end = (uint16_t)(s->addr & 0xffff);
+		/* Data symbols carry the 0x800000 offset of avr-ld's data segment. The end of static RAM is the
+		 * highest of these: .noinit (the firmware's watchdog marker) lies after __bss_end, and a program
+		 * without malloc has no __heap_start. */
+		if (!strcmp(s->symbol, "__heap_start") || !strcmp(s->symbol, "_end") || !strcmp(s->symbol, "__bss_end")) {
+			uint16_t a = (uint16_t)(s->addr & 0xffff);
+			if (!*bss_known || a > *bss_end)
+				*bss_end = a;
 			*bss_known = 1;
 		}
 	}
@@ -378,8 +383,9 @@ static void service(void)
 		do_reset(); /* from the main loop only: avr_reset in a callback corrupts simavr's state */
 		/* Free-running, hold the AVR in reset for 50 ms of wall time, as the UNO's DTR pulse and
 		 * start-up delay do: the client finishes opening (pyserial flushes its input at the end of
-		 * open()) before the firmware's first byte. In lockstep, time only moves on `run`. */
-		if (!opt_lockstep)
+		 * open()) before the firmware's first byte. In lockstep, time only moves on `run`; paced to the
+		 * wall clock (--lockstep --realtime: the virtual bike) the hold passes inside `run` (run_until). */
+		if (!opt_lockstep || opt_realtime)
 			hold_until = wall_now() + 0.05;
 	}
 	/* Wall-clock pacing while the bootloader runs (avrdude's timeouts assume a real chip) or always
@@ -427,9 +433,20 @@ static void run_until(uint64_t target)
 			end = target;
 		if (opt_max_cycles && end > opt_max_cycles)
 			end = opt_max_cycles;
+		if (opt_lockstep && wall_now() < hold_until) {
+			/* paced lockstep, the AVR held in reset after a port open: time passes, nothing runs, nothing
+			 * is received */
+			cycle_base += end - total_cycles();
+			pty.in_len = pty.in_head = 0;
+			uart_line_flush();
+			service();
+			continue;
+		}
 		while (total_cycles() < end) {
 			uint64_t before = avr->cycle;
+			avr_flashaddr_t pc = avr->pc;
 			int st = avr_run(avr);
+			profiler_track_sp(&prof, pc);   /* the stack's low-water mark, after every instruction */
 			if (avr->cycle < before) /* the watchdog reset the core (and its cycle counter) */
 				cycle_base += before;
 			if (st == cpu_Done) {
@@ -464,6 +481,164 @@ static void reply(const char *fmt, ...)
 	fflush(stdout);
 }
 
+/* ---- lockstep: running, the serial channel's bytes, and `step` (one round trip per physics step) ---- */
+
+/* `run N [delim]`: run at least n cycles (delim: stop after the instruction that sends a 0x00 on the serial
+ * channel). NULL, or why the run cannot be done. */
+static const char *lockstep_run(unsigned long long n, int delim)
+{
+	if (delim && !pty.channel)
+		return "run N delim needs the serial channel (serial on)";
+	if (!opt_lockstep)
+		return "run is a lockstep command (start with --lockstep)";
+	if (enc_pos != enc_target && !enc_timer_armed)
+		enc_schedule(n);
+	stop_on_delim = delim;
+	delim_mark = pty.ch_delim_total;
+	run_until(total_cycles() + n);
+	stop_on_delim = 0;
+	return NULL;
+}
+
+static int hex_nibble(int c)
+{
+	if (c >= '0' && c <= '9') return c - '0';
+	if (c >= 'a' && c <= 'f') return c - 'a' + 10;
+	if (c >= 'A' && c <= 'F') return c - 'A' + 10;
+	return -1;
+}
+
+/* Queue the bytes of a hex string for UART0 RX at this cycle (`serial send HEX`). NULL, or what is wrong. */
+static const char *serial_queue_hex(const char *hex)
+{
+	static char err[80];
+	size_t len = strlen(hex);
+	uint8_t buf[2000];
+	if (len % 2 || len / 2 > sizeof(buf))
+		return "serial send needs an even number of hex digits (at most 2000 bytes)";
+	for (size_t i = 0; i < len / 2; i++) {
+		int hi = hex_nibble((unsigned char)hex[2 * i]), lo = hex_nibble((unsigned char)hex[2 * i + 1]);
+		if (hi < 0 || lo < 0) {
+			snprintf(err, sizeof(err), "serial send: not hex at offset %zu", 2 * i);
+			return err;
+		}
+		buf[i] = (uint8_t)(hi << 4 | lo);
+	}
+	if (pty_bridge_channel_send(&pty, buf, len / 2))
+		return "serial send: input queue full (4096 bytes)";
+	return NULL;
+}
+
+/* `HEX|- DELIM_CYCLES|- DROPPED`: what the AVR sent on the serial channel since the last take, the cycle of
+ * each 0x00 in it, and the bytes dropped so far; the captured output is cleared. */
+static const char *serial_take(void)
+{
+	static const char digits[] = "0123456789abcdef";
+	static char out[2 * sizeof(pty.ch_out) + 21 * 512 + 64];
+	size_t o = 0;
+	if (!pty.ch_out_len)
+		out[o++] = '-';
+	for (size_t i = 0; i < pty.ch_out_len; i++) {
+		out[o++] = digits[pty.ch_out[i] >> 4];
+		out[o++] = digits[pty.ch_out[i] & 15];
+	}
+	out[o++] = ' ';
+	if (!pty.ch_delims)
+		out[o++] = '-';
+	for (size_t i = 0; i < pty.ch_delims; i++)
+		o += (size_t)sprintf(out + o, i ? ",%llu" : "%llu", (unsigned long long)pty.ch_delim_cycle[i]);
+	sprintf(out + o, " %llu", (unsigned long long)pty.ch_dropped);
+	pty.ch_out_len = 0;
+	pty.ch_delims = 0;
+	return out;
+}
+
+/* `step N [imu AX AY AZ T GX GY GZ] [enc COUNT] [send HEX] [delim]`: the batched lockstep command, one line
+ * and one reply per physics step instead of one per action: set the MPU6050 sample, move the encoder (its
+ * edges spread over this run), queue serial bytes at this cycle, run N cycles (or to the first 0x00 sent),
+ * and report the motor pins with the serial output:
+ * `ok CYCLES DUTY DIR ENC EXIT HEX|- DELIM_CYCLES|- DROPPED` (the last three `- - 0` without `serial on`).
+ * Each part does exactly what its own command does (serial send, imu, enc, run, serial recv); nothing is
+ * done unless every part is valid. */
+static void step_command(char **save)
+{
+	char *a = strtok_r(NULL, " \t\r\n", save), *endp = NULL;
+	unsigned long long n = a ? strtoull(a, &endp, 10) : 0;
+	if (!a || *endp || !n) {
+		reply("err step needs a positive cycle count: step N [imu AX AY AZ T GX GY GZ] [enc COUNT] [send HEX] [delim]");
+		return;
+	}
+	int16_t imu[7];
+	int have_imu = 0, have_enc = 0, delim = 0;
+	long long enc = 0;
+	const char *hex = NULL;
+	for (char *w = strtok_r(NULL, " \t\r\n", save); w; w = strtok_r(NULL, " \t\r\n", save)) {
+		if (!strcmp(w, "imu")) {
+			for (int i = 0; i < 7; i++) {
+				char *v = strtok_r(NULL, " \t\r\n", save);
+				long x = v ? strtol(v, &endp, 10) : 0;
+				if (!v || *endp || x < -32768 || x > 32767) {
+					reply("err step: imu needs 7 int16 values: ax ay az temp gx gy gz");
+					return;
+				}
+				imu[i] = (int16_t)x;
+			}
+			have_imu = 1;
+		} else if (!strcmp(w, "enc")) {
+			char *v = strtok_r(NULL, " \t\r\n", save);
+			enc = v ? strtoll(v, &endp, 10) : 0;
+			if (!v || *endp) {
+				reply("err step: enc needs a count");
+				return;
+			}
+			have_enc = 1;
+		} else if (!strcmp(w, "send")) {
+			hex = strtok_r(NULL, " \t\r\n", save);
+			if (!hex) {
+				reply("err step: send needs hex bytes");
+				return;
+			}
+			if (!pty.channel) {
+				reply("err step: send needs the serial channel (serial on)");
+				return;
+			}
+		} else if (!strcmp(w, "delim")) {
+			delim = 1;
+		} else {
+			reply("err step: unknown part %s (imu, enc, send, delim)", w);
+			return;
+		}
+	}
+	if (delim && !pty.channel) {
+		reply("err step: delim needs the serial channel (serial on)");
+		return;
+	}
+	if (!opt_lockstep) {
+		reply("err step is a lockstep command (start with --lockstep)");
+		return;
+	}
+	if (hex) {   /* first: a refused queue leaves everything as it was (no AVR cycle passes until the run) */
+		const char *err = serial_queue_hex(hex);
+		if (err) {
+			reply("err step: %s", err);
+			return;
+		}
+	}
+	if (have_imu)
+		mpu6050_set_sample(&mpu, imu);
+	if (have_enc) {
+		enc_target = enc;
+		avr_cycle_timer_cancel(avr, enc_timer, NULL);   /* as `enc` in lockstep: spread over this run */
+		enc_timer_armed = 0;
+	}
+	lockstep_run(n, delim);
+	double duty;
+	int dir;
+	motor_read(&duty, &dir);
+	reply("ok %llu %.6f %d %lld %d %s", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
+			exit_code < 0 ? -1 : exit_code, pty.channel ? serial_take() : "- - 0");
+}
+
 static void command(char *line)
 {
 	char *save = NULL, *cmd = strtok_r(line, " \t\r\n", &save);
@@ -478,25 +653,18 @@ static void command(char *line)
 			reply("err run needs a positive cycle count (and optionally `delim`)");
 			return;
 		}
-		if (flag && !pty.channel) {
-			reply("err run N delim needs the serial channel (serial on)");
+		const char *err = lockstep_run(n, flag != NULL);
+		if (err) {
+			reply("err %s", err);
 			return;
 		}
-		if (!opt_lockstep) {
-			reply("err run is a lockstep command (start with --lockstep)");
-			return;
-		}
-		if (enc_pos != enc_target && !enc_timer_armed)
-			enc_schedule(n);
-		stop_on_delim = flag != NULL;
-		delim_mark = pty.ch_delim_total;
-		run_until(total_cycles() + n);
-		stop_on_delim = 0;
 		double duty;
 		int dir;
 		motor_read(&duty, &dir);
 		reply("ok %llu %.6f %d %lld %d", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
 				exit_code < 0 ? -1 : exit_code);
+	} else if (!strcmp(cmd, "step")) {
+		step_command(&save);
 	} else if (!strcmp(cmd, "imu")) {
 		int16_t v[7];
 		for (int i = 0; i < 7; i++) {
@@ -564,6 +732,39 @@ static void command(char *line)
 				(unsigned long long)st->held_cycles, (unsigned long long)st->last_bus,
 				(unsigned long long)st->last_held, (unsigned long long)st->last_cycles, twi_scl_period(&twi));
 	} else if (!strcmp(cmd, "uart")) {
+		char *what = strtok_r(NULL, " \t\r\n", &save), *arg = strtok_r(NULL, " \t\r\n", &save);
+		if (what && !strcmp(what, "tap")) {
+			/* `uart tap on|off`; `uart tap`: ok OUT|- IN|- DROPPED, the pty's traffic since the last call */
+			if (arg && (!strcmp(arg, "on") || !strcmp(arg, "off"))) {
+				pty.tap = !strcmp(arg, "on");
+				pty.tap_out_len = pty.tap_in_len = 0;
+				reply("ok");
+				return;
+			}
+			if (arg || !pty.tap) {
+				reply("err uart tap on|off, then uart tap");
+				return;
+			}
+			static char out[2 * (sizeof(pty.tap_out) + sizeof(pty.tap_in)) + 64];
+			size_t o = 0;
+			const uint8_t *bufs[2] = { pty.tap_out, pty.tap_in };
+			size_t lens[2] = { pty.tap_out_len, pty.tap_in_len };
+			for (int d = 0; d < 2; d++) {
+				if (!lens[d])
+					out[o++] = '-';
+				for (size_t i = 0; i < lens[d]; i++)
+					o += (size_t)sprintf(out + o, "%02x", bufs[d][i]);
+				out[o++] = ' ';
+			}
+			out[o] = 0;
+			reply("ok %s%llu", out, (unsigned long long)pty.tap_dropped);
+			pty.tap_out_len = pty.tap_in_len = 0;
+			return;
+		}
+		if (what) {
+			reply("err uart | uart tap on|off | uart tap");
+			return;
+		}
 		reply("ok %d %lu %llu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
 				(unsigned long long)pty.bytes_to_client, (unsigned long long)pty.bytes_from_client,
 				(unsigned long long)pty.bytes_dropped, (unsigned long long)uart_line_overruns());
@@ -574,43 +775,15 @@ static void command(char *line)
 			pty.channel = 1;
 			reply("ok");
 		} else if (what && !strcmp(what, "send") && arg && pty.channel) {
-			size_t len = strlen(arg);
-			uint8_t buf[2000];
-			if (len % 2 || len / 2 > sizeof(buf)) {
-				reply("err serial send needs an even number of hex digits (at most 2000 bytes)");
-				return;
-			}
-			for (size_t i = 0; i < len / 2; i++) {
-				unsigned v;
-				if (!isxdigit((unsigned char)arg[2 * i]) || !isxdigit((unsigned char)arg[2 * i + 1]) ||
-						sscanf(arg + 2 * i, "%2x", &v) != 1) {
-					reply("err serial send: not hex at offset %zu", 2 * i);
-					return;
-				}
-				buf[i] = (uint8_t)v;
-			}
-			if (pty_bridge_channel_send(&pty, buf, len / 2)) {
-				reply("err serial send: input queue full (4096 bytes)");
+			const char *err = serial_queue_hex(arg);
+			if (err) {
+				reply("err %s", err);
 				return;
 			}
 			reply("ok %llu", (unsigned long long)total_cycles());
 		} else if (what && !strcmp(what, "recv") && pty.channel) {
 			/* ok HEX|- DELIM_CYCLES|- DROPPED: what the AVR sent since the last recv, and the cycle of each 0x00 */
-			static char out[2 * sizeof(pty.ch_out) + 32 * 512 + 64];
-			size_t o = 0;
-			if (!pty.ch_out_len)
-				out[o++] = '-';
-			for (size_t i = 0; i < pty.ch_out_len; i++)
-				o += (size_t)sprintf(out + o, "%02x", pty.ch_out[i]);
-			out[o++] = ' ';
-			if (!pty.ch_delims)
-				out[o++] = '-';
-			for (size_t i = 0; i < pty.ch_delims; i++)
-				o += (size_t)sprintf(out + o, i ? ",%llu" : "%llu", (unsigned long long)pty.ch_delim_cycle[i]);
-			out[o] = 0;
-			reply("ok %s %llu", out, (unsigned long long)pty.ch_dropped);
-			pty.ch_out_len = 0;
-			pty.ch_delims = 0;
+			reply("ok %s", serial_take());
 		} else
 			reply("err serial on | serial send HEX | serial recv (after serial on)");
 	} else if (!strcmp(cmd, "peek")) {
@@ -682,12 +855,15 @@ static void usage(FILE *f)
 		"  --flash-file F       load flash from F at start (if it exists), save it at exit and on change\n"
 		"  --eeprom-file F      the same for the 1 KiB EEPROM\n"
 		"  --lockstep           time advances only by `run N` commands on stdin (see docs/vuno.md)\n"
-		"  --control            free-running, but stdin commands (imu, enc, motor, profile...) are served\n"
+		"  --control            free-running, but stdin commands (imu, enc, motor, profile...) are served;\n"
+		"                       the end of stdin ends the run (as in --lockstep)\n"
 		"  --realtime           pace simulated time to the wall clock (always on while in the bootloader)\n"
 		"  --max-cycles N, --max-seconds S   simulated-time limit (exit 3)\n"
 		"  --wall-timeout S     wall-clock limit (exit 4)\n"
 		"  --profile-json F     write the region profile and stack high-water mark to F at exit\n"
 		"  --who-am-i V         the MPU6050's WHO_AM_I (default 0x68; clones 0x98, 0x70)\n"
+		"  --imu-address A      the MPU6050's 7-bit bus address (default 0x68; 0x69 with AD0 high)\n"
+		"  --swap-encoder       the encoder's A and B wires swapped (A on PD3, B on PD2)\n"
 		"  --quiet              no summary line at exit\n"
 		"  --verbose            also show simavr's warnings (not only its errors)\n"
 		"exit codes: 0 stopped/quit/signal, 1 usage or load error, 3 simulated-time limit, 4 wall timeout,\n"
@@ -703,7 +879,8 @@ int main(int argc, char **argv)
 		{"control", no_argument, 0, 'c'}, {"realtime", no_argument, 0, 'r'},
 		{"max-cycles", required_argument, 0, 'm'}, {"max-seconds", required_argument, 0, 's'},
 		{"wall-timeout", required_argument, 0, 'w'}, {"profile-json", required_argument, 0, 'j'},
-		{"who-am-i", required_argument, 0, 'W'}, {"quiet", no_argument, 0, 'q'}, {"verbose", no_argument, 0, 'v'},
+		{"who-am-i", required_argument, 0, 'W'}, {"imu-address", required_argument, 0, 'A'},
+		{"swap-encoder", no_argument, 0, 'S'}, {"quiet", no_argument, 0, 'q'}, {"verbose", no_argument, 0, 'v'},
 		{"help", no_argument, 0, 'h'}, {0, 0, 0, 0},
 	};
 	int c;
@@ -736,6 +913,13 @@ int main(int argc, char **argv)
 			break;
 		case 'j': opt_profile_json = optarg; break;
 		case 'W': opt_who = (uint8_t)strtoul(optarg, NULL, 0); break;
+		case 'A': {
+			unsigned long a = strtoul(optarg, &endp, 0);
+			if (*endp || a < 0x08 || a > 0x77) { fprintf(stderr, "vuno: --imu-address needs a 7-bit address 0x08..0x77\n"); return EXIT_USAGE; }
+			opt_imu_addr = (uint8_t)a;
+			break;
+		}
+		case 'S': opt_swap_encoder = 1; break;
 		case 'h': usage(stdout); return EXIT_OK;
 		default: usage(stderr); return EXIT_USAGE;
 		}
@@ -801,7 +985,7 @@ int main(int argc, char **argv)
 	twi_init(&twi, avr);
 	if (uart_line_init(avr))
 		return EXIT_USAGE;
-	mpu6050_init(&mpu, 0x68);
+	mpu6050_init(&mpu, opt_imu_addr);
 	mpu.who_am_i = opt_who;
 	twi_attach(&twi, &mpu.slave);
 	interrupt_response_init(); /* after every vector (ours too) is registered */
@@ -810,8 +994,9 @@ int main(int argc, char **argv)
 	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data
 	 * and .bss, the stack scan stops at the first untouched run anyway). */
 	profiler_paint(&prof, bss_known ? bss_end : 0x100);
-	enc_irq_a = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 2);
-	enc_irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), 3);
+	/* A on PD2, B on PD3; --swap-encoder wires them the other way round (the reverse Gray sequence) */
+	enc_irq_a = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), opt_swap_encoder ? 3 : 2);
+	enc_irq_b = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('D'), opt_swap_encoder ? 2 : 3);
 	enc_output();
 
 	if (pty_bridge_open(&pty, avr, opt_pty))
@@ -847,6 +1032,8 @@ int main(int argc, char **argv)
 			run_until(total_cycles() + 16000);
 			if (opt_control && !stdin_eof)
 				read_commands(0);
+			if (opt_control && stdin_eof) /* whoever held our stdin is gone: do not run on, orphaned */
+				set_exit(EXIT_OK, "end of commands");
 		}
 	}
 
