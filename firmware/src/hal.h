@@ -7,18 +7,24 @@
 
 namespace hal {
 
-// ---- TWI (I2C) master, polled. Every wait is bounded: no call ever hangs on a stuck bus.
+// ---- TWI (I2C) master, interrupt-driven (TWI_vect). Every wait is bounded: no call ever hangs on a stuck bus.
 enum : int8_t {
+    TWI_BUSY = 1,         // twi_read_start's transfer is still running
     TWI_OK = 0,
-    TWI_TIMEOUT = -1,     // TWINT (or STOP) did not come within TWI_SPIN_LIMIT polls: bus reset
+    TWI_TIMEOUT = -1,     // the transfer did not end within its bounded wait: bus reset
     TWI_NACK_ADDR = -2,   // no device answered its address
     TWI_NACK_DATA = -3,   // the device refused a data byte
     TWI_BUS_ERROR = -4,   // START not taken, arbitration lost or an illegal bus state
 };
 void twi_init(uint32_t scl_hz);
 int8_t twi_write_reg(uint8_t addr7, uint8_t reg, uint8_t value);
-// Register-pointer write, repeated START, n bytes read (the MPU6050 burst).
+// Register-pointer write, repeated START, n bytes read (the MPU6050 burst). Both wait for their transfer
+// (and for one still running before it).
 int8_t twi_read_regs(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n);
+// The same read, returning at once: TWI_vect runs it while the CPU computes (region 2 marks it on the bus).
+void twi_read_start(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n);
+// Its result: wait (bounded) for it, or now (a transfer still running then is a timeout: bus reset).
+int8_t twi_read_result(bool wait);
 uint16_t twi_timeouts();          // bus resets after a timeout since boot (wraps)
 
 // ---- Motor: PWM duty 0..MOTOR_PWM_TOP on OC1A at 20 kHz, DIR pin. duty 0 disconnects OC1A and drives the

@@ -84,101 +84,146 @@ void reboot() {
 }
 
 // ============================================================ TWI
-// Each poll of TWINT is about 6 cycles; a byte at 400 kHz takes 9 SCL periods = 360 cycles. 2000 polls
-// (about 750 us) is twice the slowest legal byte at 100 kHz: a timeout means a stuck bus, never a slow one.
-static const uint16_t TWI_SPIN_LIMIT = 2000;
+// Interrupt-driven master: a transfer (START, SLA+W, register, then the value for a write, or repeated
+// START, SLA+R and n bytes for a read, STOP) is set up here and TWI_vect takes it one bus event at a time,
+// from the status the datasheet gives with TWINT. twi_read_start() returns at once, so the CPU computes
+// while the bus works; twi_write_reg() and twi_read_regs() wait for their own transfer. Every wait is
+// bounded: a transfer not ended within TWI_WAIT_POLLS polls (about 1.5 ms, 3.8 bursts at 400 kHz) is a
+// timeout: the TWI is disabled and enabled again (bus released), counted in twi_timeouts(). The waits need
+// interrupts on (main() enables them before setup()); with them off a transfer times out, it never hangs.
+static const uint16_t TWI_WAIT_POLLS = 4000;
 static uint16_t twi_timeout_count;
 
-static uint8_t twi_scl_twbr = 12;
+namespace {
+const uint8_t TWCR_NEXT = _BV(TWINT) | _BV(TWEN) | _BV(TWIE);
+struct TwiXfer {
+    uint8_t sla;         // addr7 << 1
+    uint8_t reg, value;  // register pointer; the byte a write sends after it
+    uint8_t* out;        // a read's bytes
+    uint8_t n, i;        // a read's count (0: a write) and bytes received
+    bool value_sent;
+    bool async;          // twi_read_start's (its result in async_result, region 2 marked)
+};
+TwiXfer xf;
+volatile bool twi_running;             // from the START to the STOP
+volatile int8_t sync_result;           // the last waited-for transfer's result
+volatile int8_t async_result = TWI_OK; // twi_read_start's: TWI_BUSY until it ends
+}  // namespace
 
 void twi_init(uint32_t scl_hz) {
     uint32_t twbr = (F_CPU / scl_hz - 16) / 2;  // prescaler 1: SCL = F_CPU / (16 + 2 TWBR)
-    if (twbr > 255) twbr = 255;
-    twi_scl_twbr = (uint8_t)twbr;
     PIN_TWI_PORT |= _BV(PIN_TWI_SDA_BIT) | _BV(PIN_TWI_SCL_BIT);  // internal pull-ups (the GY-521 has its own)
     TWSR = 0;
-    TWBR = twi_scl_twbr;
+    TWBR = twbr > 255 ? 255 : (uint8_t)twbr;
     TWCR = _BV(TWEN);
 }
 
 uint16_t twi_timeouts() { return twi_timeout_count; }
 
+// The transfer is over (its STOP sent, or the TWI reset): the result where its caller looks. Inlined, so
+// that TWI_vect calls nothing and saves only the registers it uses.
+static inline __attribute__((always_inline)) void twi_done(int8_t r) {
+    if (xf.async) {
+        async_result = r;
+        MARK_CLOSE(REGION_I2C);
+    } else {
+        sync_result = r;
+    }
+    twi_running = false;
+}
+
+// One bus event (TWINT set): the transfer's next step, from the status; at its end the STOP (the bus
+// released, the interrupt off) and its result.
+static void twi_event() {
+    int8_t r = TWI_BUSY;
+    switch (TWSR & 0xF8) {
+    case 0x08: TWDR = xf.sla; break;                     // START: SLA+W
+    case 0x10: TWDR = (uint8_t)(xf.sla | 1); break;      // repeated START: SLA+R
+    case 0x18: TWDR = xf.reg; break;                     // SLA+W acknowledged: the register
+    case 0x28:                                           // a byte sent and acknowledged
+        if (xf.n) { TWCR = TWCR_NEXT | _BV(TWSTA); return; }  // a read: repeated START
+        if (xf.value_sent) { r = TWI_OK; break; }
+        TWDR = xf.value;
+        xf.value_sent = true;
+        break;
+    case 0x50: xf.out[xf.i++] = TWDR;                    // a byte received, more to come
+        // fall through: ask for the next one
+    case 0x40:                                           // SLA+R acknowledged
+        TWCR = (uint8_t)(xf.i + 1 < xf.n ? TWCR_NEXT | _BV(TWEA) : TWCR_NEXT);  // NACK the last byte
+        return;
+    case 0x58: xf.out[xf.i++] = TWDR; r = TWI_OK; break;  // the last byte received
+    case 0x20: case 0x48: r = TWI_NACK_ADDR; break;      // nobody answered its address
+    case 0x30: r = TWI_NACK_DATA; break;
+    default: r = TWI_BUS_ERROR; break;                   // arbitration lost, bus error
+    }
+    if (r == TWI_BUSY) {
+        TWCR = TWCR_NEXT;
+    } else {
+        TWCR = _BV(TWINT) | _BV(TWEN) | _BV(TWSTO);
+        twi_done(r);
+    }
+}
+
+#if !BIKE_HIL  // the HIL build reads no bus: no vector keeps the TWI code in it
+ISR(TWI_vect) { twi_event(); }
+#endif
+
 // Gives the bus back after a timeout: disabling the TWI releases SDA/SCL, then it starts afresh.
-static int8_t twi_recover() {
+static void twi_recover() {
     twi_timeout_count++;
     TWCR = 0;
-    TWBR = twi_scl_twbr;
     TWCR = _BV(TWEN);
-    return TWI_TIMEOUT;
+    twi_done(TWI_TIMEOUT);
 }
 
-static bool twi_wait() {
-    uint16_t n = TWI_SPIN_LIMIT;
-    while (!(TWCR & _BV(TWINT))) {
-        if (--n == 0) return false;
-    }
-    return true;
-}
-
-static void twi_stop() {
-    TWCR = _BV(TWINT) | _BV(TWEN) | _BV(TWSTO);
-    uint16_t n = TWI_SPIN_LIMIT;
-    while ((TWCR & _BV(TWSTO)) && --n) {
+// Waits (bounded) for the transfer in progress, if any, to end.
+static void twi_wait_end() {
+    uint16_t n = TWI_WAIT_POLLS;
+    while (twi_running) {
+        if (--n == 0) { twi_recover(); return; }
     }
 }
 
-// One bus step: write TWCR, wait for TWINT, return the status (valid once TWINT is set).
-// Returns 0xFF on a timeout (the bus has then been reset).
-static uint8_t twi_step(uint8_t twcr) {
-    TWCR = twcr;
-    if (!twi_wait()) { twi_recover(); return 0xFF; }
-    return TWSR & 0xF8;
-}
-
-// START (or repeated START) and SLA+R/W; returns TWI_OK or an error (after a STOP where one is due).
-static int8_t twi_start(uint8_t sla, uint8_t ack_status) {
-    uint8_t st = twi_step(_BV(TWINT) | _BV(TWSTA) | _BV(TWEN));
-    if (st == 0xFF) return TWI_TIMEOUT;
-    if (st != 0x08 && st != 0x10) { twi_stop(); return TWI_BUS_ERROR; }
-    TWDR = sla;
-    st = twi_step(_BV(TWINT) | _BV(TWEN));
-    if (st == 0xFF) return TWI_TIMEOUT;
-    // 0x18 / 0x40: acknowledged; 0x20 / 0x48: nobody answered (0x38: arbitration lost, not on our bus).
-    if (st != ack_status) { twi_stop(); return TWI_NACK_ADDR; }
-    return TWI_OK;
-}
-
-static int8_t twi_send(uint8_t b) {
-    TWDR = b;
-    uint8_t st = twi_step(_BV(TWINT) | _BV(TWEN));
-    if (st == 0xFF) return TWI_TIMEOUT;
-    if (st != 0x28) { twi_stop(); return TWI_NACK_DATA; }
-    return TWI_OK;
+static void twi_begin(uint8_t addr7, uint8_t reg, uint8_t value, uint8_t* out, uint8_t n, bool async) {
+    twi_wait_end();  // one transfer at a time: the one before ends first
+    uint16_t k = TWI_WAIT_POLLS;
+    while ((TWCR & _BV(TWSTO)) && --k) {}  // its STOP is still on the bus
+    xf.sla = (uint8_t)(addr7 << 1);
+    xf.reg = reg;
+    xf.value = value;
+    xf.out = out;
+    xf.n = n;
+    xf.i = 0;
+    xf.value_sent = false;
+    xf.async = async;
+    twi_running = true;
+    TWCR = TWCR_NEXT | _BV(TWSTA);
 }
 
 int8_t twi_write_reg(uint8_t addr7, uint8_t reg, uint8_t value) {
-    int8_t r = twi_start((uint8_t)(addr7 << 1), 0x18);
-    if (r) return r;
-    if ((r = twi_send(reg))) return r;
-    if ((r = twi_send(value))) return r;
-    twi_stop();
-    return TWI_OK;
+    twi_begin(addr7, reg, value, 0, 0, false);
+    twi_wait_end();
+    return sync_result;
 }
 
 int8_t twi_read_regs(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n) {
-    int8_t r = twi_start((uint8_t)(addr7 << 1), 0x18);
-    if (r) return r;
-    if ((r = twi_send(reg))) return r;
-    if ((r = twi_start((uint8_t)((addr7 << 1) | 1), 0x40))) return r;
-    for (uint8_t i = 0; i < n; i++) {
-        bool last = (i + 1 == n);
-        uint8_t st = twi_step(last ? (uint8_t)(_BV(TWINT) | _BV(TWEN)) : (uint8_t)(_BV(TWINT) | _BV(TWEN) | _BV(TWEA)));
-        if (st == 0xFF) return TWI_TIMEOUT;
-        if (st != (last ? 0x58 : 0x50)) { twi_stop(); return TWI_BUS_ERROR; }
-        out[i] = TWDR;
+    twi_begin(addr7, reg, 0, out, n, false);
+    twi_wait_end();
+    return sync_result;
+}
+
+void twi_read_start(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n) {
+    async_result = TWI_BUSY;
+    MARK_OPEN(REGION_I2C);  // closed when the STOP goes out (twi_end) or at a timeout
+    twi_begin(addr7, reg, 0, out, n, true);
+}
+
+int8_t twi_read_result(bool wait) {
+    if (twi_running && xf.async) {
+        if (wait) twi_wait_end();
+        else twi_recover();  // still running when its result is due: a stuck bus
     }
-    twi_stop();
-    return TWI_OK;
+    return async_result;
 }
 
 // ============================================================ motor

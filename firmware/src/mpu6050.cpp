@@ -29,12 +29,13 @@ int8_t Mpu6050::begin(uint8_t dlpf) {
     return OK;
 }
 
-int8_t Mpu6050::read(Sample* s) {
-    uint8_t b[BURST_LEN];
-    int8_t e = hal::twi_read_regs(addr, (uint8_t)Reg::ACCEL_XOUT_H, b, BURST_LEN);
+void Mpu6050::start_read() { hal::twi_read_start(addr, (uint8_t)Reg::ACCEL_XOUT_H, burst, BURST_LEN); }
+
+int8_t Mpu6050::finish_read(Sample* s, bool wait) {
+    int8_t e = hal::twi_read_result(wait);
     if (e) { bus_err = e; return ERR_BUS; }
     for (uint8_t i = 0; i < 7; i++) {
-        int16_t x = (int16_t)((uint16_t)b[2 * i] << 8 | b[2 * i + 1]);
+        int16_t x = (int16_t)((uint16_t)burst[2 * i] << 8 | burst[2 * i + 1]);
         if (i < 3) s->accel[i] = x;
         else if (i == 3) s->temp = x;
         else s->gyro[i - 4] = x;

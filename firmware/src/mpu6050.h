@@ -25,7 +25,11 @@ public:
     explicit Mpu6050(uint8_t addr7 = 0x68) : addr(addr7), who(0), clone(false), bus_err(0) {}
     // Probe, wake (PLL clock), +-2 g, +-250 deg/s, DLPF_CFG dlpf (0..6), sample divider 0; read back.
     int8_t begin(uint8_t dlpf);
-    int8_t read(Sample* s);            // one burst from ACCEL_XOUT_H
+    // One burst from ACCEL_XOUT_H, interrupt-driven (hal's TWI): start_read() returns at once,
+    // finish_read() gives its sample, waiting (bounded) for it or (wait false) as it is now: a burst
+    // still running then is a bus timeout.
+    void start_read();
+    int8_t finish_read(Sample* s, bool wait);
     uint8_t who_am_i() const { return who; }
     bool is_clone() const { return clone; }  // 0x98 / 0x70 accepted and noted
     int8_t last_bus_error() const { return bus_err; }
@@ -36,6 +40,7 @@ private:
     uint8_t addr, who;
     bool clone;
     int8_t bus_err;
+    uint8_t burst[BURST_LEN];          // the burst as the bus delivers it (big-endian words)
 };
 
 }  // namespace mpu6050

@@ -34,9 +34,10 @@
 #define MARK_OPEN(id) (GPIOR0 = (uint8_t)(0x80 | (id)))
 #define MARK_CLOSE(id) (GPIOR0 = (uint8_t)(id))
 #define REGION_STEP 1            // the whole control step
-#define REGION_I2C 2             // the MPU6050 burst read
+#define REGION_I2C 2             // the MPU6050 burst on the bus: its start to its STOP (TWI_vect closes it)
 #define REGION_CORE 3            // ControlStep::step
 #define REGION_TELEMETRY 4       // building TELEMETRY (integer scaling of the core's state)
 #define REGION_TELEMETRY_SEND 5  // encoding (CRC, COBS) and queueing TELEMETRY on the UART
+#define REGION_I2C_WAIT 6        // the tick waiting for this tick's burst (250 and 500 Hz)
 
 #endif

@@ -16,6 +16,7 @@ mpu6050::Sample last_sample;   // in the bike's axes (what the stale check compa
 mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW)
 uint16_t same_ticks, stale_ticks, retry_ticks;
 int8_t probe_result;           // mpu6050::begin()'s last result (bike build)
+bool in_flight;                // a burst started by start() and not yet taken by read()
 
 bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO_FAULT_IMU_ABSENT)) != 0; }
 
@@ -57,18 +58,28 @@ void begin() {
 }
 
 #if !BIKE_HIL
-bool read(mpu6050::Sample* out) {
-    if (!imu_init_ok && !app::safety.armed && ++retry_ticks >= IMU_RETRY_TICKS) {
-        retry_ticks = 0;
-        imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
-        imu_ok = imu_init_ok && !imu_faulted();
+void start() {
+    if (!imu_init_ok) return;
+    imu.start_read();
+    in_flight = true;
+}
+
+bool read(mpu6050::Sample* out, bool wait) {
+    if (!imu_init_ok) {
+        in_flight = false;  // a burst begun before the chip was dropped (imu_address) is not this chip's
+        if (!app::safety.armed && ++retry_ticks >= IMU_RETRY_TICKS) {
+            retry_ticks = 0;
+            imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
+            imu_ok = imu_init_ok && !imu_faulted();
+        }
     }
     *out = last_sample;   // nothing read: the last sample is held, the motor stays off
     bool read_ok = true;  // false only when a read was tried and failed
-    if (imu_init_ok) {
-        MARK_OPEN(REGION_I2C);
-        read_ok = imu.read(out) == mpu6050::OK;
-        MARK_CLOSE(REGION_I2C);
+    if (imu_init_ok && in_flight) {
+        in_flight = false;
+        if (wait) MARK_OPEN(REGION_I2C_WAIT);
+        read_ok = imu.finish_read(out, wait) == mpu6050::OK;
+        if (wait) MARK_CLOSE(REGION_I2C_WAIT);
         if (!read_ok) {
             imu_init_ok = false;  // re-probed while disarmed
             probe_result = mpu6050::ERR_BUS;

@@ -10,9 +10,12 @@
 namespace sensor {
 void begin();             // setup(): bus and chip (bike), or the simulator's frames decide (HIL)
 bool ok();                // a live sample this tick and no IMU fault latched: the motor may run, ARM may
-// Bike: this tick's burst (re-probing an absent chip while disarmed). False only when a read was tried
-// and failed; *s then holds the last sample.
-bool read(mpu6050::Sample* s);
+// Bike: start() begins a burst (interrupt-driven: the bus works while the CPU computes); read() takes the
+// burst started last (wait: until it has ended, bounded; else as it is now: one still running is a bus
+// timeout), re-probing an absent chip while disarmed. False only when a read was tried and failed; *s
+// then holds the last sample (also when no burst was started).
+void start();
+bool read(mpu6050::Sample* s, bool wait);
 // HIL: the frame's words, or its fault injection (IMU_NACK: a failed read, IMU_FROZEN: the last sample).
 bool from_hil(const ProtoHilSensor& in, mpu6050::Sample* s);
 // The health checks on this tick's sample: a failed read latches IMU_ABSENT, identical bursts for the

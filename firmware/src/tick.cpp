@@ -128,8 +128,15 @@ void run_bike() {
     MARK_OPEN(REGION_STEP);
     uint32_t start = hal::tick_stamp();
     uint32_t late_stamp = (t + 1) * hal::tick_counts_per_period();
+    // The burst runs on TWI_vect (6.2k cycles of bus at 400 kHz). At 250 and 500 Hz the tick starts it here
+    // and waits for it: the step uses this tick's sample. At 1 kHz the wait does not fit the period (burst
+    // plus the longest step > 16k cycles): the step uses the burst started at the last tick's top, one
+    // period old, and this tick's starts once it has been taken (docs/firmware.md "IMU").
     mpu6050::Sample s;
-    bool ok = sensor::read(&s);
+    bool fresh = hal::tick_rate() <= 500;
+    if (fresh) sensor::start();
+    bool ok = sensor::read(&s, fresh);
+    if (!fresh) sensor::start();
     // Ticks missed while a step overran were counted as one overrun by that step; the filter gets the
     // true time since the last step.
     uint32_t dt = (uint32_t)hal::tick_period_us() * (missed + 1);

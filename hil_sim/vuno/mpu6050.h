@@ -4,7 +4,7 @@
 #include <stdint.h>
 #include "twi.h"
 
-enum { MPU_FAULT_NONE = 0, MPU_FAULT_ABSENT, MPU_FAULT_FROZEN };
+enum { MPU_FAULT_NONE = 0, MPU_FAULT_ABSENT, MPU_FAULT_FROZEN, MPU_FAULT_STUCK };
 
 /* Register addresses used by the model (datasheet register map, rev 4.2). */
 enum {

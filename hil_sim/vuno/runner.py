@@ -303,9 +303,10 @@ class VirtualUno:
         return bytes.fromhex(self.command(f"peek {int(addr)} {int(n)}"))
 
     def mpu_fault(self, mode: str) -> None:
-        """'none', 'absent' (the chip NACKs) or 'frozen' (data registers stop updating)."""
-        if mode not in ("none", "absent", "frozen"):
-            raise VunoError(f"MPU6050 fault must be none, absent or frozen, got {mode!r}")
+        """'none', 'absent' (the chip NACKs), 'frozen' (data registers stop updating) or 'stuck' (it holds
+        SCL low: no bus operation ends, until the firmware disables its TWI)."""
+        if mode not in ("none", "absent", "frozen", "stuck"):
+            raise VunoError(f"MPU6050 fault must be none, absent, frozen or stuck, got {mode!r}")
         self.command(f"mpu fault {mode}")
 
     def mpu_who_am_i(self, value: int) -> None:

@@ -67,6 +67,8 @@ static void begin(twi_t *t, int op, uint64_t delay)
 	t->op = op;
 	t->op_began = now(t);
 	set_status(t, ST_NO_INFO);
+	if (t->stuck)
+		return; /* SCL held low by a slave: the operation never ends; disabling the TWI gives the bus back */
 	avr_cycle_timer_register(t->avr, delay ? delay : 1, op_done, t);
 }
 

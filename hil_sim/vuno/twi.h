@@ -46,6 +46,7 @@ typedef struct twi_t {
 	uint64_t bus_free_at;              /* cycle after which a START may begin (t_BUF after a STOP) */
 	uint64_t op_began, held_since, trans_began;
 	twi_stats_t stats, trans;          /* trans: the transaction in progress */
+	int stuck;                         /* a slave holds SCL low: no operation ends (until TWEN is cleared) */
 } twi_t;
 
 void twi_init(twi_t *t, avr_t *avr);

@@ -716,14 +716,16 @@ static void command(char *line)
 			if (!strcmp(val, "none")) mpu.fault = MPU_FAULT_NONE;
 			else if (!strcmp(val, "absent")) mpu.fault = MPU_FAULT_ABSENT;
 			else if (!strcmp(val, "frozen")) mpu.fault = MPU_FAULT_FROZEN;
-			else { reply("err mpu fault is none, absent or frozen"); return; }
+			else if (!strcmp(val, "stuck")) mpu.fault = MPU_FAULT_STUCK;
+			else { reply("err mpu fault is none, absent, frozen or stuck"); return; }
+			twi.stuck = mpu.fault == MPU_FAULT_STUCK; /* it holds SCL low: no bus operation ends */
 			reply("ok");
 		} else if (what && !strcmp(what, "regs")) {
 			reply("ok %u %u %u %u %u %lu %lu", mpu.regs[MPU_REG_PWR_MGMT_1], mpu.regs[MPU_REG_CONFIG],
 					mpu.regs[MPU_REG_GYRO_CONFIG], mpu.regs[MPU_REG_ACCEL_CONFIG], mpu.regs[MPU_REG_SMPLRT_DIV],
 					(unsigned long)mpu.transactions, (unsigned long)mpu.bursts);
 		} else
-			reply("err mpu who VALUE | mpu fault none|absent|frozen | mpu regs");
+			reply("err mpu who VALUE | mpu fault none|absent|frozen|stuck | mpu regs");
 	} else if (!strcmp(cmd, "twi")) {
 		/* ok TRANSACTIONS BYTES NACKS BUS HELD LAST_BUS LAST_HELD LAST_CYCLES SCL_PERIOD (cycles) */
 		const twi_stats_t *st = &twi.stats;

@@ -247,8 +247,8 @@ def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_
             "stack": p["stack"]}
 
 
-REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: "TELEMETRY build",
-                5: "TELEMETRY encode + queue"}
+REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst on the bus", 3: "ControlStep::step", 4: "TELEMETRY build",
+                5: "TELEMETRY encode + queue", 6: "waiting for the burst"}
 
 
 def print_profile(prof) -> None:

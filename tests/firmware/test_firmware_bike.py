@@ -246,6 +246,46 @@ def test_imu_absent_stops_the_motor_within_a_period(bike):
     assert t.faults & F["IMU_ABSENT"] and not t.status & (ARMED | IMU_OK)
 
 
+def test_stuck_bus_times_out_releases_and_recovers(bike):
+    """A slave holding SCL low: the interrupt-driven burst never ends, its bounded wait runs out (a TWI
+    timeout, counted), the TWI is reset (bus released), IMU_ABSENT stops the motor; once the bus is free
+    the re-probe finds the chip again and CLEAR_FAULTS lets it arm."""
+    armed_bike(bike)
+    before = fault_counts(bike).twi_timeouts
+    bike.uno.mpu_fault("stuck")
+    bike.ticks(2)
+    assert bike.uno.motor()[0] == 0.0
+    t = bike.until(lambda t: t.faults & F["IMU_ABSENT"])
+    assert t.faults & F["IMU_ABSENT"] and not t.status & (ARMED | IMU_OK)
+    assert fault_counts(bike).twi_timeouts > before
+    bike.uno.mpu_fault("none")
+    assert bike.request("COMMAND", command="CLEAR_FAULTS").name == "ACK"
+    t = bike.until(lambda t: t.status & IMU_OK and not t.faults & F["IMU_ABSENT"])
+    assert t.status & IMU_OK
+    assert bike.request("COMMAND", command="ARM").name == "ACK"
+
+
+@pytest.mark.parametrize("rate", [500, 1000])
+def test_burst_on_the_interrupt_this_ticks_or_the_last(bike_fw, rate):
+    """At 500 Hz the tick waits for the burst it started (region 6: every tick); at 1 kHz it takes the one
+    started at the last tick's top, without waiting; a bus fault stops the motor in the tick that takes the
+    failed burst: the same tick at 500 Hz, the next at 1 kHz."""
+    with Bike(bike_fw.elf, loop_rate_hz=rate) as b:
+        armed_bike(b)
+        p0 = b.uno.profile()["regions"]
+        b.ticks(50)
+        p = b.uno.profile()["regions"]
+        n = {k: p.get(k, {"count": 0})["count"] - p0.get(k, {"count": 0})["count"] for k in ("1", "2", "6")}
+        assert n["1"] == n["2"] == 50 and n["6"] == (50 if rate == 500 else 0)
+        b.uno.mpu_fault("absent")
+        b.ticks(1)
+        assert (b.uno.motor()[0] == 0.0) == (rate == 500)
+        b.ticks(1)
+        assert b.uno.motor()[0] == 0.0
+        t = b.until(lambda t: t.faults & F["IMU_ABSENT"])
+        assert t.faults & F["IMU_ABSENT"] and not t.status & ARMED
+
+
 def test_imu_frozen_is_stale(bike):
     armed_bike(bike)
     bike.uno.mpu_fault("frozen")

@@ -125,6 +125,6 @@ def test_bad_commands_are_refused(firmware):
             uno.run_cycles(0)
         with pytest.raises(VunoError, match="unknown command"):
             uno.command("frobnicate")
-        with pytest.raises(VunoError, match="none, absent or frozen"):
+        with pytest.raises(VunoError, match="none, absent, frozen or stuck"):
             uno.mpu_fault("broken")
         assert uno.cycles() == 0
