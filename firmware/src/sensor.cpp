@@ -16,7 +16,9 @@ mpu6050::Sample last_sample;   // in the bike's axes (what the stale check compa
 mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW)
 uint16_t same_ticks, stale_ticks, retry_ticks;
 int8_t probe_result;           // mpu6050::begin()'s last result (bike build)
+#if !BIKE_HIL
 bool in_flight;                // a burst started by start() and not yet taken by read()
+#endif
 
 bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO_FAULT_IMU_ABSENT)) != 0; }
 

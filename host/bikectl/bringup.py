@@ -634,6 +634,10 @@ class Bringup:
 
     def _load(self) -> None:
         s = self.step("loop load")
+        # The loop over this step's own second: a tick of an earlier step may carry one-off work (after
+        # imu_address changes, the re-probe's dozen bus transfers take about 15k cycles at 400 kHz on the
+        # chip), which is not the loop's load.
+        self.max_load, before = 0.0, self.overruns
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
             m = self.link.recv(0.1)
@@ -644,10 +648,11 @@ class Bringup:
         if self.tel is None:
             s.result, s.text = "fail", "no TELEMETRY (telemetry_divider 0?): cannot see the loop's load"
         else:
-            s.measured = {"max_load_pct": self.max_load, "overruns": self.overruns}
-            if self.max_load > LOAD_MAX_PCT or self.overruns:
+            overruns = (self.overruns - before) & 0xFFFF if before is not None else self.overruns
+            s.measured = {"max_load_pct": self.max_load, "overruns": overruns}
+            if self.max_load > LOAD_MAX_PCT or overruns:
                 s.result = "fail"
-                s.text = (f"the longest tick took {self.max_load:.0f} % of the period, {self.overruns} overruns: lower "
+                s.text = (f"the longest tick took {self.max_load:.0f} % of the period, {overruns} overruns: lower "
                           "loop_rate_hz or the telemetry rate (telemetry_divider)")
             else:
                 s.text = f"the longest tick {self.max_load:.0f} % of the period (disarmed), no overruns"

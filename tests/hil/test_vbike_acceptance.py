@@ -221,8 +221,9 @@ def test_params_change_the_next_arm_and_survive_a_restart(tmp_path, vbike):
     a, b = tmp_path / "a.bikelog", tmp_path / "b.bikelog"
     record(bike, a, 3.0)
     assert "picked up" in bikectl("vbike", "--pty", bike.pty, "--pick-up").stdout
-    # `--save`: today every open resets the board, so the next command would boot without an unsaved value
-    bikectl("params", "set", "pid_kp", "1000", "--save", "--port", bike.pty)
+    # opening the port leaves the board running (armed by the recording's monitor): `--reset` boots it
+    # again, disarmed, so that PARAM_SAVE is allowed; `--save` keeps the value across the restart below
+    bikectl("params", "set", "pid_kp", "1000", "--save", "--reset", "--port", bike.pty)
     record(bike, b, 3.0)
     bike.stop()
     sa, = report_segments(a)
