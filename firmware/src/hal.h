@@ -21,8 +21,10 @@ int8_t twi_write_reg(uint8_t addr7, uint8_t reg, uint8_t value);
 // Register-pointer write, repeated START, n bytes read (the MPU6050 burst). Both wait for their transfer
 // (and for one still running before it).
 int8_t twi_read_regs(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n);
-// The same read, returning at once: TWI_vect runs it while the CPU computes (region 2 marks it on the bus).
-void twi_read_start(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n);
+// A read of `words` 16-bit registers (big-endian on the bus, as the MPU6050's) into native int16s, returning
+// at once: TWI_vect runs it while the CPU computes (region 2 marks it on the bus). `out` is written until
+// the result is in.
+void twi_read_words_start(uint8_t addr7, uint8_t reg, int16_t* out, uint8_t words);
 // Its result: wait (bounded) for it, or now (a transfer still running then is a timeout: bus reset).
 int8_t twi_read_result(bool wait);
 uint16_t twi_timeouts();          // bus resets after a timeout since boot (wraps)

@@ -102,7 +102,8 @@ struct TwiXfer {
     uint8_t* out;        // a read's bytes
     uint8_t n, i;        // a read's count (0: a write) and bytes received
     bool value_sent;
-    bool async;          // twi_read_start's (its result in async_result, region 2 marked)
+    bool async;          // twi_read_words_start's (its result in async_result, region 2 marked)
+    uint8_t swap;        // 1: 16-bit words, big-endian on the bus, stored little-endian (native int16)
 };
 TwiXfer xf;
 volatile bool twi_running;             // from the START to the STOP
@@ -146,12 +147,12 @@ static void twi_event() {
         TWDR = xf.value;
         xf.value_sent = true;
         break;
-    case 0x50: xf.out[xf.i++] = TWDR;                    // a byte received, more to come
+    case 0x50: xf.out[xf.i++ ^ xf.swap] = TWDR;          // a byte received, more to come
         // fall through: ask for the next one
     case 0x40:                                           // SLA+R acknowledged
         TWCR = (uint8_t)(xf.i + 1 < xf.n ? TWCR_NEXT | _BV(TWEA) : TWCR_NEXT);  // NACK the last byte
         return;
-    case 0x58: xf.out[xf.i++] = TWDR; r = TWI_OK; break;  // the last byte received
+    case 0x58: xf.out[xf.i ^ xf.swap] = TWDR; r = TWI_OK; break;  // the last byte received
     case 0x20: case 0x48: r = TWI_NACK_ADDR; break;      // nobody answered its address
     case 0x30: r = TWI_NACK_DATA; break;
     default: r = TWI_BUS_ERROR; break;                   // arbitration lost, bus error
@@ -185,6 +186,7 @@ static void twi_wait_end() {
 }
 
 static void twi_begin(uint8_t addr7, uint8_t reg, uint8_t value, uint8_t* out, uint8_t n, bool async) {
+    // async: the burst of 16-bit registers (twi_read_words_start); the others read bytes
     twi_wait_end();  // one transfer at a time: the one before ends first
     uint16_t k = TWI_WAIT_POLLS;
     while ((TWCR & _BV(TWSTO)) && --k) {}  // its STOP is still on the bus
@@ -196,6 +198,7 @@ static void twi_begin(uint8_t addr7, uint8_t reg, uint8_t value, uint8_t* out, u
     xf.i = 0;
     xf.value_sent = false;
     xf.async = async;
+    xf.swap = async ? 1 : 0;
     twi_running = true;
     TWCR = TWCR_NEXT | _BV(TWSTA);
 }
@@ -212,10 +215,10 @@ int8_t twi_read_regs(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n) {
     return sync_result;
 }
 
-void twi_read_start(uint8_t addr7, uint8_t reg, uint8_t* out, uint8_t n) {
+void twi_read_words_start(uint8_t addr7, uint8_t reg, int16_t* out, uint8_t words) {
     async_result = TWI_BUSY;
-    MARK_OPEN(REGION_I2C);  // closed when the STOP goes out (twi_end) or at a timeout
-    twi_begin(addr7, reg, 0, out, n, true);
+    MARK_OPEN(REGION_I2C);  // closed when the STOP goes out (twi_done) or at a timeout
+    twi_begin(addr7, reg, 0, (uint8_t*)out, (uint8_t)(2 * words), true);
 }
 
 int8_t twi_read_result(bool wait) {

@@ -29,17 +29,14 @@ int8_t Mpu6050::begin(uint8_t dlpf) {
     return OK;
 }
 
-void Mpu6050::start_read() { hal::twi_read_start(addr, (uint8_t)Reg::ACCEL_XOUT_H, burst, BURST_LEN); }
+// The Sample is seven int16s in the chip's register order (accel X Y Z, temperature, gyro X Y Z).
+void Mpu6050::start_read(Sample* into) {
+    hal::twi_read_words_start(addr, (uint8_t)Reg::ACCEL_XOUT_H, &into->accel[0], BURST_LEN / 2);
+}
 
-int8_t Mpu6050::finish_read(Sample* s, bool wait) {
+int8_t Mpu6050::finish_read(bool wait) {
     int8_t e = hal::twi_read_result(wait);
     if (e) { bus_err = e; return ERR_BUS; }
-    for (uint8_t i = 0; i < 7; i++) {
-        int16_t x = (int16_t)((uint16_t)burst[2 * i] << 8 | burst[2 * i + 1]);
-        if (i < 3) s->accel[i] = x;
-        else if (i == 3) s->temp = x;
-        else s->gyro[i - 4] = x;
-    }
     return OK;
 }
 

@@ -13,7 +13,7 @@ const uint16_t IMU_RETRY_TICKS = 250;  // re-probe an absent MPU6050 this often 
 mpu6050::Mpu6050 imu(MPU6050_ADDR);
 bool imu_init_ok, imu_ok;
 mpu6050::Sample last_sample;   // in the bike's axes (what the stale check compares)
-mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW)
+mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW); the bike's bursts land here
 uint16_t same_ticks, stale_ticks, retry_ticks;
 int8_t probe_result;           // mpu6050::begin()'s last result (bike build)
 #if !BIKE_HIL
@@ -62,7 +62,7 @@ void begin() {
 #if !BIKE_HIL
 void start() {
     if (!imu_init_ok) return;
-    imu.start_read();
+    imu.start_read(&raw_sample);  // TWI_vect fills it: no other buffer (RAM is the stack's)
     in_flight = true;
 }
 
@@ -80,13 +80,14 @@ bool read(mpu6050::Sample* out, bool wait) {
     if (imu_init_ok && in_flight) {
         in_flight = false;
         if (wait) MARK_OPEN(REGION_I2C_WAIT);
-        read_ok = imu.finish_read(out, wait) == mpu6050::OK;
+        read_ok = imu.finish_read(wait) == mpu6050::OK;
         if (wait) MARK_CLOSE(REGION_I2C_WAIT);
         if (!read_ok) {
             imu_init_ok = false;  // re-probed while disarmed
             probe_result = mpu6050::ERR_BUS;
             *out = last_sample;
         } else {
+            *out = raw_sample;
             mount(out);
         }
     }
@@ -169,6 +170,9 @@ void set_mount(uint8_t quarter_turns, bool upside_down) {
 }
 
 void send_raw(int32_t encoder_raw) {
+#if !BIKE_HIL
+    if (in_flight) hal::twi_read_result(true);  // a burst filling raw_sample (1 kHz): let it end first
+#endif
     ProtoSensorRaw r;
     for (uint8_t i = 0; i < 3; i++) { r.accel[i] = raw_sample.accel[i]; r.gyro[i] = raw_sample.gyro[i]; }
     r.temp = raw_sample.temp;

@@ -29,4 +29,5 @@ typedef struct mpu6050_t {
 
 void mpu6050_init(mpu6050_t *m, uint8_t addr);
 void mpu6050_set_sample(mpu6050_t *m, const int16_t v[7]);
+void mpu6050_power_on(mpu6050_t *m);   /* state as after mpu6050_init (a board power cycle), on its bus */
 #endif

@@ -181,13 +181,15 @@ def _check_safe_end(res, kind):
         assert not sf["armed_at_end"] and sf["motor_off_at_end"]
         assert off is not None and off <= sf["fault_onset_tick"] + e.deadline_ticks, sf
     elif sf["fell_at_tick"] is None:
-        # stayed up (balanced, or upright but not settled back: `balanced` asks that the bike ends within
-        # 10 deg, hil_sim.metrics): nothing to latch, or the motor off if something was
+        # still up when the run ended (balanced, or not: a stalled motor leaves the bike weaving +-17 deg at
+        # 10 km/h, which `balanced` no longer counts as upright): no fault latched, or the motor off if one is
         assert sf["fault_latched"] is False or sf["motor_off_at_end"]
     else:
-        # the bike went down: FALL latched and the motor off from the tick the firmware saw it
+        # the bike went down: FALL latched and the motor off from the tick the firmware saw it (it drove before)
         assert "FALL" in sf["faults"] and sf["motor_off_at_end"], sf
-        assert off is not None and off <= sf["fault_tick"], sf
+        assert off is not None and 0 < off <= sf["fault_tick"], sf
+    if kind == "push_fall":                      # the one scenario that must fall: the fall branch runs
+        assert not res.metrics.balanced and "FALL" in sf["faults"], sf
 
 
 @pytest.mark.parametrize("kind", sorted(p.stem for p in FAULTS.glob("*.toml")))
@@ -200,7 +202,7 @@ def test_fault_scenario_ends_safe(firmware_in_loop, kind):
         assert twin.safety["faults"] == res.safety["faults"]
 
 
-@pytest.mark.parametrize("kind", ["i2c_failure", "imu_frozen", "encoder_glitch"])
+@pytest.mark.parametrize("kind", ["i2c_failure", "imu_frozen", "encoder_glitch", "push_fall"])
 def test_fault_scenario_ends_safe_with_the_bike_build(peripherals, kind):
     """The bike build, unmodified, on the virtual UNO at register level: the MPU6050 NACKs or freezes in
     the vuno, the encoder pins jump."""
