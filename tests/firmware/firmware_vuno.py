@@ -294,10 +294,11 @@ class SerialBike:
 
 
 def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_hz: int = 100,
-                  compensated: bool = False, wobble_deg: float = 0.0) -> dict:
+                  compensated: bool = False, wobble_deg: float = 0.0, sine: bool = False) -> dict:
     """The firmware armed in BALANCE at loop_rate_hz for `seconds` (the outer loop at 100 Hz; TELEMETRY at
     telemetry_hz; compensated: speed_mps and imu_height_m set, the compensated accelerometer roll; wobble:
-    the bike's roll swinging +-wobble_deg at 0.5 Hz so that the critic adapts on several rules): per-region
+    the bike's roll swinging +-wobble_deg at 0.5 Hz so that the critic adapts on several rules; sine: TRACK
+    SINE 1 + 5 sin(2 pi 2 t) deg instead of BALANCE): per-region
     cycles (docs/architecture.md's GPIOR0 markers) of that window only, the firmware's own overrun count and
     TELEMETRY loads seen in it, stack, CPU load, and the overruns the region profile implies (two methods)."""
     with Bike(elf, loop_rate_hz=None) as b:
@@ -307,6 +308,9 @@ def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_
             b.set_params(speed_mps=2.778, imu_height_m=0.4)   # 10 km/h, the bench's IMU height
         b.calibrate()
         assert b.request("COMMAND", command="ARM").name == "ACK"
+        if sine:
+            assert b.request("COMMAND", command="SET_MODE", mode="TRACK", shape="SINE", ref_deg=1.0,
+                             amplitude_deg=5.0, freq_hz=2.0).name == "ACK"
         b.encoder = 40
         t0 = b.until(lambda t: t.status & 1)
         b.take()
@@ -339,8 +343,8 @@ def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_
             "stack": p["stack"]}
 
 
-REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: "TELEMETRY build",
-                5: "TELEMETRY encode + queue"}
+REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst on the bus", 3: "ControlStep::step", 4: "TELEMETRY build",
+                5: "TELEMETRY encode + queue", 6: "waiting for the burst"}
 
 
 def print_profile(prof) -> None:
@@ -362,7 +366,7 @@ def print_profile(prof) -> None:
 
 def main(argv=None):
     """python tests/firmware/firmware_vuno.py [--seconds S] [--rate HZ] [--telemetry-hz HZ] [--compensated]
-    [--wobble DEG]: build `uno`, run it armed, print the loop profile."""
+    [--wobble DEG] [--sine]: build `uno`, run it armed, print the loop profile."""
     import argparse
     import tempfile
     ap = argparse.ArgumentParser(description=main.__doc__)
@@ -371,11 +375,12 @@ def main(argv=None):
     ap.add_argument("--telemetry-hz", type=int, default=100)
     ap.add_argument("--compensated", action="store_true", help="speed_mps and imu_height_m set")
     ap.add_argument("--wobble", type=float, default=0.0, help="roll swing, deg at 0.5 Hz")
+    ap.add_argument("--sine", action="store_true", help="TRACK SINE 1 + 5 sin(2 pi 2 t) deg instead of BALANCE")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         r = build_firmware("uno", Path(d))
         print(r.summary())
-        prof = armed_profile(r.elf, a.seconds, a.rate, a.telemetry_hz, a.compensated, a.wobble)
+        prof = armed_profile(r.elf, a.seconds, a.rate, a.telemetry_hz, a.compensated, a.wobble, a.sine)
     print_profile(prof)
 
 

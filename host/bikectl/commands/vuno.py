@@ -5,7 +5,8 @@ def register(subparsers):
     p = subparsers.add_parser(
         "vuno", help="run firmware on the virtual UNO (simulated ATmega328P) behind a pty; prints the port path",
         description="Runs FIRMWARE (ELF or HEX) on a simulated ATmega328P at 16 MHz. UART0 is a pseudo-terminal "
-                    "(its path is printed); opening it resets the AVR like a UNO. Ctrl-C ends the run "
+                    "(its path is printed); opening it resets the AVR as DTR resets a UNO (unless the last client "
+                    "closed it with HUPCL cleared, as bikectl does). Ctrl-C ends the run "
                     "(flash/EEPROM files and the profile are written). See docs/vuno.md.")
     p.add_argument("--firmware", help="ELF or Intel HEX to run (optional with --bootloader or --flash-file)")
     p.add_argument("--bootloader", action="store_true",
@@ -36,9 +37,10 @@ def run(args) -> int:
             free = vuno.bench(args.firmware, args.bench_seconds)
             lock = vuno.bench_lockstep(args.firmware, min(args.bench_seconds, 2.0))
             print(f"free-running: {free['simulated_s']:.2f} s simulated in {free['wall_s']:.2f} s wall "
-                  f"= {free['ratio']:.2f} simulated s per wall s")
+                  f"= {free['ratio']:.2f} simulated s per wall s ({free['cpu_ratio']:.2f} per CPU s)")
             print(f"lockstep (1 ms steps, IMU + encoder each step): {lock['simulated_s']:.2f} s in "
-                  f"{lock['wall_s']:.2f} s = {lock['ratio']:.2f} simulated s per wall s")
+                  f"{lock['wall_s']:.2f} s = {lock['ratio']:.2f} simulated s per wall s "
+                  f"({lock['cpu_ratio']:.2f} per CPU s, both processes)")
             return 0
         uno = vuno.VirtualUno(args.firmware, bootloader=args.bootloader, pty=args.pty, flash_file=args.flash_file,
                               eeprom_file=args.eeprom_file, lockstep=False, realtime=args.realtime,
