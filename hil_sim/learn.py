@@ -126,7 +126,7 @@ def learn_firmware(sc: Scenario, episodes: int, port: Optional[str] = None, elf=
     from `eeprom_file`, a temporary one by default) or a real UNO on `port`. After each episode the adapted table
     is written back (CONSEQUENTS_SET) and saved (PARAM_SAVE)."""
     from .hil import HilError, PortHil, VunoHil, firmware_elf, run_hil
-    from .hil.interface import read_consequents, write_consequents
+    from .hil.interface import read_consequents, table_words, write_consequents
     if episodes < 1:
         raise ValueError("episodes must be at least 1")
     sc = sc.with_controller("critic")
@@ -155,7 +155,8 @@ def learn_firmware(sc: Scenario, episodes: int, port: Optional[str] = None, elf=
                 r = fw.request("PARAM_SAVE", reply=("ACK", "ERROR"))
                 if r.name != "ACK":
                     raise HilError("the firmware refused PARAM_SAVE: the learned table was not saved")
-                if read_consequents(fw) != final:
+                # CONSEQUENTS reads back float32 of the words written: the same words
+                if table_words(read_consequents(fw)) != table_words(final):
                     raise HilError("the firmware's table after CONSEQUENTS_SET is not the one written")
             finally:
                 if board is None:

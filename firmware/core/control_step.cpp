@@ -120,9 +120,8 @@ __attribute__((noinline)) int32_t ControlStep::run_step() {
     outer_tick = (phase == 0);
     if (outer_tick) {
         // the low-speed extension's tick samples the roll rate (the filter's, bias removed) and the steering
-        // angle with the roll
-        if (fuzzy.ext) fuzzy.set_inputs(kalman.rate, delta);
-        fuzzy.begin(phi_ref, phi);
+        // angle with the roll (the paper's form multiplies the angle by k_delta = 0)
+        fuzzy.begin(phi_ref, phi, kalman.rate, delta);
     }
     if (fuzzy.busy()) {
         bool done;

@@ -152,7 +152,8 @@ int8_t FuzzyQ::set_speed(double v) {
 
 // The schedule at v (km/h x 100): linear between knots, the end knots' values outside; off (and the
 // paper's controller) at and above the last knot or in the paper's form. Integer arithmetic (the same bits
-// on the AVR and the host): g = lo + (hi - lo) f, in Q24 from the Q12 knots and f in Q15.
+// on the AVR and the host): g = (lo (100 - f) + hi f) 2^12 / 100 in Q24 from the Q12 knots, f the hundredths
+// of km/h past knot lo, rounded half up (within 0.5 LSB of the exact interpolation).
 void FuzzyQ::schedule_at(uint16_t v) {
     const uint16_t last = FX_SCHEDULE_FIRST_CMH + (FX_SCHEDULE_KNOTS - 1) * FX_SCHEDULE_STEP_CMH;
     ext = form == FX_FORM_LOWSPEED && v < last;
@@ -160,16 +161,15 @@ void FuzzyQ::schedule_at(uint16_t v) {
     g_e = g_de = ONE_K;
     if (!ext) return;
     uint16_t past = v > FX_SCHEDULE_FIRST_CMH ? v - FX_SCHEDULE_FIRST_CMH : 0;
-    uint8_t i = (uint8_t)(past / FX_SCHEDULE_STEP_CMH);
-    // the position past knot i in Q15: frac 32768 / 100 = frac 327.68 (within 1 LSB)
-    uint16_t f15 = (uint16_t)(((uint32_t)(past - i * FX_SCHEDULE_STEP_CMH) * 41943u + 64) >> 7);
+    uint8_t i = (uint8_t)(past / FX_SCHEDULE_STEP_CMH);  // <= FX_SCHEDULE_KNOTS - 2 below the last knot
+    uint8_t f = (uint8_t)(past - i * FX_SCHEDULE_STEP_CMH);
     const uint16_t* lo = SCHEDULE[i];
-    const uint16_t* hi = SCHEDULE[i + (f15 ? 1 : 0)];
     int32_t* out = &k_delta;  // k_delta, g_e, g_de in this order (fuzzy_q.h)
     for (uint8_t m = 0; m < 3; ++m) {
-        uint16_t a = FX_READ_U16(&lo[m]);
-        int16_t d = (int16_t)(FX_READ_U16(&hi[m]) - a);  // |d| < 2^15 for these knots (gen_schedule.py checks)
-        out[m] = ((int32_t)a << 12) + (((int32_t)d * f15) >> 3);  // Q12 << 12 + Q27 >> 3: Q24
+        // knots below 2^15 (gen_schedule.py checks): sum 2^10 < 2^15 x 100 x 2^10 < 2^32; 2^12 / 100 = 2^10 / 25
+        uint32_t sum = (uint32_t)FX_READ_U16(&lo[m]) * (FX_SCHEDULE_STEP_CMH - f) +
+                       (uint32_t)FX_READ_U16(&lo[m + 3]) * f;
+        out[m] = (int32_t)(((sum << 10) + 12) / 25);
     }
 }
 
@@ -281,7 +281,7 @@ static FX_INLINE int32_t asr4(int32_t x) {
 }
 static_assert(FXQ_RAD - FXQ_A == 6, "round_shr6 is the FXQ_RAD -> FXQ_A rounding");
 
-// The extension's de (slice 1, before the critic's r): the reference's change over the tick (errors())
+// The extension's de (slice 0, before the de memberships and the critic's r): the reference's change over the tick (errors())
 // minus the gyro's roll over T, 0 on the first tick (as the paper's de)
 void FuzzyQ::ext_de() {
     if (!ticks) { de = 0; return; }
@@ -309,11 +309,11 @@ void FuzzyQ::critic_g() {
     if (s < 0) g = neg(g);
     // g_m in FXQ_RAD (rad of delta per unit of coefficient), then rounded to the consequents' FXQ_A
     // once, so that each rule's increment is one 32x16 product by its weight
-    gm[0] = ext ? 0 : round_shr6(g);  // the extension leaves a0 alone (hil_sim/control/fuzzy.py, point 4)
+    c.gm[0] = ext ? 0 : round_shr6(g);  // the extension leaves a0 alone (hil_sim/control/fuzzy.py, point 4)
     // g x_prev / 2^28 as g (x_prev / 2^4) / 2^24: x_prev in Q24 (6e-8 rad) for the fast product,
     // saturating where the Q28 product did
-    gm[1] = round_shr6(mulq24(g, asr4(e_prev)));
-    gm[2] = round_shr6(mulq24(g, asr4(de_prev)));
+    c.gm[1] = round_shr6(mulq24(g, asr4(e_prev)));
+    c.gm[2] = round_shr6(mulq24(g, asr4(de_prev)));
 }
 
 // The multiply-accumulates of n consecutive rules (a = &a[j0][0], w: their weights), zero weights
@@ -400,7 +400,7 @@ static __attribute__((noinline)) void mac_rules(int32_t* a, const uint16_t* w, u
 
 void FuzzyQ::adapt_rules(uint8_t j0, uint8_t j1) {
     if (!adapt_on) return;
-    mac_rules(a[j0], &wn[j0], (uint8_t)((j1 - j0) | FX_MAC_UPDATE), gm);
+    mac_rules(a[j0], &wn[j0], (uint8_t)((j1 - j0) | FX_MAC_UPDATE), c.gm);
     if (a_max)
         for (int32_t* p = a[j0]; p < a[j1]; ++p) *p = fx::clamp(*p, -a_max, a_max);
 }
@@ -574,23 +574,20 @@ __attribute__((flatten)) void FuzzyQ::normalize() {
 
 // A_m = sum_j wn_j a_mj over rules j0..j1-1 (accumulated in A; normalize() has written this tick's wn)
 __attribute__((always_inline)) inline void FuzzyQ::accumulate(uint8_t j0, uint8_t j1) {
-    if (j0 == 0) A[0] = A[1] = A[2] = 0;
-    mac_rules(a[j0], &wn[j0], (uint8_t)(j1 - j0), A);
+    if (j0 == 0) o.A[0] = o.A[1] = o.A[2] = 0;
+    mac_rules(a[j0], &wn[j0], (uint8_t)(j1 - j0), o.A);
 }
 
 // u = sum_j wn_j (a0j + a1j e + a2j de) = A0 + A1 e + A2 de, summed in Q26 (the products A_m x / 2^24
 // of the fast mulq24: +-32 rad before the sum saturates), then saturated to FXQ_RAD
 int32_t FuzzyQ::output() {
     using namespace fx;
-    int32_t u26 = add(add(lshift_sat(A[0], FXQ_RAD - 2 - FXQ_A), mulq24(A[1], ext ? xe : e)),
-                      mulq24(A[2], ext ? xde : de));
+    int32_t u26 = add(add(lshift_sat(o.A[0], FXQ_RAD - 2 - FXQ_A), mulq24(o.A[1], o.xe)), mulq24(o.A[2], xde));
     u = lshift_sat(u26, 2);
-    // the extension: k_delta delta (steer_in, slice 7) + u
-    delta_ref = clamp(ext ? add(u, steer_in) : u, neg(delta_max), delta_max);
+    // + k_delta delta (steer_in, slice 7): the extension's steer feedback, 0 in the paper's form
+    delta_ref = clamp(add(u, steer_in), neg(delta_max), delta_max);
     return delta_ref;
 }
-
-
 
 int32_t FuzzyQ::infer() {
     memberships_np(e, mf[FX_INPUT_E], mu_e);
@@ -599,6 +596,9 @@ int32_t FuzzyQ::infer() {
     membership_z(de, mf[FX_INPUT_DE], mu_de);
     normalize();
     accumulate(0, 9);
+    o.xe = e;  // the paper's form: the consequents see e, de, no steer feedback
+    xde = de;
+    steer_in = 0;
     return output();
 }
 
@@ -608,8 +608,10 @@ void FuzzyQ::finish() {
     if (ticks != 0xFFFFu) ++ticks;
 }
 
-void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
+void FuzzyQ::begin(int32_t phi_ref, int32_t phi, int32_t rate, int32_t steer) {
     while (busy()) run_slice();  // a tick still in progress (e.g. the decimation changed) ends first
+    rate_in = rate;              // after it: its slices reuse these bytes
+    steer_in = steer;
     errors(phi_ref, phi);
     slice = 0;
 }
@@ -620,28 +622,32 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi) {
 // them (slice 6); the inference reads a[j] after its update. The e memberships and finish() (which only
 // the next tick's errors() and critic read) fill slice 5; rules 0..2 / 3..6 / 7..8 and u: the output
 // slice takes one rule fewer.
-// The low-speed extension's parts (ext) where the all-rules worst case has room (docs/fixed_point.md, "The
-// low-speed extension"): de from the gyro first (slice 0, a 32x16 product), so that the de memberships come
+// The low-speed extension's parts (ext) where the all-rules worst case has room (bench row
+// phase_lowspeed_all_rules): de from the gyro first (slice 0, a 32x16 product), so that the de memberships come
 // after it: their sigmoids and the Gaussian's argument in slice 0, its lookup in slice 4; the consequents'
-// inputs g_de de (slice 1) and g_e e (slice 3), k_delta delta (slice 7). One switch for both forms (a second
-// copy of the slices cost ~1.6 KB of flash); the paper's form pays a branch per part.
+// input g_de de in slice 1 (in rate_in's bytes), g_e e and the steer feedback k_delta delta in slice 7 (after
+// normalize(): xe shares the weights' bytes). One switch for both forms (a second copy of the slices cost ~1.6 KB of flash). The paper's
+// form runs the same slices (flash: no branches): its schedule is g_e = g_de = 1 (the products are exact:
+// x 2^24 / 2^24) and k_delta = 0 (steer_in becomes 0), the same bits as the paper's e, de and u, at the
+// extension's cost (within the budget).
 bool FuzzyQ::run_slice() {
     switch (slice) {
-    case 0: {
+    case 0:
         if (ext) ext_de();
         memberships_np(de, mf[FX_INPUT_DE], mu_de);
-        int32_t t = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // membership_z's argument
-        if (ext) t_de = t;
-        else mu_de[1] = fx::gauss(t);
+        c.t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // membership_z's argument; its lookup in slice 4
         break;
-    }
-    case 1: critic_r(); critic_g(); if (ext) xde = mulq24(g_de, de); break;
+    case 1: critic_r(); critic_g(); xde = mulq24(g_de, de); break;  // (rate_in's bytes)
     case 2: adapt_rules(0, 3); break;
-    case 3: adapt_rules(3, 6); if (ext) xe = mulq24(g_e, e); break;
-    case 4: adapt_rules(6, 9); if (ext) mu_de[1] = fx::gauss(t_de); break;
+    case 3: adapt_rules(3, 6); break;
+    case 4: adapt_rules(6, 9); mu_de[1] = fx::gauss(c.t_de); break;
     case 5: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(e, mf[FX_INPUT_E], mu_e); finish(); break;
     case 6: normalize(); break;
-    case 7: accumulate(0, 3); if (ext) steer_in = mulq24(k_delta, steer_in); break;
+    case 7:  // after normalize() (A and xe share w's bytes)
+        accumulate(0, 3);
+        o.xe = mulq24(g_e, e);
+        steer_in = mulq24(k_delta, steer_in);
+        break;
     case 8: accumulate(3, 7); break;
     case 9: accumulate(7, 9); output(); break;
     default: return false;

@@ -55,13 +55,10 @@ public:
     // The same with the tick's roll rate (FXQ_DEG, the filter's: bias removed) and steering angle (FXQ_RAD),
     // which the low-speed form uses (the paper's ignores them).
     int32_t step(int32_t phi_ref, int32_t phi, int32_t rate, int32_t steer) {
-        set_inputs(rate, steer);
-        begin(phi_ref, phi);
+        begin(phi_ref, phi, rate, steer);
         while (!run_slice()) {}
         return delta_ref;
     }
-    // The extension's inputs of the next begin(): only its schedule uses them (ControlStep sets them when ext)
-    void set_inputs(int32_t rate, int32_t steer) { rate_in = rate; steer_in = steer; }
     // The same tick in slices: begin() takes the inputs (finishing a tick still in progress first);
     // each run_slice() does the next part and returns true with the tick's delta_ref and consequents
     // final. Slices (balanced by their worst cost, all 9 rules firing; the critic reads the previous
@@ -69,7 +66,9 @@ public:
     // and g, 2..4 consequents of rules 0..2, 3..5, 6..8, 5 e memberships and finish() (e_prev, de_prev,
     // ticks), 6 the weights and their normalization (wn), 7 A_m of rules 0..2, 8 rules 3..6,
     // 9 rules 7..8, u and delta_ref.
-    void begin(int32_t phi_ref, int32_t phi);
+    // rate (FXQ_DEG, the filter's: bias removed) and steer (FXQ_RAD): the low-speed form's inputs of this tick
+    // (the paper's form ignores them)
+    void begin(int32_t phi_ref, int32_t phi, int32_t rate = 0, int32_t steer = 0);
     bool run_slice();
     bool busy() const { return slice < FX_FUZZY_SLICES; }
     // The stages of step() in the paper's form, callable one by one (the cycle benchmark times them; the
@@ -79,6 +78,13 @@ public:
     int32_t infer();                            // memberships, weights, u, delta_ref
     void finish();                              // keep e, de, wn for the next tick
 
+    // the low-speed extension (first: offsets below 64 are one AVR instruction away from `this`)
+    uint8_t form;                   // FX_FORM_*
+    bool ext;                       // its schedule is in force: form lowspeed below the last knot
+    int32_t k_delta, g_e, g_de;     // the schedule at the set speed, FXQ_K
+    int32_t kT;                     // the gyro de's factor T pi/180 2^30 (set_outer_period)
+    int32_t phi_ref_prev;           // FXQ_RAD
+    int32_t steer_in;               // this tick's steering angle, k_delta times it from slice 7 (FXQ_RAD)
     int32_t a[9][3], a_init[9][3];  // FXQ_A
     MembershipQ mf[2];
     int32_t k1, k2, eta;            // FXQ_K
@@ -89,21 +95,26 @@ public:
     int32_t e, de, e_prev, de_prev, r, u, delta_ref;  // FXQ_RAD
     uint16_t wn[9];                 // FXQ_W
     uint16_t ticks;                 // saturates at 65535 (only "first tick or not" matters)
-    // the low-speed extension
-    uint8_t form;                   // FX_FORM_*
-    bool ext;                       // its schedule is in force: form lowspeed below the last knot
-    int32_t k_delta, g_e, g_de;     // the schedule at the set speed, FXQ_K
-    int32_t kT;                     // the gyro de's factor T pi/180 2^30 (set_outer_period)
-    int32_t phi_ref_prev;           // FXQ_RAD
-    int32_t rate_in;                // this tick's roll rate (FXQ_DEG)
-    int32_t steer_in;               // this tick's steering angle, k_delta times it from slice 7 (FXQ_RAD)
-    int32_t xe, xde;                // the consequents' inputs g_e e, g_de de (FXQ_RAD)
-    int32_t t_de;                   // the extension's de / sigma (FXQ_Z), between slices 0 and 4
 private:
     uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
-    uint16_t mu_e[3], mu_de[3], w[9];  // this tick's memberships, weights (normalized in place)
-    int32_t gm[3];                  // critic increments per unit weight, FXQ_A
-    int32_t A[3];                   // sum_j wn_j a_mj, FXQ_A
+    uint16_t mu_e[3], mu_de[3];     // this tick's memberships
+    // A tick's values share bytes where their slices do not overlap (RAM: the uno_hil stack floor):
+    // begin() .. slice 0 rate_in, then xde from slice 1; slices 0 .. 4 gm, t_de, then w in slice 6, then A, xe.
+    union {
+        int32_t rate_in;            // this tick's roll rate (FXQ_DEG), read by ext_de() in slice 0
+        int32_t xde;                // the consequents' input g_de de (FXQ_RAD), slice 1 .. 9
+    };
+    union {
+        struct {
+            int32_t gm[3];          // critic increments per unit weight, FXQ_A (slices 1 .. 4)
+            int32_t t_de;           // de / sigma (FXQ_Z): the de Gaussian's argument, slice 0 to its lookup in 4
+        } c;
+        uint16_t w[9];              // the weights before normalization (slice 6, normalize())
+        struct {
+            int32_t A[3];           // sum_j wn_j a_mj, FXQ_A (slices 7 .. 9)
+            int32_t xe;             // the consequents' input g_e e (FXQ_RAD), slices 7 .. 9
+        } o;
+    };
     bool adapt_on;                  // this tick updates the consequents
     uint32_t weights();  // w from mu_e, mu_de; returns their sum
     void normalize();    // weights(), then wn

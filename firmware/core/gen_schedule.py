@@ -31,10 +31,11 @@ def q12(v: float) -> int:
 
 def knot_lines(knots) -> str:
     out = []
-    for a, b in zip(knots, knots[1:]):  # fuzzy_q.cpp's interpolation needs |hi - lo| < 2^15 in Q12
-        for x, y in ((a.steer_feedback, b.steer_feedback), (a.e_gain, b.e_gain), (a.de_gain, b.de_gain)):
-            if abs(q12(y) - q12(x)) >= 1 << 15:
-                raise SystemExit(f"schedule step {x} -> {y} between {a.speed_kmh} and {b.speed_kmh} km/h is too large")
+    for k in knots:  # fuzzy_q.cpp's interpolation sums lo (100 - f) + hi f, times 2^10, in uint32: Q12 < 2^15
+        for v in (k.steer_feedback, k.e_gain, k.de_gain):
+            if q12(v) >= 1 << 15:
+                raise SystemExit(f"schedule value {v} at {k.speed_kmh} km/h is 8 or more: the firmware's interpolation "
+                                 "needs Q12 knots below 2^15")
     for i, k in enumerate(knots):
         if abs(k.speed_kmh - (FIRST_KMH + i * STEP_KMH)) > 1e-9:
             raise SystemExit(f"knot {i} at {k.speed_kmh} km/h: the firmware's knots are every {STEP_KMH} km/h "

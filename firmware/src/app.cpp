@@ -44,13 +44,14 @@ void setup() {
     // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A, for both controller forms
     // (the low-speed extension's schedule scales its inputs); a table saved with the parameters (CONSEQUENTS_SET,
     // PARAM_SAVE: a learned one) replaces it. RESET_ADAPTATION returns here.
-    for (uint8_t j = 0; j < 9; ++j) {
-        ctl.fuzzy.a_init[j][0] = 0;
-        ctl.fuzzy.a_init[j][1] = -8388608L;
-        ctl.fuzzy.a_init[j][2] = -33554432L;
+    if (!params.load_eeprom(&ctl.fuzzy.a_init[0][0])) {
+        for (uint8_t j = 0; j < 9; ++j) {
+            ctl.fuzzy.a_init[j][0] = 0;
+            ctl.fuzzy.a_init[j][1] = -8388608L;
+            ctl.fuzzy.a_init[j][2] = -33554432L;
+        }
+        if (params.source != PROTO_PARAM_SOURCE_DEFAULTS_BLANK) safety.raise(PROTO_FAULT_EEPROM_FALLBACK);
     }
-    bool from_eeprom = params.load_eeprom(&ctl.fuzzy.a_init[0][0]);
-    if (!from_eeprom && params.source != PROTO_PARAM_SOURCE_DEFAULTS_BLANK) safety.raise(PROTO_FAULT_EEPROM_FALLBACK);
     uint8_t cause = hal::reset_cause();
     // a REBOOT's watchdog reset was asked for: shown in VERSION.reset_cause, not a fault
     if ((cause & PROTO_RESET_CAUSE_WATCHDOG) && !(cause & PROTO_RESET_CAUSE_REQUESTED))

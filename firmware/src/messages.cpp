@@ -59,7 +59,7 @@ void on_msg(const ProtoMsg* m, void*) {
         break;
     case PROTO_ID_CONSEQUENTS_SET: {
         uint8_t detail = 0;
-        uint8_t err = settings::set_consequents(m->u.consequents_set.group, m->u.consequents_set.a, &detail);
+        uint8_t err = settings::set_consequents(m->u.consequents_set.rule, m->u.consequents_set.a, &detail);
         if (err) link_tx::error(m, err, detail);
         else link_tx::ack(m);
         break;

@@ -40,28 +40,23 @@ bool Params::load_eeprom(int32_t table[PARAMS_TABLE_WORDS]) {
         source = PROTO_PARAM_SOURCE_DEFAULTS_OLD_VERSION;
         return false;
     }
-    float img[PROTO_PARAM_COUNT];
-    int32_t tab[PARAMS_TABLE_WORDS];  // at boot only: the stack is shallow there
+    // Read straight into the values and the table (no image buffer on the stack: setup() is inlined into
+    // main(), so its frame would hold the stack down for the whole run); the caller puts its built-in table
+    // back if the image is refused.
     uint16_t crc;
-    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_VALUES, img, sizeof img);
-    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_TABLE, tab, sizeof tab);
+    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_VALUES, v, sizeof v);
+    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_TABLE, table, 4 * PARAMS_TABLE_WORDS);
     hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_CRC, &crc, sizeof crc);
-    if (crc != image_crc(h, img, tab)) {
+    bool good = crc == image_crc(h, v, table);
+    // A good CRC over a value the schema or the core refuses (written by a buggy build) is corrupt too: all or
+    // nothing.
+    for (uint8_t i = 0; good && i < PROTO_PARAM_COUNT; i++) good = proto_param_check(i, v[i], false) == 0;
+    for (uint8_t i = 0; good && i < PARAMS_TABLE_WORDS; i++) good = table[i] <= TABLE_LIMIT && table[i] >= -TABLE_LIMIT;
+    if (!good) {
+        load_defaults();
         source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
         return false;
     }
-    // A good CRC over a value the schema or the core refuses (written by a buggy build) is corrupt too: all or
-    // nothing.
-    for (uint8_t i = 0; i < PROTO_PARAM_COUNT + PARAMS_TABLE_WORDS; i++) {
-        bool bad = i < PROTO_PARAM_COUNT ? proto_param_check(i, img[i], false) != 0
-                                         : tab[i - PROTO_PARAM_COUNT] > TABLE_LIMIT || tab[i - PROTO_PARAM_COUNT] < -TABLE_LIMIT;
-        if (bad) {
-            source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
-            return false;
-        }
-    }
-    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = img[i];
-    for (uint8_t i = 0; i < PARAMS_TABLE_WORDS; i++) table[i] = tab[i];
     source = PROTO_PARAM_SOURCE_EEPROM;
     return true;
 }

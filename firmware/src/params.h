@@ -19,7 +19,7 @@ public:
     // sets every value and source.
     void load_defaults();
     // Reads the EEPROM image: true and source EEPROM if good (its consequents into table); else defaults,
-    // table untouched, and source says why.
+    // table clobbered (the caller puts its built-in table back), and source says why.
     bool load_eeprom(int32_t table[PARAMS_TABLE_WORDS]);
     bool save_eeprom(const int32_t table[PARAMS_TABLE_WORDS]) const;  // write + verify
     float get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }

@@ -1,4 +1,5 @@
 #include "sensor.h"
+#include <stddef.h>
 #include <string.h>
 #include "app.h"
 #include "hal.h"
@@ -13,9 +14,12 @@ const uint16_t IMU_RETRY_TICKS = 250;  // re-probe an absent MPU6050 this often 
 mpu6050::Mpu6050 imu(MPU6050_ADDR);
 bool imu_init_ok, imu_ok;
 mpu6050::Sample last_sample;   // in the bike's axes (what the stale check compares)
-mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW)
+mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW); the bike's bursts land here
 uint16_t same_ticks, stale_ticks, retry_ticks;
 int8_t probe_result;           // mpu6050::begin()'s last result (bike build)
+#if !BIKE_HIL
+bool in_flight;                // a burst started by start() and not yet taken by read()
+#endif
 
 bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO_FAULT_IMU_ABSENT)) != 0; }
 
@@ -57,23 +61,34 @@ void begin() {
 }
 
 #if !BIKE_HIL
-bool read(mpu6050::Sample* out) {
-    if (!imu_init_ok && !app::safety.armed && ++retry_ticks >= IMU_RETRY_TICKS) {
-        retry_ticks = 0;
-        imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
-        imu_ok = imu_init_ok && !imu_faulted();
+void start() {
+    if (!imu_init_ok) return;
+    imu.start_read(&raw_sample);  // TWI_vect fills it: no other buffer (RAM is the stack's)
+    in_flight = true;
+}
+
+bool read(mpu6050::Sample* out, bool wait) {
+    if (!imu_init_ok) {
+        in_flight = false;  // a burst begun before the chip was dropped (imu_address) is not this chip's
+        if (!app::safety.armed && ++retry_ticks >= IMU_RETRY_TICKS) {
+            retry_ticks = 0;
+            imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
+            imu_ok = imu_init_ok && !imu_faulted();
+        }
     }
     *out = last_sample;   // nothing read: the last sample is held, the motor stays off
     bool read_ok = true;  // false only when a read was tried and failed
-    if (imu_init_ok) {
-        MARK_OPEN(REGION_I2C);
-        read_ok = imu.read(out) == mpu6050::OK;
-        MARK_CLOSE(REGION_I2C);
+    if (imu_init_ok && in_flight) {
+        in_flight = false;
+        if (wait) MARK_OPEN(REGION_I2C_WAIT);
+        read_ok = imu.finish_read(wait) == mpu6050::OK;
+        if (wait) MARK_CLOSE(REGION_I2C_WAIT);
         if (!read_ok) {
             imu_init_ok = false;  // re-probed while disarmed
             probe_result = mpu6050::ERR_BUS;
             *out = last_sample;
         } else {
+            *out = raw_sample;
             mount(out);
         }
     }
@@ -155,17 +170,28 @@ void set_mount(uint8_t quarter_turns, bool upside_down) {
     sel_az = sel_gz = 2 | flip;
 }
 
-void send_raw(int32_t encoder_raw) {
+static_assert(PROTO_IMU_STATE_NO_ANSWER == -mpu6050::ERR_BUS && PROTO_IMU_STATE_UNKNOWN_CHIP == -mpu6050::ERR_WHO_AM_I &&
+              PROTO_IMU_STATE_NOT_CONFIGURED == -mpu6050::ERR_VERIFY, "imu_state is the probe's result negated");
+#if PROTO_WIRE_IS_STRUCT
+static_assert(sizeof(mpu6050::Sample) == 14 && offsetof(ProtoSensorRaw, encoder) == 14, "SENSOR_RAW starts with the burst");
+#endif
+
+__attribute__((noinline)) void send_raw(int32_t encoder_raw) {  // its frame off on_msg's (the stack)
+#if !BIKE_HIL
+    if (in_flight) hal::twi_read_result(true);  // a burst filling raw_sample (1 kHz): let it end first
+#endif
     ProtoSensorRaw r;
+#if PROTO_WIRE_IS_STRUCT
+    memcpy(&r, &raw_sample, sizeof raw_sample);  // accel[3], temp, gyro[3]: the burst's layout (no padding on AVR)
+#else
     for (uint8_t i = 0; i < 3; i++) { r.accel[i] = raw_sample.accel[i]; r.gyro[i] = raw_sample.gyro[i]; }
     r.temp = raw_sample.temp;
+#endif
     r.encoder = encoder_raw;
     r.imu_address = imu.address();
     r.who_am_i = imu.who_am_i();
-    r.imu_state = BIKE_HIL ? PROTO_IMU_STATE_OK
-                  : probe_result == mpu6050::ERR_BUS ? PROTO_IMU_STATE_NO_ANSWER
-                  : probe_result == mpu6050::ERR_WHO_AM_I ? PROTO_IMU_STATE_UNKNOWN_CHIP
-                  : probe_result == mpu6050::ERR_VERIFY ? PROTO_IMU_STATE_NOT_CONFIGURED : PROTO_IMU_STATE_OK;
+    // the enum's values are the driver's results negated (OK 0, ERR_BUS -1, ERR_WHO_AM_I -2, ERR_VERIFY -3)
+    r.imu_state = (uint8_t)-probe_result;
     link_tx::send(PROTO_ID_SENSOR_RAW, &r);
 }
 

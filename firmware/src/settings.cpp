@@ -63,10 +63,11 @@ int8_t apply(uint8_t id) {
         sensor::set_mount((uint8_t)((uint16_t)params.get_int(PROTO_PARAM_IMU_YAW_DEG) / 90u),
                           params.get_int(PROTO_PARAM_IMU_UPSIDE_DOWN) != 0);
         return FX_OK;
-    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = v != 0.0f; return FX_OK;
-    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = (uint8_t)v; return FX_OK;   // 0 or 1 (the schema)
+    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = (uint8_t)v; return FX_OK;
     case PROTO_PARAM_MOTOR_TEST_DUTY: v_.test_duty = (uint16_t)v; return FX_OK;
     case PROTO_PARAM_MOTOR_TEST_MAX_COUNTS: v_.test_max_counts = (uint16_t)v; return FX_OK;
+
     default: return FX_OK;
     }
 }
@@ -100,16 +101,15 @@ uint8_t set(uint8_t id, float v) {
     return err;
 }
 
-uint8_t set_consequents(uint8_t group, const float a[9], uint8_t* detail) {
+uint8_t set_consequents(uint8_t rule, const int32_t a[3], uint8_t* detail) {
     if (app::safety.armed) return PROTO_ERROR_BAD_STATE;
-    if (group > 2) return PROTO_ERROR_BAD_ARGUMENT;
-    for (uint8_t k = 0; k < 9; k++) {
-        float v = a[k];
+    if (rule > 8) return PROTO_ERROR_BAD_ARGUMENT;
+    const int32_t limit = 500L << FXQ_A;  // FuzzyQ::set_consequent's +-500, and load_eeprom's check
+    for (uint8_t k = 0; k < 3; k++) {
         *detail = k;
-        if (v != v || v > 3.4e38f || v < -3.4e38f) return PROTO_ERROR_NOT_FINITE;  // NaN, +-inf
-        if (v > 500.0f || v < -500.0f) return PROTO_ERROR_OUT_OF_RANGE;              // set_consequent's range
+        if (a[k] > limit || a[k] < -limit) return PROTO_ERROR_OUT_OF_RANGE;
     }
-    for (uint8_t k = 0; k < 9; k++) app::ctl.fuzzy.set_consequent((uint8_t)(3 * group + k / 3), k % 3, a[k]);
+    for (uint8_t k = 0; k < 3; k++) app::ctl.fuzzy.a_init[rule][k] = app::ctl.fuzzy.a[rule][k] = a[k];
     *detail = 0;
     return 0;
 }

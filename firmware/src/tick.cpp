@@ -17,8 +17,7 @@ uint32_t last_tick;   // Timer2's tick count at the last step (HIL: frames pace 
 #endif
 uint32_t tick_ms;     // millis() at the start of the current control step
 uint16_t overrun_count;
-int32_t raw_encoder;  // the last step's count before encoder_reverse (SENSOR_RAW)
-int32_t steer_count;  // and after it (where a motor test starts)
+int32_t steer_count;  // the last step's encoder count, after encoder_reverse (a motor test's start and end)
 
 #if BIKE_HIL
 bool frame_pending;
@@ -51,7 +50,6 @@ bool core_state_invalid(bool fuzzy_done) {
 // counted (encoder_reverse applies here).
 void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us, uint16_t* duty, uint8_t* dir) {
     ControlStep& ctl = app::ctl;
-    raw_encoder = enc;
     if (settings::values().encoder_reverse) enc = -enc;
     steer_count = enc;
     Safety& safety = app::safety;
@@ -102,7 +100,11 @@ void finish(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
     if (late) overrun_count++;
     if (late && safety.armed) {
         safety.tick_overrun(true, settings::values().max_overruns);
-        if (!safety.armed) motor::drive(false, 0, duty, dir);
+        if (!safety.armed) {  // off now (drive(false) does the same; one call site keeps drive inline)
+            motor::stop();
+            *duty = 0;
+            *dir = 0;
+        }
     } else {
         safety.tick_overrun(false, 0);
     }
@@ -110,7 +112,7 @@ void finish(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
 }  // namespace
 
 uint32_t time_ms() { return tick_ms; }
-int32_t encoder_raw() { return raw_encoder; }
+int32_t encoder_raw() { return settings::values().encoder_reverse ? -steer_count : steer_count; }
 int32_t encoder() { return steer_count; }
 uint16_t overruns() { return overrun_count; }
 void resync() {
@@ -128,8 +130,15 @@ void run_bike() {
     MARK_OPEN(REGION_STEP);
     uint32_t start = hal::tick_stamp();
     uint32_t late_stamp = (t + 1) * hal::tick_counts_per_period();
+    // The burst runs on TWI_vect (6.2k cycles of bus at 400 kHz). At 250 and 500 Hz the tick starts it here
+    // and waits for it: the step uses this tick's sample. At 1 kHz the wait does not fit the period (burst
+    // plus the longest step > 16k cycles): the step uses the burst started at the last tick's top, one
+    // period old, and this tick's starts once it has been taken (docs/firmware.md "IMU").
     mpu6050::Sample s;
-    bool ok = sensor::read(&s);
+    bool fresh = hal::tick_rate() <= 500;
+    if (fresh) sensor::start();
+    bool ok = sensor::read(&s, fresh);
+    if (!fresh) sensor::start();
     // Ticks missed while a step overran were counted as one overrun by that step; the filter gets the
     // true time since the last step.
     uint32_t dt = (uint32_t)hal::tick_period_us() * (missed + 1);

@@ -7,6 +7,7 @@ A firmware in the loop (VunoHil, VunoPeripherals, PortHil in .link; TwinHil in .
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Optional
 
@@ -32,17 +33,36 @@ class TickReply:
     latency_s: Optional[float]   # frame sent -> reply complete (simulated s on the vuno, wall s on a port)
 
 
-def write_consequents(fw, table) -> None:
-    """Set the firmware's initial (and current) consequents through CONSEQUENTS_SET: 9 rules x (a0, a1, a2)."""
-    rows = [list(map(float, r)) for r in table]
+TABLE_Q = 22  # the firmware's consequents are FXQ_A words: round(a 2^22) (firmware/core/fixed.h)
+TABLE_LIMIT = 500.0  # FuzzyQ::set_consequent's and CONSEQUENTS_SET's +-500
+
+
+def table_words(table):
+    """The 27 FXQ_A words of a 9 x (a0, a1, a2) table, as CONSEQUENTS_SET carries them (fx::from_real's
+    rounding: floor(a 2^22 + 0.5)); HilError naming the value if one is not a finite number within +-500."""
+    rows = [list(r) for r in table]
     if len(rows) != 9 or any(len(r) != 3 for r in rows):
         raise HilError("consequents must be 9 rules of (a0, a1, a2)")
-    for g in range(3):
-        m = fw.request("CONSEQUENTS_SET", reply=("ACK", "ERROR"), group=g,
-                       a=[v for r in rows[3 * g:3 * g + 3] for v in r])
+    words = []
+    for j, r in enumerate(rows):
+        for m, v in enumerate(r):
+            v = float(v)
+            if not math.isfinite(v) or abs(v) > TABLE_LIMIT:
+                raise HilError(f"consequent a{m} of rule {j} is {v}: it must be a finite number within "
+                               f"+-{TABLE_LIMIT:g} (the firmware's table)")
+            words.append(math.floor(v * (1 << TABLE_Q) + 0.5))
+    return words
+
+
+def write_consequents(fw, table) -> None:
+    """Set the firmware's initial (and current) consequents through CONSEQUENTS_SET: 9 rules x (a0, a1, a2),
+    one frame a rule, sent as the firmware's FXQ_A words (table_words)."""
+    words = table_words(table)
+    for j in range(9):
+        m = fw.request("CONSEQUENTS_SET", reply=("ACK", "ERROR"), rule=j, a=words[3 * j:3 * j + 3])
         if m.name != "ACK":
             err = host_protocol()[0].enum_name("error", m.code)
-            raise HilError(f"the firmware refused CONSEQUENTS_SET {g}: {err} (value {m.detail} of the group)")
+            raise HilError(f"the firmware refused CONSEQUENTS_SET of rule {j}: {err} (a{m.detail})")
 
 
 def read_consequents(fw):

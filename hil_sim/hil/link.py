@@ -135,13 +135,17 @@ class VunoHil:
     name = "virtual UNO, uno_hil, HIL frames"
     deterministic = True
 
-    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None,
+    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None, uno=None,
                  eeprom_file=None):
         """elf: the uno_hil ELF; or flash_file: a flash image the virtual UNO boots (e.g. one avrdude wrote
-        through optiboot); eeprom_file: its EEPROM, loaded at start and saved at close (the parameters and a
-        saved table outlive the run: `bikectl learn`)."""
+        through optiboot); or uno: a VirtualUno already running it, fresh or power-cycled (not closed by
+        close(): a sweep worker keeps one for many runs). eeprom_file: its EEPROM, loaded at start and saved at
+        close (the parameters and a saved table outlive the run: `bikectl learn`); not with uno."""
         from ..vuno import VirtualUno
-        self.uno = VirtualUno(elf, flash_file=flash_file, eeprom_file=eeprom_file)
+        if uno is not None and eeprom_file is not None:
+            raise ValueError("VunoHil: eeprom_file is for a virtual UNO this link starts, not one passed as uno")
+        self.own = uno is None
+        self.uno = VirtualUno(elf, flash_file=flash_file, eeprom_file=eeprom_file) if uno is None else uno
         self.link = _VunoSerial(self.uno, loop_rate_hz)
         self.period = self.link.period
         self.max_late = max_late_periods
@@ -155,7 +159,8 @@ class VunoHil:
         self.unanswered = 0
 
     def close(self):
-        self.uno.close()
+        if self.own:
+            self.uno.close()
 
     def boot(self):
         got = self.link.wait(lambda m: m.name == "VERSION", 200 * self.period)
@@ -263,9 +268,12 @@ class VunoPeripherals:
     name = "virtual UNO, uno (bike build), registers and pins"
     deterministic = True
 
-    def __init__(self, elf, loop_rate_hz: int = 500):
+    def __init__(self, elf=None, loop_rate_hz: int = 500, uno=None):
+        """elf: the bike build's ELF; or uno: a VirtualUno already running it, fresh or power-cycled (not
+        closed by close())."""
         from ..vuno import VirtualUno
-        self.uno = VirtualUno(elf)
+        self.own = uno is None
+        self.uno = VirtualUno(elf) if uno is None else uno
         self.link = _VunoSerial(self.uno, loop_rate_hz)
         self.period = self.link.period
         self.last_counts = (0, 0, 16384, -1500, 0, 0, 0)
@@ -273,7 +281,8 @@ class VunoPeripherals:
         self.ticks = 0
 
     def close(self):
-        self.uno.close()
+        if self.own:
+            self.uno.close()
 
     def boot(self):
         self.uno.set_imu(*self.last_counts)

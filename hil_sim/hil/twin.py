@@ -9,7 +9,7 @@ from typing import Optional
 from ..control.fuzzy import CONTROLLER_FORMS
 from ..loop import DEG, ControllerConfig
 from ..sensors import QuadratureEncoder
-from .interface import MOTOR_TOP, TickReply, host_protocol
+from .interface import MOTOR_TOP, TABLE_LIMIT, TABLE_Q, TickReply, host_protocol
 
 
 class _Reply:
@@ -84,29 +84,28 @@ class TwinHil:
             return [list(map(float, r)) for r in self.twin.outer.consequents]
         return [list(r) for r in self.table]
 
-    def _consequents_set(self, group, a):
-        """CONSEQUENTS_SET as the firmware's settings::set_consequents: disarmed, group 0..2, every value
-        finite and within +-500 before any is stored; the initial and the current table."""
+    def _consequents_set(self, rule, a):
+        """CONSEQUENTS_SET as the firmware's settings::set_consequents: disarmed, rule 0..8, its 3 FXQ_A words
+        within +-500 2^22 before any is stored; the initial and the current table."""
         err = self.schema.enums["error"]
         if self.armed:
             return _Reply("ERROR", code=err["BAD_STATE"], detail=0)
-        if not 0 <= group <= 2:
+        if not 0 <= rule <= 8:
             return _Reply("ERROR", code=err["BAD_ARGUMENT"], detail=0)
-        for k, v in enumerate(a):
-            if not math.isfinite(v):
-                return _Reply("ERROR", code=err["NOT_FINITE"], detail=k)
-            if abs(v) > 500.0:
+        limit = int(TABLE_LIMIT) << TABLE_Q
+        for k, w in enumerate(a):
+            if abs(w) > limit:
                 return _Reply("ERROR", code=err["OUT_OF_RANGE"], detail=k)
-        for k, v in enumerate(a):
-            j, m = 3 * group + k // 3, k % 3
-            self.table[j][m] = float(v)
+        for m, w in enumerate(a):
+            v = w / (1 << TABLE_Q)
+            self.table[rule][m] = v
             if self.twin is not None:
-                self.twin.outer.set_consequent(j, m, float(v))
+                self.twin.outer.set_consequent(rule, m, v)
         return _Reply("ACK")
 
     def request(self, name, reply=None, **fields):
         if name == "CONSEQUENTS_SET":
-            return self._consequents_set(fields["group"], list(fields["a"]))
+            return self._consequents_set(fields["rule"], list(fields["a"]))
         if name == "CONSEQUENTS_GET":
             g = fields.get("group", 255)
             return _Reply("CONSEQUENTS", group=g, a=[v for r in self.consequents()[3 * g:3 * g + 3] for v in r])

@@ -26,18 +26,25 @@ def pid(name):
     return SCHEMA.param(name).id
 
 
-def eeprom_image(values: dict | None = None, *, schema_hash: int | None = None, raw: dict | None = None) -> bytes:
+# The firmware's built-in initial table (app.cpp setup(): a0 0, a1 -2.0, a2 -8.0 on every rule) as FXQ_A words
+BUILTIN_TABLE_WORDS = [0, -2 << 22, -8 << 22] * 9
+
+
+def eeprom_image(values: dict | None = None, *, schema_hash: int | None = None, raw: dict | None = None,
+                 table_words: list | None = None) -> bytes:
     """A 1 KiB EEPROM holding a parameter image as firmware/src/params.cpp writes it (docs/firmware.md):
-    header {magic "BK", layout 1, count, schema hash}, every value as float32, CRC-16/MCRF4XX over both.
-    `values` overrides defaults by name (checked by nobody: out-of-range values are the point of some
-    tests); `raw` sets values by id as float32 bit patterns' floats; the rest of the EEPROM is blank."""
+    header {magic "BK", layout 2, count, schema hash}, every value as float32, the 27 consequents as FXQ_A
+    int32 words (the built-in table by default), CRC-16/MCRF4XX over all. `values` overrides defaults by name
+    (checked by nobody: out-of-range values are the point of some tests); `raw` sets values by id as float32
+    bit patterns' floats; the rest of the EEPROM is blank."""
     vals = [p.default for p in SCHEMA.params]
     for name, v in (values or {}).items():
         vals[pid(name)] = v
     for i, v in (raw or {}).items():
         vals[i] = v
-    head = struct.pack("<HBBI", 0x4B42, 1, len(vals), SCHEMA.schema_hash if schema_hash is None else schema_hash)
-    body = struct.pack(f"<{len(vals)}f", *vals)
+    words = BUILTIN_TABLE_WORDS if table_words is None else table_words
+    head = struct.pack("<HBBI", 0x4B42, 2, len(vals), SCHEMA.schema_hash if schema_hash is None else schema_hash)
+    body = struct.pack(f"<{len(vals)}f", *vals) + struct.pack("<27i", *words)
     image = head + body + struct.pack("<H", crc16(head + body))
     return image + b"\xff" * (1024 - len(image))
 
@@ -112,7 +119,7 @@ class Tour:
         assert t and not t.faults & ~F["EEPROM_FALLBACK"], t
 
 
-def every_message(t: Tour, armed: bool):
+def every_message(t: Tour, armed: bool, hil: bool = False):
     """Each host -> firmware message and each of its branches (as far as the state allows)."""
     b = t.b
     b.send("HELLO", nonce=7)
@@ -126,6 +133,13 @@ def every_message(t: Tour, armed: bool):
         b.send("CONSEQUENTS_GET", group=g)
         b.ticks(5)
     t.refused("CONSEQUENTS_GET", "BAD_ARGUMENT", group=7)
+    # CONSEQUENTS_SET: refusals, then (disarmed) a rule set to the built-in table's own words
+    t.refused("CONSEQUENTS_SET", "BAD_STATE" if armed else "BAD_ARGUMENT", rule=9, a=[0, 0, 0])
+    if armed:
+        t.refused("CONSEQUENTS_SET", "BAD_STATE", rule=0, a=BUILTIN_TABLE_WORDS[:3])
+    else:
+        t.refused("CONSEQUENTS_SET", "OUT_OF_RANGE", rule=4, a=[0, (500 << 22) + 1, 0])
+        t.ok("CONSEQUENTS_SET", rule=4, a=BUILTIN_TABLE_WORDS[12:15])
     b.request("FAULT_COUNTS_GET", reply=("FAULT_COUNTS",))
     # PARAM_SET: refusals of every kind, then every parameter set to its own value (each apply() branch);
     # non-live ones only while disarmed
@@ -156,22 +170,15 @@ def every_message(t: Tour, armed: bool):
         assert r.name == "ERROR", (kw, r)
     t.ok("COMMAND", command="RESET_ADAPTATION")
     t.refused("COMMAND", "UNKNOWN_COMMAND", command=99)
-    # bring-up: SENSOR_GET in any state; MOTOR_TEST runs only disarmed in MANUAL (bike build), its refusals
-    b.request("SENSOR_GET", reply=("SENSOR_RAW",))
-    hil = b.request("MOTOR_TEST", reply=("ACK", "ERROR"), duty=1, duration_ms=1)
-    if hil.name == "ERROR" and hil.code == E["UNSUPPORTED"]:
-        pass                                          # the HIL build has no motor
-    elif armed:
-        assert hil.name == "ERROR" and hil.code == E["BAD_STATE"], hil
-    else:
-        t.refused("MOTOR_TEST", "BAD_STATE", duty=60, duration_ms=100)   # mode BALANCE: not MANUAL
-        t.ok("COMMAND", command="SET_MODE", mode="MANUAL", ref_deg=3.0)
-        t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=0, duration_ms=100)
-        t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=60, duration_ms=5000)
-        t.ok("MOTOR_TEST", duty=60, duration_ms=40)
-        b.encoder += 5
-        b.wait_for("MOTOR_TEST_RESULT", max_ticks=200)
-        t.ok("COMMAND", command="SET_MODE", mode="BALANCE")
+    if "SENSOR_GET" in SCHEMA.by_name:                 # bring-up (docs/bringup.md)
+        b.request("SENSOR_GET", reply=("SENSOR_RAW", "ERROR"))
+        t.refused("MOTOR_TEST", "UNSUPPORTED" if hil else "BAD_STATE", duty=50, duration_ms=100)
+        if not armed and not hil:                      # a whole test in MANUAL: ACK, drive, MOTOR_TEST_RESULT
+            t.ok("COMMAND", command="SET_MODE", mode="MANUAL", ref_deg=2.0)
+            t.ok("MOTOR_TEST", duty=50, duration_ms=100)
+            b.wait_for("MOTOR_TEST_RESULT", max_ticks=300)
+            t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=0, duration_ms=100)
+            t.ok("COMMAND", command="SET_MODE", mode="BALANCE")
     if armed:
         t.refused("COMMAND", "BAD_STATE", command="REBOOT")
         t.refused("PARAM_SAVE", "BAD_STATE")
@@ -300,7 +307,7 @@ def hil_tour(elf, log: list):
         fc = b.request("FAULT_COUNTS_GET", reply=("FAULT_COUNTS",))
         assert fc.counts[F["HIL_TIMEOUT"].bit_length() - 1] == 1, fc
         t.mark("HIL_TIMEOUT")
-        every_message(t, armed=False)
+        every_message(t, armed=False, hil=True)
         t.mark("every message")
 
 

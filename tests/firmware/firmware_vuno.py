@@ -197,11 +197,108 @@ class Bike:
         self.tick_cycles = F_CPU // rate_hz
 
 
+class SerialBike:
+    """The bike firmware on a virtual UNO with the simulated-time serial channel (docs/vuno.md): frames enter
+    the UART at the cycle they are sent, at the line rate, and every reply carries the cycle of its
+    delimiter, so a run is deterministic to the cycle. A noisy IMU sample before every 2 ms of time."""
+
+    def __init__(self, elf, eeprom_file=None, seed=1):
+        self.uno = VirtualUno(elf, eeprom_file=eeprom_file)
+        self.uno.serial_on()
+        self.dec = FrameDecoder(accept=[m.name for m in SCHEMA.messages if m.direction == "from_fw"])
+        self.rng = random.Random(seed)
+        self.msgs = []      # (delimiter cycle, Message), in order
+        self.seq = 0
+        self._pending = b""
+
+    def close(self):
+        self.uno.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _collect(self):
+        out = self.uno.serial_recv()
+        self._pending += out.data                # a frame may be cut between two collections
+        for cyc in out.delimiter_cycles:         # one frame (or empty run) per delimiter
+            end = self._pending.index(b"\x00") + 1
+            for m in self.dec.feed(self._pending[:end]):
+                self.msgs.append((cyc, m))
+            self._pending = self._pending[end:]
+
+    def run(self, cycles: int):
+        """Run `cycles` in 2 ms steps, a fresh IMU sample before each."""
+        while cycles > 0:
+            n = min(cycles, TICK_CYCLES)
+            self.uno.step(n, imu=imu_counts(0.0, self.rng), encoder=0)
+            cycles -= n
+        self._collect()
+
+    def frame(self, name, **fields) -> bytes:
+        f = encode(name, seq=self.seq, **fields)
+        self.seq = (self.seq + 1) & 0xFF
+        return f
+
+    def send(self, data: bytes) -> int:
+        """Queue bytes (frames) for the UART from now, at the line rate; returns the cycle."""
+        at = None
+        for i in range(0, len(data), 2000):
+            c = self.uno.serial_send(data[i:i + 2000])
+            at = c if at is None else at
+        return at
+
+    def wait_for(self, pred, max_cycles: int = 16_000_000 * 2):
+        """Run until a received message satisfies pred; returns (cycle of its delimiter, message)."""
+        done = 0
+        while done < max_cycles:
+            for cm in self.msgs:
+                if pred(cm[1]):
+                    self.msgs.remove(cm)
+                    return cm
+            self.run(TICK_CYCLES)
+            done += TICK_CYCLES
+        raise AssertionError(f"no such reply within {max_cycles} cycles; last: {self.msgs[-3:]}")
+
+    def request(self, name, **fields):
+        """Send one request and wait for its reply (ACK/ERROR pairing by seq; PARAM_VALUE, VERSION...)."""
+        f = self.frame(name, **fields)
+        seq = (self.seq - 1) & 0xFF
+        self.send(f)
+        req_id = SCHEMA.message(name).id
+
+        def mine(m):
+            if m.name in ("ACK", "ERROR"):
+                return m.request_id == req_id and m.request_seq == seq
+            return {"PARAM_GET": "PARAM_VALUE", "PARAM_SET": "PARAM_VALUE", "HELLO": "VERSION",
+                    "FAULT_COUNTS_GET": "FAULT_COUNTS"}.get(name) == m.name
+        return self.wait_for(mine)[1]
+
+    def reset(self):
+        """Reset the AVR (as its reset pin): a frame it was sending is cut, so what is pending is dropped."""
+        self._collect()
+        self._pending = b""
+        self.dec.feed(b"\x00")
+        self.uno.reset()
+
+    def boot(self):
+        """Run until the VERSION sent after a reset; returns it."""
+        return self.wait_for(lambda m: m.name == "VERSION" and m.nonce == 0)[1]
+
+    def value(self, name) -> float:
+        r = self.request("PARAM_GET", param_id=SCHEMA.param(name).id)
+        assert r.name == "PARAM_VALUE", r
+        return r.value
+
+
 def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_hz: int = 100,
-                  compensated: bool = False, wobble_deg: float = 0.0) -> dict:
+                  compensated: bool = False, wobble_deg: float = 0.0, sine: bool = False) -> dict:
     """The firmware armed in BALANCE at loop_rate_hz for `seconds` (the outer loop at 100 Hz; TELEMETRY at
     telemetry_hz; compensated: speed_mps and imu_height_m set, the compensated accelerometer roll; wobble:
-    the bike's roll swinging +-wobble_deg at 0.5 Hz so that the critic adapts on several rules): per-region
+    the bike's roll swinging +-wobble_deg at 0.5 Hz so that the critic adapts on several rules; sine: TRACK
+    SINE 1 + 5 sin(2 pi 2 t) deg instead of BALANCE): per-region
     cycles (docs/architecture.md's GPIOR0 markers) of that window only, the firmware's own overrun count and
     TELEMETRY loads seen in it, stack, CPU load, and the overruns the region profile implies (two methods)."""
     with Bike(elf, loop_rate_hz=None) as b:
@@ -211,6 +308,9 @@ def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_
             b.set_params(speed_mps=2.778, imu_height_m=0.4)   # 10 km/h, the bench's IMU height
         b.calibrate()
         assert b.request("COMMAND", command="ARM").name == "ACK"
+        if sine:
+            assert b.request("COMMAND", command="SET_MODE", mode="TRACK", shape="SINE", ref_deg=1.0,
+                             amplitude_deg=5.0, freq_hz=2.0).name == "ACK"
         b.encoder = 40
         t0 = b.until(lambda t: t.status & 1)
         b.take()
@@ -243,8 +343,8 @@ def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_
             "stack": p["stack"]}
 
 
-REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: "TELEMETRY build",
-                5: "TELEMETRY encode + queue"}
+REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst on the bus", 3: "ControlStep::step", 4: "TELEMETRY build",
+                5: "TELEMETRY encode + queue", 6: "waiting for the burst"}
 
 
 def print_profile(prof) -> None:
@@ -266,7 +366,7 @@ def print_profile(prof) -> None:
 
 def main(argv=None):
     """python tests/firmware/firmware_vuno.py [--seconds S] [--rate HZ] [--telemetry-hz HZ] [--compensated]
-    [--wobble DEG]: build `uno`, run it armed, print the loop profile."""
+    [--wobble DEG] [--sine]: build `uno`, run it armed, print the loop profile."""
     import argparse
     import tempfile
     ap = argparse.ArgumentParser(description=main.__doc__)
@@ -275,11 +375,12 @@ def main(argv=None):
     ap.add_argument("--telemetry-hz", type=int, default=100)
     ap.add_argument("--compensated", action="store_true", help="speed_mps and imu_height_m set")
     ap.add_argument("--wobble", type=float, default=0.0, help="roll swing, deg at 0.5 Hz")
+    ap.add_argument("--sine", action="store_true", help="TRACK SINE 1 + 5 sin(2 pi 2 t) deg instead of BALANCE")
     a = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as d:
         r = build_firmware("uno", Path(d))
         print(r.summary())
-        prof = armed_profile(r.elf, a.seconds, a.rate, a.telemetry_hz, a.compensated, a.wobble)
+        prof = armed_profile(r.elf, a.seconds, a.rate, a.telemetry_hz, a.compensated, a.wobble, a.sine)
     print_profile(prof)
 
 

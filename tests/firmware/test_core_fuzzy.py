@@ -142,12 +142,17 @@ def test_schedule_matches_reference(fxlib, kmh):
 
 
 def test_gyro_de_factor(fxlib):
-    # de's gyro part: T pi/180 from the loop period and the decimation, within 1e-5 of the exact factor
+    # de's gyro part: T pi/180 from the loop period and the decimation. The factor is a Q30 word: within its
+    # rounding (0.5 LSB) plus the per-microsecond constant's (0.5 / 2^16 LSB per us), i.e. 3e-6 relative at the
+    # 10 ms outer period and 2.7e-5 at 1 ms (18,740 LSB)
     f = fc.FixedFuzzy(True, lib=fxlib)
     for dt_us, dec in ((1000, 10), (2000, 5), (500, 7), (1000, 1), (4000, 25), (65535, 100)):
         f.set_outer_period(dt_us, dec)
         exact = dt_us * dec * 1e-6 * math.pi / 180
-        assert f.schedule[4] == pytest.approx(exact, rel=1e-5), (dt_us, dec)
+        bound = (0.5 + 0.5 * dt_us * dec / 2**16 + 1e-9) / 2**30
+        assert abs(f.schedule[4] - exact) <= bound, (dt_us, dec)
+    f.set_outer_period(1000, 10)
+    assert f.schedule[4] == pytest.approx(0.01 * math.pi / 180, rel=3e-6)
 
 
 def _run_lowspeed(critic, kmh, fxlib, n=600, seed=1):

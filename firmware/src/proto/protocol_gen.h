@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0x139FB2D8UL
+#define PROTO_SCHEMA_HASH 0x876379CBUL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_MAX_TELEMETRY_HZ 500  // loop_rate_hz / telemetry_divider refused above it
@@ -243,8 +243,8 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_RX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_MOTOR_TEST_RESULT)   // firmware decodes it
 #define PROTO_TX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_MOTOR_TEST_RESULT)  // firmware encodes it
 #define PROTO_ID_CONSEQUENTS_SET 18
-#define PROTO_LEN_CONSEQUENTS_SET 37
-#define PROTO_CRC_EXTRA_CONSEQUENTS_SET 45
+#define PROTO_LEN_CONSEQUENTS_SET 13
+#define PROTO_CRC_EXTRA_CONSEQUENTS_SET 20
 #define PROTO_TO_FW_CONSEQUENTS_SET 1
 #define PROTO_RX_CONSEQUENTS_SET (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_CONSEQUENTS_SET)   // firmware decodes it
 #define PROTO_TX_CONSEQUENTS_SET (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_CONSEQUENTS_SET)  // firmware encodes it
@@ -747,21 +747,21 @@ static inline void proto_unpack_motor_test_result(ProtoMotorTestResult* m, const
     m->stop = (uint8_t)proto_get_u8(p + 10);
 }
 
-// CONSEQUENTS_SET (to_fw, id 18, 37-byte payload): Sets the initial consequents of rules 3*group .. 3*group+2 (the table RESET_ADAPTATION returns to; the current table too), disarmed only; PARAM_SAVE saves the whole table with the parameters (the same image, version and CRC). All 9 values are checked before any is stored. Reply: ACK or ERROR (BAD_STATE while armed; BAD_ARGUMENT for a group above 2; NOT_FINITE or OUT_OF_RANGE, beyond +-500, with the value's index 0..8 as detail).
+// CONSEQUENTS_SET (to_fw, id 18, 13-byte payload): Sets the initial consequents of one rule (the table RESET_ADAPTATION returns to; the current table too), disarmed only; PARAM_SAVE saves the whole table with the parameters (the same image, version and CRC). The values travel as the firmware's own table words (FXQ_A, 2^-22 per unit: exactly what it stores and saves, no float arithmetic on the chip); one rule a frame keeps the firmware's receive buffer at its size. All 3 are checked before any is stored. Reply: ACK or ERROR (BAD_STATE while armed; BAD_ARGUMENT for a rule above 8; OUT_OF_RANGE beyond +-500 (+-500 2^22), with the value's index 0..2 as detail).
 struct ProtoConsequentsSet {
-    uint8_t group;
-    float a[9];  // a0,a1,a2 of rule 3g, then 3g+1, then 3g+2, as CONSEQUENTS
+    uint8_t rule;  // 0..8, rule j = 3*i_e + i_de as CONSEQUENTS
+    int32_t a[3];  // a0, a1, a2 of the rule, each round(a 2^22)
 };
 #if PROTO_WIRE_IS_STRUCT
-typedef char proto_consequents_set_is_its_payload[sizeof(ProtoConsequentsSet) == 37 ? 1 : -1];
+typedef char proto_consequents_set_is_its_payload[sizeof(ProtoConsequentsSet) == 13 ? 1 : -1];
 #endif
 static inline void proto_pack_consequents_set(const ProtoConsequentsSet* m, uint8_t* p) {
-    proto_put_u8(p + 0, m->group);
-    for (uint8_t i = 0; i < 9; i++) proto_put_f32(p + 1 + 4 * i, m->a[i]);
+    proto_put_u8(p + 0, m->rule);
+    for (uint8_t i = 0; i < 3; i++) proto_put_u32(p + 1 + 4 * i, (uint32_t)m->a[i]);
 }
 static inline void proto_unpack_consequents_set(ProtoConsequentsSet* m, const uint8_t* p) {
-    m->group = (uint8_t)proto_get_u8(p + 0);
-    for (uint8_t i = 0; i < 9; i++) m->a[i] = proto_get_f32(p + 1 + 4 * i);
+    m->rule = (uint8_t)proto_get_u8(p + 0);
+    for (uint8_t i = 0; i < 3; i++) m->a[i] = (int32_t)proto_get_u32(p + 1 + 4 * i);
 }
 
 // One decoded message: id, seq and the typed body (u.<lower-case name>).
@@ -795,8 +795,8 @@ struct ProtoMsg {
 };
 
 // largest RX frame of the firmware's side / of all messages: decoded (id+seq+payload+crc), encoded (no 0x00)
-#define PROTO_RX_MAX_DECODED_FW 41
-#define PROTO_RX_MAX_ENCODED_FW 42
+#define PROTO_RX_MAX_DECODED_FW 27
+#define PROTO_RX_MAX_ENCODED_FW 28
 #define PROTO_RX_MAX_DECODED_ALL 41
 #define PROTO_RX_MAX_ENCODED_ALL 42
 #if PROTO_ALL_DIRECTIONS
@@ -887,7 +887,7 @@ static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
     case 23: *len = 11; *crc_extra = 170; return true;
 #endif
 #if PROTO_RX_CONSEQUENTS_SET
-    case 18: *len = 37; *crc_extra = 45; return true;
+    case 18: *len = 13; *crc_extra = 20; return true;
 #endif
     default: *len = 0; *crc_extra = 0; return false;
     }
@@ -958,7 +958,7 @@ static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
     case 23: *len = 11; *crc_extra = 170; return true;
 #endif
 #if PROTO_TX_CONSEQUENTS_SET
-    case 18: *len = 37; *crc_extra = 45; return true;
+    case 18: *len = 13; *crc_extra = 20; return true;
 #endif
     default: *len = 0; *crc_extra = 0; return false;
     }
