@@ -171,8 +171,8 @@ class VunoHil:
         self.tick_start = self.link.now
         return got[0]
 
-    def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), **fields):
-        m = self.link.request(name, reply=reply, **fields)
+    def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), max_periods=50, **fields):
+        m = self.link.request(name, reply=reply, max_periods=max_periods, **fields)
         self.tick_start = self.link.now
         return m
 
@@ -360,12 +360,13 @@ class PortHil:
     def consequents(self):
         return read_consequents(self)
 
-    def request(self, name, reply=None, **fields):
+    def request(self, name, reply=None, max_periods=None, **fields):
         from bikectl.protocol import ProtocolError
         want = reply[0] if isinstance(reply, tuple) else reply
         want = want or ("ACK" if name == "COMMAND" else "PARAM_VALUE")
+        timeout = max(0.5, (max_periods or 0) * self.period_s)   # max_periods: as the virtual UNO's links
         try:
-            m = self.link.request(name, want, timeout=0.5, **fields)
+            m = self.link.request(name, want, timeout=timeout, **fields)
         except ProtocolError as exc:
             # the refusal is what the caller reports
             raise HilError(str(exc)) from None

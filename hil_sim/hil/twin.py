@@ -103,7 +103,7 @@ class TwinHil:
                 self.twin.outer.set_consequent(rule, m, v)
         return _Reply("ACK")
 
-    def request(self, name, reply=None, **fields):
+    def request(self, name, reply=None, max_periods=None, **fields):  # max_periods: as the links (no wait here)
         if name == "CONSEQUENTS_SET":
             return self._consequents_set(fields["rule"], list(fields["a"]))
         if name == "CONSEQUENTS_GET":

@@ -114,6 +114,13 @@ def test_every_reply_comes_within_the_period(case_runs, case):
         assert st["latency_ms_max"] < 2.0, (case, controller, st)
 
 
+def fell_at(run, limit_deg=35.0):
+    """The first time |roll| passes the fall limit (the firmware's fall_limit_deg), or None."""
+    phi, t = run.trajectory["phi_deg"], run.trajectory["t_s"]
+    over = [i for i, p in enumerate(phi) if abs(p) > limit_deg]
+    return float(t[over[0]]) if over else None
+
+
 @pytest.mark.parametrize("case", CASES)
 def test_firmware_meets_the_reference_metrics(case_runs, case):
     """Against the reference loop in motor mode (`bikectl sim` with the DC motor, FirmwareTwin with its held
@@ -128,6 +135,12 @@ def test_firmware_meets_the_reference_metrics(case_runs, case):
     for c in ("critic", "fis"):
         a, b = fw[c].metrics.as_dict(), ref[c].metrics.as_dict()
         assert a["balanced"] == b["balanced"], (case, c)
+        if not a["balanced"] and fell_at(fw[c]) is not None and fell_at(ref[c]) is not None:
+            # both fall (case 3's -15 deg is beyond the envelope at 0.6 rad): the same fall, to the tick;
+            # the runs end when each side has seen it (the firmware's FALL disarm a tick or two later), so the
+            # whole-run metrics differ by those samples at 40+ deg and are not compared
+            assert fell_at(fw[c]) == pytest.approx(fell_at(ref[c]), abs=0.004), (case, c)
+            continue
         for key, tol in METRIC_TOL.items():
             if a[key] is not None or b[key] is not None:
                 assert a[key] is not None and b[key] is not None, (case, c, key, a[key], b[key])
