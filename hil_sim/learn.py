@@ -44,11 +44,36 @@ class Episode:
         return {k: v for k, v in self.__dict__.items()}
 
 
+# Learning stops at the first episode that does not improve the best RMS error so far by at least this share
+# (docs/controllers.md, section 10, "When to stop"); the table kept is the one that started the best episode.
+IMPROVE_REL = 0.01
+SAVE_PERIODS = 1500  # the wait for PARAM_SAVE's reply, in control periods (3 s at 500 Hz)
+
+
 @dataclass
 class LearningCurve:
     scenario: str
     where: str                    # "reference", "virtual UNO", or the port
     episodes: list = field(default_factory=list)
+    best: Optional[int] = None    # the episode whose initial table is kept (saved to the firmware)
+    stopped_at: Optional[int] = None  # the episode that did not improve (learning stopped), None: ran them all
+    fis: Optional[dict] = None    # the fixed FIS with the same initial table, same place (fis_beside)
+
+    def kept_table(self) -> list:
+        return self.episodes[self.best - 1].initial if self.best else None
+
+    def advance(self, ep: Episode) -> bool:
+        """Record episode `ep`; True if learning goes on from its final table, False if it stops (the episode
+        did not improve the best RMS by IMPROVE_REL: the kept table is the best episode's initial one). The
+        first episode (the mis-tuned start) is always taken."""
+        self.episodes.append(ep)
+        if self.best is not None:
+            best = self.episodes[self.best - 1].rms_error_deg
+            if not ep.balanced or ep.rms_error_deg > best * (1 - IMPROVE_REL):
+                self.stopped_at = ep.index
+                return False
+        self.best = ep.index
+        return True
 
     @property
     def rms(self) -> list:
@@ -76,8 +101,8 @@ class LearningCurve:
 
     def as_dict(self) -> dict:
         return {"scenario": self.scenario, "where": self.where, "converged_at": self.converged_at(),
-                "monotone_until_converged": self.monotone_until_converged(),
-                "episodes": [e.as_dict() for e in self.episodes]}
+                "monotone_until_converged": self.monotone_until_converged(), "best": self.best,
+                "stopped_at": self.stopped_at, "fis": self.fis, "episodes": [e.as_dict() for e in self.episodes]}
 
 
 def _table(a) -> list:
@@ -98,8 +123,8 @@ def _without_table(sc: Scenario) -> Scenario:
 
 def learn_reference(sc: Scenario, episodes: int,
                     on_episode: Optional[Callable[[Episode], None]] = None) -> LearningCurve:
-    """`episodes` runs of `sc` with the critic in the reference loop (motor mode), each from the last one's
-    adapted table."""
+    """Up to `episodes` runs of `sc` with the critic in the reference loop (motor mode), each from the last one's
+    adapted table, until one does not improve (LearningCurve.advance)."""
     from .hil import motor_scenario
     if episodes < 1:
         raise ValueError("episodes must be at least 1")
@@ -113,10 +138,31 @@ def learn_reference(sc: Scenario, episodes: int,
         initial = res.config.consequents
         first = initial if first is None else first
         table = _table(res.final_consequents)
-        curve.episodes.append(_episode(k, res, initial, table, first))
+        go_on = curve.advance(_episode(k, res, initial, table, first))
         if on_episode:
             on_episode(curve.episodes[-1])
+        if not go_on:
+            break
     return curve
+
+
+def fis_beside(curve: LearningCurve, sc: Scenario, port: Optional[str] = None, elf=None) -> dict:
+    """One run of `sc` with the fixed FIS and the same initial table where `curve` ran (the reference loop, the
+    virtual UNO or the board on `port`): the comparison the learning curve is read against. Stored in curve.fis."""
+    if curve.where == "reference":
+        from .hil import motor_scenario
+        res = run_scenario(motor_scenario(sc.with_controller("fis")))
+    else:
+        from .hil import PortHil, VunoHil, firmware_elf, run_hil
+        fw = PortHil(port) if port else VunoHil(elf or firmware_elf("uno_hil"))
+        try:
+            res = run_hil(sc, fw, "fis")
+        finally:
+            fw.close()
+    m = res.metrics
+    curve.fis = {"balanced": bool(m.balanced), "rms_error_deg": float(m.rms_error_deg),
+                 "settling_time_s": m.settling_time_s, "overshoot_deg": float(m.overshoot_deg)}
+    return curve.fis
 
 
 def learn_firmware(sc: Scenario, episodes: int, port: Optional[str] = None, elf=None,
@@ -124,7 +170,8 @@ def learn_firmware(sc: Scenario, episodes: int, port: Optional[str] = None, elf=
                    on_episode: Optional[Callable[[Episode], None]] = None) -> LearningCurve:
     """`episodes` runs of `sc` with the critic on the firmware: the virtual UNO (uno_hil, a fresh boot per episode
     from `eeprom_file`, a temporary one by default) or a real UNO on `port`. After each episode the adapted table
-    is written back (CONSEQUENTS_SET) and saved (PARAM_SAVE)."""
+    is written back (CONSEQUENTS_SET) and saved (PARAM_SAVE); when an episode does not improve
+    (LearningCurve.advance) the best episode's initial table is written and saved instead, and learning stops."""
     from .hil import HilError, PortHil, VunoHil, firmware_elf, run_hil
     from .hil.interface import read_consequents, table_words, write_consequents
     if episodes < 1:
@@ -137,33 +184,39 @@ def learn_firmware(sc: Scenario, episodes: int, port: Optional[str] = None, elf=
         eeprom_file = Path(tmp.name) / "eeprom.bin"
     elf = elf or (None if port else firmware_elf("uno_hil"))
     board = PortHil(port) if port else None
-    first = None
+    first, initial = None, None
     try:
         for k in range(1, episodes + 1):
             fw = board or VunoHil(elf, eeprom_file=eeprom_file)
             try:
                 # the scenario's table (a mis-tuned start) for the first episode; then the firmware's own, saved one
+                # (the one written after the last episode)
                 res = run_hil(sc if k == 1 else _without_table(sc), fw)
-                initial = res.config.consequents
+                initial = res.config.consequents if k == 1 else initial
                 first = initial if first is None else first
                 final = read_consequents(fw)
+                go_on = curve.advance(_episode(k, res, initial, final, first))
+                keep = final if go_on else curve.kept_table()   # the next start, or the best table when it stops
                 # the run ends armed or disarmed (a fall disarms); the table is set and saved disarmed
                 r = fw.request("COMMAND", command="DISARM")
                 if r.name != "ACK":
                     raise HilError("the firmware refused DISARM after the episode")
-                write_consequents(fw, final)
-                r = fw.request("PARAM_SAVE", reply=("ACK", "ERROR"))
+                write_consequents(fw, keep)
+                # the EEPROM takes 3.4 ms a changed byte: up to 282 bytes, about 1 s (docs/protocol.md)
+                r = fw.request("PARAM_SAVE", reply=("ACK", "ERROR"), max_periods=SAVE_PERIODS)
                 if r.name != "ACK":
                     raise HilError("the firmware refused PARAM_SAVE: the learned table was not saved")
                 # CONSEQUENTS reads back float32 of the words written: the same words
-                if table_words(read_consequents(fw)) != table_words(final):
+                if table_words(read_consequents(fw)) != table_words(keep):
                     raise HilError("the firmware's table after CONSEQUENTS_SET is not the one written")
+                initial = _table(keep)
             finally:
                 if board is None:
                     fw.close()   # the virtual UNO writes its EEPROM file as it exits
-            curve.episodes.append(_episode(k, res, initial, final, first))
             if on_episode:
                 on_episode(curve.episodes[-1])
+            if not go_on:
+                break
     finally:
         if board is not None:
             board.close()
@@ -172,31 +225,42 @@ def learn_firmware(sc: Scenario, episodes: int, port: Optional[str] = None, elf=
     return curve
 
 
-def plot_curve(curves, path) -> None:
-    """RMS error and settling time per episode, and the consequents' drift (a1 and a2 of every rule against the
-    episode), one line per curve (reference and firmware side by side)."""
+def plot_curve(curves, path, note: str = "") -> None:
+    """RMS error, settling time and overshoot per episode, and the consequents' drift (a0, a1, a2 of every rule
+    against the episode), one line per curve (reference and firmware side by side); `note` goes under the title
+    (e.g. what the fixed FIS does with the same table)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     curves = list(curves)
-    fig, ax = plt.subplots(2, 2, figsize=(10, 7))
+    fig, ax = plt.subplots(2, 3, figsize=(14, 7))
     for c in curves:
         ks = [e.index for e in c.episodes]
         ax[0, 0].plot(ks, c.rms, "o-", label=c.where)
         ax[0, 1].plot(ks, [e.settling_time_s if e.settling_time_s is not None else math.nan for e in c.episodes],
                       "o-", label=c.where)
-        for m, axis in ((1, ax[1, 0]), (2, ax[1, 1])):
+        ax[0, 2].plot(ks, [e.overshoot_deg for e in c.episodes], "o-", label=c.where)
+        if c.best:
+            ax[0, 0].plot([c.best], [c.rms[c.best - 1]], "k*", ms=12,
+                          label="kept (best)" if c is curves[0] else None)
+        if c.fis and c.fis["balanced"]:
+            ax[0, 0].axhline(c.fis["rms_error_deg"], ls="--", lw=1, label=f"fixed FIS, {c.where}")
+        for m in range(3):
             for j in range(9):
                 series = [c.episodes[0].initial[j][m]] + [e.final[j][m] for e in c.episodes]
-                axis.plot([0] + ks, series, "-", alpha=0.6, label=c.where if j == 0 else None)
+                ax[1, m].plot([0] + ks, series, "-", alpha=0.6, label=c.where if j == 0 else None)
     ax[0, 0].set(xlabel="episode", ylabel="RMS roll error (deg)", title="tracking error per episode")
     ax[0, 1].set(xlabel="episode", ylabel="settling time (s)", title="settling per episode (NaN: not settled)")
-    ax[1, 0].set(xlabel="episode (0: the start)", ylabel="a1 (rad/rad)", title="consequents a1, every rule")
-    ax[1, 1].set(xlabel="episode (0: the start)", ylabel="a2 (rad/(rad/tick))", title="consequents a2, every rule")
+    ax[0, 2].set(xlabel="episode", ylabel="overshoot (deg)", title="overshoot per episode")
+    for m, unit in enumerate(("rad", "rad/rad", "rad/(rad/tick)")):
+        ax[1, m].set(xlabel="episode (0: the start)", ylabel=f"a{m} ({unit})", title=f"consequents a{m}, every rule")
     for a in ax.flat:
         a.grid(True, alpha=0.3)
         a.legend(fontsize=8)
-    fig.suptitle(f"learning across episodes: {curves[0].scenario}")
+    falls = [c.where for c in curves if c.fis and not c.fis["balanced"]]
+    if falls and not note:
+        note = "the fixed FIS with the same table falls (" + ", ".join(falls) + ")"
+    fig.suptitle(f"learning across episodes: {curves[0].scenario}" + (f"\n{note}" if note else ""))
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -6,8 +6,9 @@ import json
 
 from ..errors import BikectlError
 
-HELP = ("run a scenario N times with the critic, each episode from the consequents the last one learned "
-        "(read back, written with CONSEQUENTS_SET, saved to EEPROM): the learning curve")
+HELP = ("run a scenario up to N times with the critic, each episode from the consequents the last one learned "
+        "(read back, written with CONSEQUENTS_SET, saved to EEPROM) until one does not improve the RMS error by "
+        "1 %: the learning curve")
 
 
 def register(sub):
@@ -34,7 +35,7 @@ def _line(e) -> str:
 
 def run(args) -> int:
     from hil_sim.hil import HilError
-    from hil_sim.learn import learn_firmware, learn_reference, plot_curve
+    from hil_sim.learn import fis_beside, learn_firmware, learn_reference, plot_curve
     from hil_sim.scenario import ScenarioError, get_scenario
     from hil_sim.vuno import VunoError
     if args.episodes < 1 or args.episodes > 1000:
@@ -54,16 +55,22 @@ def run(args) -> int:
             print(f"{sc.name}, firmware ({args.port or 'virtual UNO'}):")
         curves.append(learn_firmware(sc, args.episodes, port=args.port, elf=args.firmware,
                                      eeprom_file=args.eeprom_file, on_episode=show))
+        for c in curves:   # the fixed FIS with the same table, beside each curve
+            fis_beside(c, sc, port=args.port, elf=args.firmware)
     except (HilError, VunoError, ValueError) as exc:
         raise BikectlError(f"scenario {sc.name}: {exc}") from None
     if args.json:
         print(json.dumps([c.as_dict() for c in curves]))
     else:
         for c in curves:
-            conv = c.converged_at()
-            print(f"{c.where}: RMS {c.rms[0]:.3f} -> {c.rms[-1]:.3f} deg, "
-                  f"{'converged at episode ' + str(conv) if conv else 'not converged'}, "
-                  f"{'each episode at most the last' if c.monotone_until_converged() else 'NOT monotone'}")
+            best = c.episodes[c.best - 1] if c.best else None
+            stop = (f"stopped at episode {c.stopped_at} (no 1 % better): the table of episode {c.best} kept"
+                    if c.stopped_at else f"still improving after {len(c.episodes)} episodes: the last table kept")
+            print(f"{c.where}: RMS {c.rms[0]:.3f} -> best {best.rms_error_deg:.3f} deg (episode {c.best}), {stop}"
+                  if best and best.balanced else f"{c.where}: no episode balanced")
+            f = c.fis
+            print(f"{c.where}: the fixed FIS with the same table "
+                  + (f"balances, RMS {f['rms_error_deg']:.3f} deg" if f["balanced"] else "FALLS"))
     if args.plot:
         plot_curve(curves, args.plot)
     return 0
