@@ -63,6 +63,13 @@ void setup() {
     hal::watchdog_on();
 }
 
+// Work loop() has now, checked with interrupts off before it sleeps: a received byte, a step due, a
+// multi-frame reply going out one frame per pass, a REBOOT waiting for its ACK to leave. Everything else
+// begins with an interrupt (Timer2's tick, a byte in or out, the TWI, an encoder edge), which ends the sleep.
+static bool work_waiting() {
+    return hal::serial_available() || tick::due() || messages::pending() || commands::reboot_pending();
+}
+
 void loop() {
     hal::watchdog_feed();
     for (uint8_t n = 0; n < 128; n++) {  // at most one RX ring per pass
@@ -80,6 +87,7 @@ void loop() {
 #else
     tick::run_bike();
 #endif
+    hal::idle(work_waiting);  // nothing to do: sleep (the simulator skips what the chip sleeps through)
 }
 
 }  // namespace app

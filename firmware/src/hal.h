@@ -42,6 +42,12 @@ uint32_t tick_stamp();
 uint16_t tick_counts_per_period(); // 250
 uint16_t tick_cycles_per_count();  // CPU cycles per timer count (prescaler)
 
+// ---- Idle: sleep until the next interrupt (idle mode: Timer1's PWM, Timer2, the UART, the TWI and the
+// encoder's INT0/INT1 keep running and wake it) unless work() says the loop has something to do now.
+// work() is called with interrupts off and the sleep begins before any interrupt can run: an interrupt
+// that makes work after the check wakes the sleep at once instead of waiting for the next one.
+void idle(bool (*work)());
+
 // ---- Watchdog and reset cause.
 void watchdog_on();               // reset after 128 ms without a feed (interrupt at 64 ms marks the cause)
 void watchdog_feed();
@@ -66,5 +72,6 @@ int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking
 void serial_write(const uint8_t* data, uint8_t n);  // blocks only while the TX ring is full (20 us per byte)
 uint16_t serial_rx_overflows();                 // bytes lost to a full RX ring (wraps)
+bool serial_available();                        // a received byte is waiting (serial_read would not give -1)
 uint32_t millis_now();                          // ms since the first tick_init, in steps of the tick period
 }  // namespace hal

@@ -6,6 +6,7 @@
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/pgmspace.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 
@@ -81,6 +82,22 @@ void reboot() {
     motor_off();
     for (;;) {  // no more feeding: the watchdog resets the chip within 128 ms (the UART ISRs still drain)
     }
+}
+
+// ============================================================ idle
+// The standard idiom (avr-libc <avr/sleep.h>): the check with interrupts off, then SEI and SLEEP back to
+// back, since the instruction after SEI runs before any pending interrupt: an interrupt that came during
+// the check wakes the SLEEP at once. Idle mode (SM = 0) stops only the CPU's clock; waking takes 4 cycles
+// more than an interrupt's response when awake (datasheet "Interrupt Response Time").
+void idle(bool (*work)()) {
+    cli();
+    if (!work()) {
+        sleep_enable();  // SMCR = SE, sleep mode idle (SM bits 0 since reset)
+        sei();
+        sleep_cpu();
+        sleep_disable();
+    }
+    sei();
 }
 
 // ============================================================ TWI
@@ -400,6 +417,8 @@ void serial_write(const uint8_t* data, uint8_t n) {
 }
 
 uint16_t serial_rx_overflows() { return rx_overflows; }
+
+bool serial_available() { return rx_head != rx_tail; }
 
 // Milliseconds since boot from the control tick (Timer2), not the Arduino core's Timer0: no second timer
 // interrupt (80 cycles every 1.024 ms) jittering the loop, and a tick's time is a whole number of periods.

@@ -90,6 +90,8 @@ void receive(uint8_t byte) { rx.feed(byte); }
 
 uint16_t rx_rejected() { return rx.rejected(); }
 
+bool pending() { return dump_param != 0xFF || dump_cons != 0xFF || app::safety.counts_changed; }
+
 void send_pending() {
     if (dump_param != 0xFF && hal::serial_room() >= 14) {
         link_tx::param_value(dump_param);

@@ -9,6 +9,7 @@
 namespace messages {
 void receive(uint8_t byte);   // one byte off the wire; a frame it completes is handled at once
 void send_pending();          // the next frame of a multi-frame reply, if the TX ring has room
+bool pending();               // a multi-frame reply (or FAULT_COUNTS) has frames still to go
 uint16_t rx_rejected();       // frames rejected by the decoder since boot (TELEMETRY.rx_rejected)
 }
 

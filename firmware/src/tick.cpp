@@ -120,6 +120,8 @@ void resync() {
 }
 
 #if !BIKE_HIL
+bool due() { return hal::tick_count() != last_tick; }
+
 void run_bike() {
     uint32_t t = hal::tick_count();
     if (t == last_tick) return;
@@ -147,6 +149,7 @@ void hil_frame(const ProtoHilSensor& in) {
 }
 
 bool hil_pending() { return frame_pending; }
+bool due() { return frame_pending; }
 
 // Each HIL_SENSOR runs exactly one control step, with dt = the configured period.
 void run_hil() {

@@ -8,6 +8,7 @@
 
 namespace tick {
 void run_bike();          // a step if Timer2 has ticked since the last one (dt: the true time since it)
+bool due();               // a step is waiting: Timer2 ticked since the last step (HIL: a frame is pending)
 void resync();            // the tick clock restarts now: the time before (an EEPROM write, a new rate) is no overrun
 uint32_t time_ms();       // millis() at the start of the current step (TELEMETRY.time_ms)
 uint16_t overruns();      // ticks that ended after the next one began, since boot (wraps)
