@@ -112,7 +112,7 @@ class Tour:
         assert t and not t.faults & ~F["EEPROM_FALLBACK"], t
 
 
-def every_message(t: Tour, armed: bool, hil: bool = False):
+def every_message(t: Tour, armed: bool):
     """Each host -> firmware message and each of its branches (as far as the state allows)."""
     b = t.b
     b.send("HELLO", nonce=7)
@@ -156,15 +156,22 @@ def every_message(t: Tour, armed: bool, hil: bool = False):
         assert r.name == "ERROR", (kw, r)
     t.ok("COMMAND", command="RESET_ADAPTATION")
     t.refused("COMMAND", "UNKNOWN_COMMAND", command=99)
-    if "SENSOR_GET" in SCHEMA.by_name:                 # bring-up (docs/bringup.md)
-        b.request("SENSOR_GET", reply=("SENSOR_RAW", "ERROR"))
-        t.refused("MOTOR_TEST", "UNSUPPORTED" if hil else "BAD_STATE", duty=50, duration_ms=100)
-        if not armed and not hil:                      # a whole test in MANUAL: ACK, drive, MOTOR_TEST_RESULT
-            t.ok("COMMAND", command="SET_MODE", mode="MANUAL", ref_deg=2.0)
-            t.ok("MOTOR_TEST", duty=50, duration_ms=100)
-            b.wait_for("MOTOR_TEST_RESULT", max_ticks=300)
-            t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=0, duration_ms=100)
-            t.ok("COMMAND", command="SET_MODE", mode="BALANCE")
+    # bring-up: SENSOR_GET in any state; MOTOR_TEST runs only disarmed in MANUAL (bike build), its refusals
+    b.request("SENSOR_GET", reply=("SENSOR_RAW",))
+    hil = b.request("MOTOR_TEST", reply=("ACK", "ERROR"), duty=1, duration_ms=1)
+    if hil.name == "ERROR" and hil.code == E["UNSUPPORTED"]:
+        pass                                          # the HIL build has no motor
+    elif armed:
+        assert hil.name == "ERROR" and hil.code == E["BAD_STATE"], hil
+    else:
+        t.refused("MOTOR_TEST", "BAD_STATE", duty=60, duration_ms=100)   # mode BALANCE: not MANUAL
+        t.ok("COMMAND", command="SET_MODE", mode="MANUAL", ref_deg=3.0)
+        t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=0, duration_ms=100)
+        t.refused("MOTOR_TEST", "BAD_ARGUMENT", duty=60, duration_ms=5000)
+        t.ok("MOTOR_TEST", duty=60, duration_ms=40)
+        b.encoder += 5
+        b.wait_for("MOTOR_TEST_RESULT", max_ticks=200)
+        t.ok("COMMAND", command="SET_MODE", mode="BALANCE")
     if armed:
         t.refused("COMMAND", "BAD_STATE", command="REBOOT")
         t.refused("PARAM_SAVE", "BAD_STATE")
@@ -293,7 +300,7 @@ def hil_tour(elf, log: list):
         fc = b.request("FAULT_COUNTS_GET", reply=("FAULT_COUNTS",))
         assert fc.counts[F["HIL_TIMEOUT"].bit_length() - 1] == 1, fc
         t.mark("HIL_TIMEOUT")
-        every_message(t, armed=False, hil=True)
+        every_message(t, armed=False)
         t.mark("every message")
 
 
