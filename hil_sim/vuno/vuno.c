@@ -18,8 +18,12 @@
 #include "sim_avr.h"
 #include "sim_elf.h"
 #include "sim_hex.h"
+#include "sim_core.h"
+#include "sim_cycle_timers.h"
+#include "sim_interrupts.h"
 #include "avr_ioport.h"
 #include "avr_eeprom.h"
+#include "avr_uart.h"
 #include "eeprom_timing.h"
 #include "mpu6050.h"
 #include "profiler.h"
@@ -48,6 +52,9 @@ enum {
 #define TCCR1B 0x81
 #define ICR1L 0x86
 #define OCR1AL 0x88
+/* Sleep mode control register: SE (bit 0) enables SLEEP, SM2:0 (bits 3:1) choose the mode (0: idle). */
+#define SMCR 0x53
+#define SMCR_SE 0x01
 
 static avr_t *avr;
 static pty_bridge_t pty;
@@ -66,7 +73,7 @@ static int opt_lockstep, opt_control, opt_realtime, opt_quiet, opt_verbose;
 static uint64_t opt_max_cycles;
 static double opt_wall_timeout;
 static uint8_t opt_who = 0x68, opt_imu_addr = 0x68;
-static int opt_swap_encoder;
+static int opt_swap_encoder, opt_check_stack;
 
 /* persistence */
 static uint8_t saved_flash[32768], saved_eeprom[1024];
@@ -79,6 +86,13 @@ static avr_irq_t *enc_irq_a, *enc_irq_b;
 static int last_a, last_b;  /* levels last raised on PD2 / PD3 */
 
 static inline uint64_t total_cycles(void) { return cycle_base + avr->cycle; }
+
+/* The core is asleep (SLEEP with SE set): ours, not simavr's state, which an interrupt raised between two
+ * run steps sets back to running (avr_raise_interrupt) before the wake-up has been paid for. */
+static int asleep;
+
+/* End the current batch of instructions (vuno_run) after the one running now: for hooks inside it. */
+static void batch_end(void) { avr->run_cycle_count = 0; }
 
 static double wall_now(void)
 {
@@ -109,6 +123,8 @@ static void vuno_logger(avr_t *a, const int level, const char *fmt, va_list ap)
 			bad_access = 1;
 			snprintf(bad_msg, sizeof(bad_msg), "%s", buf);
 		}
+		if (avr)
+			batch_end();   /* the run stops after this instruction */
 		return;
 	}
 	if (strstr(fmt, "Invalid Opcode")) {
@@ -217,6 +233,7 @@ static void do_reset(void)
 {
 	uint64_t before = avr->cycle;
 	avr_reset(avr);
+	asleep = 0;
 	if (avr->cycle < before)
 		cycle_base += before - avr->cycle;
 	if (opt_bootloader)
@@ -232,6 +249,13 @@ static void do_reset(void)
 /* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
 static int stop_on_delim;
 static uint64_t delim_mark;
+
+static void delim_out_hook(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq; (void)param;
+	if (stop_on_delim && (value & 0xFF) == 0)
+		batch_end();   /* run_until stops after the instruction that sent it */
+}
 
 /* ---- power cycle: the board as when this process started (a sweep reuses one vuno for many runs) ---- */
 static uint8_t initial_flash[32768], initial_eeprom[1024];
@@ -251,6 +275,7 @@ static void power_cycle(void)
 	profiler_paint(&prof, prof.paint_from);        /* and the stack paint, as at start */
 	memset(prof.r, 0, sizeof(prof.r));
 	prof.unmatched_closes = 0;
+	prof.sleep_cycles = prof.sleep_at_first_open = 0;
 	avr->cycle = 0;                                /* before the reset: what it schedules counts from 0 */
 	cycle_base = 0;
 	do_reset();                                    /* everything a reset does for the board's parts */
@@ -456,6 +481,126 @@ static void service(void)
 }
 
 
+/* ---- the run step: many instructions per call, and the chip's SLEEP ----
+ * simavr 1.6 steps the core one instruction per avr_run() (its run_cycle_limit is 1 after every reset), and
+ * its run step (avr_callback_run_raw) moves a sleeping core's clock to one cycle past its next cycle timer at
+ * once, whatever a lockstep `run` asked for (1000 cycles when no timer is armed), and sleeps whatever SMCR.SE
+ * says. Here the run step is ours (vuno_run):
+ * - Awake, avr_run_one executes instructions for as long as its budget (run_cycle_count) is larger than the
+ *   next instruction's cycles, no interrupt is pending and the core runs. The budget (run_budget) ends at
+ *   the next cycle timer and at the end of the run, so each timer is processed after the same instruction
+ *   as when stepping one instruction at a time, and an interrupt is taken after the same instruction too:
+ *   the same cycles, fewer calls. What needs to see an instruction ends the batch early (the delimiter of
+ *   `run N delim`, an invalid access: batch_end); the stack profiler sees SP as it is written (profiler.c).
+ * - SLEEP only puts the core to sleep, and the run loop moves the time (sleep_to): to the next cycle timer (a
+ *   timer's compare match or overflow, the UART's and TWI's byte times, the watchdog, the encoder's edges:
+ *   nothing else changes while the core sleeps), never past the end of the run, processing each timer at
+ *   its own cycle, until an interrupt wakes the core. No instruction is simulated in between: that is what
+ *   makes a firmware that sleeps when idle cheap to run.
+ * On the chip (datasheet "Sleep Modes", "Interrupt Response Time"): SLEEP with SE clear does nothing; with
+ * SE set the core sleeps even when an interrupt is already pending (flagged while interrupts were off: it
+ * wakes the core at once); an interrupt wakes it, "the MCU is halted for four cycles in addition to the
+ * start-up time" (none from idle: the clock runs on), then the interrupt's response follows as usual. */
+#define WAKE_CYCLES 4
+#define SLEEP_OPCODE 0x9588
+
+/* The budget of the next avr_run(): up to the next cycle timer and to avr->cycle `limit`. */
+static void run_budget(avr_cycle_count_t limit)
+{
+	avr_cycle_count_t n = limit > avr->cycle ? limit - avr->cycle : 1;
+	if (prof.check_on)
+		n = 1;   /* --check-stack: one instruction per avr_run() */
+	avr_cycle_timer_slot_p t = avr->cycle_timers.timer;   /* sorted: the earliest first */
+	if (t) {
+		avr_cycle_count_t d = t->when > avr->cycle ? t->when - avr->cycle : 1;
+		if (d < n)
+			n = d;
+	}
+	avr->run_cycle_count = n;
+}
+
+static void take_interrupt(void)
+{
+	profiler_settle(&prof);        /* an SPL written alone before: that SP is the interrupted program's */
+	prof.entering_interrupt = 1;   /* the SP write in it is the entry's PC push */
+	avr_service_interrupts(avr);
+	prof.entering_interrupt = 0;
+}
+
+static void vuno_run(avr_t *a);
+
+/* One step of a sleeping core, up to avr->cycle `limit` at most: the time to the next cycle timer (or to
+ * limit), the timers due then, and the wake-up if an interrupt is pending after them. */
+static int sleep_to(avr_cycle_count_t limit)
+{
+	avr->state = cpu_Sleeping;
+	if (!avr_has_pending_interrupts(avr)) {
+		avr_cycle_timer_slot_p next = avr->cycle_timers.timer;
+		avr_cycle_count_t to = next && next->when < limit ? next->when : limit;
+		if (to > avr->cycle) {
+			prof.sleep_cycles += to - avr->cycle;
+			avr->cycle = to;
+		}
+		avr_cycle_timer_process(avr);
+		if (avr->run != vuno_run) {     /* a part wants the next run step: the watchdog's reset */
+			asleep = 0;
+			return avr_run(avr);
+		}
+		if (!avr_has_pending_interrupts(avr))
+			return avr->state;          /* still asleep (a timer without an enabled interrupt) */
+	}
+	/* an enabled interrupt is pending: the core wakes, halted WAKE_CYCLES more, then takes it */
+	asleep = 0;
+	avr->state = cpu_Running;
+	avr->cycle += WAKE_CYCLES;
+	prof.sleep_cycles += WAKE_CYCLES;
+	avr_cycle_timer_process(avr);       /* what fell due in those cycles */
+	/* The SEI just before the SLEEP may still hold interrupts back "for one instruction": that one was
+	 * the SLEEP. (Each call counts the hold down by one; I is set.) */
+	for (int i = 0; i < 2 && avr->interrupt_state < 0; i++)
+		avr_service_interrupts(avr);
+	if (avr->interrupt_state)
+		take_interrupt();
+	return avr->state;
+}
+
+/* The run step, in place of simavr's (the same order: instructions unless asleep, the cycle timers due, at
+ * most one interrupt taken), with the chip's SLEEP: see above. */
+static void vuno_run(avr_t *a)
+{
+	avr_flashaddr_t new_pc = a->pc;
+	if (a->state == cpu_Running) {
+		new_pc = avr_run_one(a);
+		/* a->pc is the last instruction run (avr_run_one moves it on only to run another) */
+		if ((a->state == cpu_Running || a->state == cpu_Sleeping) && a->pc < a->flashend &&
+				(a->flash[a->pc] | a->flash[a->pc + 1] << 8) == SLEEP_OPCODE) {
+			static int warned;
+			if (!a->sreg[S_I])
+				a->state = cpu_Sleeping;      /* stays so: the program has stopped (exit 0, below) */
+			else if (!(a->data[SMCR] & SMCR_SE))
+				a->state = cpu_Running;       /* SE clear: a no-op on the chip (simavr sleeps) */
+			else
+				a->state = cpu_Sleeping;      /* also with an interrupt pending: it wakes at once */
+			if (a->state == cpu_Sleeping && a->sreg[S_I] && (a->data[SMCR] & 0x0E) && !warned) {
+				warned = 1;
+				fprintf(stderr, "vuno: warning: sleep mode %u (SMCR 0x%02x) is run as idle: the timers, UART "
+						"and TWI keep running\n", (a->data[SMCR] >> 1) & 7, a->data[SMCR]);
+			}
+		}
+	}
+	avr_cycle_timer_process(a);
+	a->pc = new_pc;
+	if (a->state == cpu_Sleeping) {
+		if (!a->sreg[S_I])
+			a->state = cpu_Done;   /* asleep with interrupts off: nothing can wake it (the vuno's stop) */
+		else
+			asleep = 1;            /* run_until moves the time (sleep_to) */
+		return;
+	}
+	if (a->interrupt_state)
+		take_interrupt();
+}
+
 /* Run until total cycle `target` (or an exit condition). Services the pty every `chunk` cycles. */
 static void run_until(uint64_t target)
 {
@@ -479,9 +624,17 @@ static void run_until(uint64_t target)
 		}
 		while (total_cycles() < end) {
 			uint64_t before = avr->cycle;
-			avr_flashaddr_t pc = avr->pc;
-			int st = avr_run(avr);
-			profiler_track_sp(&prof, pc);   /* the stack's low-water mark, after every instruction */
+			avr_flashaddr_t pc_before = avr->pc;
+			int st, ran = !asleep;
+			if (asleep) {
+				st = sleep_to(end - cycle_base);
+			} else {
+				run_budget(end - cycle_base);
+				st = avr_run(avr);
+			}
+			profiler_settle(&prof);
+			if (prof.check_on)
+				profiler_check_step(&prof, pc_before, ran);
 			if (avr->cycle < before) /* the watchdog reset the core (and its cycle counter) */
 				cycle_base += before;
 			if (st == cpu_Done) {
@@ -905,6 +1058,8 @@ static void usage(FILE *f)
 		"  --max-cycles N, --max-seconds S   simulated-time limit (exit 3)\n"
 		"  --wall-timeout S     wall-clock limit (exit 4)\n"
 		"  --profile-json F     write the region profile and stack high-water mark to F at exit\n"
+		"  --check-stack        step one instruction at a time and track SP also after every instruction (the\n"
+		"                       second method): the profile's stack_check beside stack; slower\n"
 		"  --who-am-i V         the MPU6050's WHO_AM_I (default 0x68; clones 0x98, 0x70)\n"
 		"  --imu-address A      the MPU6050's 7-bit bus address (default 0x68; 0x69 with AD0 high)\n"
 		"  --swap-encoder       the encoder's A and B wires swapped (A on PD3, B on PD2)\n"
@@ -923,6 +1078,7 @@ int main(int argc, char **argv)
 		{"control", no_argument, 0, 'c'}, {"realtime", no_argument, 0, 'r'},
 		{"max-cycles", required_argument, 0, 'm'}, {"max-seconds", required_argument, 0, 's'},
 		{"wall-timeout", required_argument, 0, 'w'}, {"profile-json", required_argument, 0, 'j'},
+		{"check-stack", no_argument, 0, 'K'},
 		{"who-am-i", required_argument, 0, 'W'}, {"imu-address", required_argument, 0, 'A'},
 		{"swap-encoder", no_argument, 0, 'S'}, {"quiet", no_argument, 0, 'q'}, {"verbose", no_argument, 0, 'v'},
 		{"help", no_argument, 0, 'h'}, {0, 0, 0, 0},
@@ -956,6 +1112,7 @@ int main(int argc, char **argv)
 			if (*endp || !(opt_wall_timeout > 0)) { fprintf(stderr, "vuno: --wall-timeout needs a positive number\n"); return EXIT_USAGE; }
 			break;
 		case 'j': opt_profile_json = optarg; break;
+		case 'K': opt_check_stack = 1; break;
 		case 'W': opt_who = (uint8_t)strtoul(optarg, NULL, 0); break;
 		case 'A': {
 			unsigned long a = strtoul(optarg, &endp, 0);
@@ -993,6 +1150,7 @@ int main(int argc, char **argv)
 	avr->log = LOG_WARNING;
 	avr->gdb_port = 0;        /* a crash must end the run, not wait for gdb */
 	avr->sleep = no_sleep;    /* simavr's raw sleep usleeps; we pace ourselves (or not at all) */
+	avr->run = vuno_run;      /* our run step: the chip's SLEEP, time moved by run_until (sleep_to) */
 	memset(avr->flash, 0xff, avr->flashend + 1);
 	avr->codeend = 0;
 
@@ -1037,6 +1195,7 @@ int main(int argc, char **argv)
 	interrupt_response_init(); /* after every vector (ours too) is registered */
 	eeprom_timing_attach(avr, &ee_timing);   /* EEPE busy for 3.4 ms per byte, as on the chip */
 	profiler_init(&prof, avr, &cycle_base);
+	prof.check_on = opt_check_stack;
 	prof.bss_known = bss_known;
 	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data
 	 * and .bss, the stack scan stops at the first untouched run anyway). */
@@ -1049,6 +1208,7 @@ int main(int argc, char **argv)
 	if (pty_bridge_open(&pty, avr, opt_pty))
 		return EXIT_USAGE;
 	pty.clock = total_cycles;
+	avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUTPUT), delim_out_hook, NULL);
 	printf("%s\n", pty.slave_path);
 	fflush(stdout);
 
