@@ -45,6 +45,7 @@ bool tick_init(uint16_t rate_hz); // false for any other rate (nothing changed)
 uint16_t tick_rate();
 uint16_t tick_period_us();
 uint32_t tick_count();            // ticks since tick_init
+uint8_t tick_count_low8();        // its low byte in one read (no interrupt masking): "has it moved?"
 // Time since the last tick in timer counts (0..249) plus 250 per tick, as one monotonic 32-bit stamp.
 uint32_t tick_stamp();
 uint16_t tick_counts_per_period(); // 250

@@ -92,10 +92,9 @@ void reboot() {
 void idle(bool (*work)()) {
     cli();
     if (!work()) {
-        sleep_enable();  // SMCR = SE, sleep mode idle (SM bits 0 since reset)
+        SMCR = _BV(SE);  // idle mode (SM = 0); SE stays set: this is the firmware's only SLEEP (4 B less)
         sei();
         sleep_cpu();
-        sleep_disable();
     }
     sei();
 }
@@ -362,11 +361,14 @@ uint16_t tick_period_us() { return period_us; }
 uint16_t tick_counts_per_period() { return TICK_COUNTS; }
 uint16_t tick_cycles_per_count() { return cycles_per_count; }
 
-uint32_t tick_count() {
+// noinline: LTO otherwise inlines it into both calls in tick.cpp once due() stops calling it (+24 B flash)
+__attribute__((noinline)) uint32_t tick_count() {
     uint32_t n;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { n = ticks; }
     return n;
 }
+
+uint8_t tick_count_low8() { return *reinterpret_cast<volatile uint8_t*>(&ticks); }  // little-endian
 
 uint32_t tick_stamp() {
     uint32_t n;

@@ -122,7 +122,8 @@ void resync() {
 }
 
 #if !BIKE_HIL
-bool due() { return hal::tick_count() != last_tick; }
+// The low bytes suffice: the loop checks far more often than every 256 ticks (the watchdog bites after 128 ms).
+bool due() { return hal::tick_count_low8() != static_cast<uint8_t>(last_tick); }
 
 void run_bike() {
     uint32_t t = hal::tick_count();
