@@ -107,8 +107,17 @@ def test_a_reset_during_param_save_never_boots_a_mix(fw, tmp_path):
 
 
 # ---------------------------------------------------------------- the wait, at line rate
-def burst(b, n=40):
-    """n PARAM_GET frames back to back, queued at once: they arrive at the line rate (500 kbaud)."""
+RX_RING = 128                       # hal_avr.cpp RX_SIZE
+
+
+def burst(b, n=None):
+    """PARAM_GET frames back to back, queued at once: they arrive at the line rate (500 kbaud). By default one
+    RX ring's worth (18 frames of 7 bytes): the documented guarantee after an ACK. A longer burst of requests is
+    not one: each PARAM_VALUE is longer than its PARAM_GET, so the replies' line falls behind the requests' and
+    the ring fills while the firmware waits for TX room (40 back to back lose bytes on the timing-true UNO;
+    every host tool waits for each reply)."""
+    if n is None:
+        n = RX_RING // len(b.frame("PARAM_GET", param_id=0))
     return b"".join(b.frame("PARAM_GET", param_id=i % len(SCHEMA.params)) for i in range(n))
 
 
@@ -132,14 +141,15 @@ def test_bytes_after_the_ack_at_line_rate_are_never_lost(fw, tmp_path, request_n
         assert ack.name == "ACK"
         stall_ms = (cyc - t0) * 1000 / F_CPU
         print(f"{request_name}: ACK {stall_ms:.2f} ms after the request was queued")
-        b.send(burst(b))
+        n = RX_RING // len(b.frame("PARAM_GET", param_id=0))
+        b.send(burst(b, n))
         b.run(F_CPU // 10)
-        assert sum(1 for _, m in b.msgs if m.name == "PARAM_VALUE") == 40
+        assert sum(1 for _, m in b.msgs if m.name == "PARAM_VALUE") == n
         assert rx_overflows(b) == 0
         # the same burst right behind the request, before its ACK
         assert b.request("PARAM_SET", param_id=pid("pid_kp"), value=56.0).name == "PARAM_VALUE"
         b.msgs.clear()
-        b.send(b.frame(request_name) + burst(b))
+        b.send(b.frame(request_name) + burst(b, 2 * n))      # two rings' worth: no reader during the stall
         b.run(F_CPU // 2)
         assert rx_overflows(b) > 0
     if request_name == "PARAM_LOAD_DEFAULTS":
