@@ -566,6 +566,17 @@ class Bringup:
                 break
         return last
 
+    def _from_here(self, step_deg: float) -> float:
+        """The target step_deg from where the fork stands. A fork that a reversed motor ran off (it coasts on
+        after the test stops it at MOTOR_TEST_MAX_DEG: 30 deg on the virtual bike) could put the target
+        beyond delta_max, which MANUAL refuses: then a hand straightens it and lets go first."""
+        here = self._angle(self._still_fork())
+        if abs(here + step_deg) > math.degrees(self.get("delta_max")) - MOTOR_STEP_DEG:
+            self.hands.straighten_fork()
+            self.hands.free_fork()
+            here = self._angle(self._still_fork())
+        return here + step_deg
+
     def _motor_test(self, target_deg: float):
         """MANUAL at target_deg, then MOTOR_TEST: the PID holds it, disarmed, its duty capped."""
         self.command("SET_MODE", mode="MANUAL", ref_deg=target_deg)
@@ -592,12 +603,10 @@ class Bringup:
         per_deg = cpr / 360.0
         self.hands.free_fork()
         try:
-            here = self._angle(self._still_fork())
             moves = []
             for sign in (1, -1):
-                r = self._motor_test(here + sign * MOTOR_STEP_DEG)
+                r = self._motor_test(self._from_here(sign * MOTOR_STEP_DEG))
                 moves.append(((r.encoder_end - r.encoder_start) / per_deg, SCHEMA.enum_name("motor_test_stop", r.stop)))
-                here = self._angle(self.raw().encoder)
             (right, rstop), (left, lstop) = moves
             s.measured = {"asked_deg": MOTOR_STEP_DEG, "right_moved_deg": round(right, 2), "right_stop": rstop,
                           "left_moved_deg": round(left, 2), "left_stop": lstop,
@@ -614,7 +623,7 @@ class Bringup:
             elif right < -low and left > low:
                 rev = 0 if int(self.get("motor_reverse")) else 1
                 self.set("motor_reverse", rev, s)
-                again = self._motor_test(self._angle(self.raw().encoder) + MOTOR_STEP_DEG)
+                again = self._motor_test(self._from_here(MOTOR_STEP_DEG))
                 s.measured["right_moved_deg_after"] = round((again.encoder_end - again.encoder_start) / per_deg, 2)
                 s.result = "fixed"
                 s.text = (f"asked {MOTOR_STEP_DEG:g} deg right, the fork ran {right:+.1f} deg (DIR = 1 turns it left: the "
