@@ -186,13 +186,13 @@ class VirtualUno:
             return self.returncode if self.returncode is not None else 0
         p = self._proc
         if p.poll() is None:
+            if not self.lockstep:
+                p.send_signal(2)   # free-running ends on SIGINT (before its stdin closes: the stop says "signal")
             try:
                 if p.stdin and not p.stdin.closed:
-                    p.stdin.close()  # end of commands (lockstep) ...
+                    p.stdin.close()  # lockstep: end of commands
             except BrokenPipeError:
                 pass
-            if not self.lockstep:
-                p.send_signal(2)   # ... free-running ends on SIGINT
             try:
                 p.wait(timeout)
             except subprocess.TimeoutExpired:

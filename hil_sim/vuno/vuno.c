@@ -1079,6 +1079,8 @@ int main(int argc, char **argv)
 			run_until(total_cycles() + 16000);
 			if (opt_control && !stdin_eof)
 				read_commands(0);
+			if (stop_signal) /* a signal first: its stdin closing behind it is the same stop */
+				set_exit(EXIT_OK, "signal");
 			if (opt_control && stdin_eof) /* whoever held our stdin is gone: do not run on, orphaned */
 				set_exit(EXIT_OK, "end of commands");
 		}
