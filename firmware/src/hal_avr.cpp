@@ -6,6 +6,7 @@
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/pgmspace.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 
@@ -81,6 +82,21 @@ void reboot() {
     motor_off();
     for (;;) {  // no more feeding: the watchdog resets the chip within 128 ms (the UART ISRs still drain)
     }
+}
+
+// ============================================================ idle
+// The standard idiom (avr-libc <avr/sleep.h>): the check with interrupts off, then SEI and SLEEP back to
+// back, since the instruction after SEI runs before any pending interrupt: an interrupt that came during
+// the check wakes the SLEEP at once. Idle mode (SM = 0) stops only the CPU's clock; waking takes 4 cycles
+// more than an interrupt's response when awake (datasheet "Interrupt Response Time").
+void idle(bool (*work)()) {
+    cli();
+    if (!work()) {
+        SMCR = _BV(SE);  // idle mode (SM = 0); SE stays set: this is the firmware's only SLEEP (4 B less)
+        sei();
+        sleep_cpu();
+    }
+    sei();
 }
 
 // ============================================================ TWI
@@ -345,11 +361,14 @@ uint16_t tick_period_us() { return period_us; }
 uint16_t tick_counts_per_period() { return TICK_COUNTS; }
 uint16_t tick_cycles_per_count() { return cycles_per_count; }
 
-uint32_t tick_count() {
+// noinline: LTO otherwise inlines it into both calls in tick.cpp once due() stops calling it (+24 B flash)
+__attribute__((noinline)) uint32_t tick_count() {
     uint32_t n;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { n = ticks; }
     return n;
 }
+
+uint8_t tick_count_low8() { return *reinterpret_cast<volatile uint8_t*>(&ticks); }  // little-endian
 
 uint32_t tick_stamp() {
     uint32_t n;
@@ -436,6 +455,8 @@ void serial_write(const uint8_t* data, uint8_t n) {
 }
 
 uint16_t serial_rx_overflows() { return rx_overflows; }
+
+bool serial_available() { return rx_head != rx_tail; }
 
 // Milliseconds since boot from the control tick (Timer2), not the Arduino core's Timer0: no second timer
 // interrupt (80 cycles every 1.024 ms) jittering the loop, and a tick's time is a whole number of periods.

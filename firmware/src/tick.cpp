@@ -122,6 +122,9 @@ void resync() {
 }
 
 #if !BIKE_HIL
+// The low bytes suffice: the loop checks far more often than every 256 ticks (the watchdog bites after 128 ms).
+bool due() { return hal::tick_count_low8() != static_cast<uint8_t>(last_tick); }
+
 void run_bike() {
     uint32_t t = hal::tick_count();
     if (t == last_tick) return;
@@ -156,6 +159,7 @@ void hil_frame(const ProtoHilSensor& in) {
 }
 
 bool hil_pending() { return frame_pending; }
+bool due() { return frame_pending; }
 
 // Each HIL_SENSOR runs exactly one control step, with dt = the configured period.
 void run_hil() {
