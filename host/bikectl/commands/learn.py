@@ -8,7 +8,7 @@ from ..errors import BikectlError
 
 HELP = ("run a scenario up to N times with the critic, each episode from the consequents the last one learned "
         "(read back, written with CONSEQUENTS_SET, saved to EEPROM) until one does not improve the RMS error by "
-        "1 %: the learning curve")
+        "one percent: the learning curve")
 
 
 def register(sub):
