@@ -7,9 +7,14 @@ import pytest
 
 from hil_sim.controller_limits import controller_limits, format_limits, limit_scenario, reference_limit
 from hil_sim.envelope import envelope, plot_envelope
+from dataclasses import replace
+
 from hil_sim.scenario import BUILTIN
 
-BASE = BUILTIN["bench1"]
+# "Today's controllers" of issue 12 are the paper's form (the only one when these limits were first measured);
+# the motor-mode default is now our low-speed extension (docs/controllers.md, section 9), pinned separately
+BASE = replace(BUILTIN["bench1"], controller_params={"controller_form": "paper"})
+LOWSPEED = replace(BUILTIN["bench1"], controller_params={"controller_form": "lowspeed"})
 
 
 def test_the_limit_scenario_is_the_bench_path_at_that_point():
@@ -53,3 +58,12 @@ def test_controller_limits_table_and_figure(tmp_path):
     png = tmp_path / "limits.png"
     plot_envelope(env, png, arm_limit_deg=25.0)
     assert png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("ctrl", ["critic", "fis"])
+def test_the_lowspeed_form_balances_at_5_kmh_beyond_the_target(ctrl):
+    # where the paper's form falls from every start: ours balances from 80 % of the 13.81 deg envelope and more
+    # (the bisection stops at 2 deg resolution; measured at 0.25 deg: 14.06 deg, by the steer it takes past
+    # delta_max, docs/controllers.md, section 9)
+    lim = reference_limit(LOWSPEED, ctrl, 5.0, 1.0, cap_deg=25.0, tol_deg=2.0)
+    assert lim["max_phi0_deg"] >= 0.8 * 13.81
