@@ -55,7 +55,7 @@ void setup() {
         ctl.fuzzy.a_init[j][2] = -33554432L;
     }
     ctl.fuzzy.reset();
-    if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(500);
+    if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(1000);
     settings::apply_all();
     sensor::begin();
     tick::resync();

@@ -8,6 +8,7 @@
 #include <avr/pgmspace.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
+#include <string.h>
 
 namespace hal {
 
@@ -385,16 +386,31 @@ uint8_t serial_room() {
 }
 
 void serial_write(const uint8_t* data, uint8_t n) {
-    for (uint8_t i = 0; i < n; i++) {
-        uint8_t h = tx_head, next = (uint8_t)((h + 1) & (TX_SIZE - 1));
-        while (next == tx_tail) {  // full: wait for the ISR to drain a byte (20 us at 500 kbaud)
-            if (!(SREG & _BV(SREG_I)) && (UCSR0A & _BV(UDRE0))) {  // called with interrupts off: drain by hand
-                UDR0 = tx_buf[tx_tail];
-                tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
-            }
+    uint8_t h = tx_head;
+    // Room is taken once for the whole frame (the ISR only ever adds room): then one or two block copies
+    // (the ring's end), no wait and no volatile read per byte (a 33-byte TELEMETRY frame: about 300
+    // cycles instead of 800).
+    if ((uint8_t)((tx_tail - h - 1) & (TX_SIZE - 1)) >= n) {
+        uint8_t first = (uint8_t)(TX_SIZE - h);
+        if (n < first) {
+            memcpy(&tx_buf[h], data, n);
+        } else {
+            memcpy(&tx_buf[h], data, first);
+            memcpy(tx_buf, data + first, (uint8_t)(n - first));
         }
-        tx_buf[h] = data[i];
-        tx_head = next;
+        tx_head = (uint8_t)((h + n) & (TX_SIZE - 1));
+    } else {
+        for (uint8_t i = 0; i < n; i++) {
+            uint8_t next = (uint8_t)((h + 1) & (TX_SIZE - 1));
+            while (next == tx_tail) {  // full: wait for the ISR to drain a byte (20 us at 500 kbaud)
+                if (!(SREG & _BV(SREG_I)) && (UCSR0A & _BV(UDRE0))) {  // called with interrupts off: drain by hand
+                    UDR0 = tx_buf[tx_tail];
+                    tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
+                }
+            }
+            tx_buf[h] = data[i];
+            tx_head = h = next;
+        }
     }
     UCSR0B |= _BV(UDRIE0);  // the data-register-empty interrupt sends what is queued
 }

@@ -66,23 +66,22 @@ void note_load(uint8_t half_pct) {
     if (half_pct > load_max_half_pct) load_max_half_pct = half_pct;
 }
 
-// With outer_decimation 1 every tick is an outer one: sent at once.
+// The frame built on the tick it is due goes out on the next tick, whatever the divider: a tick carries
+// the build or the send, not both (the two together were 4.8k cycles on one tick; at telemetry_divider 1
+// every tick sends the previous frame and builds the next).
 void tick() {
-    const ControlStep& ctl = app::ctl;
-    uint16_t div = settings::values().telemetry_divider;
-    bool hold = ctl.outer_tick && ctl.decimation > 1;
-    if (div && ++telem_phase >= div) {
-        telem_phase = 0;
-        if (tel_ready) link_tx::send(PROTO_ID_TELEMETRY, &tel);  // (divider 1: the one held over the outer tick)
-        MARK_OPEN(REGION_TELEMETRY);
-        build();
-        MARK_CLOSE(REGION_TELEMETRY);
-    }
-    if (tel_ready && !hold) {
+    if (tel_ready) {
         MARK_OPEN(REGION_TELEMETRY_SEND);
         link_tx::send(PROTO_ID_TELEMETRY, &tel);
         MARK_CLOSE(REGION_TELEMETRY_SEND);
         tel_ready = false;
+    }
+    uint16_t div = settings::values().telemetry_divider;
+    if (div && ++telem_phase >= div) {
+        telem_phase = 0;
+        MARK_OPEN(REGION_TELEMETRY);
+        build();
+        MARK_CLOSE(REGION_TELEMETRY);
     }
 }
 

@@ -30,6 +30,9 @@ from .interface import HilError, host_protocol
 from .link import VunoHil, VunoPeripherals
 
 CAL_MAX_TICKS = 1500           # gyro calibration needs 256 still samples; 3 s at 500 Hz is its own timeout
+# HIL runs (frames and --peripherals) run the firmware at 500 Hz, set by PARAM_SET: the bike build's default
+# loop_rate_hz is 1000, the plant, sensors and links here step 2 ms periods.
+HIL_LOOP_RATE_HZ = 500
 
 
 @dataclass
@@ -60,11 +63,14 @@ def firmware_params(cfg: ControllerConfig, controller: str, speed_mps: float = 2
     gains, critic, limits, decimation, adaptation, and the accelerometer-roll compensation's speed and height
     ("yaw": height 0; "none": both 0, the plain atan2)."""
     rate = 1.0 / cfg.loop_period_s
-    if abs(rate - 500.0) > 1e-9:
-        raise HilError(f"the firmware in the loop runs at its default 500 Hz; loop_period_s {cfg.loop_period_s} "
-                       "would need loop_rate_hz saved to EEPROM and a reset")
+    if abs(rate - HIL_LOOP_RATE_HZ) > 1e-9:
+        raise HilError(f"the firmware in the loop runs at {HIL_LOOP_RATE_HZ} Hz; loop_period_s {cfg.loop_period_s} "
+                       f"is not its period ({1.0 / HIL_LOOP_RATE_HZ} s)")
     comp = getattr(cfg, "accel_compensation", "full")
-    return {"pid_kp": cfg.pid_kp, "pid_ki": cfg.pid_ki, "pid_kd": cfg.pid_kd, "eta": cfg.eta,
+    # The loop rate first (it restarts the firmware's tick), and TELEMETRY at 100 Hz: the bike build's
+    # defaults are 1 kHz and a divider of 10; HIL runs keep the 500 Hz loop (docs/hil.md).
+    return {"loop_rate_hz": float(HIL_LOOP_RATE_HZ), "telemetry_divider": float(HIL_LOOP_RATE_HZ // 100),
+            "pid_kp": cfg.pid_kp, "pid_ki": cfg.pid_ki, "pid_kd": cfg.pid_kd, "eta": cfg.eta,
             "critic_k1": cfg.k1, "critic_k2": cfg.k2, "delta_max": cfg.delta_max_rad,
             "outer_decimation": float(int(round(cfg.outer_period_s / cfg.loop_period_s))),
             "adaptation": 1.0 if controller == "critic" else 0.0,

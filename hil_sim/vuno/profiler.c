@@ -62,6 +62,17 @@ void profiler_reset_open(profiler_t *p)
 		p->r[i].is_open = 0;
 }
 
+void profiler_reset_stats(profiler_t *p, uint64_t now)
+{
+	for (int i = 0; i < PROF_REGIONS; i++) {
+		prof_region_t *r = &p->r[i];
+		r->count = r->sum = r->min = r->max = 0;
+		if (r->seen)
+			r->first_open = now;
+	}
+	p->unmatched_closes = 0;
+}
+
 void profiler_stack(const profiler_t *p, unsigned *used, unsigned *low, int *free_known, int *free_bytes)
 {
 	const uint8_t *d = p->avr->data;

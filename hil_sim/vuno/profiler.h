@@ -29,6 +29,9 @@ typedef struct profiler_t {
 void profiler_init(profiler_t *p, avr_t *avr, const uint64_t *cycle_base);
 void profiler_paint(profiler_t *p, uint16_t from);   /* paint RAM [from, RAMEND] */
 void profiler_reset_open(profiler_t *p);            /* an AVR reset abandons open regions */
+/* The regions' statistics start again at `now` (count, sum, min, max, cpu_load's start); a region open now
+ * stays open and counts when it closes. The stack's paint is kept. */
+void profiler_reset_stats(profiler_t *p, uint64_t now);
 /* Stack high-water: lowest address the stack reached (scan from RAMEND down to the first run of
  * 8 untouched paint bytes), so bytes used = RAMEND - low + 1. */
 void profiler_stack(const profiler_t *p, unsigned *used, unsigned *low, int *free_known, int *free_bytes);

@@ -295,6 +295,10 @@ class VirtualUno:
         """Per-region cycle statistics, CPU load of region 1 and the stack high-water mark."""
         return json.loads(self.command("profile"))
 
+    def profile_reset(self) -> None:
+        """The region statistics (count, min, max, mean, cpu_load) start again from now (the stack's mark is kept)."""
+        self.command("profile reset")
+
     def peek(self, addr: int, n: int = 1) -> bytes:
         """n bytes of the AVR's data memory from data address addr (RAM at 0x100.., I/O below)."""
         return bytes.fromhex(self.command(f"peek {int(addr)} {int(n)}"))

@@ -678,6 +678,16 @@ static void command(char *line)
 	} else if (!strcmp(cmd, "cycles")) {
 		reply("ok %llu", (unsigned long long)total_cycles());
 	} else if (!strcmp(cmd, "profile")) {
+		char *what = strtok_r(NULL, " \t\r\n", &save);
+		if (what && !strcmp(what, "reset")) {   /* statistics of a window: from now (the stack's paint kept) */
+			profiler_reset_stats(&prof, total_cycles());
+			reply("ok");
+			return;
+		}
+		if (what) {
+			reply("err profile | profile reset");
+			return;
+		}
 		fputs("ok ", stdout);
 		profiler_json(&prof, stdout, total_cycles());
 		reply("");

@@ -131,6 +131,19 @@ class Bike:
                 return got[-1]
         raise AssertionError(f"no {name} within {max_ticks} ticks")
 
+    def wait_for_reset(self, max_ticks=300):
+        """Run ticks until a VERSION (the first frame after every reset) arrives; returns it, and drops what
+        came before it: the old run's frames (a TELEMETRY leaves one tick after its due tick, and the pty
+        delivers on wall time, so some may arrive after the command that reset the board)."""
+        for _ in range(max_ticks):
+            self.ticks(1)
+            at = [i for i, m in enumerate(self.msgs) if m.name == "VERSION"]
+            if at:
+                v = self.msgs[at[-1]]
+                self.msgs = self.msgs[at[-1] + 1:]
+                return v
+        raise AssertionError(f"no VERSION within {max_ticks} ticks")
+
     def until(self, pred, max_ticks=500):
         """Run ticks until the newest TELEMETRY satisfies pred (telemetry reaches the host on wall time, so
         the newest one may lag the simulation by a few frames); returns it, or the last one seen."""
@@ -197,13 +210,23 @@ class Bike:
         self.tick_cycles = F_CPU // rate_hz
 
 
+# The 1 kHz loop's targets (issue 13 item 3): armed, TELEMETRY at 500 Hz, compensated accelerometer roll,
+# the critic adapting, over 60 simulated seconds.
+TARGET_CPU_LOAD = 0.60          # cycles inside the control tick (region 1) / cycles of the armed stretch
+TARGET_LONGEST_TICK = 0.80      # of the period
+TARGET_OVERRUNS = 0
+
+
 def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_hz: int = 100,
                   compensated: bool = False, wobble_deg: float = 0.0) -> dict:
     """The firmware armed in BALANCE at loop_rate_hz for `seconds` (the outer loop at 100 Hz; TELEMETRY at
     telemetry_hz; compensated: speed_mps and imu_height_m set, the compensated accelerometer roll; wobble:
-    the bike's roll swinging +-wobble_deg at 0.5 Hz so that the critic adapts on several rules): per-region
-    cycles (docs/architecture.md's GPIOR0 markers) of that window only, the firmware's own overrun count and
-    TELEMETRY loads seen in it, stack, CPU load, and the overruns the region profile implies (two methods)."""
+    the bike's roll swinging +-wobble_deg at 0.5 Hz so that the critic adapts on several rules).
+
+    Two views of the same armed stretch: the vuno's region profile (docs/architecture.md's GPIOR0 markers;
+    `profile reset` once armed, so count, min, mean and max are the stretch's own) and the firmware's own
+    overrun counter and TELEMETRY loop_load_pct (its Timer2 stamps: the longest tick of each frame's
+    interval, 0.5 % of the period). Plus the CPU load and the painted stack."""
     with Bike(elf, loop_rate_hz=None) as b:
         b.boot()
         b.set_loop_rate(loop_rate_hz, telemetry_hz)
@@ -214,33 +237,41 @@ def armed_profile(elf, seconds: float = 2.0, loop_rate_hz: int = 500, telemetry_
         b.encoder = 40
         t0 = b.until(lambda t: t.status & 1)
         b.take()
-        p0 = b.uno.profile()
+        b.uno.profile_reset()
+        c0 = b.uno.command("cycles")
         chunk = loop_rate_hz // 100          # 10 ms
         for k in range(int(round(seconds * 100))):
             if wobble_deg:
                 b.phi_deg = wobble_deg * math.sin(2 * math.pi * 0.5 * k / 100)
             b.ticks(chunk)
+        p = b.uno.profile()
         b.drain(0.2)
         tel = b.telemetry()
-        p = b.uno.profile()
     period = F_CPU // loop_rate_hz
-    regions = {}
-    for k, r in sorted(p["regions"].items(), key=lambda kv: int(kv[0])):
-        c0 = p0["regions"].get(k, {"count": 0, "total": 0})
-        n = r["count"] - c0["count"]
-        regions[int(k)] = {"count": n, "min": r["min"], "max": r["max"],
-                           "mean": (r["total"] - c0["total"]) / n if n else 0.0}
-    busy = sum(r["mean"] * r["count"] for k, r in regions.items() if k == 1)
-    loads = [t.loop_load_pct for t in tel]
+    window = p["cycles"] - int(c0)
+    regions = {int(k): {"count": r["count"], "min": r["min"], "max": r["max"], "mean": r["mean"],
+                        "total": r["total"]} for k, r in sorted(p["regions"].items(), key=lambda kv: int(kv[0]))}
+    # the frames of the stretch (the last ones may still be on their way: the pty delivers on wall time); the
+    # first one's interval began before the reset (its longest tick may be one the profile no longer has)
+    loads = [t.loop_load_pct for t in tel[1:]]
     return {"regions": regions, "overruns": tel[-1].overruns - t0.overruns, "armed": all(t.status & 1 for t in tel),
             "adapting": all(t.status & 64 for t in tel),
-            "load_pct": loads, "cpu_load": busy / (seconds * F_CPU), "period": period,
-            "loop_rate_hz": loop_rate_hz, "telemetry_frames": len(tel), "seconds": seconds,
-            # the vuno's view: a whole tick (region 1) longer than the period cannot have ended in time;
-            # the firmware's own view is its overrun counter and loop_load_pct (0.5 % of the period)
-            "longest_tick_pct": 100.0 * regions[1]["max"] / period,
+            "load_pct": loads, "cpu_load": regions[1]["total"] / window, "period": period,
+            "loop_rate_hz": loop_rate_hz, "telemetry_hz": telemetry_hz, "telemetry_frames": len(tel),
+            "seconds": seconds, "window_cycles": window, "compensated": compensated, "wobble_deg": wobble_deg,
+            # the vuno's view: a whole tick (region 1) as long as the period cannot have ended in time
+            "longest_tick": regions[1]["max"] / period,
             "profile_overruns_possible": regions[1]["max"] >= period,
+            # the firmware's view of the same: its longest tick (loop_load_pct, 0.5 % steps)
+            "firmware_longest_tick": max(loads) / 100.0,
             "stack": p["stack"]}
+
+
+def meets_targets(prof) -> dict:
+    """Each 1 kHz target (TARGET_*) against a profile of armed_profile: {name: (value, limit, met)}."""
+    return {"cpu_load": (prof["cpu_load"], TARGET_CPU_LOAD, prof["cpu_load"] <= TARGET_CPU_LOAD),
+            "longest_tick": (prof["longest_tick"], TARGET_LONGEST_TICK, prof["longest_tick"] <= TARGET_LONGEST_TICK),
+            "overruns": (prof["overruns"], TARGET_OVERRUNS, prof["overruns"] <= TARGET_OVERRUNS)}
 
 
 REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: "TELEMETRY build",
@@ -249,19 +280,24 @@ REGION_NAMES = {1: "whole tick", 2: "MPU6050 burst", 3: "ControlStep::step", 4: 
 
 def print_profile(prof) -> None:
     rate, period = prof["loop_rate_hz"], prof["period"]
-    print(f"armed {prof['seconds']:g} s at {rate} Hz ({period:,} cycles per period), "
-          f"{prof['telemetry_frames']} TELEMETRY frames")
+    print(f"armed {prof['seconds']:g} s at {rate} Hz ({period:,} cycles per period), TELEMETRY at "
+          f"{prof['telemetry_hz']} Hz ({prof['telemetry_frames']} frames), "
+          f"{'compensated' if prof['compensated'] else 'plain'} accelerometer roll, wobble {prof['wobble_deg']:g} deg")
     print("| region | count | min | mean | max (cycles) |")
     print("|---|---|---|---|---|")
     for k, r in prof["regions"].items():
         print(f"| {k} {REGION_NAMES.get(k, '')} | {r['count']} | {r['min']:,} | {r['mean']:,.0f} | {r['max']:,} |")
     loads = prof["load_pct"]
-    print(f"CPU load {100 * prof['cpu_load']:.1f} %, longest tick {prof['longest_tick_pct']:.1f} % of the period "
-          f"(vuno profile), overruns {prof['overruns']} (firmware counter; the profile "
+    print(f"CPU load {100 * prof['cpu_load']:.1f} %, longest tick {100 * prof['longest_tick']:.1f} % of the period "
+          f"(vuno profile of the armed stretch; the firmware's own loop_load_pct: "
+          f"{100 * prof['firmware_longest_tick']:.1f} %, per frame {min(loads):g}..{max(loads):g} %), "
+          f"overruns {prof['overruns']} (firmware counter; the profile "
           f"{'allows some' if prof['profile_overruns_possible'] else 'allows none'}), "
-          f"TELEMETRY loop_load_pct (peak tick per frame) {min(loads):g}..{max(loads):g} %, "
           f"armed {prof['armed']}, adapting {prof['adapting']}, "
           f"stack used {prof['stack']['used']} B, free {prof['stack']['free']} B")
+    met = meets_targets(prof)
+    print("targets (1 kHz, TELEMETRY 500 Hz, compensated, critic adapting): " + ", ".join(
+        f"{k} {v:.3g} <= {lim:g} {'met' if ok else 'NOT MET'}" for k, (v, lim, ok) in met.items()))
 
 
 def main(argv=None):
@@ -271,7 +307,7 @@ def main(argv=None):
     import tempfile
     ap = argparse.ArgumentParser(description=main.__doc__)
     ap.add_argument("--seconds", type=float, default=2.0)
-    ap.add_argument("--rate", type=int, default=500, choices=(250, 500, 1000), help="loop_rate_hz")
+    ap.add_argument("--rate", type=int, default=1000, choices=(250, 500, 1000), help="loop_rate_hz")
     ap.add_argument("--telemetry-hz", type=int, default=100)
     ap.add_argument("--compensated", action="store_true", help="speed_mps and imu_height_m set")
     ap.add_argument("--wobble", type=float, default=0.0, help="roll swing, deg at 0.5 Hz")

@@ -74,7 +74,7 @@ def test_fits_the_uno_with_margin(env, bike_fw, hil_fw):
 # ---------------------------------------------------------------- boot, IMU, telemetry
 def test_boot_reads_mpu6050_and_reports(bike):
     v = bike.boot()
-    assert v.nonce == 0 and v.variant == 0 and v.loop_rate_hz == 500 and v.param_count == len(SCHEMA.params)
+    assert v.nonce == 0 and v.variant == 0 and v.loop_rate_hz == 1000 and v.param_count == len(SCHEMA.params)
     assert v.schema_hash == SCHEMA.schema_hash and v.protocol_version == SCHEMA.version
     assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_BLANK"]
     regs = bike.uno.mpu_registers()
@@ -354,7 +354,7 @@ def test_reboot_is_a_watchdog_reset_that_says_so(bike):
     assert bike.request("COMMAND", command="DISARM").name == "ACK"
     bike.take()
     assert bike.request("COMMAND", command="REBOOT").name == "ACK"
-    v = bike.wait_for("VERSION", max_ticks=300)             # the watchdog bites after 128 ms
+    v = bike.wait_for_reset()             # the watchdog bites after 128 ms
     assert v.reset_cause == RC["WATCHDOG"] | RC["REQUESTED"] and v.nonce == 0
     t = bike.until(lambda t: t.status & IMU_OK)
     assert not t.faults & F["WATCHDOG_RESET"]               # asked for: not a fault
@@ -369,7 +369,7 @@ def test_watchdog_cause_known_behind_optiboot(bike_fw):
         assert v.reset_cause == 0
         b.take()
         assert b.request("COMMAND", command="REBOOT").name == "ACK"
-        v = b.wait_for("VERSION", max_ticks=300)
+        v = b.wait_for_reset()
         assert v.reset_cause == RC["WATCHDOG"] | RC["REQUESTED"]
 
 
@@ -435,7 +435,7 @@ def test_parameters_persist_across_reset(bike_fw, tmp_path):
     ee.write_bytes(bytes(data))
     with Bike(bike_fw.elf, eeprom_file=ee) as b:
         v = b.boot()
-        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_CORRUPT"] and v.loop_rate_hz == 500
+        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_CORRUPT"] and v.loop_rate_hz == 1000
         t = b.last_telemetry()
         assert t.faults & F["EEPROM_FALLBACK"] and t.status & PARAMS_DEFAULTS
         assert b.request("PARAM_GET", param_id=pid("pid_kp")).value == 40.0
@@ -445,7 +445,7 @@ def test_parameters_persist_across_reset(bike_fw, tmp_path):
     ee.write_bytes(bytes(data))
     with Bike(bike_fw.elf, eeprom_file=ee) as b:
         v = b.boot()
-        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_OLD_VERSION"] and v.loop_rate_hz == 500
+        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_OLD_VERSION"] and v.loop_rate_hz == 1000
         assert b.last_telemetry().faults & F["EEPROM_FALLBACK"]
 
 
@@ -564,10 +564,14 @@ def test_hil_motor_off_in_the_tick_of_the_fault(hil_fw):
 
 
 def test_repeated_overruns_disarm(bike):
-    """At 1000 Hz with the outer loop on every tick, each step (about 38k cycles) overruns its 16k-cycle
-    period: max_overruns (10) in a row while armed latch OVERRUNS and stop the motor."""
+    """At 1000 Hz with the whole fuzzy tick on every tick (outer_decimation 1), all 9 rules firing (wide
+    memberships), the compensated accelerometer roll and TELEMETRY at 500 Hz, the steps (about 19k cycles on
+    average, measured) overrun their 16k-cycle period: max_overruns (10) in a row while armed latch
+    OVERRUNS and stop the motor."""
     bike.calibrate()
-    for name, v in (("loop_rate_hz", 1000.0), ("outer_decimation", 1.0)):
+    for name, v in (("telemetry_divider", 2.0), ("loop_rate_hz", 1000.0), ("outer_decimation", 1.0), ("mf_e_slope", 0.5),
+                    ("mf_e_sigma", 4.0), ("mf_de_slope", 0.5), ("mf_de_sigma", 4.0), ("speed_mps", 2.778),
+                    ("imu_height_m", 0.4)):
         assert bike.request("PARAM_SET", param_id=pid(name), value=v).name == "PARAM_VALUE"
     t = bike.until(lambda t: t.overruns > 20)
     assert t.overruns > 20 and not t.faults & F["OVERRUNS"]       # disarmed: counted, not a fault

@@ -71,19 +71,19 @@ def test_format_value_is_the_shortest_float32_text():
 def test_toml_round_trip_and_diff(tmp_path):
     values = params.defaults()
     values["pid_kp"] = params.f32(55.5)
-    values["telemetry_divider"] = 10.0
+    values["telemetry_divider"] = 20.0
     f = params.write_toml(tmp_path / "p.toml", values, header=["test"])
     text = f.read_text()
     kp, kr = SCHEMA.param("pid_kp"), SCHEMA.param("kalman_r")
     assert text.startswith("# test\n")
     assert f"pid_kp = 55.5  # 1/rad, [{float(kp.min)}, {float(kp.max)}], default {default_text('pid_kp')}\n" in text
     assert f"kalman_r = {default_text('kalman_r')}  # deg^2, [{kr.min}, {float(kr.max)}], default " \
-           f"{default_text('kalman_r')}, not while armed\n" in text and "telemetry_divider = 10  #" in text
+           f"{default_text('kalman_r')}, not while armed\n" in text and "telemetry_divider = 20  #" in text
     back = params.read_toml(f)
     assert list(back) == [p.name for p in SCHEMA.params]
     assert params.diff(back, values) == []
     assert params.diff(back, params.defaults()) == [("pid_kp", 55.5, params.defaults()["pid_kp"]),
-                                                    ("telemetry_divider", 10.0, params.defaults()["telemetry_divider"])]
+                                                    ("telemetry_divider", 20.0, params.defaults()["telemetry_divider"])]
     assert params.diff({"pid_kp": 1.0}, {}) == [("pid_kp", 1.0, None)]
 
 
@@ -129,7 +129,7 @@ def fw(tmp_path_factory):
 @pytest.mark.vuno
 def test_params_commands_on_the_virtual_uno(fw, tmp_path):
     # the values this test sets must differ from the defaults
-    assert (default_text("pid_kp"), default_text("telemetry_divider")) != (55.5, 10)
+    assert (default_text("pid_kp"), default_text("telemetry_divider")) != (55.5, 20)
     assert default_text("critic_k1") != 0.5 and default_text("adaptation") == 1
     ee = tmp_path / "eeprom.bin"
     with free_running(fw.elf, eeprom_file=ee) as uno:
@@ -149,8 +149,8 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         r = bikectl("params", "set", "pid_kp", "55.5", *port)
         assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\n"
         assert bikectl("params", "get", "pid_kp", *port).stdout.split()[:2] == ["pid_kp", str(default_text("pid_kp"))]
-        r = bikectl("params", "set", "pid_kp=55.5", "telemetry_divider=10", "--save", *port)
-        assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\ntelemetry_divider = 10\nsaved to EEPROM\n"
+        r = bikectl("params", "set", "pid_kp=55.5", "telemetry_divider=20", "--save", *port)
+        assert r.returncode == 0 and r.stdout == "pid_kp = 55.5\ntelemetry_divider = 20\nsaved to EEPROM\n"
 
         f = tmp_path / "board.toml"
         r = bikectl("params", "get", "--toml", str(f), *port)
@@ -161,7 +161,7 @@ def test_params_commands_on_the_virtual_uno(fw, tmp_path):
         assert r.returncode == 1
         assert [ln.split() for ln in r.stdout.splitlines()] == [
             ["parameter", "board", "defaults"], ["pid_kp", "55.5", str(default_text("pid_kp"))],
-            ["telemetry_divider", "10", str(default_text("telemetry_divider"))]]
+            ["telemetry_divider", "20", str(default_text("telemetry_divider"))]]
 
         edited = tmp_path / "edited.toml"
         edited.write_text("pid_kp = 55.5\ncritic_k1 = 0.5\nadaptation = 0\n")

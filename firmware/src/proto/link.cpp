@@ -112,35 +112,57 @@ void ProtoReceiver::finish() {
     if (handler_) handler_(&m, ctx_);
 }
 
+namespace {
+// One pass of the encoder: the bytes of [src, src + n) copied to dst, one byte after their COBS place, each
+// into the CRC, each zero made the code (distance) of the block before it (*code_at: the open code's
+// place). flatten: the CRC step (avr-libc's 12-instruction asm on the AVR) inlined into the loop instead of
+// a call per byte.
+__attribute__((flatten)) uint16_t copy_crc_cobs(uint8_t* dst, const uint8_t* src, uint8_t n, uint8_t** code_at,
+                                                uint16_t crc) {
+    uint8_t* c = *code_at;
+    for (const uint8_t* const end = src + n; src != end; src++, dst++) {
+        uint8_t b = *src;
+        *dst = b;
+        crc = proto_crc_accumulate(b, crc);
+        if (b == 0) {  // (already in the CRC)
+            *c = (uint8_t)(dst - c);
+            c = dst;
+        }
+    }
+    *code_at = c;
+    return crc;
+}
+}  // namespace
+
 uint8_t proto_encode_frame(uint8_t id, uint8_t seq, const void* msg, uint8_t* out, uint8_t cap) {
     uint8_t plen, extra;
     if (!proto_tx_info(id, &plen, &extra)) return 0;
-    uint8_t raw[PROTO_TX_MAX_DECODED];
     uint8_t n = (uint8_t)(PROTO_HEADER_SIZE + plen + PROTO_CRC_SIZE);
     // worst-case COBS size of n bytes (n < 254): n + 1, plus the delimiter
     if ((uint16_t)n + 2 > cap) return 0;
-    raw[0] = id;
-    raw[1] = seq;
-    proto_tx_pack(id, msg, raw + PROTO_HEADER_SIZE);
-    uint16_t crc = proto_crc16(raw, (uint8_t)(n - PROTO_CRC_SIZE), PROTO_CRC_INIT);
+    // The raw frame goes straight to out[1..n], one byte after where COBS puts it, and is COBS-encoded in
+    // place: below 254 bytes a non-zero byte keeps its place, each zero becomes the code (distance) of the
+    // block before it, and out[0] the first block's. No second buffer and one pass for the copy, the CRC
+    // and the zeros (3.2k cycles for a TELEMETRY frame with a raw buffer and a COBS copy, now about 1.3k).
+    uint8_t head[PROTO_HEADER_SIZE] = {id, seq};
+    uint8_t* code_at = out;
+    uint16_t crc = copy_crc_cobs(out + 1, head, PROTO_HEADER_SIZE, &code_at, PROTO_CRC_INIT);
+    uint8_t* p = out + 1 + PROTO_HEADER_SIZE;
+#if PROTO_WIRE_IS_STRUCT
+    const uint8_t* payload = (const uint8_t*)msg;  // the struct is the payload: copied by the pass
+#else
+    proto_tx_pack(id, msg, p);                     // packed in place, then passed over (a copy onto itself)
+    const uint8_t* payload = p;
+#endif
+    crc = copy_crc_cobs(p, payload, plen, &code_at, crc);
     crc = proto_crc_accumulate(extra, crc);
-    raw[n - 2] = (uint8_t)crc;
-    raw[n - 1] = (uint8_t)(crc >> 8);
-    // COBS: out[code_at] gets the distance to the next zero (frames < 254 bytes: no full blocks)
-    uint8_t o = 1, code_at = 0, code = 1;
-    for (uint8_t i = 0; i < n; i++) {
-        if (raw[i] == 0) {
-            out[code_at] = code;
-            code_at = o++;
-            code = 1;
-        } else {
-            out[o++] = raw[i];
-            code++;
-        }
-    }
-    out[code_at] = code;
-    out[o++] = 0;
-    return o;
+    p += plen;
+    uint8_t crc_bytes[PROTO_CRC_SIZE] = {(uint8_t)crc, (uint8_t)(crc >> 8)};
+    copy_crc_cobs(p, crc_bytes, PROTO_CRC_SIZE, &code_at, 0);  // (the returned CRC is not needed)
+    p += PROTO_CRC_SIZE;
+    *code_at = (uint8_t)(p - code_at);  // p = out + n + 1: the delimiter's place
+    *p = 0;
+    return (uint8_t)(n + 2);
 }
 
 uint8_t ProtoSender::encode(uint8_t id, const void* msg, uint8_t* out, uint8_t cap) {

@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0xFA4F3D84UL
+#define PROTO_SCHEMA_HASH 0x27AA5B19UL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_HEADER_SIZE 2  // msg_id, seq
@@ -921,9 +921,9 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_MF_DE_SIGMA 11  // float, rad: de memberships: Gaussian sigma of Z
 #define PROTO_PARAM_DELTA_MAX 12  // float, rad: steering reference limit of the outer loop
 #define PROTO_PARAM_ADAPTATION 13  // int, 1: 1: critic adaptation on; 0: fixed consequents (the paper's Fuzzy FIS baseline)
-#define PROTO_PARAM_LOOP_RATE_HZ 14  // int, Hz: control loop rate (Timer2)
-#define PROTO_PARAM_OUTER_DECIMATION 15  // int, ticks: outer (fuzzy) loop every this many control ticks: 5 at 500 Hz = 100 Hz
-#define PROTO_PARAM_TELEMETRY_DIVIDER 16  // int, ticks: TELEMETRY every this many control ticks; 0 = off. The firmware refuses a rate above 500 Hz
+#define PROTO_PARAM_LOOP_RATE_HZ 14  // int, Hz: control loop rate (Timer2): 1000 on the bike; HIL runs set 500
+#define PROTO_PARAM_OUTER_DECIMATION 15  // int, ticks: outer (fuzzy) loop every this many control ticks: 10 at 1000 Hz = 100 Hz (5 at 500 Hz)
+#define PROTO_PARAM_TELEMETRY_DIVIDER 16  // int, ticks: TELEMETRY every this many control ticks (10 at 1000 Hz = 100 Hz); 0 = off. The firmware refuses a rate above 500 Hz
 #define PROTO_PARAM_FALL_LIMIT_DEG 17  // float, deg: disarm and latch FALL when |roll| exceeds this while armed
 #define PROTO_PARAM_ARM_ROLL_LIMIT_DEG 18  // float, deg: ARM refused when |roll| exceeds this (the bench starts at -18 deg)
 #define PROTO_PARAM_IMU_TIMEOUT_MS 19  // int, ms: IMU_STALE when no new sample arrives for this long
@@ -960,9 +960,9 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {0.15f, 0.001f, 4.0f, 0},  // 11 mf_de_sigma
     {0.6f, 0.01f, 1.2f, PROTO_PARAM_FLAG_LIVE},  // 12 delta_max
     {1.0f, 0.0f, 1.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 13 adaptation
-    {500.0f, 250.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_ALLOWED},  // 14 loop_rate_hz
-    {5.0f, 1.0f, 100.0f, PROTO_PARAM_FLAG_INT},  // 15 outer_decimation
-    {5.0f, 0.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 16 telemetry_divider
+    {1000.0f, 250.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_ALLOWED},  // 14 loop_rate_hz
+    {10.0f, 1.0f, 100.0f, PROTO_PARAM_FLAG_INT},  // 15 outer_decimation
+    {10.0f, 0.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 16 telemetry_divider
     {35.0f, 5.0f, 80.0f, PROTO_PARAM_FLAG_LIVE},  // 17 fall_limit_deg
     {25.0f, 1.0f, 60.0f, PROTO_PARAM_FLAG_LIVE},  // 18 arm_roll_limit_deg
     {20.0f, 2.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 19 imu_timeout_ms

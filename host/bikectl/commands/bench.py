@@ -80,6 +80,18 @@ def _hil_args(p):
     p.add_argument("--json", action="store_true", help="print JSON")
 
 
+def _size(args):
+    from bikectl.bench_size import format_table, measure_size
+    res = measure_size(args.env)
+    print(json.dumps(res, indent=2) if args.json else format_table(res))
+    return 0
+
+
+def _size_args(p):
+    p.add_argument("--env", choices=("uno", "uno_hil"), default="uno", help="firmware build (default uno)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+
+
 # name -> (help, add_arguments(parser), run(args))
 SUBBENCHES = {
     "cycles": ("cycles per stage of the control step on the simulated ATmega328P, fixed point vs float",
@@ -90,6 +102,8 @@ SUBBENCHES = {
               lambda p: p.add_argument("--json", action="store_true", help="print JSON"), _codec),
     "hil": ("simulated seconds per wall second and per CPU second of a lockstep HIL run: HIL frames (uno_hil) "
             "and --peripherals (uno)", _hil_args, _hil),
+    "size": ("flash and static RAM of the firmware per source module (from the line table of a byte-identical "
+             "build with line information)", _size_args, _size),
     "monitor": ("frames per second drawn by the live plot (Agg, blitting) with 500 Hz telemetry on 8 channels",
                 _monitor_args, _monitor),
 }

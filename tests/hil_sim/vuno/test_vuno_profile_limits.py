@@ -35,6 +35,26 @@ def test_cpu_load_and_profile_over_the_channel(firmware):
         assert p["cpu_load"] == pytest.approx(r1["count"] * r1["mean"] / (p["cycles"] - 16_000), rel=0.03)
 
 
+def test_profile_reset_windows_the_statistics(firmware):
+    """`profile reset`: count, min, max, mean and cpu_load cover only what ran after it (an armed stretch
+    without the boot), the stack's high-water mark is kept."""
+    with VirtualUno(firmware("spin")) as uno:
+        uno.run_cycles(16_000_000 // 10)
+        before = uno.profile()
+        uno.profile_reset()
+        after_reset = uno.profile()
+        assert after_reset["regions"]["1"]["count"] == 0 and after_reset["stack"] == before["stack"]
+        uno.run_cycles(16_000_000 // 20)  # 50 ms: about 50 ticks
+        p = uno.profile()
+        r1 = p["regions"]["1"]
+        assert 49 <= r1["count"] <= 51
+        assert (r1["min"], r1["max"]) == (before["regions"]["1"]["min"], before["regions"]["1"]["max"])
+        assert r1["total"] == pytest.approx(r1["count"] * r1["mean"])
+        assert p["cpu_load"] == pytest.approx(r1["total"] / (p["cycles"] - after_reset["cycles"]), rel=0.03)
+        with pytest.raises(VunoError, match="profile reset"):
+            uno.command("profile bogus")
+
+
 @pytest.mark.parametrize("args,code", [
     (["--max-cycles", "100000"], EXIT_SIM_LIMIT),
     (["--max-seconds", "0.01"], EXIT_SIM_LIMIT),

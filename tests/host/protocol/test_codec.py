@@ -257,7 +257,9 @@ def test_reference_bench_defaults():
     p = {x.name: x.default for x in SCHEMA.params}
     assert (p["pid_kp"], p["pid_ki"], p["pid_kd"]) == (40.0, 0.001, 1.0)
     assert (p["critic_k1"], p["critic_k2"], p["eta"]) == (0.02, 0.3, 1.0)
-    assert (p["loop_rate_hz"], p["outer_decimation"]) == (500, 5)
+    # the bike build runs at 1 kHz with the outer loop every 10 ticks: the reference's 10 ms outer period;
+    # HIL runs (and the reference's FirmwareTwin) keep 500 Hz, set explicitly (hil_sim.hil.runner)
+    assert (p["loop_rate_hz"], p["outer_decimation"], p["telemetry_divider"]) == (1000, 10, 10)
     from hil_sim.control import fuzzy
     from hil_sim.loop import ControllerConfig
     cfg = ControllerConfig().resolved("motor")
@@ -266,8 +268,9 @@ def test_reference_bench_defaults():
     from hil_sim.bikes import get_bike
     assert p["speed_mps"] == pytest.approx(10 / 3.6, abs=1e-3) and p["imu_height_m"] == get_bike("paper").imu_height_m
     assert p["delta_max"] == cfg.delta_max_rad
-    assert round(cfg.outer_period_s / cfg.loop_period_s) == p["outer_decimation"]
-    assert 1.0 / cfg.loop_period_s == p["loop_rate_hz"]
+    assert p["outer_decimation"] / p["loop_rate_hz"] == pytest.approx(cfg.outer_period_s)
+    from hil_sim.hil.runner import HIL_LOOP_RATE_HZ
+    assert 1.0 / cfg.loop_period_s == HIL_LOOP_RATE_HZ
     e, de = fuzzy.DEFAULT_E_MEMBERSHIP, fuzzy.DEFAULT_DE_MEMBERSHIP
     assert (p["mf_e_centre"], p["mf_e_slope"], p["mf_e_sigma"]) == (e.centre, e.slope, e.sigma)
     assert (p["mf_de_centre"], p["mf_de_slope"], p["mf_de_sigma"]) == (de.centre, de.slope, de.sigma)
