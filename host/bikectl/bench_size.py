@@ -311,7 +311,7 @@ def attribute(elf_path: Path, root: Path) -> dict:
             c, k, d = code.get(m, 0), const.get(m, 0), data_flash.get(m, 0)
             rows.append({"module": m, "code": c, "const": k, "data_init": d, "flash": c + k + d,
                          "ram": ram.get(m, 0),
-                         "symbols": sorted(symbols_of[m])[:12] if m in symbols_of else []})
+                         "symbols": sorted(symbols_of[m]) if m in symbols_of else []})
         rows.sort(key=lambda r: (-r["flash"], r["module"]))
         return {"text": text_size, "data": data_size, "flash_used": text_size + data_size, "ram_used": ram_total,
                 "modules": rows}
