@@ -13,10 +13,10 @@ import os
 HERE = os.path.dirname(os.path.abspath(__file__))
 ONE_Q16 = 65536
 
-# sigmoid(z), z in [0, 16], step 1/32 (513 entries); z >= 16 reads as the last entry.
+# sigmoid(z), z in [0, 16], step 1/32 (513 entries before the trim below); z >= 16 reads as the last entry.
 SIG_SHIFT = 11          # z is Q16.16: index = z >> 11 (step 2^-5), fraction = low 11 bits
 SIG_N = 513
-# exp(-t^2/2), t in [0, 8], step 1/64 (513 entries); t >= 8 reads 0.
+# exp(-t^2/2), t in [0, 8], step 1/64 (513 entries before the trim below); t >= 8 reads 0.
 GAU_SHIFT = 10
 GAU_N = 513
 # atan(z), z in [0, 1], step 1/256 (257 entries), value in units of 45 deg, Q16 (1.0 saturates to
@@ -37,8 +37,20 @@ def gau(t):
     return math.exp(-0.5 * t * t)
 
 
-SIG = [q16(sig(i / 32.0)) for i in range(SIG_N)]
-GAU = [q16(gau(i / 64.0)) for i in range(GAU_N)]
+def trimmed(tab):
+    """The table without its constant tail: entries after the first of a run that lasts to the end.
+    interp() clamps at the last entry, and between two equal entries it gives that entry, so every
+    argument looks up the same value as in the whole table (checked below, argument by argument)."""
+    k = len(tab) - 1
+    while k > 0 and tab[k - 1] == tab[-1]:
+        k -= 1
+    return tab[:k + 1]
+
+
+SIG_FULL = [q16(sig(i / 32.0)) for i in range(SIG_N)]
+GAU_FULL = [q16(gau(i / 64.0)) for i in range(GAU_N)]
+# sigmoid saturates at 65535 from z = 10.69, the Gaussian is 0 from t = 4.86: 742 B of flash not stored
+SIG, GAU = trimmed(SIG_FULL), trimmed(GAU_FULL)
 ATAN = [q16(math.atan(i / 256.0) * 4.0 / math.pi) for i in range(ATAN_N)]
 
 
@@ -66,6 +78,15 @@ def worst(tab, shift, f, xmax, scale, tail=None, beyond=4096):
     return err
 
 
+def check_trim(full, tab, shift):
+    """Every argument of the whole table's range (and beyond) reads the same from the trimmed table."""
+    for x in range(0, (len(full) + 2) << shift):
+        if interp(full, x, shift) != interp(tab, x, shift):
+            raise AssertionError(f"trimmed table differs at {x}")
+
+
+check_trim(SIG_FULL, SIG, SIG_SHIFT)
+check_trim(GAU_FULL, GAU, GAU_SHIFT)
 ERR_SIG = worst(SIG, SIG_SHIFT, sig, 16.0, 65536.0)
 ERR_GAU = worst(GAU, GAU_SHIFT, gau, 8.0, 65536.0, tail=0.0)
 ERR_ATAN = 45.0 * worst(ATAN, ATAN_SHIFT, lambda z: math.atan(z) * 4.0 / math.pi, 1.0, 65536.0, beyond=0)
@@ -85,16 +106,18 @@ def main():
 #include <stdint.h>
 #include "fixed.h"
 
-// sigmoid(z) = 1/(1+exp(-z)) for z = i/32, i = 0..{SIG_N - 1}; values Q16 (1.0 saturates to 65535).
+// sigmoid(z) = 1/(1+exp(-z)) for z = i/32, i = 0..{len(SIG) - 1}; values Q16 (1.0 saturates to 65535). The
+// entries from z = {(len(SIG) - 1) / 32.0:g} to 16 would all be 65535: not stored, the lookup's clamp reads it there.
 // Worst error of the linearly interpolated lookup over z in [0, 16] (and the clamp beyond): {ERR_SIG:.3e}
-#define FX_SIG_N {SIG_N}
+#define FX_SIG_N {len(SIG)}
 #define FX_SIG_SHIFT {SIG_SHIFT}
 #define FX_SIG_MAX_ERR {ERR_SIG:.3e}
 extern const uint16_t fx_sig_table[FX_SIG_N] FX_PROGMEM;
 
-// exp(-t^2/2) for t = i/64, i = 0..{GAU_N - 1}; values Q16; t >= 8 gives 0.
+// exp(-t^2/2) for t = i/64, i = 0..{len(GAU) - 1}; values Q16; t >= {(len(GAU) - 1) / 64.0:g} gives 0 (the entries
+// from there to t = 8 would all be 0: not stored).
 // Worst error of the linearly interpolated lookup over t >= 0: {ERR_GAU:.3e}
-#define FX_GAU_N {GAU_N}
+#define FX_GAU_N {len(GAU)}
 #define FX_GAU_SHIFT {GAU_SHIFT}
 #define FX_GAU_MAX_ERR {ERR_GAU:.3e}
 extern const uint16_t fx_gau_table[FX_GAU_N] FX_PROGMEM;
