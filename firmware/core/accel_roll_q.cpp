@@ -5,8 +5,6 @@ const double DEG_PER_G = 0.017453292519943295 / 9.80665;   // (pi/180) / g: see 
 const int16_t SEC_LIMIT_Q14 = 13107;  // 0.8 * 2^14 = 13107.2: SEC_PHI_LIMIT_RAD (round(0.8 * 2^28) / 2^14 rounds to it)
 }  // namespace
 
-AccelRollQ::AccelRollQ() : k_yaw(0), k_h(0), compensating(false), dt_us_cached(0), k_h_dt(0) { reset(); }
-
 void AccelRollQ::reset() {
     gx_prev = a_over_g = 0;
     primed = false;

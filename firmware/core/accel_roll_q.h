@@ -10,7 +10,9 @@
 
 class AccelRollQ {
 public:
-    AccelRollQ();
+    // Off (both gains 0: the plain atan2), the state reset()'s (FX_CTOR: fixed.h).
+    FX_CTOR AccelRollQ()
+        : k_yaw(0), k_h(0), gx_prev(0), a_over_g(0), primed(false), compensating(false), dt_us_cached(0), k_h_dt(0) {}
     void reset();                           // forget the previous gyro rate
     int8_t set_speed(double v_mps);         // forward speed, [0, 20] m/s
     int8_t set_imu_height(double h_m);      // IMU height above the ground, [0, 2] m

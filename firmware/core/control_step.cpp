@@ -7,11 +7,6 @@ static FX_INLINE int32_t deg_to_rad(int32_t x) {
     return fx::add(x, (f + 2) >> 2);
 }
 
-ControlStep::ControlStep()
-    : phi_ref(0), decimation(10), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L) {
-    reset();
-}
-
 void ControlStep::reset() {
     kalman.reset();
     fuzzy.reset();

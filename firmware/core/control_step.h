@@ -13,7 +13,13 @@
 
 class ControlStep {
 public:
-    ControlStep();
+    // Decimation 10, the MPU6050's 131 LSB/(deg/s) (gyro_k: 1/131 deg/s in Q30) and 800 counts per
+    // revolution (enc_k: 2 pi / 800 rad in Q36), the state reset()'s. FX_CTOR (fixed.h): constexpr in
+    // the firmware, whose static instance is then constant-initialized (no constructor code).
+    FX_CTOR ControlStep()
+        : phi_ref(0), phi_acc(0), phi(0), delta(0), delta_ref(0), out(0), dt_q(0), decimation(10), phase(0),
+          outer_tick(false), seeded(false), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L), in_enc(0), in_ay(0),
+          in_az(0), in_gx(0), in_gz(0), in_dt_us(0), kalman(), fuzzy(), pid(), accel() {}
     void reset();                              // filter, controller state, consequents, PID
     int8_t set_decimation(uint8_t n);          // outer ticks every n steps, 1..100
     int8_t set_phi_ref(double phi_ref_rad);    // |phi_ref| <= 1.5 rad

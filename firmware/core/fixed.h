@@ -43,6 +43,18 @@
 
 #define FX_INLINE inline __attribute__((always_inline))
 
+// The core objects' constructors (KalmanQ, FuzzyQ, PidQ, AccelRollQ, ControlStep). The firmware builds
+// with FX_CONSTEXPR_INIT=1 (platformio.ini): constexpr, so that its static ControlStep is
+// constant-initialized (its bytes in .data, no constructor code: about 1 KB of flash). Elsewhere
+// (the cycle benchmark and the vector programs on the simulated AVR, the host library) an ordinary
+// out-of-line constructor: a local instance built by a constexpr constructor is copied from a constant
+// image, which avr-gcc keeps in RAM (a ControlStep image is 561 B of the 2 KiB), not run as code.
+#if FX_CONSTEXPR_INIT
+#define FX_CTOR constexpr
+#else
+#define FX_CTOR __attribute__((noinline))
+#endif
+
 namespace fx {
 
 static inline int32_t sat64(int64_t v) {

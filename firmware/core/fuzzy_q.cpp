@@ -1,37 +1,7 @@
 #include "fuzzy_q.h"
 #include <math.h>
 
-// Defaults (hil_sim/control/fuzzy.py): Table I memberships, PD-like consequents, delta_max 0.6 rad.
-// Integer literals (not double expressions) so that the AVR build, whose double is a 32-bit float,
-// starts from exactly the same bits as the host build.
-// Retuned reference table (hil_sim/control/fuzzy.py): kp 10 / 13.5, a2 = +3.0 (kd = -0.03 s at 10 ms).
-static const int32_t KP_SMALL = 41943040L, KP_LARGE = 56623104L;  // 10.0, 13.5 in FXQ_A
-static const int32_t A2 = 12582912L;                                // +3.0 in FXQ_A
-static const int32_t DEFAULT_A[9][3] FX_PROGMEM = {  // flash on the AVR: 108 B of RAM saved
-    {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
-    {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2},
-    {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
-};
-static const uint16_t UNIFORM_W = 7282;  // round(65536 / 9)
-
-FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
-    for (uint8_t j = 0; j < 9; ++j)
-        for (uint8_t m = 0; m < 3; ++m) a_init[j][m] = FX_READ_I32(&DEFAULT_A[j][m]);
-    mf[FX_INPUT_E].slope = 143360L;       // 35 in FXQ_MF
-    mf[FX_INPUT_E].centre = 53687091L;    // 0.2 rad
-    mf[FX_INPUT_E].inv_sigma = 81920L;    // 1/0.05
-    mf[FX_INPUT_DE].slope = 143360L;      // 35
-    mf[FX_INPUT_DE].centre = 93952410L;   // 0.35 rad/tick
-    mf[FX_INPUT_DE].inv_sigma = 27307L;   // 1/0.15
-    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mul(mf[i].slope, mf[i].centre, FXQ_MF + FXQ_RAD - FXQ_Z);
-    k1 = 838861L;    // 0.05 (paper, simulation)
-    k2 = 167772L;    // 0.01
-    eta = 8388608L;  // 0.5
-    delta_max = 161061274L;  // 0.6 rad
-    a_max = 0;
-    s = -1;
-    reset();
-}
+static const uint16_t UNIFORM_W = FX_UNIFORM_W;
 
 void FuzzyQ::reset() {
     for (uint8_t j = 0; j < 9; ++j) {

@@ -20,12 +20,35 @@ struct MembershipQ {
 
 // One outer tick of the controller runs as FX_FUZZY_SLICES slices (see FuzzyQ::run_slice), so that
 // ControlStep can spread it over the inner ticks that follow (docs/fixed_point.md).
+// Defaults (hil_sim/control/fuzzy.py): Table I memberships, PD-like consequents, delta_max 0.6 rad.
+// Integer literals (not double expressions) so that the AVR build, whose double is a 32-bit float,
+// starts from exactly the same bits as the host build.
+// Retuned reference table (hil_sim/control/fuzzy.py): kp 10 / 13.5, a2 = +3.0 (kd = -0.03 s at 10 ms).
+#define FX_KP_SMALL 41943040L   // 10.0 in FXQ_A
+#define FX_KP_LARGE 56623104L   // 13.5
+#define FX_A2 12582912L         // +3.0
+#define FX_DEFAULT_A_ROWS                                                                                   \
+    {0, -FX_KP_LARGE, FX_A2}, {0, -FX_KP_LARGE, FX_A2}, {0, -FX_KP_LARGE, FX_A2},                           \
+    {0, -FX_KP_SMALL, FX_A2}, {0, -FX_KP_SMALL, FX_A2}, {0, -FX_KP_SMALL, FX_A2},                           \
+    {0, -FX_KP_LARGE, FX_A2}, {0, -FX_KP_LARGE, FX_A2}, {0, -FX_KP_LARGE, FX_A2}
+#define FX_UNIFORM_W 7282u      // round(65536 / 9): the weights before the first tick
+
 #define FX_FUZZY_SLICES 10
 #define FX_FUZZY_HALF_SLICES ((FX_FUZZY_SLICES + 1) / 2)  // per step when an outer period is shorter (control_step.cpp)
 
 class FuzzyQ {
 public:
-    explicit FuzzyQ(bool critic = true);
+    // The defaults above, the state reset()'s (FX_CTOR: fixed.h). Memberships (Table I): slope 35 (FXQ_MF), centres 0.2 rad and
+    // 0.35 rad per tick (FXQ_RAD), 1/sigma = 1/0.05 and 1/0.15 (FXQ_MF), zc = slope * centre as
+    // set_membership computes it (tested); k1 0.05, k2 0.01, eta 0.5 (the paper's simulation, FXQ_K).
+    FX_CTOR explicit FuzzyQ(bool crit = true)
+        : a{FX_DEFAULT_A_ROWS}, a_init{FX_DEFAULT_A_ROWS},
+          mf{{143360L, 53687091L, 81920L, zc_of(143360L, 53687091L)}, {143360L, 93952410L, 27307L, zc_of(143360L, 93952410L)}},
+          k1(838861L), k2(167772L), eta(8388608L), delta_max(161061274L), a_max(0), s(-1), critic(crit), e(0), de(0),
+          e_prev(0), de_prev(0), r(0), u(0), delta_ref(0),
+          wn{FX_UNIFORM_W, FX_UNIFORM_W, FX_UNIFORM_W, FX_UNIFORM_W, FX_UNIFORM_W, FX_UNIFORM_W, FX_UNIFORM_W,
+             FX_UNIFORM_W, FX_UNIFORM_W},
+          ticks(0), slice(FX_FUZZY_SLICES), mu_e{}, mu_de{}, w{}, gm{}, A{}, adapt_on(false) {}
     void reset();  // initial consequents back, error history cleared; parameters kept
 
     // Setters validate (finite, range) before storing anything; they return FX_OK or FX_ERR_*.
@@ -67,6 +90,10 @@ public:
     uint16_t wn[9];                 // FXQ_W
     uint16_t ticks;                 // saturates at 65535 (only "first tick or not" matters)
 private:
+    // slope * centre in FXQ_Z, rounded as fx::mul (ties toward +infinity), for the constant defaults
+    static constexpr int32_t zc_of(int32_t slope, int32_t centre) {
+        return (int32_t)(((int64_t)slope * centre + (1LL << (FXQ_MF + FXQ_RAD - FXQ_Z - 1))) >> (FXQ_MF + FXQ_RAD - FXQ_Z));
+    }
     uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
     uint16_t mu_e[3], mu_de[3], w[9];  // this tick's memberships, weights (normalized in place)
     int32_t gm[3];                  // critic increments per unit weight, FXQ_A

@@ -1,12 +1,6 @@
 #include "kalman_q.h"
 #include <string.h>
 
-// Defaults of the paper (eq 28-29): q_angle 0.001, q_bias 0.003, r 0.03, in FXQ_P (Q30).
-// round(0.001 * 2^30) = 1073742, round(0.003 * 2^30) = 3221225, round(0.03 * 2^30) = 32212255.
-KalmanQ::KalmanQ() : q_angle(1073742L), q_bias(3221225L), r(32212255L), dt_cached(-1), qb_dt(0), dt24(0), k1_mag(0), k1_neg(false), k1_small(true), p_steady(false) {
-    reset();
-}
-
 // angle, bias, rate and P lead the object: reset() clears them in one memset (~200 B less flash: reset
 // is inlined in several places); the AVR's asm block addresses angle and rate by this layout too
 #pragma GCC diagnostic push

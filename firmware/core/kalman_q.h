@@ -6,7 +6,11 @@
 
 class KalmanQ {
 public:
-    KalmanQ();
+    // The state reset()'s (FX_CTOR: fixed.h), the parameters the paper's (eq 28-29): q_angle 0.001,
+    // q_bias 0.003, r 0.03 in FXQ_P (Q30): round(0.001 * 2^30) = 1073742, 3221225, 32212255.
+    FX_CTOR KalmanQ()
+        : angle(0), bias(0), rate(0), P{{0, 0}, {0, 0}}, q_angle(1073742L), q_bias(3221225L), r(32212255L), K0(0),
+          K1(0), dt_cached(-1), qb_dt(0), dt24(0), k1_mag(0), k1_neg(false), k1_small(true), p_steady(false) {}
     void reset();                                 // angle, bias, P to zero; parameters kept
     void set_angle(int32_t angle_deg_q);          // FXQ_DEG; bias and P kept
     // q_angle, q_bias per second, r in deg^2; each finite and in (0, 1]

@@ -2,14 +2,6 @@
 
 #include <stddef.h>
 
-// Defaults: the paper's simulation gains 300/100/200 (FXQ_G) and limits +-2.5 N m (the bench motor's
-// stall torque); the bike firmware sets its own.
-PidQ::PidQ()
-    : kp(314572800L), ki(104857600L), kd(209715200L), out_min(-163840L), out_max(163840L),
-      dt_cached(-1), ki_dt(0), kd_dt(0) {
-    reset();
-}
-
 static bool finite_in(double v, double lo, double hi, int8_t* err) {
     if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
     if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }

@@ -9,7 +9,11 @@
 
 class PidQ {
 public:
-    PidQ();
+    // The paper's simulation gains 300/100/200 (FXQ_G) and limits +-2.5 N m (the bench motor's stall
+    // torque), the state reset()'s; the bike firmware sets its own (FX_CTOR: fixed.h).
+    FX_CTOR PidQ()
+        : kp(314572800L), ki(104857600L), kd(209715200L), out_min(-163840L), out_max(163840L), integral(0),
+          output(0), prev_meas(0), have_prev(false), manual(false), dt_cached(-1), ki_dt(0), kd_dt(0) {}
     int8_t set_gains(double kp, double ki, double kd);      // each finite, in [0, 2000]
     int8_t set_limits(double out_min, double out_max);      // finite, |.| <= 30000, min < max
     void reset();

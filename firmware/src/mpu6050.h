@@ -22,7 +22,7 @@ enum : int8_t {
 
 class Mpu6050 {
 public:
-    explicit Mpu6050(uint8_t addr7 = 0x68) : addr(addr7), who(0), clone(false), bus_err(0) {}
+    constexpr explicit Mpu6050(uint8_t addr7 = 0x68) : addr(addr7), who(0), clone(false), bus_err(0) {}
     // Probe, wake (PLL clock), +-2 g, +-250 deg/s, DLPF_CFG dlpf (0..6), sample divider 0; read back.
     int8_t begin(uint8_t dlpf);
     int8_t read(Sample* s);            // one burst from ACCEL_XOUT_H

@@ -123,3 +123,29 @@ def test_a_prepared_loop_period_gives_the_same_bits(fxlib):
         for b, s in zip(bufs, states):
             fxlib.fxc_step_state(b, s)
         assert outs[0] == outs[1] and list(states[0]) == list(states[1]), f"step {k}"
+
+
+@pytest.mark.parametrize("kind", ["fuzzy", "pid", "accel", "step"])
+def test_constructed_objects_are_in_their_reset_state(fxlib, kind):
+    """The constructors are constexpr (the firmware's static ControlStep is constant-initialized: no
+    constructor code): a constructed object, on bytes that held garbage, is already in its reset() state
+    (ControlStep's reset() resets its KalmanQ too)."""
+    import ctypes
+    size = getattr(fxlib, f"fxc_{kind}_size")()
+    fresh, reset = (ctypes.create_string_buffer(b"\xa5" * size, size) for _ in range(2))
+    init = getattr(fxlib, f"fxc_{kind}_init")
+    for buf in (fresh, reset):
+        init(buf, 1) if kind == "fuzzy" else init(buf)
+    getattr(fxlib, f"fxc_{kind}_reset")(reset)
+    assert fresh.raw == reset.raw
+
+
+def test_default_memberships_are_the_setters_conversion(fxlib):
+    """FuzzyQ's constant defaults (Table I memberships with zc = slope * centre, the paper's critic rates,
+    delta_max) are what the setters make of the same values."""
+    a, b = fixed_core.FixedFuzzy(lib=fxlib), fixed_core.FixedFuzzy(lib=fxlib)
+    b.set_membership(0, 35.0, 0.2, 0.05)
+    b.set_membership(1, 35.0, 0.35, 0.15)
+    b.set_critic(0.05, 0.01, 0.5)
+    b.set_delta_max(0.6)
+    assert a._buf.raw == b._buf.raw

@@ -23,13 +23,6 @@ uint16_t proto_crc16(const uint8_t* data, uint8_t len, uint16_t crc) {
     return crc;
 }
 
-ProtoReceiver::ProtoReceiver(ProtoHandler handler, void* ctx) : handler_(handler), ctx_(ctx) {
-    memset(&c_, 0, sizeof c_);
-    have_seq_ = false;
-    last_seq_ = 0;
-    restart();
-}
-
 void ProtoReceiver::set_handler(ProtoHandler handler, void* ctx) {
     handler_ = handler;
     ctx_ = ctx;

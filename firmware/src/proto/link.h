@@ -39,7 +39,10 @@ typedef void (*ProtoHandler)(const ProtoMsg* msg, void* ctx);
 
 class ProtoReceiver {
 public:
-    explicit ProtoReceiver(ProtoHandler handler = 0, void* ctx = 0);
+    // constexpr: a static receiver is constant-initialized (no constructor code)
+    constexpr explicit ProtoReceiver(ProtoHandler handler = 0, void* ctx = 0)
+        : handler_(handler), ctx_(ctx), buf_{}, len_(0), enc_len_(0), remaining_(0), code_(0), discard_(false),
+          have_seq_(false), last_seq_(0), c_{} {}
     void set_handler(ProtoHandler handler, void* ctx);
     // One byte off the wire. Calls the handler (at most once) when a valid frame ends with this byte.
     void feed(uint8_t byte);
@@ -71,7 +74,7 @@ uint8_t proto_encode_frame(uint8_t id, uint8_t seq, const void* msg, uint8_t* ou
 
 class ProtoSender {
 public:
-    ProtoSender() : seq_(0) {}
+    constexpr ProtoSender() : seq_(0) {}
     // As proto_encode_frame with this sender's next sequence number (advanced only on success).
     uint8_t encode(uint8_t id, const void* msg, uint8_t* out, uint8_t cap);
     uint8_t next_seq() const { return seq_; }
