@@ -14,11 +14,13 @@
 #ifdef __AVR__
 #include <avr/pgmspace.h>
 #define FX_PROGMEM PROGMEM
+#define FX_READ_U8(p) pgm_read_byte(p)
 #define FX_READ_U16(p) pgm_read_word(p)
 #define FX_READ_I32(p) ((int32_t)pgm_read_dword(p))
 #else
 #define FX_READ_I32(p) (*(p))
 #define FX_PROGMEM
+#define FX_READ_U8(p) (*(p))
 #define FX_READ_U16(p) (*(p))
 #endif
 

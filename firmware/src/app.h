@@ -27,7 +27,9 @@ extern Safety safety;    // arming and the fault latch
 bool adapting();
 uint8_t status_bits();   // PROTO_STATUS_* (TELEMETRY, HIL_ACTUATOR)
 
-void setup();
+// Out of line: inlined into main(), setup()'s locals (the EEPROM image check) stayed in main()'s frame
+// for good, under every handler's stack (main()'s frame was 208 B).
+__attribute__((noinline)) void setup();
 void loop();  // one pass: serial in, pending replies out, at most one control step
 }
 

@@ -65,6 +65,11 @@ void serial_begin(uint32_t baud);
 int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking
 void serial_write(const uint8_t* data, uint8_t n);  // blocks only while the TX ring is full (20 us per byte)
+// A frame written straight into the TX ring: n contiguous free bytes at its head (the ring restarts at
+// its start whenever it is empty), or 0 when it has no such run; fill them, then serial_commit(n) queues
+// them. No copy of the frame (link_tx encodes into it).
+uint8_t* serial_space(uint8_t n);
+void serial_commit(uint8_t n);
 uint16_t serial_rx_overflows();                 // bytes lost to a full RX ring (wraps)
 uint32_t millis_now();                          // ms since the first tick_init, in steps of the tick period
 }  // namespace hal

@@ -222,7 +222,7 @@ void motor_write(uint16_t duty, uint8_t dir) {
 // State s = A | B << 1 read from PD2/PD3. Counting up the channels go 00 -> A -> AB -> B -> 00 (A leads B),
 // i.e. s = 0 -> 1 -> 3 -> 2 -> 0. Index (old << 2) | new: +1 / -1 for a legal step, 0 for no change, and the
 // four double changes (0<->3, 1<->2) are impossible at one edge per interrupt: counted as errors.
-static const int8_t ENC_STEP[16] = {
+static const int8_t ENC_STEP[16] PROGMEM = {  // flash: 16 B of RAM (lpm: 1 cycle more per edge)
     0, +1, -1, 2,   // from 0: to 0, 1, 2, 3(error)
     -1, 0, 2, +1,   // from 1
     +1, 2, 0, -1,   // from 2
@@ -234,7 +234,7 @@ static volatile uint8_t enc_state;
 
 ISR(INT0_vect) {
     uint8_t s = (uint8_t)((PIN_ENC_PIN >> PIN_ENC_A_BIT) & 3);  // A = bit 0, B = bit 1 (PD2, PD3 adjacent)
-    int8_t d = ENC_STEP[(uint8_t)(enc_state << 2) | s];
+    int8_t d = (int8_t)pgm_read_byte(&ENC_STEP[(uint8_t)(enc_state << 2) | s]);
     enc_state = s;
     if (d == 2) enc_err++;
     else enc_count += d;
@@ -413,6 +413,24 @@ void serial_write(const uint8_t* data, uint8_t n) {
         }
     }
     UCSR0B |= _BV(UDRIE0);  // the data-register-empty interrupt sends what is queued
+}
+
+uint8_t* serial_space(uint8_t n) {
+    if (tx_head == tx_tail) {  // empty: both indices back to 0, together (the ISR compares them)
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+            if (tx_head == tx_tail) tx_head = tx_tail = 0;
+        }
+    }
+    uint8_t h = tx_head, t = tx_tail;
+    // the free run from the head: up to the tail (one slot kept empty), else up to the ring's end (one
+    // slot less when the tail is at 0)
+    uint8_t run = t > h ? (uint8_t)(t - h - 1) : (uint8_t)(TX_SIZE - h - (t == 0 ? 1 : 0));
+    return run >= n ? &tx_buf[h] : 0;
+}
+
+void serial_commit(uint8_t n) {
+    tx_head = (uint8_t)((tx_head + n) & (TX_SIZE - 1));
+    UCSR0B |= _BV(UDRIE0);
 }
 
 uint16_t serial_rx_overflows() { return rx_overflows; }

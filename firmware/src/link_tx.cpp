@@ -8,9 +8,14 @@ ProtoSender tx;
 uint8_t txbuf[PROTO_TX_MAX_ENCODED + 1];
 }
 
+// Encoded straight into the TX ring when it has the room in one run (nearly always: it restarts at 0
+// whenever empty), else into txbuf and copied (serial_write waits if the ring is full).
 void send(uint8_t id, const void* msg) {
-    uint8_t n = tx.encode(id, msg, txbuf, sizeof txbuf);
-    if (n) hal::serial_write(txbuf, n);
+    uint8_t* ring = hal::serial_space(sizeof txbuf);
+    uint8_t n = tx.encode(id, msg, ring ? ring : txbuf, sizeof txbuf);
+    if (!n) return;
+    if (ring) hal::serial_commit(n);
+    else hal::serial_write(txbuf, n);
 }
 
 void ack(const ProtoMsg* m) {

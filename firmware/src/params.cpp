@@ -36,22 +36,19 @@ bool Params::load_eeprom() {
         source = PROTO_PARAM_SOURCE_DEFAULTS_OLD_VERSION;
         return false;
     }
-    float img[PROTO_PARAM_COUNT];
+    // Read straight into the values (no image buffer on the stack: 4 B per parameter) and checked there;
+    // a refusal puts the defaults back.
     uint16_t crc;
-    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_VALUES, img, sizeof img);
+    hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_VALUES, v, sizeof v);
     hal::eeprom_read(PARAMS_EEPROM_ADDR + IMAGE_CRC, &crc, sizeof crc);
-    if (crc != image_crc(h, img)) {
+    bool good = crc == image_crc(h, v);
+    // A good CRC over a value the schema refuses (written by a buggy build) is corrupt too: all or nothing.
+    for (uint8_t i = 0; good && i < PROTO_PARAM_COUNT; i++) good = !proto_param_check(i, v[i], false);
+    if (!good) {
+        load_defaults();
         source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
         return false;
     }
-    // A good CRC over a value the schema refuses (written by a buggy build) is corrupt too: all or nothing.
-    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) {
-        if (proto_param_check(i, img[i], false)) {
-            source = PROTO_PARAM_SOURCE_DEFAULTS_CORRUPT;
-            return false;
-        }
-    }
-    for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = img[i];
     source = PROTO_PARAM_SOURCE_EEPROM;
     return true;
 }

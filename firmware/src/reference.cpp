@@ -30,14 +30,14 @@ __attribute__((noinline)) uint8_t field_error(float x, float lo, float hi) {
 // ones), about 1,000 cycles, on SINE ticks only. A table with linear interpolation (error 3e-4) was not
 // enough: the loop turns a 0.001 deg reference difference into a few duty counts against hil_sim's twin.
 int32_t sin_q28(uint32_t phase) {
-    static const int32_t C[6] = {-7, 740, -53261, 2236962, -44739243, 268435456};
+    static const int32_t C[6] FX_PROGMEM = {-7, 740, -53261, 2236962, -44739243, 268435456};  // flash: 24 B of RAM
     int32_t p = (int32_t)phase;                      // turns in Q32, [-1/2, 1/2)
     // beyond a quarter turn: sin(pi - x) = sin x (and sin(-pi - x) for p < 0; the same 32-bit difference)
     if (p > 0x40000000L || p < -0x40000000L) p = (int32_t)(0x80000000UL - (uint32_t)p);
     int32_t x = fx::mulq<32>(p, 1686629713L);        // x = p * 2 pi / 2^32 in Q28 = p * (pi/2 2^30) / 2^32
     int32_t x2 = fx::mulq<28>(x, x);
-    int32_t t = C[0];
-    for (uint8_t i = 1; i < 6; i++) t = C[i] + fx::mulq<28>(x2, t);
+    int32_t t = FX_READ_I32(&C[0]);
+    for (uint8_t i = 1; i < 6; i++) t = FX_READ_I32(&C[i]) + fx::mulq<28>(x2, t);
     return fx::mulq<28>(x, t);
 }
 }  // namespace

@@ -146,10 +146,10 @@ void set_address(uint8_t addr7) {
 // the bike's Y is the chip's Y, X, -Y, -X and its X the chip's X, -Y, -X, Y (90 deg: the chip's X on the
 // bike's Y).
 void set_mount(uint8_t quarter_turns, bool upside_down) {
-    static const uint8_t BIKE_Y[4] = {1, 0, 1 | NEG, 0 | NEG}, BIKE_X[4] = {0, 1 | NEG, 0 | NEG, 1};
+    static const uint8_t BIKE_Y[4] FX_PROGMEM = {1, 0, 1 | NEG, 0 | NEG}, BIKE_X[4] FX_PROGMEM = {0, 1 | NEG, 0 | NEG, 1};
     uint8_t t = quarter_turns & 3, flip = upside_down ? NEG : 0;
-    sel_ay = BIKE_Y[t];
-    sel_gx = BIKE_X[t];
+    sel_ay = FX_READ_U8(&BIKE_Y[t]);
+    sel_gx = FX_READ_U8(&BIKE_X[t]);
     if (sel_ay & 1) sel_ay ^= flip;   // the chip's Y (index 1) is negated when turned over, its X is not
     if (sel_gx & 1) sel_gx ^= flip;
     sel_az = sel_gz = 2 | flip;

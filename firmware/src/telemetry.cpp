@@ -15,13 +15,14 @@ bool tel_ready;
 uint16_t telem_phase;       // ticks since the last frame was due
 uint8_t load_max_half_pct;  // the longest whole tick since the last TELEMETRY, 0.5 % of the period
 
-// round((q << pre) * w / 2^31) saturated to int16: the scaled TELEMETRY fields from the core's fixed-point
-// values. pre (a saturating left shift) and w in [2^15, 2^16) bring each scale to w / 2^31. One 32x16
-// hardware product, no float (the float form, (float)q * k and lroundf, took about 1,300 cycles a field).
-int16_t scaled(int32_t q, uint16_t w, uint8_t pre = 0) {
+// round(q * w / 2^31) saturated to int16: the scaled TELEMETRY fields from the core's fixed-point values,
+// w in [2^15, 2^16) (a field whose scale needs more takes q << pre, fx::lshift_sat, at the call: a shift
+// by a constant, no shift loop here). One 32x16 hardware product, no float (the float form, (float)q * k
+// and lroundf, took about 1,300 cycles a field).
+int16_t scaled(int32_t q, uint16_t w) {
     uint32_t m = q < 0 ? (uint32_t)0 - (uint32_t)q : (uint32_t)q;
-    if (m > (0x7FFFFFFFUL >> pre)) return q < 0 ? (int16_t)-32768 : (int16_t)32767;  // far beyond the field
-    m = fx::umul32x16_hi(m << pre, w, 0);               // m w / 2^16: the core's 8-MUL product
+    if (m > 0x7FFFFFFFUL) return (int16_t)-32768;       // INT32_MIN (a saturated shift): far beyond the field
+    m = fx::umul32x16_hi(m, w, 0);                      // m w / 2^16: the core's 8-MUL product
     m = ((m + 0x4000UL) << 1) >> 16;                    // round(m / 2^15): a 1-bit shift and a word move
     if (q < 0) return m >= 32768UL ? (int16_t)-32768 : -(int16_t)m;
     return m >= 32767UL ? (int16_t)32767 : (int16_t)m;
@@ -46,11 +47,11 @@ void build() {
     t.gyro_rate_dps = scaled(ctl.kalman.rate, TEL_DEG_CENTI);
     // total bias: the start-up calibration (removed before the core) plus the Kalman's residual estimate
     int32_t bias = fx::add(ctl.kalman.bias, (int32_t)calibration::bias_x_lsb() * GYRO_LSB_TO_DEG_Q);
-    t.gyro_bias_dps = scaled(bias, TEL_DEG_MILLI, 3);
+    t.gyro_bias_dps = scaled(fx::lshift_sat(bias, 3), TEL_DEG_MILLI);
     t.delta_deg = scaled(ctl.delta, TEL_RAD_CENTIDEG);
     t.delta_ref_deg = scaled(ctl.delta_ref, TEL_RAD_CENTIDEG);
-    t.motor_cmd = scaled(ctl.out, TEL_E4, 13);
-    t.critic_r = scaled(ctl.fuzzy.r, TEL_E4, 1);
+    t.motor_cmd = scaled(fx::lshift_sat(ctl.out, 13), TEL_E4);
+    t.critic_r = scaled(fx::lshift_sat(ctl.fuzzy.r, 1), TEL_E4);
     t.loop_load_pct = load_max_half_pct;
     load_max_half_pct = 0;
     t.status = app::status_bits();
