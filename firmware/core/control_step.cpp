@@ -25,22 +25,16 @@ int8_t ControlStep::set_decimation(uint8_t n) {
     return FX_OK;
 }
 
-static bool finite_in(double v, double lo, double hi, int8_t* err) {
-    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
-    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
-    return true;
-}
-
 int8_t ControlStep::set_phi_ref(double v) {
     int8_t err = FX_OK;
-    if (!finite_in(v, -1.5, 1.5, &err)) return err;
+    if (!fx::finite_in(v, -1.5, 1.5, &err)) return err;
     fx::from_real(v, FXQ_RAD, &phi_ref);
     return FX_OK;
 }
 
 int8_t ControlStep::set_gyro_scale(double lsb_per_dps) {
     int8_t err = FX_OK;
-    if (!finite_in(lsb_per_dps, 1.0, 1000.0, &err)) return err;  // 1 LSB/(deg/s) or finer
+    if (!fx::finite_in(lsb_per_dps, 1.0, 1000.0, &err)) return err;  // 1 LSB/(deg/s) or finer
     fx::from_real(1.0 / lsb_per_dps, FXQ_DEG + 8, &gyro_k);
     return FX_OK;
 }
@@ -48,7 +42,7 @@ int8_t ControlStep::set_gyro_scale(double lsb_per_dps) {
 int8_t ControlStep::set_counts_per_rev(double counts) {
     int8_t err = FX_OK;
     // 2 pi / counts in Q36 fits int32 from 202 counts (2 pi 2^5 = 201.06); fewer would saturate the scale
-    if (!finite_in(counts, 202.0, 1e6, &err)) return err;
+    if (!fx::finite_in(counts, 202.0, 1e6, &err)) return err;
     fx::from_real(6.283185307179586 / counts, FXQ_RAD + 8, &enc_k);
     return FX_OK;
 }

@@ -103,6 +103,12 @@ int32_t mul(int32_t a, int32_t b, uint8_t shift) {
 #endif
 }
 
+bool finite_in(double v, double lo, double hi, int8_t* err) {
+    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
+    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
+    return true;
+}
+
 bool from_real(double v, uint8_t q, int32_t* out) {
     if (!(v == v) || v > 1e30 || v < -1e30) return false;  // NaN or infinite
     double s = ldexp(v, q);

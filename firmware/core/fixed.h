@@ -555,6 +555,10 @@ static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
 // saturate. Returns false for a non-finite value.
 bool from_real(double v, uint8_t q, int32_t* out);
 
+// The setters' argument check: false and *err = FX_ERR_NONFINITE for NaN or beyond +-1e30, FX_ERR_RANGE
+// outside [lo, hi]. One copy (it was a static copy in three files: 214 B each on the AVR).
+bool finite_in(double v, double lo, double hi, int8_t* err);
+
 // sigmoid(z) and exp(-t^2/2) for Q16.16 arguments; Q16 results (1.0 saturates to 65535).
 uint16_t sigmoid(int32_t z);
 uint16_t gauss(int32_t t);

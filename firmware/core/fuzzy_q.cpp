@@ -14,19 +14,13 @@ void FuzzyQ::reset() {
     adapt_on = false;
 }
 
-static bool finite_in(double v, double lo, double hi, int8_t* err) {
-    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
-    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
-    return true;
-}
-
 int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double sigma) {
     int8_t err = FX_OK;
     if (input > FX_INPUT_DE) return FX_ERR_INDEX;
     // slope*(x-c) and x/sigma must reach the tables' ends (|z| = 16, t = 8) well inside Q16.16
     // the lower bounds as float32, as parameters arrive (float32(1e-4) is below the double 1e-4)
-    if (!finite_in(slope, 0.5, 1000.0, &err) || !finite_in(centre, (double)1e-4f, 4.0, &err) ||
-        !finite_in(sigma, 1e-3, 4.0, &err))
+    if (!fx::finite_in(slope, 0.5, 1000.0, &err) || !fx::finite_in(centre, (double)1e-4f, 4.0, &err) ||
+        !fx::finite_in(sigma, 1e-3, 4.0, &err))
         return err;
     MembershipQ m;
     fx::from_real(slope, FXQ_MF, &m.slope);
@@ -39,8 +33,8 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
 
 int8_t FuzzyQ::set_critic(double nk1, double nk2, double neta) {
     int8_t err = FX_OK;
-    if (!finite_in(nk1, 0.0, 100.0, &err) || !finite_in(nk2, 0.0, 100.0, &err) ||
-        !finite_in(neta, 0.0, 100.0, &err))
+    if (!fx::finite_in(nk1, 0.0, 100.0, &err) || !fx::finite_in(nk2, 0.0, 100.0, &err) ||
+        !fx::finite_in(neta, 0.0, 100.0, &err))
         return err;
     fx::from_real(nk1, FXQ_K, &k1);
     fx::from_real(nk2, FXQ_K, &k2);
@@ -50,7 +44,7 @@ int8_t FuzzyQ::set_critic(double nk1, double nk2, double neta) {
 
 int8_t FuzzyQ::set_delta_max(double v) {
     int8_t err = FX_OK;
-    if (!finite_in(v, 1e-6, 4.0, &err)) return err;
+    if (!fx::finite_in(v, 1e-6, 4.0, &err)) return err;
     if (v <= 0.0) return FX_ERR_RANGE;
     fx::from_real(v, FXQ_RAD, &delta_max);
     return FX_OK;
@@ -58,7 +52,7 @@ int8_t FuzzyQ::set_delta_max(double v) {
 
 int8_t FuzzyQ::set_a_max(double v) {
     int8_t err = FX_OK;
-    if (!finite_in(v, 0.0, 500.0, &err)) return err;
+    if (!fx::finite_in(v, 0.0, 500.0, &err)) return err;
     fx::from_real(v, FXQ_A, &a_max);
     // the critic update skips zero-weight rules, so the limit is applied to the whole table here
     if (a_max)
@@ -70,7 +64,7 @@ int8_t FuzzyQ::set_a_max(double v) {
 int8_t FuzzyQ::set_consequent(uint8_t j, uint8_t m, double v) {
     int8_t err = FX_OK;
     if (j > 8 || m > 2) return FX_ERR_INDEX;
-    if (!finite_in(v, -500.0, 500.0, &err)) return err;
+    if (!fx::finite_in(v, -500.0, 500.0, &err)) return err;
     fx::from_real(v, FXQ_A, &a_init[j][m]);
     a[j][m] = a_init[j][m];
     return FX_OK;

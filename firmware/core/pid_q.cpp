@@ -2,16 +2,10 @@
 
 #include <stddef.h>
 
-static bool finite_in(double v, double lo, double hi, int8_t* err) {
-    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
-    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
-    return true;
-}
-
 int8_t PidQ::set_gains(double p, double i, double d) {
     int8_t err = FX_OK;
-    if (!finite_in(p, 0.0, 2000.0, &err) || !finite_in(i, 0.0, 2000.0, &err) ||
-        !finite_in(d, 0.0, 2000.0, &err))
+    if (!fx::finite_in(p, 0.0, 2000.0, &err) || !fx::finite_in(i, 0.0, 2000.0, &err) ||
+        !fx::finite_in(d, 0.0, 2000.0, &err))
         return err;
     fx::from_real(p, FXQ_G, &kp);
     fx::from_real(i, FXQ_G, &ki);
@@ -22,7 +16,7 @@ int8_t PidQ::set_gains(double p, double i, double d) {
 
 int8_t PidQ::set_limits(double lo, double hi) {
     int8_t err = FX_OK;
-    if (!finite_in(lo, -30000.0, 30000.0, &err) || !finite_in(hi, -30000.0, 30000.0, &err)) return err;
+    if (!fx::finite_in(lo, -30000.0, 30000.0, &err) || !fx::finite_in(hi, -30000.0, 30000.0, &err)) return err;
     if (!(lo < hi)) return FX_ERR_RANGE;
     fx::from_real(lo, FXQ_OUT, &out_min);
     fx::from_real(hi, FXQ_OUT, &out_max);
