@@ -40,13 +40,17 @@ def edge_values(p):
 
 def expected(p, v):
     bad = p.problem(v)
+    if bad is None and p.name == "telemetry_divider" and v >= 1 and \
+            SCHEMA.param("loop_rate_hz").default / v > SCHEMA.max_telemetry_hz:
+        return "OUT_OF_RANGE"   # the firmware's own limit (PARAM_SET's last check) at the default loop rate
     return "PARAM_VALUE" if bad is None else bad[0]
 
 
 @pytest.fixture(scope="module")
 def bike(tmp_path_factory):
     fw = build_firmware("uno", tmp_path_factory.mktemp("fw_limits"))
-    with Bike(fw.elf) as b:
+    # at the firmware's own defaults throughout (every accepted value is followed by the default again)
+    with Bike(fw.elf, loop_rate_hz=None) as b:
         b.boot()
         yield b
 

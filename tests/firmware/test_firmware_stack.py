@@ -28,4 +28,6 @@ def test_every_phase_is_measured(tour):
     phases = {label for label, _, _ in tour["log"]}
     assert {"uno, blank EEPROM", "uno, refused EEPROM value", "uno, other schema's EEPROM", "uno_hil"} <= phases
     for _, _, s in tour["log"]:
-        assert s["used"] >= 250 and s["bound_used"] >= s["used"]   # boot alone reaches 282 B on uno
+        # a real measurement: boot alone reaches about 200 B (282 B before setup() went out of line and the
+        # EEPROM image stopped being copied through a stack buffer)
+        assert s["used"] >= 150 and s["bound_used"] >= s["used"]
