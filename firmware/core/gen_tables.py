@@ -13,12 +13,15 @@ import os
 HERE = os.path.dirname(os.path.abspath(__file__))
 ONE_Q16 = 65536
 
-# sigmoid(z), z in [0, 16], step 1/32 (513 entries before the trim below); z >= 16 reads as the last entry.
-SIG_SHIFT = 11          # z is Q16.16: index = z >> 11 (step 2^-5), fraction = low 11 bits
-SIG_N = 513
-# exp(-t^2/2), t in [0, 8], step 1/64 (513 entries before the trim below); t >= 8 reads 0.
-GAU_SHIFT = 10
-GAU_N = 513
+# sigmoid(z), z in [0, 16], step 1/16 (257 entries before the trim below); z >= 16 reads as the last entry.
+# (Step 1/32 until fw/m4: twice the flash for a quarter of the interpolation error, 2.4e-5; the bound tests
+# of the fuzzy controller hold with either.)
+SIG_SHIFT = 12          # z is Q16.16: index = z >> 12 (step 2^-4), fraction = low 12 bits
+SIG_N = 257
+# exp(-t^2/2), t in [0, 8], step 1/32 (257 entries before the trim below); t >= 8 reads 0. (Step 1/64
+# until fw/m4: error 4.5e-5.)
+GAU_SHIFT = 11
+GAU_N = 257
 # atan(z), z in [0, 1], step 1/256 (257 entries), value in units of 45 deg, Q16 (1.0 saturates to
 # 65535): times 2880 = 45 * 2^22 / 2^16 it is degrees in FXQ_DEG with one 16x16 product.
 ATAN_SHIFT = 8          # z is Q16: index = z >> 8, fraction = low 8 bits
@@ -47,9 +50,9 @@ def trimmed(tab):
     return tab[:k + 1]
 
 
-SIG_FULL = [q16(sig(i / 32.0)) for i in range(SIG_N)]
-GAU_FULL = [q16(gau(i / 64.0)) for i in range(GAU_N)]
-# sigmoid saturates at 65535 from z = 10.69, the Gaussian is 0 from t = 4.86: 742 B of flash not stored
+SIG_FULL = [q16(sig(i / 16.0)) for i in range(SIG_N)]
+GAU_FULL = [q16(gau(i / 32.0)) for i in range(GAU_N)]
+# sigmoid saturates at 65535 from z = 10.69, the Gaussian is 0 from t = 4.86: their tails not stored
 SIG, GAU = trimmed(SIG_FULL), trimmed(GAU_FULL)
 ATAN = [q16(math.atan(i / 256.0) * 4.0 / math.pi) for i in range(ATAN_N)]
 
@@ -106,15 +109,15 @@ def main():
 #include <stdint.h>
 #include "fixed.h"
 
-// sigmoid(z) = 1/(1+exp(-z)) for z = i/32, i = 0..{len(SIG) - 1}; values Q16 (1.0 saturates to 65535). The
-// entries from z = {(len(SIG) - 1) / 32.0:g} to 16 would all be 65535: not stored, the lookup's clamp reads it there.
+// sigmoid(z) = 1/(1+exp(-z)) for z = i/16, i = 0..{len(SIG) - 1}; values Q16 (1.0 saturates to 65535). The
+// entries from z = {(len(SIG) - 1) / 16.0:g} to 16 would all be 65535: not stored, the lookup's clamp reads it there.
 // Worst error of the linearly interpolated lookup over z in [0, 16] (and the clamp beyond): {ERR_SIG:.3e}
 #define FX_SIG_N {len(SIG)}
 #define FX_SIG_SHIFT {SIG_SHIFT}
 #define FX_SIG_MAX_ERR {ERR_SIG:.3e}
 extern const uint16_t fx_sig_table[FX_SIG_N] FX_PROGMEM;
 
-// exp(-t^2/2) for t = i/64, i = 0..{len(GAU) - 1}; values Q16; t >= {(len(GAU) - 1) / 64.0:g} gives 0 (the entries
+// exp(-t^2/2) for t = i/32, i = 0..{len(GAU) - 1}; values Q16; t >= {(len(GAU) - 1) / 32.0:g} gives 0 (the entries
 // from there to t = 8 would all be 0: not stored).
 // Worst error of the linearly interpolated lookup over t >= 0: {ERR_GAU:.3e}
 #define FX_GAU_N {len(GAU)}

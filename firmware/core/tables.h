@@ -4,20 +4,20 @@
 #include <stdint.h>
 #include "fixed.h"
 
-// sigmoid(z) = 1/(1+exp(-z)) for z = i/32, i = 0..342; values Q16 (1.0 saturates to 65535). The
+// sigmoid(z) = 1/(1+exp(-z)) for z = i/16, i = 0..171; values Q16 (1.0 saturates to 65535). The
 // entries from z = 10.6875 to 16 would all be 65535: not stored, the lookup's clamp reads it there.
-// Worst error of the linearly interpolated lookup over z in [0, 16] (and the clamp beyond): 2.358e-05
-#define FX_SIG_N 343
-#define FX_SIG_SHIFT 11
-#define FX_SIG_MAX_ERR 2.358e-05
+// Worst error of the linearly interpolated lookup over z in [0, 16] (and the clamp beyond): 5.789e-05
+#define FX_SIG_N 172
+#define FX_SIG_SHIFT 12
+#define FX_SIG_MAX_ERR 5.789e-05
 extern const uint16_t fx_sig_table[FX_SIG_N] FX_PROGMEM;
 
-// exp(-t^2/2) for t = i/64, i = 0..311; values Q16; t >= 4.85938 gives 0 (the entries
+// exp(-t^2/2) for t = i/32, i = 0..156; values Q16; t >= 4.875 gives 0 (the entries
 // from there to t = 8 would all be 0: not stored).
-// Worst error of the linearly interpolated lookup over t >= 0: 4.506e-05
-#define FX_GAU_N 312
-#define FX_GAU_SHIFT 10
-#define FX_GAU_MAX_ERR 4.506e-05
+// Worst error of the linearly interpolated lookup over t >= 0: 1.371e-04
+#define FX_GAU_N 157
+#define FX_GAU_SHIFT 11
+#define FX_GAU_MAX_ERR 1.371e-04
 extern const uint16_t fx_gau_table[FX_GAU_N] FX_PROGMEM;
 
 // atan(z) in units of 45 deg for z = i/256, i = 0..256; values Q16 (1.0 saturates to 65535).

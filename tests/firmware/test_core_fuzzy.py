@@ -22,8 +22,8 @@ def test_default_consequents_match_reference(fxlib):
 def test_membership_tables_within_stated_error(fxlib, z):
     s = fxlib.fxc_sigmoid(int(round(z * 65536))) / 65536.0
     g = fxlib.fxc_gauss(int(round(z * 65536))) / 65536.0
-    assert abs(s - 1 / (1 + math.exp(-z))) < 2.4e-5 + 1e-5   # FX_SIG_MAX_ERR + argument rounding
-    assert abs(g - math.exp(-z * z / 2)) < 4.6e-5 + 1e-5     # FX_GAU_MAX_ERR
+    assert abs(s - 1 / (1 + math.exp(-z))) < 5.8e-5 + 1e-5   # FX_SIG_MAX_ERR + argument rounding
+    assert abs(g - math.exp(-z * z / 2)) < 1.38e-4 + 1e-5    # FX_GAU_MAX_ERR
 
 
 def _run(critic, phis, fxlib, **kw):
