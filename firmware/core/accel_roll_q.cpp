@@ -2,6 +2,7 @@
 
 namespace {
 const double DEG_PER_G = 0.017453292519943295 / 9.80665;   // (pi/180) / g: see accel_roll.py G_MPS2
+const int32_t DEG_PER_G_Q40 = 1956845413L;                   // round(DEG_PER_G 2^40): the AVR's form
 const int16_t SEC_LIMIT_Q14 = 13107;  // 0.8 * 2^14 = 13107.2: SEC_PHI_LIMIT_RAD (round(0.8 * 2^28) / 2^14 rounds to it)
 }  // namespace
 
@@ -12,22 +13,23 @@ void AccelRollQ::reset() {
 
 // One setter body for both gains (flash is tight): range check written out (NaN fails every comparison),
 // then gain = scale * v in Q`q`. A rejected value is not stored.
-static int8_t set_gain(double v, double max, double scale, uint8_t q, int32_t* out) {
-    if (!(v >= 0.0 && v <= max)) return (v == v) ? FX_ERR_RANGE : FX_ERR_NONFINITE;
-    fx::from_real(v * scale, q, out);
+static int8_t set_gain(double v, double max, bool negative, uint8_t q, int32_t* out) {
+    if (fx::real_is_nan(v)) return FX_ERR_NONFINITE;
+    if (!(fx::real_le(0.0, v) && fx::real_le(v, max))) return FX_ERR_RANGE;
+    fx::real_scaled(v, negative ? -DEG_PER_G : DEG_PER_G, negative ? -DEG_PER_G_Q40 : DEG_PER_G_Q40, 40, q, out);
     return FX_OK;
 }
 
 __attribute__((noinline)) void AccelRollQ::update_compensating() { compensating = (k_yaw | k_h) != 0; }
 
 int8_t AccelRollQ::set_speed(double v) {
-    int8_t err = set_gain(v, 20.0, -DEG_PER_G, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
+    int8_t err = set_gain(v, 20.0, true, 34, &k_yaw);  // negative: psi' = -gz sec(phi)
     update_compensating();
     return err;
 }
 
 int8_t AccelRollQ::set_imu_height(double h) {
-    int8_t err = set_gain(h, 2.0, DEG_PER_G, 38, &k_h);
+    int8_t err = set_gain(h, 2.0, false, 38, &k_h);
     update_compensating();
     if (!err && dt_us_cached) set_dt(dt_us_cached);  // k_h / dt follows k_h (0: no dt cached yet)
     return err;

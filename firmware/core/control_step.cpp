@@ -35,7 +35,7 @@ int8_t ControlStep::set_phi_ref(double v) {
 int8_t ControlStep::set_gyro_scale(double lsb_per_dps) {
     int8_t err = FX_OK;
     if (!fx::finite_in(lsb_per_dps, 1.0, 1000.0, &err)) return err;  // 1 LSB/(deg/s) or finer
-    fx::from_real(1.0 / lsb_per_dps, FXQ_DEG + 8, &gyro_k);
+    fx::real_recip(lsb_per_dps, 1.0, 1UL << 22, 22, FXQ_DEG + 8, &gyro_k);
     return FX_OK;
 }
 
@@ -43,7 +43,7 @@ int8_t ControlStep::set_counts_per_rev(double counts) {
     int8_t err = FX_OK;
     // 2 pi / counts in Q36 fits int32 from 202 counts (2 pi 2^5 = 201.06); fewer would saturate the scale
     if (!fx::finite_in(counts, 202.0, 1e6, &err)) return err;
-    fx::from_real(6.283185307179586 / counts, FXQ_RAD + 8, &enc_k);
+    fx::real_recip(counts, 6.283185307179586, 843314857UL, 27, FXQ_RAD + 8, &enc_k);  // 2 pi: round(2 pi 2^27)
     return FX_OK;
 }
 

@@ -2,6 +2,7 @@
 #include "tables.h"
 
 #include <math.h>
+#include <string.h>
 
 namespace fx {
 
@@ -103,6 +104,117 @@ int32_t mul(int32_t a, int32_t b, uint8_t shift) {
 #endif
 }
 
+// ---- float32 in integers
+// float32(1e30) is above 1e30: a float32 beyond +-1e30 is one at or beyond its order
+static const int32_t F32_ORDER_1E30 = 0x7149F2CAL;
+
+int32_t f32_order(float v) {
+    uint32_t u;
+    memcpy(&u, &v, 4);
+    int32_t mag = (int32_t)(u & 0x7FFFFFFFUL);
+    return (u >> 31) ? -mag : mag;
+}
+
+bool f32_is_nan(float v) {
+    uint32_t u;
+    memcpy(&u, &v, 4);
+    return (u & 0x7FFFFFFFUL) > 0x7F800000UL;
+}
+
+bool f32_mul(float v, int32_t k, int16_t s, int32_t* out) {
+    uint32_t u;
+    memcpy(&u, &v, 4);
+    uint8_t be = (uint8_t)(u >> 23 & 0xFF);
+    if (be == 0xFF) return false;
+    // v = m 2^(be - 150) (a subnormal, below 2^-126, as 0), so v k / 2^s = m k / 2^(s + 150 - be): mul's
+    // exact 55-bit product and rounding; a shift below 1 moves into k first (saturated beyond 2^31)
+    int32_t m = be ? (int32_t)((u & 0x7FFFFFUL) | 0x800000UL) : 0;
+    if (u >> 31) m = -m;
+    int16_t shift = (int16_t)(s + 150 - be);
+    if (shift > 62 || m == 0 || k == 0) {            // (|m k| < 2^55: below half an LSB)
+        *out = 0;
+        return true;
+    }
+    while (shift < 1) {                              // doubled into k, else into m, else beyond 2^31
+        if (k < 0x40000000L && k > -0x40000000L) k *= 2;
+        else if (m < 0x40000000L && m > -0x40000000L) m *= 2;
+        else { *out = (m < 0) != (k < 0) ? INT32_MIN : INT32_MAX; return true; }
+        shift++;
+    }
+    *out = mul(m, k, (uint8_t)shift);
+    return true;
+}
+
+int32_t f32_int(float v) {
+    int32_t r = 0;
+    f32_mul(v, 1, 0, &r);
+    return r;
+}
+
+bool f32_to_q(float v, uint8_t q, int32_t* out) {
+    int32_t o = f32_order(v);
+    if (o >= F32_ORDER_1E30 || o <= -F32_ORDER_1E30) return false;  // NaN, the infinities and |v| > 1e30
+    return f32_mul(v, 1, -(int16_t)q, out);
+}
+
+// round(n 2^frac / m) for 0 < n < 2^30, 0 < m < 2^30, saturated to INT32_MAX: udiv_frac wants n < m <
+// 2^31 and frac <= 31: m doubled (frac up) until above n; n doubled (frac down) while frac > 31, until it
+// is not below m (then the quotient is at least 2^31)
+static int32_t frac_div(uint32_t n, uint32_t m, int16_t frac) {
+    while (n >= m) { m <<= 1; frac++; }              // m <= 2 n < 2^31
+    while (frac > 31 && n < m) { n <<= 1; frac--; }
+    return frac > 31 || n >= m ? INT32_MAX : frac < 0 ? 0 : udiv_frac(n, m, (uint8_t)frac);  // rounds half up
+}
+
+bool f32_recip_q(float v, uint32_t n, uint8_t nq, uint8_t q, int32_t* out) {
+    uint32_t u;
+    memcpy(&u, &v, 4);
+    uint8_t be = (uint8_t)(u >> 23 & 0xFF);
+    if ((u >> 31) || be == 0 || be == 0xFF || n == 0 || n >= 0x40000000UL) return false;
+    // n / 2^nq / (m 2^(be - 150)) 2^q = n 2^(q - nq + 150 - be) / m
+    *out = frac_div(n, (u & 0x7FFFFFUL) | 0x800000UL, (int16_t)(q - nq + 150 - be));
+    return true;
+}
+
+uint32_t f32_per(float v, uint8_t q, uint16_t den) {
+    uint32_t u;
+    memcpy(&u, &v, 4);
+    uint8_t be = (uint8_t)(u >> 23 & 0xFF);
+    if ((u >> 31) || be == 0 || be == 0xFF || den == 0) return 0;
+    return (uint32_t)frac_div((u & 0x7FFFFFUL) | 0x800000UL, den, (int16_t)(q + be - 150));  // m 2^(q + e) / den
+}
+
+float q_to_f32(int32_t a, uint8_t q) {
+    uint32_t u = 0;
+    if (a != 0) {
+        uint32_t m = a < 0 ? (uint32_t)0 - (uint32_t)a : (uint32_t)a;
+        uint8_t be = (uint8_t)(150 - q);             // a 2^-q = m 2^(be - 150)
+        uint8_t sticky = 0, round = 0;
+        while (m >= (1UL << 24)) {                   // to 24 bits: round to nearest even, as (float)a
+            sticky |= round;
+            round = (uint8_t)(m & 1);
+            m >>= 1;
+            be++;
+        }
+        if (round && (sticky || (m & 1)) && ++m == (1UL << 24)) { m >>= 1; be++; }
+        while (!(m & 0x800000UL)) { m <<= 1; be--; }
+        u = ((uint32_t)be << 23) | (m & 0x7FFFFFUL) | (a < 0 ? 0x80000000UL : 0);
+    }
+    float f;
+    memcpy(&f, &u, 4);
+    return f;
+}
+
+#ifdef __AVR__
+bool finite_in(double v, double lo, double hi, int8_t* err) {
+    int32_t o = f32_order((float)v);   // NaN and the infinities order beyond 1e30's
+    if (o >= F32_ORDER_1E30 || o <= -F32_ORDER_1E30) { *err = FX_ERR_NONFINITE; return false; }
+    if (o < f32_order((float)lo) || o > f32_order((float)hi)) { *err = FX_ERR_RANGE; return false; }
+    return true;
+}
+
+bool from_real(double v, uint8_t q, int32_t* out) { return f32_to_q((float)v, q, out); }
+#else
 bool finite_in(double v, double lo, double hi, int8_t* err) {
     if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
     if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
@@ -117,6 +229,7 @@ bool from_real(double v, uint8_t q, int32_t* out) {
     else *out = (int32_t)floor(s + 0.5);
     return true;
 }
+#endif
 
 uint16_t sigmoid(int32_t z) {
     if (z >= 0) return lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, z);

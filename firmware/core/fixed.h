@@ -556,8 +556,58 @@ static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
 bool from_real(double v, uint8_t q, int32_t* out);
 
 // The setters' argument check: false and *err = FX_ERR_NONFINITE for NaN or beyond +-1e30, FX_ERR_RANGE
-// outside [lo, hi]. One copy (it was a static copy in three files: 214 B each on the AVR).
+// outside [lo, hi].
 bool finite_in(double v, double lo, double hi, int8_t* err);
+
+// ---- float32 in integers. The parameters travel, are stored and reach the setters as float32 (the AVR's
+// double); on the AVR every conversion and comparison of them is integer arithmetic on the float32's
+// bits, exact (round half up of the true value, as the host's double arithmetic rounds these values), so
+// the firmware links no soft-float library (about 1.3 KB of flash). The host's setters keep their
+// doubles (the double reference's arguments are not float32); the firmware's own conversions
+// (settings, reference, telemetry's consequents) use these on every target.
+int32_t f32_order(float v);              // monotonic in v for every non-NaN value, +0 and -0 equal
+static FX_INLINE bool f32_lt(float a, float b) { return f32_order(a) < f32_order(b); }  // a < b, no NaN
+static FX_INLINE bool f32_le(float a, float b) { return f32_order(a) <= f32_order(b); }
+bool f32_is_nan(float v);
+// round(v k / 2^s) (ties toward +infinity), saturated to int32; false (nothing stored) for NaN and the
+// infinities. A float32 is an exact 24-bit integer times a power of two: this is mul()'s product.
+bool f32_mul(float v, int32_t k, int16_t s, int32_t* out);
+// round(v 2^q), false for NaN, the infinities and |v| > 1e30: from_real's contract, exactly
+bool f32_to_q(float v, uint8_t q, int32_t* out);
+// round(n / 2^nq / v 2^q) for v > 0 (false otherwise), 0 < n < 2^30: a constant over a parameter
+// (1 / sigma, 2 pi / counts), saturated to INT32_MAX
+bool f32_recip_q(float v, uint32_t n, uint8_t nq, uint8_t q, int32_t* out);
+// round(v 2^q / den) for v >= 0 (0 for a negative or non-finite v), saturated to INT32_MAX (TRACK's
+// phase step per tick)
+uint32_t f32_per(float v, uint8_t q, uint16_t den);
+float q_to_f32(int32_t a, uint8_t q);    // (float)a 2^-q: rounded to nearest even, as the conversion
+int32_t f32_int(float v);                // an integral float32's value (an integer parameter), saturated
+
+// A setter's double argument against a constant (lo, hi: double literals): the double comparison on the
+// host, float32 order on the AVR (where both are float32): no soft-float call.
+// And a setter's product or quotient with a constant: scale (num) as a double on the host, k (n) its
+// value in Q kq (nq) on the AVR (the pair checked against each other by tests/firmware/test_core_f32.py).
+#ifdef __AVR__
+static FX_INLINE bool real_lt(double a, double b) { return f32_lt((float)a, (float)b); }
+static FX_INLINE bool real_le(double a, double b) { return f32_le((float)a, (float)b); }
+static FX_INLINE bool real_is_nan(double v) { return f32_is_nan((float)v); }
+static FX_INLINE bool real_scaled(double v, double, int32_t k, uint8_t kq, uint8_t q, int32_t* out) {
+    return f32_mul((float)v, k, (int16_t)(kq - q), out);  // round(v * scale * 2^q)
+}
+static FX_INLINE bool real_recip(double v, double, uint32_t n, uint8_t nq, uint8_t q, int32_t* out) {
+    return f32_recip_q((float)v, n, nq, q, out);   // round(num / v * 2^q), v > 0
+}
+#else
+static FX_INLINE bool real_lt(double a, double b) { return a < b; }
+static FX_INLINE bool real_le(double a, double b) { return a <= b; }
+static FX_INLINE bool real_is_nan(double v) { return !(v == v); }
+static FX_INLINE bool real_scaled(double v, double scale, int32_t, uint8_t, uint8_t q, int32_t* out) {
+    return from_real(v * scale, q, out);
+}
+static FX_INLINE bool real_recip(double v, double num, uint32_t, uint8_t, uint8_t q, int32_t* out) {
+    return from_real(num / v, q, out);
+}
+#endif
 
 // sigmoid(z) and exp(-t^2/2) for Q16.16 arguments; Q16 results (1.0 saturates to 65535).
 uint16_t sigmoid(int32_t z);

@@ -25,7 +25,7 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
     MembershipQ m;
     fx::from_real(slope, FXQ_MF, &m.slope);
     fx::from_real(centre, FXQ_RAD, &m.centre);
-    fx::from_real(1.0 / sigma, FXQ_MF, &m.inv_sigma);
+    fx::real_recip(sigma, 1.0, 1UL << 22, 22, FXQ_MF, &m.inv_sigma);
     m.zc = fx::mul(m.slope, m.centre, FXQ_MF + FXQ_RAD - FXQ_Z);
     mf[input] = m;
     return FX_OK;
@@ -45,7 +45,7 @@ int8_t FuzzyQ::set_critic(double nk1, double nk2, double neta) {
 int8_t FuzzyQ::set_delta_max(double v) {
     int8_t err = FX_OK;
     if (!fx::finite_in(v, 1e-6, 4.0, &err)) return err;
-    if (v <= 0.0) return FX_ERR_RANGE;
+    if (fx::real_le(v, 0.0)) return FX_ERR_RANGE;
     fx::from_real(v, FXQ_RAD, &delta_max);
     return FX_OK;
 }

@@ -29,7 +29,9 @@ int8_t KalmanQ::set_params(double qa, double qb, double rm) {
     // (0, 1]: the covariance stays inside Q30's +-2 for loop periods up to 65 ms; a zero
     // variance would make S = P00 + r vanish
     // rm from 1e-6 as float32 (the schema's minimum as the firmware stores it; S stays well above 0)
-    if (!(qa > 0.0 && qa <= 1.0 && qb > 0.0 && qb <= 1.0 && rm >= (double)1e-6f && rm <= 1.0)) return FX_ERR_RANGE;
+    if (!(fx::real_lt(0.0, qa) && fx::real_le(qa, 1.0) && fx::real_lt(0.0, qb) && fx::real_le(qb, 1.0) &&
+          fx::real_le((double)1e-6f, rm) && fx::real_le(rm, 1.0)))
+        return FX_ERR_RANGE;
     q_angle = a; q_bias = b; r = c;
     // the per-dt constants follow the parameters (q_bias*dt): recomputed now for a prepared loop period,
     // so that its first update stays cheap (the firmware sets the parameters after the loop rate)

@@ -17,7 +17,7 @@ int8_t PidQ::set_gains(double p, double i, double d) {
 int8_t PidQ::set_limits(double lo, double hi) {
     int8_t err = FX_OK;
     if (!fx::finite_in(lo, -30000.0, 30000.0, &err) || !fx::finite_in(hi, -30000.0, 30000.0, &err)) return err;
-    if (!(lo < hi)) return FX_ERR_RANGE;
+    if (!fx::real_lt(lo, hi)) return FX_ERR_RANGE;
     fx::from_real(lo, FXQ_OUT, &out_min);
     fx::from_real(hi, FXQ_OUT, &out_max);
     integral = fx::clamp(integral, out_min, out_max);

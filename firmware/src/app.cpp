@@ -79,6 +79,7 @@ void loop() {
     tick::check_hil_timeout();
 #else
     tick::run_bike();
+    sensor::probe();
 #endif
 }
 

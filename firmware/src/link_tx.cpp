@@ -55,7 +55,7 @@ void consequents(uint8_t group) {
     c.group = group;
     for (uint8_t k = 0; k < 9; k++) {
         uint8_t j = (uint8_t)(3 * group + k / 3);
-        c.a[k] = (float)app::ctl.fuzzy.a[j][k % 3] * (1.0f / 4194304.0f);  // FXQ_A = 22
+        c.a[k] = fx::q_to_f32(app::ctl.fuzzy.a[j][k % 3], FXQ_A);  // (float)a / 2^22, in integers
     }
     send(PROTO_ID_CONSEQUENTS, &c);
 }

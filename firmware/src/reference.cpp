@@ -21,7 +21,7 @@ struct Reference {
 // NOT_FINITE for NaN and the infinities, BAD_ARGUMENT for the rest.
 __attribute__((noinline)) uint8_t field_error(float x, float lo, float hi) {
     if (!proto_finite(x)) return PROTO_ERROR_NOT_FINITE;
-    return x >= lo && x <= hi ? 0 : PROTO_ERROR_BAD_ARGUMENT;
+    return fx::f32_le(lo, x) && fx::f32_le(x, hi) ? 0 : PROTO_ERROR_BAD_ARGUMENT;  // (float32 order: fixed.h)
 }
 
 // sin(2 pi phase / 2^32) in Q28 (FXQ_RAD's format), within 3e-7: the phase folded to [-pi/2, pi/2], then
@@ -59,13 +59,16 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
     }
     if ((err = field_error(c.freq_hz, PROTO_MIN_COMMAND_FREQ_HZ, PROTO_MAX_COMMAND_FREQ_HZ))) { *detail = 5; return err; }
     if ((err = field_error(c.delay_s, PROTO_MIN_COMMAND_DELAY_S, PROTO_MAX_COMMAND_DELAY_S))) { *detail = 6; return err; }
+    // The limits in FXQ_RAD, the core's and the arming limit's own format (integers: no float arithmetic)
+    int32_t ref_q = settings::deg_to_rad_q(c.ref_deg);
+    int32_t amp_q = c.shape == PROTO_REF_SHAPE_SINE ? settings::deg_to_rad_q(c.amplitude_deg) : 0;
     if (c.mode == PROTO_MODE_MANUAL) {
-        float lim = app::params.get(PROTO_PARAM_DELTA_MAX) * 57.29578f;
-        if (c.ref_deg > lim || c.ref_deg < -lim) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
+        // the steering angle within the outer loop's own limit
+        if (ref_q > ctl.fuzzy.delta_max || ref_q < -ctl.fuzzy.delta_max) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
     } else if (c.mode == PROTO_MODE_TRACK) {
         // the reference must stay within the arming limit: a target beyond it is a deliberate fall
-        float peak = fabsf(c.ref_deg) + (c.shape == PROTO_REF_SHAPE_SINE ? fabsf(c.amplitude_deg) : 0.0f);
-        if (peak > app::params.get(PROTO_PARAM_ARM_ROLL_LIMIT_DEG)) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
+        int32_t peak = (ref_q < 0 ? -ref_q : ref_q) + (amp_q < 0 ? -amp_q : amp_q);   // |.| < 2^30 each
+        if (peak > settings::values().arm_limit_q) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
     }
     // Into or out of MANUAL (whose ticks run no outer step): the outer loop restarts its error history,
     // so the first outer tick after it takes de = 0 and judges no action it did not take (consequents kept).
@@ -77,8 +80,8 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
     }
     current_mode = c.mode;
     ref.shape = c.shape;
-    ref.ref_q = settings::deg_to_rad_q(c.ref_deg);
-    ref.amp_q = c.shape == PROTO_REF_SHAPE_SINE ? settings::deg_to_rad_q(c.amplitude_deg) : 0;
+    ref.ref_q = ref_q;
+    ref.amp_q = amp_q;
     ref.freq_hz = c.freq_hz;
     ref.delay_s = c.delay_s;
     ref.phase = 0;
@@ -89,10 +92,12 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
 
 // TRACK's tick values from the commanded floats, at the current loop rate.
 void prepare() {
-    float rate = (float)hal::tick_rate();
-    // freq_hz and delay_s are within the schema's ranges (set_mode): both conversions are defined
-    ref.phase_inc = (uint32_t)(ref.freq_hz / rate * 4294967296.0f + 0.5f);  // freq <= 50 Hz: < 0.2 turn
-    ref.delay_ticks = (uint32_t)(ref.delay_s * rate + 0.5f);
+    uint16_t rate = hal::tick_rate();
+    // freq_hz and delay_s are within the schema's ranges (set_mode): rounded exactly, in integers (fixed.h)
+    ref.phase_inc = fx::f32_per(ref.freq_hz, 32, rate);  // round(freq 2^32 / rate); freq <= 50 Hz: < 0.2 turn
+    int32_t d = 0;
+    fx::f32_mul(ref.delay_s, rate, 0, &d);               // round(delay rate), <= 3600 s * 1000 Hz
+    ref.delay_ticks = (uint32_t)d;
 }
 
 // Integers only. Sets the core's public state directly (its set_phi_ref takes a double: a float

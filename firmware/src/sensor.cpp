@@ -16,6 +16,9 @@ mpu6050::Sample last_sample;   // in the bike's axes (what the stale check compa
 mpu6050::Sample raw_sample;    // as the chip gave it (SENSOR_RAW)
 uint16_t same_ticks, stale_ticks, retry_ticks;
 int8_t probe_result;           // mpu6050::begin()'s last result (bike build)
+#if !BIKE_HIL
+bool probe_due;                // read() asks for a re-probe, probe() runs it
+#endif
 
 bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO_FAULT_IMU_ABSENT)) != 0; }
 
@@ -60,8 +63,7 @@ void begin() {
 bool read(mpu6050::Sample* out) {
     if (!imu_init_ok && !app::safety.armed && ++retry_ticks >= IMU_RETRY_TICKS) {
         retry_ticks = 0;
-        imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
-        imu_ok = imu_init_ok && !imu_faulted();
+        probe_due = true;  // probe() runs it between ticks
     }
     *out = last_sample;   // nothing read: the last sample is held, the motor stays off
     bool read_ok = true;  // false only when a read was tried and failed
@@ -79,6 +81,17 @@ bool read(mpu6050::Sample* out) {
     }
     if (!imu_init_ok) imu_ok = false;
     return read_ok;
+}
+
+// The re-probe of an absent MPU6050 (disarmed only) between ticks: WHO_AM_I and five verified register
+// writes, a dozen polled bus transactions (about 1 ms on a chip at 400 kHz, 5.7k cycles on the virtual
+// UNO), more than a 1 kHz tick could carry beside its own work. It delays one step, while disarmed.
+void probe() {
+    if (!probe_due) return;
+    probe_due = false;
+    if (app::safety.armed) return;
+    imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
+    imu_ok = imu_init_ok && !imu_faulted();
 }
 #else
 bool from_hil(const ProtoHilSensor& in, mpu6050::Sample* out) {

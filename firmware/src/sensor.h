@@ -10,9 +10,10 @@
 namespace sensor {
 void begin();             // setup(): bus and chip (bike), or the simulator's frames decide (HIL)
 bool ok();                // a live sample this tick and no IMU fault latched: the motor may run, ARM may
-// Bike: this tick's burst (re-probing an absent chip while disarmed). False only when a read was tried
+// Bike: this tick's burst (an absent chip: probe() re-probes it while disarmed). False only when a read was tried
 // and failed; *s then holds the last sample.
 bool read(mpu6050::Sample* s);
+void probe();             // between ticks: the re-probe of an absent MPU6050 that read() asked for
 // HIL: the frame's words, or its fault injection (IMU_NACK: a failed read, IMU_FROZEN: the last sample).
 bool from_hil(const ProtoHilSensor& in, mpu6050::Sample* s);
 // The health checks on this tick's sample: a failed read latches IMU_ABSENT, identical bursts for the

@@ -16,6 +16,7 @@ int8_t apply(uint8_t id) {
     ControlStep& ctl = app::ctl;
     const Params& params = app::params;
     float v = params.get(id);
+    int32_t iv = fx::f32_int(v);  // an integer parameter's value (no float conversion: fixed.h)
     switch (id) {
     case PROTO_PARAM_PID_KP: case PROTO_PARAM_PID_KI: case PROTO_PARAM_PID_KD:
         return ctl.pid.set_gains(params.get(PROTO_PARAM_PID_KP), params.get(PROTO_PARAM_PID_KI),
@@ -30,9 +31,9 @@ int8_t apply(uint8_t id) {
         return ctl.fuzzy.set_membership(FX_INPUT_DE, params.get(PROTO_PARAM_MF_DE_SLOPE),
                                         params.get(PROTO_PARAM_MF_DE_CENTRE), params.get(PROTO_PARAM_MF_DE_SIGMA));
     case PROTO_PARAM_DELTA_MAX: return ctl.fuzzy.set_delta_max(v);
-    case PROTO_PARAM_ADAPTATION: adaptation_on = v != 0.0f; return FX_OK;
+    case PROTO_PARAM_ADAPTATION: adaptation_on = iv != 0; return FX_OK;
     case PROTO_PARAM_LOOP_RATE_HZ:
-        if (!hal::tick_init((uint16_t)v)) return FX_ERR_RANGE;
+        if (!hal::tick_init((uint16_t)iv)) return FX_ERR_RANGE;
         ctl.set_loop_period(hal::tick_period_us());  // the core's per-dt constants now, not in a step
         tick::resync();
         reference::prepare();
@@ -42,30 +43,30 @@ int8_t apply(uint8_t id) {
         sensor::set_stale_ticks(t < 2 ? 2 : (uint16_t)t);
         return FX_OK;
     }
-    case PROTO_PARAM_OUTER_DECIMATION: return ctl.set_decimation((uint8_t)v);
+    case PROTO_PARAM_OUTER_DECIMATION: return ctl.set_decimation((uint8_t)iv);
     case PROTO_PARAM_FALL_LIMIT_DEG: v_.fall_limit_q = deg_to_rad_q(v); return FX_OK;
     case PROTO_PARAM_ARM_ROLL_LIMIT_DEG: v_.arm_limit_q = deg_to_rad_q(v); return FX_OK;
-    case PROTO_PARAM_IMU_DLPF: sensor::set_dlpf((uint8_t)v); return FX_OK;
+    case PROTO_PARAM_IMU_DLPF: sensor::set_dlpf((uint8_t)iv); return FX_OK;
     case PROTO_PARAM_KALMAN_Q_ANGLE: case PROTO_PARAM_KALMAN_Q_BIAS: case PROTO_PARAM_KALMAN_R:
         return ctl.kalman.set_params(params.get(PROTO_PARAM_KALMAN_Q_ANGLE), params.get(PROTO_PARAM_KALMAN_Q_BIAS),
                                      params.get(PROTO_PARAM_KALMAN_R));
     case PROTO_PARAM_STEER_COUNTS_PER_REV: return ctl.set_counts_per_rev(v);
     case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);
     case PROTO_PARAM_IMU_HEIGHT_M: return ctl.set_imu_height(v);
-    case PROTO_PARAM_MOTOR_DUTY_LIMIT: v_.duty_limit = (uint16_t)v; return FX_OK;
-    case PROTO_PARAM_MOTOR_SLEW_LIMIT: v_.slew_limit = (uint16_t)v; return FX_OK;
-    case PROTO_PARAM_TELEMETRY_DIVIDER: v_.telemetry_divider = (uint16_t)v; return FX_OK;
-    case PROTO_PARAM_MAX_OVERRUNS: v_.max_overruns = (uint16_t)v; return FX_OK;
-    case PROTO_PARAM_HIL_TIMEOUT_MS: v_.hil_timeout_ms = (uint16_t)v; return FX_OK;
-    case PROTO_PARAM_IMU_ADDRESS: sensor::set_address((uint8_t)v); return FX_OK;
+    case PROTO_PARAM_MOTOR_DUTY_LIMIT: v_.duty_limit = (uint16_t)iv; return FX_OK;
+    case PROTO_PARAM_MOTOR_SLEW_LIMIT: v_.slew_limit = (uint16_t)iv; return FX_OK;
+    case PROTO_PARAM_TELEMETRY_DIVIDER: v_.telemetry_divider = (uint16_t)iv; return FX_OK;
+    case PROTO_PARAM_MAX_OVERRUNS: v_.max_overruns = (uint16_t)iv; return FX_OK;
+    case PROTO_PARAM_HIL_TIMEOUT_MS: v_.hil_timeout_ms = (uint16_t)iv; return FX_OK;
+    case PROTO_PARAM_IMU_ADDRESS: sensor::set_address((uint8_t)iv); return FX_OK;
     case PROTO_PARAM_IMU_YAW_DEG: case PROTO_PARAM_IMU_UPSIDE_DOWN:
         sensor::set_mount((uint8_t)((uint16_t)params.get_int(PROTO_PARAM_IMU_YAW_DEG) / 90u),
                           params.get_int(PROTO_PARAM_IMU_UPSIDE_DOWN) != 0);
         return FX_OK;
-    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = v != 0.0f; return FX_OK;
-    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = v != 0.0f; return FX_OK;
-    case PROTO_PARAM_MOTOR_TEST_DUTY: v_.test_duty = (uint16_t)v; return FX_OK;
-    case PROTO_PARAM_MOTOR_TEST_MAX_COUNTS: v_.test_max_counts = (uint16_t)v; return FX_OK;
+    case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = iv != 0; return FX_OK;
+    case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = iv != 0; return FX_OK;
+    case PROTO_PARAM_MOTOR_TEST_DUTY: v_.test_duty = (uint16_t)iv; return FX_OK;
+    case PROTO_PARAM_MOTOR_TEST_MAX_COUNTS: v_.test_max_counts = (uint16_t)iv; return FX_OK;
     default: return FX_OK;
     }
 }
@@ -73,8 +74,8 @@ int8_t apply(uint8_t id) {
 // Checks beyond the schema's: what this firmware can do with the value.
 uint8_t firmware_check(uint8_t id, float v) {
     uint16_t rate = hal::tick_rate(), div = v_.telemetry_divider;
-    if (id == PROTO_PARAM_LOOP_RATE_HZ) rate = (uint16_t)v;          // (both integral and in range: the
-    else if (id == PROTO_PARAM_TELEMETRY_DIVIDER) div = (uint16_t)v;  // schema's check came first)
+    if (id == PROTO_PARAM_LOOP_RATE_HZ) rate = (uint16_t)fx::f32_int(v);          // (both integral and in
+    else if (id == PROTO_PARAM_TELEMETRY_DIVIDER) div = (uint16_t)fx::f32_int(v);  // range: checked first)
     if (div != 0 && rate > (uint32_t)PROTO_MAX_TELEMETRY_HZ * div) return PROTO_ERROR_OUT_OF_RANGE;  // no room
     return 0;
 }
@@ -112,7 +113,7 @@ void load_defaults() {
 // inside FXQ_RAD's +-8 rad after saturation); 0 rather than an unwritten value should one ever be refused.
 int32_t deg_to_rad_q(float deg) {
     int32_t q = 0;
-    fx::from_real(deg * 0.017453292519943295, FXQ_RAD, &q);
+    fx::f32_mul(deg, 1199381129L, 36 - FXQ_RAD, &q);  // deg round(pi / 180 2^36) / 2^36, rounded once
     return q;
 }
 

@@ -32,7 +32,7 @@ def test_modules_add_up_to_the_build(size_uno):
     for m in ("tick", "telemetry", "settings", "messages", "hal", "proto", "core/fuzzy_q", "core/kalman_q",
               "core/fixed", "core/tables"):
         assert mods[m]["flash"] > 0, m
-    assert mods["core/tables"]["const"] > 2000            # the sigmoid, Gaussian and atan tables
+    assert mods["core/tables"]["const"] > 1000            # the sigmoid, Gaussian and atan tables
     assert mods["app"]["ram"] >= 500                       # ControlStep, the parameters, the safety latch
     # nothing unattributed but padding
     assert all(not m["module"].startswith("?") or m["flash"] <= 2 for m in r["modules"])

@@ -181,19 +181,40 @@ bool proto_finite(float value) {
     return (u & 0x7F800000UL) != 0x7F800000UL;  // exponent all ones: an infinity or a NaN
 }
 
+namespace {
+// The checks below on the float32's bits, no float arithmetic (the firmware links no soft-float
+// library): a finite float32 orders as its sign-magnitude integer (+0 and -0 equal), and it is an
+// integer when no bit of its significand lies below 2^0.
+int32_t f32_order(float v) {
+    uint32_t u;
+    memcpy(&u, &v, 4);
+    int32_t mag = (int32_t)(u & 0x7FFFFFFFUL);
+    return (u >> 31) ? -mag : mag;
+}
+
+bool f32_is_integer(float v) {
+    uint32_t u;
+    memcpy(&u, &v, 4);
+    int16_t e = (int16_t)((u >> 23) & 0xFF) - 150;  // value = significand * 2^e
+    if ((u & 0x7FFFFFFFUL) == 0 || e >= 0) return true;
+    if (e < -23) return false;                        // 0 < |v| < 1
+    return (((u & 0x7FFFFFUL) | 0x800000UL) & ((1UL << -e) - 1)) == 0;
+}
+}  // namespace
+
 uint8_t proto_param_check(uint8_t id, float value, bool armed) {
     ProtoParamInfo p;
     if (!proto_param_info(id, &p)) return PROTO_ERROR_UNKNOWN_PARAM;
     if (!proto_finite(value)) return PROTO_ERROR_NOT_FINITE;
-    // range before the integer test: the cast below is defined only for values inside int32's range
-    if (value < p.min || value > p.max) return PROTO_ERROR_OUT_OF_RANGE;
-    if ((p.flags & PROTO_PARAM_FLAG_INT) && value != (float)(int32_t)value) return PROTO_ERROR_NOT_INTEGER;
+    int32_t v = f32_order(value);
+    if (v < f32_order(p.min) || v > f32_order(p.max)) return PROTO_ERROR_OUT_OF_RANGE;
+    if ((p.flags & PROTO_PARAM_FLAG_INT) && !f32_is_integer(value)) return PROTO_ERROR_NOT_INTEGER;
     if (p.flags & PROTO_PARAM_FLAG_ALLOWED) {
         bool found = false;
         for (uint8_t i = 0; i < PROTO_PARAM_ALLOWED_COUNT; i++) {
             ProtoParamAllowed a;
             PROTO_READ_TABLE(&a, &proto_param_allowed[i], sizeof a);
-            if (a.id == id && a.value == value) found = true;
+            if (a.id == id && f32_order(a.value) == v) found = true;
         }
         if (!found) return PROTO_ERROR_OUT_OF_RANGE;
     }
