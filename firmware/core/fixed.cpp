@@ -115,6 +115,9 @@ int32_t f32_order(float v) {
     return (u >> 31) ? -mag : mag;
 }
 
+bool f32_lt(float a, float b) { return f32_order(a) < f32_order(b); }
+bool f32_le(float a, float b) { return f32_order(a) <= f32_order(b); }
+
 bool f32_is_nan(float v) {
     uint32_t u;
     memcpy(&u, &v, 4);
@@ -232,10 +235,11 @@ bool from_real(double v, uint8_t q, int32_t* out) {
 #endif
 
 uint16_t sigmoid(int32_t z) {
-    if (z >= 0) return lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, z);
-    // sigmoid(-z) = 1 - sigmoid(z); the table's value at |z| is >= 0.5
-    int32_t m = (z == INT32_MIN) ? INT32_MAX : -z;
-    return (uint16_t)(65536UL - lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, m));
+    // sigmoid(-z) = 1 - sigmoid(z); the table's value at |z| is >= 0.5. One lookup body for both signs
+    // (fw/m4: 112 B less flash, about 20 cycles more a pair of memberships, two pairs per outer tick)
+    int32_t m = z >= 0 ? z : (z == INT32_MIN) ? INT32_MAX : -z;
+    uint16_t s = lut<FX_SIG_SHIFT, FX_SIG_N>(fx_sig_table, m);
+    return z >= 0 ? s : (uint16_t)(65536UL - s);
 }
 
 uint16_t gauss(int32_t t) {

@@ -566,8 +566,8 @@ bool finite_in(double v, double lo, double hi, int8_t* err);
 // doubles (the double reference's arguments are not float32); the firmware's own conversions
 // (settings, reference, telemetry's consequents) use these on every target.
 int32_t f32_order(float v);              // monotonic in v for every non-NaN value, +0 and -0 equal
-static FX_INLINE bool f32_lt(float a, float b) { return f32_order(a) < f32_order(b); }  // a < b, no NaN
-static FX_INLINE bool f32_le(float a, float b) { return f32_order(a) <= f32_order(b); }
+bool f32_lt(float a, float b);           // a < b (no NaN)
+bool f32_le(float a, float b);
 bool f32_is_nan(float v);
 // round(v k / 2^s) (ties toward +infinity), saturated to int32; false (nothing stored) for NaN and the
 // infinities. A float32 is an exact 24-bit integer times a power of two: this is mul()'s product.

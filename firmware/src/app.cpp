@@ -39,6 +39,7 @@ void setup() {
     hal::motor_init();  // first: the H-bridge input is driven low before anything else can fail
     hal::encoder_init();
     hal::serial_begin(PROTO_BAUD);
+    messages::begin();
     bool from_eeprom = params.load_eeprom();
     if (!from_eeprom && params.source != PROTO_PARAM_SOURCE_DEFAULTS_BLANK) safety.raise(PROTO_FAULT_EEPROM_FALLBACK);
     uint8_t cause = hal::reset_cause();

@@ -37,8 +37,9 @@ bool tick_init(uint16_t rate_hz); // false for any other rate (nothing changed)
 uint16_t tick_rate();
 uint16_t tick_period_us();
 uint32_t tick_count();            // ticks since tick_init
-// Time since the last tick in timer counts (0..249) plus 250 per tick, as one monotonic 32-bit stamp.
-uint32_t tick_stamp();
+// Time since the last tick in timer counts (0..249) plus 250 per tick, modulo 2^16: differences of two
+// stamps less than 262 ticks apart (a tick's length, its deadline) are exact. 16 bits: no 32-bit product.
+uint16_t tick_stamp();
 uint16_t tick_counts_per_period(); // 250
 uint16_t tick_cycles_per_count();  // CPU cycles per timer count (prescaler)
 

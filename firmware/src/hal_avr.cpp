@@ -316,18 +316,18 @@ uint32_t tick_count() {
     return n;
 }
 
-uint32_t tick_stamp() {
-    uint32_t n;
+uint16_t tick_stamp() {
+    uint16_t n;
     uint8_t t;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        n = ticks;
+        n = (uint16_t)ticks;
         t = TCNT2;
         if (TIFR2 & _BV(OCF2A)) {  // compare match pending (its interrupt held off by us): count it
             n++;
             t = TCNT2;
         }
     }
-    return n * TICK_COUNTS + t;
+    return (uint16_t)(n * TICK_COUNTS + t);
 }
 
 // ============================================================ EEPROM

@@ -11,7 +11,7 @@
 namespace messages {
 namespace {
 void on_msg(const ProtoMsg* m, void* ctx);
-ProtoReceiver rx(on_msg, 0);
+ProtoReceiver rx;  // all zero (.bss); begin() gives it its handler
 
 uint8_t dump_param = 0xFF;  // next PARAM_VALUE of a PARAM_GET 255, 0xFF: none
 uint8_t dump_cons = 0xFF, dump_cons_end;
@@ -85,6 +85,8 @@ void on_msg(const ProtoMsg* m, void*) {
     }
 }
 }  // namespace
+
+void begin() { rx.set_handler(on_msg, 0); }
 
 void receive(uint8_t byte) { rx.feed(byte); }
 

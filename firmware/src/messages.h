@@ -7,6 +7,7 @@
 #include <stdint.h>
 
 namespace messages {
+void begin();                 // setup(): the frame handler
 void receive(uint8_t byte);   // one byte off the wire; a frame it completes is handled at once
 void send_pending();          // the next frame of a multi-frame reply, if the TX ring has room
 uint16_t rx_rejected();       // frames rejected by the decoder since boot (TELEMETRY.rx_rejected)

@@ -13,6 +13,8 @@ const uint16_t IMAGE_VALUES = sizeof(Header);
 const uint16_t IMAGE_CRC = sizeof(Header) + 4 * PROTO_PARAM_COUNT;
 }  // namespace
 
+int32_t Params::get_int(uint8_t id) const { return fx::f32_int(get(id)); }
+
 void Params::load_defaults() {
     for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = proto_param_default(i);
 }

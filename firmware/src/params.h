@@ -20,7 +20,7 @@ public:
     bool load_eeprom();
     bool save_eeprom() const;      // write + verify
     float get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }
-    int32_t get_int(uint8_t id) const { return fx::f32_int(get(id)); }  // an integer parameter, in integers
+    int32_t get_int(uint8_t id) const;  // an integer parameter's value, in integers
     void put(uint8_t id, float value) { if (id < PROTO_PARAM_COUNT) v[id] = value; }  // caller validated
     uint8_t source;                // PROTO_PARAM_SOURCE_*
 private:

@@ -1,5 +1,5 @@
 #include "reference.h"
-#include <math.h>
+#include <string.h>
 #include "app.h"
 #include "hal.h"
 #include "proto/link.h"
@@ -51,14 +51,20 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
     // Every float within its documented range, in every mode (the first one outside is reported, detail =
     // its field index): the tick values derived from them below (Q28 angles, the 32-bit phase step, ticks)
     // are then always representable, whatever the mode uses.
-    uint8_t err;
-    if ((err = field_error(c.ref_deg, PROTO_MIN_COMMAND_REF_DEG, PROTO_MAX_COMMAND_REF_DEG))) { *detail = 3; return err; }
-    if ((err = field_error(c.amplitude_deg, PROTO_MIN_COMMAND_AMPLITUDE_DEG, PROTO_MAX_COMMAND_AMPLITUDE_DEG))) {
-        *detail = 4;
-        return err;
+    // fields 3..6: ref_deg, amplitude_deg, freq_hz, delay_s, one after the other in ProtoCommand
+    static const float RANGE[4][2] FX_PROGMEM = {
+        {PROTO_MIN_COMMAND_REF_DEG, PROTO_MAX_COMMAND_REF_DEG}, {PROTO_MIN_COMMAND_AMPLITUDE_DEG, PROTO_MAX_COMMAND_AMPLITUDE_DEG},
+        {PROTO_MIN_COMMAND_FREQ_HZ, PROTO_MAX_COMMAND_FREQ_HZ}, {PROTO_MIN_COMMAND_DELAY_S, PROTO_MAX_COMMAND_DELAY_S}};
+    static_assert(__builtin_offsetof(ProtoCommand, delay_s) - __builtin_offsetof(ProtoCommand, ref_deg) == 12,
+                  "SET_MODE's float fields one after the other");
+    float field[4];
+    memcpy(field, (const uint8_t*)&c + __builtin_offsetof(ProtoCommand, ref_deg), sizeof field);
+    for (uint8_t i = 0; i < 4; i++) {
+        float lim[2];
+        PROTO_READ_TABLE(lim, RANGE[i], sizeof lim);
+        uint8_t err = field_error(field[i], lim[0], lim[1]);
+        if (err) { *detail = (uint8_t)(3 + i); return err; }
     }
-    if ((err = field_error(c.freq_hz, PROTO_MIN_COMMAND_FREQ_HZ, PROTO_MAX_COMMAND_FREQ_HZ))) { *detail = 5; return err; }
-    if ((err = field_error(c.delay_s, PROTO_MIN_COMMAND_DELAY_S, PROTO_MAX_COMMAND_DELAY_S))) { *detail = 6; return err; }
     // The limits in FXQ_RAD, the core's and the arming limit's own format (integers: no float arithmetic)
     int32_t ref_q = settings::deg_to_rad_q(c.ref_deg);
     int32_t amp_q = c.shape == PROTO_REF_SHAPE_SINE ? settings::deg_to_rad_q(c.amplitude_deg) : 0;

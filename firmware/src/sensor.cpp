@@ -27,6 +27,7 @@ bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO
 // so does the negation.
 const uint8_t NEG = 4;
 uint8_t sel_ay = 1, sel_az = 2, sel_gx = 0, sel_gz = 2;
+bool as_chip = true;  // the selections above are the chip's own axes (the default): nothing to remap
 
 __attribute__((noinline)) int16_t axis(const int16_t* v, uint8_t sel) {
     int16_t x = v[sel & 3];
@@ -37,6 +38,7 @@ __attribute__((noinline)) int16_t axis(const int16_t* v, uint8_t sel) {
 // stay the chip's: nothing reads them); the raw one is kept for SENSOR_RAW.
 void mount(mpu6050::Sample* s) {
     raw_sample = *s;
+    if (as_chip) return;  // (the four selections of every tick cost about 180 cycles)
     s->accel[1] = axis(raw_sample.accel, sel_ay);
     s->accel[2] = axis(raw_sample.accel, sel_az);
     s->gyro[0] = axis(raw_sample.gyro, sel_gx);
@@ -166,6 +168,7 @@ void set_mount(uint8_t quarter_turns, bool upside_down) {
     if (sel_ay & 1) sel_ay ^= flip;   // the chip's Y (index 1) is negated when turned over, its X is not
     if (sel_gx & 1) sel_gx ^= flip;
     sel_az = sel_gz = 2 | flip;
+    as_chip = t == 0 && !flip;
 }
 
 void send_raw(int32_t encoder_raw) {

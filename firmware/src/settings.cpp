@@ -11,6 +11,17 @@ namespace {
 TickValues v_;
 bool adaptation_on = true;
 
+// The parameters that are a TickValues uint16_t as they are: (parameter id, the field's offset)
+const uint8_t U16[][2] FX_PROGMEM = {
+    {PROTO_PARAM_MOTOR_DUTY_LIMIT, __builtin_offsetof(TickValues, duty_limit)},
+    {PROTO_PARAM_MOTOR_SLEW_LIMIT, __builtin_offsetof(TickValues, slew_limit)},
+    {PROTO_PARAM_TELEMETRY_DIVIDER, __builtin_offsetof(TickValues, telemetry_divider)},
+    {PROTO_PARAM_MAX_OVERRUNS, __builtin_offsetof(TickValues, max_overruns)},
+    {PROTO_PARAM_HIL_TIMEOUT_MS, __builtin_offsetof(TickValues, hil_timeout_ms)},
+    {PROTO_PARAM_MOTOR_TEST_DUTY, __builtin_offsetof(TickValues, test_duty)},
+    {PROTO_PARAM_MOTOR_TEST_MAX_COUNTS, __builtin_offsetof(TickValues, test_max_counts)},
+};
+
 // Applies parameter id to the subsystem it configures. FX_OK, or the core setter's error.
 int8_t apply(uint8_t id) {
     ControlStep& ctl = app::ctl;
@@ -53,11 +64,6 @@ int8_t apply(uint8_t id) {
     case PROTO_PARAM_STEER_COUNTS_PER_REV: return ctl.set_counts_per_rev(v);
     case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);
     case PROTO_PARAM_IMU_HEIGHT_M: return ctl.set_imu_height(v);
-    case PROTO_PARAM_MOTOR_DUTY_LIMIT: v_.duty_limit = (uint16_t)iv; return FX_OK;
-    case PROTO_PARAM_MOTOR_SLEW_LIMIT: v_.slew_limit = (uint16_t)iv; return FX_OK;
-    case PROTO_PARAM_TELEMETRY_DIVIDER: v_.telemetry_divider = (uint16_t)iv; return FX_OK;
-    case PROTO_PARAM_MAX_OVERRUNS: v_.max_overruns = (uint16_t)iv; return FX_OK;
-    case PROTO_PARAM_HIL_TIMEOUT_MS: v_.hil_timeout_ms = (uint16_t)iv; return FX_OK;
     case PROTO_PARAM_IMU_ADDRESS: sensor::set_address((uint8_t)iv); return FX_OK;
     case PROTO_PARAM_IMU_YAW_DEG: case PROTO_PARAM_IMU_UPSIDE_DOWN:
         sensor::set_mount((uint8_t)((uint16_t)params.get_int(PROTO_PARAM_IMU_YAW_DEG) / 90u),
@@ -65,9 +71,11 @@ int8_t apply(uint8_t id) {
         return FX_OK;
     case PROTO_PARAM_ENCODER_REVERSE: v_.encoder_reverse = iv != 0; return FX_OK;
     case PROTO_PARAM_MOTOR_REVERSE: v_.motor_reverse = iv != 0; return FX_OK;
-    case PROTO_PARAM_MOTOR_TEST_DUTY: v_.test_duty = (uint16_t)iv; return FX_OK;
-    case PROTO_PARAM_MOTOR_TEST_MAX_COUNTS: v_.test_max_counts = (uint16_t)iv; return FX_OK;
-    default: return FX_OK;
+    default:
+        // the plain 16-bit integers the tick reads, by table (a case each was 20 B)
+        for (uint8_t k = 0; k < sizeof U16 / sizeof U16[0]; k++)
+            if (FX_READ_U8(&U16[k][0]) == id) *(uint16_t*)((uint8_t*)&v_ + FX_READ_U8(&U16[k][1])) = (uint16_t)iv;
+        return FX_OK;
     }
 }
 

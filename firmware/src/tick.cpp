@@ -90,15 +90,15 @@ void control(const mpu6050::Sample& s, bool read_ok, int32_t enc, uint16_t dt_us
 
 // Load and overruns of the tick that began at `start` (tick_stamp()) and had to end by late_stamp.
 // Repeated overruns while armed latch OVERRUNS and stop the motor at once.
-void finish(uint32_t start, uint32_t late_stamp, uint16_t* duty, uint8_t* dir) {
+void finish(uint16_t start, uint16_t late_stamp, uint16_t* duty, uint8_t* dir) {
     Safety& safety = app::safety;
-    uint32_t end = hal::tick_stamp();
+    uint16_t end = hal::tick_stamp();
     // 0.5 % units: counts * 200 / 250 = counts * 4 / 5, as (counts * 819 + 512) >> 10 (0.02 % low): no
     // 32-bit division (600 cycles) on every tick. Saturates at 255 long before the product overflows.
-    uint32_t used = end - start;
-    uint32_t l = used > 1000u ? 255u : (used * 819u + 512u) >> 10;
+    uint16_t used = (uint16_t)(end - start);
+    uint32_t l = used > 1000u ? 255u : ((uint32_t)used * 819u + 512u) >> 10;
     telemetry::note_load(l > 255 ? 255 : (uint8_t)l);
-    bool late = (int32_t)(end - late_stamp) >= 0;
+    bool late = (int16_t)(end - late_stamp) >= 0;
     if (late) overrun_count++;
     if (late && safety.armed) {
         safety.tick_overrun(true, settings::values().max_overruns);
@@ -126,8 +126,8 @@ void run_bike() {
     uint32_t missed = t - last_tick - 1;
     last_tick = t;
     MARK_OPEN(REGION_STEP);
-    uint32_t start = hal::tick_stamp();
-    uint32_t late_stamp = (t + 1) * hal::tick_counts_per_period();
+    uint16_t start = hal::tick_stamp();
+    uint16_t late_stamp = (uint16_t)((uint16_t)(t + 1) * hal::tick_counts_per_period());
     mpu6050::Sample s;
     bool ok = sensor::read(&s);
     // Ticks missed while a step overran were counted as one overrun by that step; the filter gets the
@@ -154,14 +154,14 @@ void run_hil() {
     hil_seen = true;
     hil_last_ms = hal::millis_now();
     MARK_OPEN(REGION_STEP);
-    uint32_t start = hal::tick_stamp();
+    uint16_t start = hal::tick_stamp();
     mpu6050::Sample s;
     bool ok = sensor::from_hil(hil_in, &s);
     uint16_t duty;
     uint8_t dir;
     control(s, ok, hil_in.encoder, hal::tick_period_us(), &duty, &dir);
     // before the reply: the actuator frame carries an OVERRUNS disarm of this very tick
-    finish(start, start + hal::tick_counts_per_period(), &duty, &dir);
+    finish(start, (uint16_t)(start + hal::tick_counts_per_period()), &duty, &dir);
     ProtoHilActuator a = {hil_in.tick, duty, dir, app::status_bits()};
     link_tx::send(PROTO_ID_HIL_ACTUATOR, &a);
     telemetry::tick();

@@ -797,141 +797,242 @@ struct ProtoMsg {
 #endif
 
 // Payload size and CRC extra of a message this side receives / sends; 0 and the id unknown -> false.
-static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
-    switch (id) {
+// One table row per id (a lookup: smaller than a switch on the AVR), 0xFF: not this side's message.
+static const uint8_t proto_rx_table[24][2] PROTO_PROGMEM = {
+    {0xFF, 0},
 #if PROTO_RX_HELLO
-    case 1: *len = 2; *crc_extra = 70; return true;
+    {2, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_VERSION
-    case 2: *len = 21; *crc_extra = 70; return true;
+    {21, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_TELEMETRY
-    case 3: *len = 29; *crc_extra = 243; return true;
+    {29, 243},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_CONSEQUENTS_GET
-    case 4: *len = 1; *crc_extra = 27; return true;
+    {1, 27},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_CONSEQUENTS
-    case 5: *len = 37; *crc_extra = 198; return true;
+    {37, 198},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_GET
-    case 6: *len = 1; *crc_extra = 205; return true;
+    {1, 205},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_SET
-    case 7: *len = 5; *crc_extra = 181; return true;
+    {5, 181},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_SAVE
-    case 8: *len = 0; *crc_extra = 124; return true;
+    {0, 124},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_LOAD_DEFAULTS
-    case 9: *len = 0; *crc_extra = 156; return true;
+    {0, 156},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_VALUE
-    case 10: *len = 6; *crc_extra = 121; return true;
+    {6, 121},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_ACK
-    case 11: *len = 2; *crc_extra = 95; return true;
+    {2, 95},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_ERROR
-    case 12: *len = 4; *crc_extra = 50; return true;
+    {4, 50},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_COMMAND
-    case 13: *len = 19; *crc_extra = 61; return true;
+    {19, 61},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_HIL_SENSOR
-    case 14: *len = 23; *crc_extra = 28; return true;
+    {23, 28},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_HIL_ACTUATOR
-    case 15: *len = 8; *crc_extra = 225; return true;
+    {8, 225},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_FAULT_COUNTS_GET
-    case 16: *len = 0; *crc_extra = 244; return true;
+    {0, 244},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_FAULT_COUNTS
-    case 17: *len = 26; *crc_extra = 3; return true;
+    {26, 3},
+#else
+    {0xFF, 0},
 #endif
+    {0xFF, 0},
+    {0xFF, 0},
 #if PROTO_RX_SENSOR_GET
-    case 20: *len = 0; *crc_extra = 240; return true;
+    {0, 240},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_SENSOR_RAW
-    case 21: *len = 21; *crc_extra = 137; return true;
+    {21, 137},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_MOTOR_TEST
-    case 22: *len = 4; *crc_extra = 28; return true;
+    {4, 28},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_MOTOR_TEST_RESULT
-    case 23: *len = 11; *crc_extra = 170; return true;
+    {11, 170},
+#else
+    {0xFF, 0},
 #endif
-    default: *len = 0; *crc_extra = 0; return false;
-    }
+};
+static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
+    uint8_t row[2] = {0xFF, 0};
+    if (id <= 23) PROTO_READ_TABLE(row, proto_rx_table[id], 2);
+    bool known = row[0] != 0xFF;
+    *len = known ? row[0] : 0;
+    *crc_extra = row[1];
+    return known;
 }
-static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
-    switch (id) {
+static const uint8_t proto_tx_table[24][2] PROTO_PROGMEM = {
+    {0xFF, 0},
 #if PROTO_TX_HELLO
-    case 1: *len = 2; *crc_extra = 70; return true;
+    {2, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_VERSION
-    case 2: *len = 21; *crc_extra = 70; return true;
+    {21, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_TELEMETRY
-    case 3: *len = 29; *crc_extra = 243; return true;
+    {29, 243},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_CONSEQUENTS_GET
-    case 4: *len = 1; *crc_extra = 27; return true;
+    {1, 27},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_CONSEQUENTS
-    case 5: *len = 37; *crc_extra = 198; return true;
+    {37, 198},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_GET
-    case 6: *len = 1; *crc_extra = 205; return true;
+    {1, 205},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_SET
-    case 7: *len = 5; *crc_extra = 181; return true;
+    {5, 181},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_SAVE
-    case 8: *len = 0; *crc_extra = 124; return true;
+    {0, 124},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_LOAD_DEFAULTS
-    case 9: *len = 0; *crc_extra = 156; return true;
+    {0, 156},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_VALUE
-    case 10: *len = 6; *crc_extra = 121; return true;
+    {6, 121},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_ACK
-    case 11: *len = 2; *crc_extra = 95; return true;
+    {2, 95},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_ERROR
-    case 12: *len = 4; *crc_extra = 50; return true;
+    {4, 50},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_COMMAND
-    case 13: *len = 19; *crc_extra = 61; return true;
+    {19, 61},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_HIL_SENSOR
-    case 14: *len = 23; *crc_extra = 28; return true;
+    {23, 28},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_HIL_ACTUATOR
-    case 15: *len = 8; *crc_extra = 225; return true;
+    {8, 225},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_FAULT_COUNTS_GET
-    case 16: *len = 0; *crc_extra = 244; return true;
+    {0, 244},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_FAULT_COUNTS
-    case 17: *len = 26; *crc_extra = 3; return true;
+    {26, 3},
+#else
+    {0xFF, 0},
 #endif
+    {0xFF, 0},
+    {0xFF, 0},
 #if PROTO_TX_SENSOR_GET
-    case 20: *len = 0; *crc_extra = 240; return true;
+    {0, 240},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_SENSOR_RAW
-    case 21: *len = 21; *crc_extra = 137; return true;
+    {21, 137},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_MOTOR_TEST
-    case 22: *len = 4; *crc_extra = 28; return true;
+    {4, 28},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_MOTOR_TEST_RESULT
-    case 23: *len = 11; *crc_extra = 170; return true;
+    {11, 170},
+#else
+    {0xFF, 0},
 #endif
-    default: *len = 0; *crc_extra = 0; return false;
-    }
+};
+static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
+    uint8_t row[2] = {0xFF, 0};
+    if (id <= 23) PROTO_READ_TABLE(row, proto_tx_table[id], 2);
+    bool known = row[0] != 0xFF;
+    *len = known ? row[0] : 0;
+    *crc_extra = row[1];
+    return known;
 }
 static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #if PROTO_WIRE_IS_STRUCT

@@ -212,15 +212,31 @@ def generate(schema: Schema) -> str:
         w("#endif")
         w("")
     w("// Payload size and CRC extra of a message this side receives / sends; 0 and the id unknown -> false.")
+    w("// One table row per id (a lookup: smaller than a switch on the AVR), 0xFF: not this side's message.")
+    by_id = {m.id: m for m in schema.messages}
+    top = max(by_id)
+    assert all(m.payload_size < 0xFF for m in schema.messages), "0xFF marks an unknown id in the info tables"
     for side in ("RX", "TX"):
-        w(f"static inline bool proto_{side.lower()}_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {{")
-        w("    switch (id) {")
-        for m in schema.messages:
+        lo = side.lower()
+        w(f"static const uint8_t proto_{lo}_table[{top + 1}][2] PROTO_PROGMEM = {{")
+        for i in range(top + 1):
+            m = by_id.get(i)
+            if m is None:
+                w("    {0xFF, 0},")
+                continue
             w(f"#if PROTO_{side}_{m.name}")
-            w(f"    case {m.id}: *len = {m.payload_size}; *crc_extra = {m.crc_extra}; return true;")
+            w(f"    {{{m.payload_size}, {m.crc_extra}}},")
+            w("#else")
+            w("    {0xFF, 0},")
             w("#endif")
-        w("    default: *len = 0; *crc_extra = 0; return false;")
-        w("    }")
+        w("};")
+        w(f"static inline bool proto_{lo}_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {{")
+        w("    uint8_t row[2] = {0xFF, 0};")
+        w(f"    if (id <= {top}) PROTO_READ_TABLE(row, proto_{lo}_table[id], 2);")
+        w("    bool known = row[0] != 0xFF;")
+        w("    *len = known ? row[0] : 0;")
+        w("    *crc_extra = row[1];")
+        w("    return known;")
         w("}")
     w("static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {")
     w("#if PROTO_WIRE_IS_STRUCT")
