@@ -20,9 +20,12 @@
 #include "sim_hex.h"
 #include "avr_ioport.h"
 #include "avr_eeprom.h"
+#include "eeprom_timing.h"
 #include "mpu6050.h"
 #include "profiler.h"
 #include "pty_bridge.h"
+#include "twi.h"
+#include "uart_line.h"
 
 enum {
 	EXIT_OK = 0,          /* firmware stopped (sleep with interrupts off), `quit`, SIGINT/SIGTERM, stdin EOF */
@@ -48,8 +51,10 @@ enum {
 
 static avr_t *avr;
 static pty_bridge_t pty;
+static twi_t twi;
 static mpu6050_t mpu;
 static profiler_t prof;
+static eeprom_timing_t ee_timing;
 static uint64_t cycle_base;       /* cycles before the last reset: simavr zeroes avr->cycle on reset */
 static volatile sig_atomic_t stop_signal;
 static int bad_access, bad_opcodes;
@@ -191,6 +196,22 @@ static void motor_read(double *duty, int *dir)
 	*dir = (avr->data[DDRB] & 1) ? (avr->data[PORTB] & 1) : 0;
 }
 
+/* ---- interrupt response: the chip takes 4 cycles to enter an ISR (datasheet "Interrupt Response Time":
+ * the PC is pushed and I cleared before the vector's instruction runs); simavr 1.6 enters it in 0. Added at
+ * every entry. ---- */
+static void isr_entry(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+	(void)irq; (void)param;
+	if (value)
+		avr->cycle += 4;
+}
+
+static void interrupt_response_init(void)
+{
+	for (int i = 0; i < avr->interrupts.vector_count; i++)
+		avr_irq_register_notify(avr->interrupts.vector[i]->irq + AVR_INT_IRQ_RUNNING, isr_entry, NULL);
+}
+
 /* ---- reset, as the UNO's DTR line does when a client opens the port ---- */
 static void do_reset(void)
 {
@@ -206,6 +227,42 @@ static void do_reset(void)
 	enc_output();          /* the encoder keeps its position across the AVR's reset */
 	if (enc_pos != enc_target)
 		enc_schedule(16000);
+}
+
+/* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
+static int stop_on_delim;
+static uint64_t delim_mark;
+
+/* ---- power cycle: the board as when this process started (a sweep reuses one vuno for many runs) ---- */
+static uint8_t initial_flash[32768], initial_eeprom[1024];
+
+static void power_cycle(void)
+{
+	/* The encoder back at 0 with its pins low: lowered through their IRQs (simavr filters a raise to the
+	 * level an IRQ already has, so a pin left high would swallow the next rising edge); the interrupts
+	 * this may flag are cleared by the reset below. */
+	enc_pos = enc_target = 0;
+	avr_raise_irq(enc_irq_a, 0);
+	avr_raise_irq(enc_irq_b, 0);
+	memcpy(avr->flash, initial_flash, sizeof(initial_flash));
+	avr_eeprom_desc_t d = { .ee = initial_eeprom, .offset = 0, .size = sizeof(initial_eeprom) };
+	avr_ioctl(avr, AVR_IOCTL_EEPROM_SET, &d);
+	memset(avr->data, 0, avr->ramend + 1);       /* registers, I/O and RAM as avr_init leaves them */
+	profiler_paint(&prof, prof.paint_from);        /* and the stack paint, as at start */
+	memset(prof.r, 0, sizeof(prof.r));
+	prof.unmatched_closes = 0;
+	avr->cycle = 0;                                /* before the reset: what it schedules counts from 0 */
+	cycle_base = 0;
+	do_reset();                                    /* everything a reset does for the board's parts */
+	avr->data[MCUSR_DATA] = opt_bootloader ? 1 << EXTRF : 1;   /* as at start: PORF, or EXTRF for optiboot */
+	mpu6050_power_on(&mpu);
+	mpu.who_am_i = opt_who;
+	twi.stuck = 0;                                 /* the fault went with the power (mpu.fault is none) */
+	memset(&twi.stats, 0, sizeof(twi.stats));
+	pty.ch_in_head = pty.ch_in_len = pty.ch_out_len = pty.ch_delims = 0;
+	pty.ch_delim_total = pty.ch_dropped = 0;
+	stop_on_delim = 0;
+	bad_opcodes = 0;
 }
 
 /* ---- persistence ---- */
@@ -358,9 +415,9 @@ static void set_exit(int code, const char *why)
 static void service(void)
 {
 	pty_bridge_service(&pty);
-	static int seen_connects;
-	if (pty.connect_events != seen_connects) {
-		seen_connects = pty.connect_events;
+	static int seen_rises;
+	if (pty.dtr_rises != seen_rises) {
+		seen_rises = pty.dtr_rises;
 		do_reset(); /* from the main loop only: avr_reset in a callback corrupts simavr's state */
 		/* Free-running, hold the AVR in reset for 50 ms of wall time, as the UNO's DTR pulse and
 		 * start-up delay do: the client finishes opening (pyserial flushes its input at the end of
@@ -398,9 +455,6 @@ static void service(void)
 		set_exit(EXIT_OK, "signal");
 }
 
-/* `run N delim`: stop early once the AVR has sent a 0x00 (frame delimiter) on the serial channel. */
-static int stop_on_delim;
-static uint64_t delim_mark;
 
 /* Run until total cycle `target` (or an exit condition). Services the pty every `chunk` cycles. */
 static void run_until(uint64_t target)
@@ -419,6 +473,7 @@ static void run_until(uint64_t target)
 			 * is received */
 			cycle_base += end - total_cycles();
 			pty.in_len = pty.in_head = 0;
+			uart_line_flush();
 			service();
 			continue;
 		}
@@ -706,14 +761,23 @@ static void command(char *line)
 			if (!strcmp(val, "none")) mpu.fault = MPU_FAULT_NONE;
 			else if (!strcmp(val, "absent")) mpu.fault = MPU_FAULT_ABSENT;
 			else if (!strcmp(val, "frozen")) mpu.fault = MPU_FAULT_FROZEN;
-			else { reply("err mpu fault is none, absent or frozen"); return; }
+			else if (!strcmp(val, "stuck")) mpu.fault = MPU_FAULT_STUCK;
+			else { reply("err mpu fault is none, absent, frozen or stuck"); return; }
+			twi.stuck = mpu.fault == MPU_FAULT_STUCK; /* it holds SCL low: no bus operation ends */
 			reply("ok");
 		} else if (what && !strcmp(what, "regs")) {
 			reply("ok %u %u %u %u %u %lu %lu", mpu.regs[MPU_REG_PWR_MGMT_1], mpu.regs[MPU_REG_CONFIG],
 					mpu.regs[MPU_REG_GYRO_CONFIG], mpu.regs[MPU_REG_ACCEL_CONFIG], mpu.regs[MPU_REG_SMPLRT_DIV],
 					(unsigned long)mpu.transactions, (unsigned long)mpu.bursts);
 		} else
-			reply("err mpu who VALUE | mpu fault none|absent|frozen | mpu regs");
+			reply("err mpu who VALUE | mpu fault none|absent|frozen|stuck | mpu regs");
+	} else if (!strcmp(cmd, "twi")) {
+		/* ok TRANSACTIONS BYTES NACKS BUS HELD LAST_BUS LAST_HELD LAST_CYCLES SCL_PERIOD (cycles) */
+		const twi_stats_t *st = &twi.stats;
+		reply("ok %llu %llu %llu %llu %llu %llu %llu %llu %u", (unsigned long long)st->transactions,
+				(unsigned long long)st->bytes, (unsigned long long)st->nacks, (unsigned long long)st->bus_cycles,
+				(unsigned long long)st->held_cycles, (unsigned long long)st->last_bus,
+				(unsigned long long)st->last_held, (unsigned long long)st->last_cycles, twi_scl_period(&twi));
 	} else if (!strcmp(cmd, "uart")) {
 		char *what = strtok_r(NULL, " \t\r\n", &save), *arg = strtok_r(NULL, " \t\r\n", &save);
 		if (what && !strcmp(what, "tap")) {
@@ -748,9 +812,9 @@ static void command(char *line)
 			reply("err uart | uart tap on|off | uart tap");
 			return;
 		}
-		reply("ok %d %lu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
+		reply("ok %d %lu %llu %llu %llu %llu", pty.connected, pty_bridge_firmware_baud(avr),
 				(unsigned long long)pty.bytes_to_client, (unsigned long long)pty.bytes_from_client,
-				(unsigned long long)pty.bytes_dropped);
+				(unsigned long long)pty.bytes_dropped, (unsigned long long)uart_line_overruns());
 	} else if (!strcmp(cmd, "serial")) {
 		/* The simulated-time serial channel (docs/vuno.md): `serial on`, `serial send HEX`, `serial recv`. */
 		char *what = strtok_r(NULL, " \t\r\n", &save), *arg = strtok_r(NULL, " \t\r\n", &save);
@@ -783,6 +847,13 @@ static void command(char *line)
 		reply("ok %s", out);
 	} else if (!strcmp(cmd, "reset")) {
 		do_reset();
+		reply("ok");
+	} else if (!strcmp(cmd, "power-cycle")) {
+		if (opt_flash_file || opt_eeprom_file) {
+			reply("err power-cycle restores the flash and EEPROM of the start: not with --flash-file/--eeprom-file");
+			return;
+		}
+		power_cycle();
 		reply("ok");
 	} else if (!strcmp(cmd, "quit")) {
 		reply("ok");
@@ -831,7 +902,8 @@ static void usage(FILE *f)
 	fprintf(f,
 		"usage: vuno [options] [FIRMWARE.elf|FIRMWARE.hex]\n"
 		"  Runs FIRMWARE on a simulated ATmega328P at 16 MHz; UART0 on a new pseudo-terminal whose path is\n"
-		"  printed as the first line on stdout. A client opening it resets the AVR (the UNO's DTR reset).\n"
+		"  printed as the first line on stdout. A client opening it resets the AVR (the UNO's DTR reset)\n"
+		"  unless the previous client closed it with HUPCL cleared (DTR kept asserted).\n"
 		"  --bootloader HEX     load HEX (optiboot) at 0x7E00 and boot into it with MCUSR=EXTRF\n"
 		"  --pty PATH           also make PATH a symlink to the pty (removed at exit)\n"
 		"  --flash-file F       load flash from F at start (if it exists), save it at exit and on change\n"
@@ -962,10 +1034,18 @@ int main(int argc, char **argv)
 	}
 	memcpy(saved_flash, avr->flash, sizeof(saved_flash));
 	eeprom_get(saved_eeprom);
+	memcpy(initial_flash, saved_flash, sizeof(initial_flash));
+	memcpy(initial_eeprom, saved_eeprom, sizeof(initial_eeprom));
 
-	mpu6050_init(avr, &mpu, opt_imu_addr);
+	/* The chip's TWI and UART timing in place of simavr 1.6's (docs/vuno.md "Timing as on the chip"). */
+	twi_init(&twi, avr);
+	if (uart_line_init(avr))
+		return EXIT_USAGE;
+	mpu6050_init(&mpu, opt_imu_addr);
 	mpu.who_am_i = opt_who;
-	mpu6050_attach(avr, &mpu);
+	twi_attach(&twi, &mpu.slave);
+	interrupt_response_init(); /* after every vector (ours too) is registered */
+	eeprom_timing_attach(avr, &ee_timing);   /* EEPE busy for 3.4 ms per byte, as on the chip */
 	profiler_init(&prof, avr, &cycle_base);
 	prof.bss_known = bss_known;
 	/* With a HEX we do not know where .bss ends: paint from the start of RAM (crt0 overwrites .data
@@ -1001,6 +1081,7 @@ int main(int argc, char **argv)
 				nanosleep(&ts, NULL);
 				service();
 				pty.in_len = pty.in_head = 0; /* a chip in reset receives nothing */
+				uart_line_flush();
 				if (opt_control && !stdin_eof)
 					read_commands(0);
 				continue;
