@@ -36,10 +36,13 @@ from bikectl.errors import BikectlError
 REPO_ROOT = bbuild.REPO_ROOT
 
 # An extra PlatformIO script for the debug-information build: both the framework's and the project's
-# environment compile with line information, and the LTO link emits it.
-_DEBUG_SCRIPT = '''Import("env", "projenv")
+# environment compile with line information, and the LTO link emits it. Without variable tracking: with
+# -mcall-prologues, avr-gcc 5.4's var-tracking left a dead `ret` after two tail jumps (4 B more .text), so the
+# programs differed; the line table (all the attribution reads) does not need variable locations.
+_DEBUG_FLAGS = ["-gdwarf-4", "-fno-var-tracking", "-fno-var-tracking-assignments"]
+_DEBUG_SCRIPT = f'''Import("env", "projenv")
 for e in (env, projenv):
-    e.Append(CCFLAGS=["-gdwarf-4"], LINKFLAGS=["-gdwarf-4"])
+    e.Append(CCFLAGS={_DEBUG_FLAGS!r}, LINKFLAGS={_DEBUG_FLAGS!r})
 '''
 _CLONE_SUFFIX = re.compile(r"(\.(lto_priv|constprop|part|isra|cold)\.\d+)+$")
 _ASM_LABEL = re.compile(r'"\s*([A-Za-z_][A-Za-z0-9_]*):')
