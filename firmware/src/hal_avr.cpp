@@ -98,13 +98,15 @@ static uint16_t twi_timeout_count;
 namespace {
 const uint8_t TWCR_NEXT = _BV(TWINT) | _BV(TWEN) | _BV(TWIE);
 struct TwiXfer {
+    uint8_t* p;          // where the next byte received goes (first: TWI_vect's asm reads p and left)
+    uint8_t left;        // bytes still to receive
     uint8_t sla;         // addr7 << 1
     uint8_t reg, value;  // register pointer; the byte a write sends after it
     uint8_t* out;        // a read's bytes
-    uint8_t n, i;        // a read's count (0: a write) and bytes received
+    uint8_t n;           // a read's count (0: a write)
     bool value_sent;
     bool async;          // twi_read_words_start's (its result in async_result, region 2 marked)
-    uint8_t swap;        // 1: 16-bit words, big-endian on the bus, stored little-endian (native int16)
+    bool swap;           // 16-bit words, big-endian on the bus, swapped to native int16 when the last lands
 };
 TwiXfer xf;
 volatile bool twi_running;             // from the START to the STOP
@@ -134,9 +136,10 @@ static inline __attribute__((always_inline)) void twi_done(int8_t r) {
     twi_running = false;
 }
 
-// One bus event (TWINT set): the transfer's next step, from the status; at its end the STOP (the bus
-// released, the interrupt off) and its result.
-static void twi_event() {
+// One bus event (TWINT set) but a byte received with more to come (0x50, TWI_vect's asm below): the
+// transfer's next step, from the status; at its end the STOP (the bus released, the interrupt off) and its
+// result.
+static inline __attribute__((always_inline)) void twi_event() {
     int8_t r = TWI_BUSY;
     switch (TWSR & 0xF8) {
     case 0x08: TWDR = xf.sla; break;                     // START: SLA+W
@@ -148,12 +151,16 @@ static void twi_event() {
         TWDR = xf.value;
         xf.value_sent = true;
         break;
-    case 0x50: xf.out[xf.i++ ^ xf.swap] = TWDR;          // a byte received, more to come
-        // fall through: ask for the next one
-    case 0x40:                                           // SLA+R acknowledged
-        TWCR = (uint8_t)(xf.i + 1 < xf.n ? TWCR_NEXT | _BV(TWEA) : TWCR_NEXT);  // NACK the last byte
+    case 0x40:                                           // SLA+R acknowledged: ACK unless one byte only
+        TWCR = (uint8_t)(xf.left > 1 ? TWCR_NEXT | _BV(TWEA) : TWCR_NEXT);
         return;
-    case 0x58: xf.out[xf.i ^ xf.swap] = TWDR; r = TWI_OK; break;  // the last byte received
+    case 0x58:                                           // the last byte received (NACKed)
+        *xf.p = TWDR;
+        r = TWI_OK;
+        if (xf.swap) {
+            for (uint8_t* w = xf.out; w < xf.p; w += 2) { uint8_t hi = w[0]; w[0] = w[1]; w[1] = hi; }
+        }
+        break;
     case 0x20: case 0x48: r = TWI_NACK_ADDR; break;      // nobody answered its address
     case 0x30: r = TWI_NACK_DATA; break;
     default: r = TWI_BUS_ERROR; break;                   // arbitration lost, bus error
@@ -167,7 +174,57 @@ static void twi_event() {
 }
 
 #if !BIKE_HIL  // the HIL build reads no bus: no vector keeps the TWI code in it
-ISR(TWI_vect) { twi_event(); }
+// The events but 0x50, as an interrupt handler of its own (registers saved as an ISR's, reti), entered
+// by TWI_vect's jump.
+extern "C" void __vector_twi_other() __attribute__((signal, used, externally_visible));
+void __vector_twi_other() { twi_event(); }
+
+// 13 of a burst's 20 events are 0x50 (a byte received and ACKed, more to come): stored, and the next one
+// asked for (ACK, or NACK for the last) with 3 registers saved, about 50 cycles instead of 90 through the
+// C handler (9 registers saved, the switch); at 1 kHz that is 2.8 % of the CPU less. The rest goes on to
+// __vector_twi_other with the registers as they were.
+ISR(TWI_vect, ISR_NAKED) {
+    __asm__ __volatile__(
+        "push r24\n\t"
+        "in r24, __SREG__\n\t"
+        "push r24\n\t"
+        "lds r24, %[twsr]\n\t"
+        "andi r24, 0xF8\n\t"
+        "cpi r24, 0x50\n\t"
+        "brne 1f\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "lds r30, %[p]\n\t"
+        "lds r31, %[p]+1\n\t"
+        "lds r24, %[twdr]\n\t"
+        "st Z+, r24\n\t"
+        "sts %[p], r30\n\t"
+        "sts %[p]+1, r31\n\t"
+        "lds r24, %[left]\n\t"
+        "dec r24\n\t"
+        "sts %[left], r24\n\t"
+        "cpi r24, 2\n\t"               // more than one still to come: ACK the next, else NACK it (the last)
+        "ldi r24, %[ack]\n\t"
+        "brsh 2f\n\t"
+        "ldi r24, %[nack]\n"
+        "2:\n\t"
+        "sts %[twcr], r24\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "reti\n"
+        "1:\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "jmp %x[other]\n\t"
+        :
+        : [twsr] "n"(_SFR_MEM_ADDR(TWSR)), [twdr] "n"(_SFR_MEM_ADDR(TWDR)), [twcr] "n"(_SFR_MEM_ADDR(TWCR)),
+          [p] "i"(&xf.p), [left] "i"(&xf.left), [ack] "n"(TWCR_NEXT | _BV(TWEA)), [nack] "n"(TWCR_NEXT),
+          [other] "i"(__vector_twi_other));
+}
 #endif
 
 // Gives the bus back after a timeout: disabling the TWI releases SDA/SCL, then it starts afresh.
@@ -194,12 +251,10 @@ static void twi_begin(uint8_t addr7, uint8_t reg, uint8_t value, uint8_t* out, u
     xf.sla = (uint8_t)(addr7 << 1);
     xf.reg = reg;
     xf.value = value;
-    xf.out = out;
-    xf.n = n;
-    xf.i = 0;
+    xf.out = xf.p = out;
+    xf.n = xf.left = n;
     xf.value_sent = false;
-    xf.async = async;
-    xf.swap = async ? 1 : 0;
+    xf.async = xf.swap = async;
     twi_running = true;
     TWCR = TWCR_NEXT | _BV(TWSTA);
 }
@@ -489,10 +544,44 @@ ISR(USART_RX_vect) {
     rx_head = next;
 }
 
-ISR(USART_UDRE_vect) {
+// The next queued byte into UDR0, or the interrupt off when the ring is empty:
+//     t = tx_tail; if (t == tx_head) UCSR0B &= ~UDRIE0; else { UDR0 = tx_buf[t]; tx_tail = (t + 1) & 127; }
+// in asm with 3 registers saved: about 48 cycles a byte instead of 63 (500 Hz TELEMETRY sends ~25 bytes
+// every millisecond).
+ISR(USART_UDRE_vect, ISR_NAKED) {
     using namespace hal;
-    uint8_t t = tx_tail;
-    if (t == tx_head) { UCSR0B &= (uint8_t)~_BV(UDRIE0); return; }
-    UDR0 = tx_buf[t];
-    tx_tail = (uint8_t)((t + 1) & (TX_SIZE - 1));
+    __asm__ __volatile__(
+        "push r30\n\t"
+        "in r30, __SREG__\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "lds r30, %[tail]\n\t"
+        "lds r31, %[head]\n\t"
+        "cp r30, r31\n\t"
+        "breq 1f\n\t"
+        "push r24\n\t"
+        "mov r24, r30\n\t"
+        "inc r24\n\t"
+        "andi r24, %[mask]\n\t"
+        "sts %[tail], r24\n\t"
+        "ldi r31, 0\n\t"
+        "subi r30, lo8(-(%[buf]))\n\t"
+        "sbci r31, hi8(-(%[buf]))\n\t"
+        "ld r24, Z\n\t"
+        "sts %[udr], r24\n\t"
+        "pop r24\n\t"
+        "rjmp 2f\n"
+        "1:\n\t"
+        "lds r30, %[ucsrb]\n\t"
+        "andi r30, %[no_udrie]\n\t"
+        "sts %[ucsrb], r30\n"
+        "2:\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "out __SREG__, r30\n\t"
+        "pop r30\n\t"
+        "reti\n\t"
+        :
+        : [tail] "i"(&tx_tail), [head] "i"(&tx_head), [buf] "i"(tx_buf), [udr] "n"(_SFR_MEM_ADDR(UDR0)),
+          [ucsrb] "n"(_SFR_MEM_ADDR(UCSR0B)), [mask] "n"(TX_SIZE - 1), [no_udrie] "n"((uint8_t)~_BV(UDRIE0)));
 }

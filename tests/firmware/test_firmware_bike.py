@@ -381,6 +381,10 @@ def test_track_references(bike):
     bike.seconds(0.6)
     bike.drain(0.2)
     refs = [t.phi_ref_deg for t in bike.telemetry() if t.mode == SCHEMA.enums["mode"]["TRACK"]]
+    # a frame built on the tick before SET_MODE STEP (the sine's value) is sent on the tick after it, behind
+    # the ACK (docs/firmware.md, TELEMETRY): at most that one frame
+    if refs[0] != 0.0:
+        refs = refs[1:]
     assert set(refs) == {0.0, 8.0}
     first = refs.index(8.0)
     assert all(v == 0.0 for v in refs[:first]) and all(v == 8.0 for v in refs[first:])
