@@ -75,7 +75,7 @@ void loop() {
 #endif
     }
     messages::send_pending();
-    if (commands::reboot_pending() && hal::serial_room() == 127) hal::reboot();  // the ACK has left the TX ring
+    if (commands::reboot_pending() && hal::serial_tx_idle()) hal::reboot();  // the ACK has left the TX ring
 #if BIKE_HIL
     tick::check_hil_timeout();
 #else

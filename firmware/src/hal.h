@@ -68,11 +68,12 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n);
 #endif
 
 namespace hal {
-// ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (RX and TX
-// rings of 128 bytes); wall time counts control ticks (Timer2), so it starts with tick_init.
+// ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (an RX ring
+// of 192 bytes, a TX ring of 64); wall time counts control ticks (Timer2), so it starts with tick_init.
 void serial_begin(uint32_t baud);
 int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking
+bool serial_tx_idle();                          // nothing queued: the last frame has left the TX ring
 void serial_write(const uint8_t* data, uint8_t n);  // blocks only while the TX ring is full (20 us per byte)
 // A frame written straight into the TX ring: n contiguous free bytes at its head (the ring restarts at
 // its start whenever it is empty), or 0 when it has no such run; fill them, then serial_commit(n) queues

@@ -443,12 +443,15 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n) {
 
 // ============================================================ serial (UART0), wall time
 // Own interrupt-driven UART instead of the Arduino core's HardwareSerial: no virtual Print::write per
-// byte, no vtable, 128-byte rings. TX: one tick's frames never wait for the line. RX: the loop reads
+// byte, no vtable, own rings (RX 192 B, TX 64 B). TX: one tick's frames never wait for the line. RX: the loop reads
 // between ticks, and at 500 kbaud up to 115 bytes arrive during an outer tick (2.3 ms); HardwareSerial's
 // 64 bytes would drop a fast sender's bytes there.
 namespace hal {
 namespace {
-const uint8_t RX_SIZE = 128, TX_SIZE = 128;  // powers of two: the indices wrap with a mask
+// RX 192 (the index wraps by a compare), TX 64 (a power of two: the index wraps with a mask; the largest frame
+// is 42 B): at 1 kHz a burst of requests at line rate whose replies are longer than they are (PARAM_GET:
+// 7 B in, 12 B out) is held better as requests than as replies (test_firmware_params.py, 40 PARAM_GET)
+const uint8_t RX_SIZE = 192, TX_SIZE = 64;
 uint8_t rx_buf[RX_SIZE], tx_buf[TX_SIZE];
 volatile uint8_t rx_head, rx_tail, tx_head, tx_tail;  // head: next write, tail: next read
 volatile uint16_t rx_overflows;
@@ -468,13 +471,15 @@ int16_t serial_read() {
     uint8_t t = rx_tail;
     if (t == rx_head) return -1;
     uint8_t c = rx_buf[t];
-    rx_tail = (uint8_t)((t + 1) & (RX_SIZE - 1));
+    rx_tail = (uint8_t)(t + 1 == RX_SIZE ? 0 : t + 1);
     return c;
 }
 
 uint8_t serial_room() {
     return (uint8_t)((tx_tail - tx_head - 1) & (TX_SIZE - 1));
 }
+
+bool serial_tx_idle() { return tx_head == tx_tail; }
 
 void serial_write(const uint8_t* data, uint8_t n) {
     uint8_t h = tx_head;
@@ -538,15 +543,15 @@ uint32_t millis_now() {
 ISR(USART_RX_vect) {
     using namespace hal;
     uint8_t c = UDR0;
-    uint8_t h = rx_head, next = (uint8_t)((h + 1) & (RX_SIZE - 1));
+    uint8_t h = rx_head, next = (uint8_t)(h + 1 == RX_SIZE ? 0 : h + 1);
     if (next == rx_tail) { rx_overflows++; return; }  // full: the byte is lost (the frame's CRC will say so)
     rx_buf[h] = c;
     rx_head = next;
 }
 
 // The next queued byte into UDR0, or the interrupt off when the ring is empty:
-//     t = tx_tail; if (t == tx_head) UCSR0B &= ~UDRIE0; else { UDR0 = tx_buf[t]; tx_tail = (t + 1) & 127; }
-// in asm with 3 registers saved: about 48 cycles a byte instead of 63 (500 Hz TELEMETRY sends ~25 bytes
+//     t = tx_tail; if (t == tx_head) UCSR0B &= ~UDRIE0; else { UDR0 = tx_buf[t]; tx_tail = (t + 1) & (TX_SIZE - 1); }
+// in asm with 3 registers saved: about 48 cycles a byte instead of 63 (500 Hz TELEMETRY sends ~20 bytes
 // every millisecond).
 ISR(USART_UDRE_vect, ISR_NAKED) {
     using namespace hal;

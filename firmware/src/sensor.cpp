@@ -163,6 +163,11 @@ void clear_faults() {
 }
 
 void set_address(uint8_t addr7) {
+#if !BIKE_HIL
+    // the chip answering there already (PARAM_LOAD_DEFAULTS, a load of the same value): kept, not dropped
+    // for a re-probe (a dozen polled transactions, ~1 ms between ticks, with frames arriving at line rate)
+    if (imu_init_ok && addr7 == imu.address()) return;
+#endif
     imu.set_address(addr7);
 #if !BIKE_HIL
     imu_init_ok = imu_ok = false;   // probed there at the next tick (setup(): by begin())
