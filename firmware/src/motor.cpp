@@ -40,11 +40,13 @@ bool test_tick(int32_t enc) {
 }  // namespace
 
 void stop() {
-    duty_signed = 0;
 #if !BIKE_HIL
     test_end(PROTO_MOTOR_TEST_STOP_FAULT);
     hal::motor_off();
 #endif
+    // last, not before the pins: no tail call here (with one, avr-gcc 5.4 left a dead `ret` after the jump in
+    // the build with line information only, and `bikectl bench size` refused the two programs as different)
+    duty_signed = 0;
 }
 
 void interrupt() {

@@ -13,6 +13,7 @@ const uint16_t IMAGE_VALUES = sizeof(Header);
 const uint16_t IMAGE_CRC = sizeof(Header) + 4 * PROTO_PARAM_COUNT;
 }  // namespace
 
+__attribute__((noinline)) float Params::get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }
 int32_t Params::get_int(uint8_t id) const { return fx::f32_int(get(id)); }
 
 void Params::load_defaults() {

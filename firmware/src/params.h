@@ -19,7 +19,7 @@ public:
     // Reads the EEPROM image: true and source EEPROM if good; else defaults and source says why.
     bool load_eeprom();
     bool save_eeprom() const;      // write + verify
-    float get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }
+    float get(uint8_t id) const;   // out of line: one copy of the bounds check (a dozen callers)
     int32_t get_int(uint8_t id) const;  // an integer parameter's value, in integers
     void put(uint8_t id, float value) { if (id < PROTO_PARAM_COUNT) v[id] = value; }  // caller validated
     uint8_t source;                // PROTO_PARAM_SOURCE_*
