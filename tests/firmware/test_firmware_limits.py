@@ -131,10 +131,18 @@ def test_encoder_scale_is_right_at_the_counts_minimum(bike):
     for counts in (p.min, p.min + 2, p.default):
         assert bike.request("PARAM_SET", param_id=p.id, value=float(counts)).name == "PARAM_VALUE"
         q = int(counts) // 4
-        bike.encoder = q
+        # the quarter turn over 10 ticks (the vuno spreads a tick's edges over its window: all 200 in one
+        # 1 kHz tick would be an edge every 80 cycles, faster than the encoder ISR when TWI_vect runs too)
+        for k in range(1, 11):
+            bike.encoder = q * k // 10
+            bike.ticks(1)
+        t0 = bike.until(lambda t: True).time_ms
         bike.ticks(30)
-        t = bike.until(lambda t: True)
-        bike.encoder = 0
+        # a frame built after the move (frames reach the host on wall time: the newest one may be older)
+        t = bike.until(lambda t: t.time_ms >= t0 + 30)
+        for k in range(9, -1, -1):
+            bike.encoder = q * k // 10
+            bike.ticks(1)
         bike.ticks(30)
         assert t.delta_deg == pytest.approx(360.0 * q / counts, abs=0.011), counts
     assert bike.request("PARAM_SET", param_id=p.id, value=p.default).name == "PARAM_VALUE"
