@@ -66,9 +66,10 @@ def pid(name):
 def test_fits_the_uno_with_margin(env, bike_fw, hil_fw):
     r = bike_fw if env == "uno" else hil_fw
     assert r.flash_max == FLASH_MAX and r.ram_max == RAM_MAX
-    # margin: >= 1 KiB of flash free; >= 600 B of RAM above the static data (the stack's worst case, about
-    # 320 B, and its 400 B floor are tested in test_firmware_stack.py)
-    assert r.flash_used <= FLASH_MAX - 1024, r.summary()
+    # margin: >= 4 KiB of flash free (issue 13 item 8: the next feature's budget; `bikectl bench size` says
+    # where the rest goes); >= 600 B of RAM above the static data (the stack's worst case, about 250 B, and
+    # its 400 B floor are tested in test_firmware_stack.py)
+    assert r.flash_used <= FLASH_MAX - 4096, r.summary()
     assert r.ram_used <= RAM_MAX - 600, r.summary()
 
 
