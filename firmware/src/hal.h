@@ -45,11 +45,18 @@ bool tick_init(uint16_t rate_hz); // false for any other rate (nothing changed)
 uint16_t tick_rate();
 uint16_t tick_period_us();
 uint32_t tick_count();            // ticks since tick_init
+uint8_t tick_count_low8();        // its low byte in one read (no interrupt masking): "has it moved?"
 // Time since the last tick in timer counts (0..249) plus 250 per tick, modulo 2^16: differences of two
 // stamps less than 262 ticks apart (a tick's length, its deadline) are exact. 16 bits: no 32-bit product.
 uint16_t tick_stamp();
 uint16_t tick_counts_per_period(); // 250
 uint16_t tick_cycles_per_count();  // CPU cycles per timer count (prescaler)
+
+// ---- Idle: sleep until the next interrupt (idle mode: Timer1's PWM, Timer2, the UART, the TWI and the
+// encoder's INT0/INT1 keep running and wake it) unless work() says the loop has something to do now.
+// work() is called with interrupts off and the sleep begins before any interrupt can run: an interrupt
+// that makes work after the check wakes the sleep at once instead of waiting for the next one.
+void idle(bool (*work)());
 
 // ---- Watchdog and reset cause.
 void watchdog_on();               // reset after 128 ms without a feed (interrupt at 64 ms marks the cause)
@@ -68,8 +75,8 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n);
 #endif
 
 namespace hal {
-// ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (an RX ring
-// of 192 bytes, a TX ring of 64); wall time counts control ticks (Timer2), so it starts with tick_init.
+// ---- Serial link (UART0) and wall time. The AVR implementation is its own interrupt-driven UART (RX and TX
+// rings of 128 bytes); wall time counts control ticks (Timer2), so it starts with tick_init.
 void serial_begin(uint32_t baud);
 int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking
@@ -81,5 +88,6 @@ void serial_write(const uint8_t* data, uint8_t n);  // blocks only while the TX 
 uint8_t* serial_space(uint8_t n);
 void serial_commit(uint8_t n);
 uint16_t serial_rx_overflows();                 // bytes lost to a full RX ring (wraps)
+bool serial_available();                        // a received byte is waiting (serial_read would not give -1)
 uint32_t millis_now();                          // ms since the first tick_init, in steps of the tick period
 }  // namespace hal

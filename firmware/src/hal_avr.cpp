@@ -6,6 +6,7 @@
 #include <avr/interrupt.h>
 #include <avr/io.h>
 #include <avr/pgmspace.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 #include <string.h>
@@ -82,6 +83,21 @@ void reboot() {
     motor_off();
     for (;;) {  // no more feeding: the watchdog resets the chip within 128 ms (the UART ISRs still drain)
     }
+}
+
+// ============================================================ idle
+// The standard idiom (avr-libc <avr/sleep.h>): the check with interrupts off, then SEI and SLEEP back to
+// back, since the instruction after SEI runs before any pending interrupt: an interrupt that came during
+// the check wakes the SLEEP at once. Idle mode (SM = 0) stops only the CPU's clock; waking takes 4 cycles
+// more than an interrupt's response when awake (datasheet "Interrupt Response Time").
+void idle(bool (*work)()) {
+    cli();
+    if (!work()) {
+        SMCR = _BV(SE);  // idle mode (SM = 0); SE stays set: this is the firmware's only SLEEP (4 B less)
+        sei();
+        sleep_cpu();
+    }
+    sei();
 }
 
 // ============================================================ TWI
@@ -401,11 +417,14 @@ uint16_t tick_period_us() { return period_us; }
 uint16_t tick_counts_per_period() { return TICK_COUNTS; }
 uint16_t tick_cycles_per_count() { return cycles_per_count; }
 
-uint32_t tick_count() {
+// noinline: LTO otherwise inlines it into both calls in tick.cpp once due() stops calling it (+24 B flash)
+__attribute__((noinline)) uint32_t tick_count() {
     uint32_t n;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { n = ticks; }
     return n;
 }
+
+uint8_t tick_count_low8() { return *reinterpret_cast<volatile uint8_t*>(&ticks); }  // little-endian
 
 uint16_t tick_stamp() {
     uint16_t n;
@@ -443,15 +462,12 @@ bool eeprom_write(uint16_t addr, const void* data, uint16_t n) {
 
 // ============================================================ serial (UART0), wall time
 // Own interrupt-driven UART instead of the Arduino core's HardwareSerial: no virtual Print::write per
-// byte, no vtable, own rings (RX 192 B, TX 64 B). TX: one tick's frames never wait for the line. RX: the loop reads
+// byte, no vtable, 128-byte rings. TX: one tick's frames never wait for the line. RX: the loop reads
 // between ticks, and at 500 kbaud up to 115 bytes arrive during an outer tick (2.3 ms); HardwareSerial's
 // 64 bytes would drop a fast sender's bytes there.
 namespace hal {
 namespace {
-// RX 192 (the index wraps by a compare), TX 64 (a power of two: the index wraps with a mask; the largest frame
-// is 42 B): at 1 kHz a burst of requests at line rate whose replies are longer than they are (PARAM_GET:
-// 7 B in, 12 B out) is held better as requests than as replies (test_firmware_params.py, 40 PARAM_GET)
-const uint8_t RX_SIZE = 192, TX_SIZE = 64;
+const uint8_t RX_SIZE = 128, TX_SIZE = 128;  // powers of two: the indices wrap with a mask
 uint8_t rx_buf[RX_SIZE], tx_buf[TX_SIZE];
 volatile uint8_t rx_head, rx_tail, tx_head, tx_tail;  // head: next write, tail: next read
 volatile uint16_t rx_overflows;
@@ -471,7 +487,7 @@ int16_t serial_read() {
     uint8_t t = rx_tail;
     if (t == rx_head) return -1;
     uint8_t c = rx_buf[t];
-    rx_tail = (uint8_t)(t + 1 == RX_SIZE ? 0 : t + 1);
+    rx_tail = (uint8_t)((t + 1) & (RX_SIZE - 1));
     return c;
 }
 
@@ -531,6 +547,8 @@ void serial_commit(uint8_t n) {
 
 uint16_t serial_rx_overflows() { return rx_overflows; }
 
+bool serial_available() { return rx_head != rx_tail; }
+
 // Milliseconds since boot from the control tick (Timer2), not the Arduino core's Timer0: no second timer
 // interrupt (80 cycles every 1.024 ms) jittering the loop, and a tick's time is a whole number of periods.
 uint32_t millis_now() {
@@ -543,7 +561,7 @@ uint32_t millis_now() {
 ISR(USART_RX_vect) {
     using namespace hal;
     uint8_t c = UDR0;
-    uint8_t h = rx_head, next = (uint8_t)(h + 1 == RX_SIZE ? 0 : h + 1);
+    uint8_t h = rx_head, next = (uint8_t)((h + 1) & (RX_SIZE - 1));
     if (next == rx_tail) { rx_overflows++; return; }  // full: the byte is lost (the frame's CRC will say so)
     rx_buf[h] = c;
     rx_head = next;
