@@ -1,18 +1,7 @@
 #include "fuzzy_q.h"
 #include <math.h>
 
-// Defaults (hil_sim/control/fuzzy.py): Table I memberships, PD-like consequents, delta_max 0.6 rad.
-// Integer literals (not double expressions) so that the AVR build, whose double is a 32-bit float,
-// starts from exactly the same bits as the host build.
-// Retuned reference table (hil_sim/control/fuzzy.py): kp 10 / 13.5, a2 = +3.0 (kd = -0.03 s at 10 ms).
-static const int32_t KP_SMALL = 41943040L, KP_LARGE = 56623104L;  // 10.0, 13.5 in FXQ_A
-static const int32_t A2 = 12582912L;                                // +3.0 in FXQ_A
-static const int32_t DEFAULT_A[9][3] FX_PROGMEM = {  // flash on the AVR: 108 B of RAM saved
-    {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
-    {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2}, {0, -KP_SMALL, A2},
-    {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2}, {0, -KP_LARGE, A2},
-};
-static const uint16_t UNIFORM_W = 7282;  // round(65536 / 9)
+static const uint16_t UNIFORM_W = FX_UNIFORM_W;
 
 // The low-speed extension's schedule (hil_sim/control/fuzzy.py LOWSPEED_SCHEDULE, docs/controllers.md section
 // 9): knots every 1 km/h from FX_SCHEDULE_FIRST_CMH (km/h x 100), each k_delta, g_e, g_de in Q12 (the
@@ -35,29 +24,6 @@ static const uint16_t SCHEDULE[FX_SCHEDULE_KNOTS][3] FX_PROGMEM = {
 static const int32_t ONE_K = 16777216L;          // 1.0 in FXQ_K
 static const int32_t KT_PER_US = 1228166L;       // pi/180 2^30 1e-6 in Q16: T pi/180 2^30 = t_us KT_PER_US / 2^16
 
-FuzzyQ::FuzzyQ(bool crit) : critic(crit) {
-    for (uint8_t j = 0; j < 9; ++j)
-        for (uint8_t m = 0; m < 3; ++m) a_init[j][m] = FX_READ_I32(&DEFAULT_A[j][m]);
-    mf[FX_INPUT_E].slope = 143360L;       // 35 in FXQ_MF
-    mf[FX_INPUT_E].centre = 53687091L;    // 0.2 rad
-    mf[FX_INPUT_E].inv_sigma = 81920L;    // 1/0.05
-    mf[FX_INPUT_DE].slope = 143360L;      // 35
-    mf[FX_INPUT_DE].centre = 93952410L;   // 0.35 rad/tick
-    mf[FX_INPUT_DE].inv_sigma = 27307L;   // 1/0.15
-    for (uint8_t i = 0; i < 2; ++i) mf[i].zc = fx::mul(mf[i].slope, mf[i].centre, FXQ_MF + FXQ_RAD - FXQ_Z);
-    k1 = 838861L;    // 0.05 (paper, simulation)
-    k2 = 167772L;    // 0.01
-    eta = 8388608L;  // 0.5
-    delta_max = 161061274L;  // 0.6 rad
-    a_max = 0;
-    s = -1;
-    form = FX_FORM_PAPER;
-    speed_cmh = 1000;        // 10 km/h, the firmware's default speed_mps
-    set_outer_period(1000, 10);  // T = 10 ms (ControlStep sets its own)
-    schedule_at(speed_cmh);      // off: the paper's form
-    reset();
-}
-
 void FuzzyQ::reset() {
     for (uint8_t j = 0; j < 9; ++j) {
         for (uint8_t m = 0; m < 3; ++m) a[j][m] = a_init[j][m];
@@ -71,24 +37,18 @@ void FuzzyQ::reset() {
     adapt_on = false;
 }
 
-static bool finite_in(double v, double lo, double hi, int8_t* err) {
-    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
-    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
-    return true;
-}
-
 int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double sigma) {
     int8_t err = FX_OK;
     if (input > FX_INPUT_DE) return FX_ERR_INDEX;
     // slope*(x-c) and x/sigma must reach the tables' ends (|z| = 16, t = 8) well inside Q16.16
     // the lower bounds as float32, as parameters arrive (float32(1e-4) is below the double 1e-4)
-    if (!finite_in(slope, 0.5, 1000.0, &err) || !finite_in(centre, (double)1e-4f, 4.0, &err) ||
-        !finite_in(sigma, 1e-3, 4.0, &err))
+    if (!fx::finite_in(slope, 0.5, 1000.0, &err) || !fx::finite_in(centre, (double)1e-4f, 4.0, &err) ||
+        !fx::finite_in(sigma, 1e-3, 4.0, &err))
         return err;
     MembershipQ m;
     fx::from_real(slope, FXQ_MF, &m.slope);
     fx::from_real(centre, FXQ_RAD, &m.centre);
-    fx::from_real(1.0 / sigma, FXQ_MF, &m.inv_sigma);
+    fx::real_recip(sigma, 1.0, 1UL << 22, 22, FXQ_MF, &m.inv_sigma);
     m.zc = fx::mul(m.slope, m.centre, FXQ_MF + FXQ_RAD - FXQ_Z);
     mf[input] = m;
     return FX_OK;
@@ -96,8 +56,8 @@ int8_t FuzzyQ::set_membership(uint8_t input, double slope, double centre, double
 
 int8_t FuzzyQ::set_critic(double nk1, double nk2, double neta) {
     int8_t err = FX_OK;
-    if (!finite_in(nk1, 0.0, 100.0, &err) || !finite_in(nk2, 0.0, 100.0, &err) ||
-        !finite_in(neta, 0.0, 100.0, &err))
+    if (!fx::finite_in(nk1, 0.0, 100.0, &err) || !fx::finite_in(nk2, 0.0, 100.0, &err) ||
+        !fx::finite_in(neta, 0.0, 100.0, &err))
         return err;
     fx::from_real(nk1, FXQ_K, &k1);
     fx::from_real(nk2, FXQ_K, &k2);
@@ -107,15 +67,15 @@ int8_t FuzzyQ::set_critic(double nk1, double nk2, double neta) {
 
 int8_t FuzzyQ::set_delta_max(double v) {
     int8_t err = FX_OK;
-    if (!finite_in(v, 1e-6, 4.0, &err)) return err;
-    if (v <= 0.0) return FX_ERR_RANGE;
+    if (!fx::finite_in(v, 1e-6, 4.0, &err)) return err;
+    if (fx::real_le(v, 0.0)) return FX_ERR_RANGE;
     fx::from_real(v, FXQ_RAD, &delta_max);
     return FX_OK;
 }
 
 int8_t FuzzyQ::set_a_max(double v) {
     int8_t err = FX_OK;
-    if (!finite_in(v, 0.0, 500.0, &err)) return err;
+    if (!fx::finite_in(v, 0.0, 500.0, &err)) return err;
     fx::from_real(v, FXQ_A, &a_max);
     // the critic update skips zero-weight rules, so the limit is applied to the whole table here
     if (a_max)
@@ -127,7 +87,7 @@ int8_t FuzzyQ::set_a_max(double v) {
 int8_t FuzzyQ::set_consequent(uint8_t j, uint8_t m, double v) {
     int8_t err = FX_OK;
     if (j > 8 || m > 2) return FX_ERR_INDEX;
-    if (!finite_in(v, -500.0, 500.0, &err)) return err;
+    if (!fx::finite_in(v, -500.0, 500.0, &err)) return err;
     fx::from_real(v, FXQ_A, &a_init[j][m]);
     a[j][m] = a_init[j][m];
     return FX_OK;
@@ -142,9 +102,9 @@ int8_t FuzzyQ::set_form(uint8_t f) {
 
 int8_t FuzzyQ::set_speed(double v) {
     int8_t err = FX_OK;
-    if (!finite_in(v, 0.0, 20.0, &err)) return err;
+    if (!fx::finite_in(v, 0.0, 20.0, &err)) return err;
     int32_t cmh;
-    fx::from_real(v * 360.0, 0, &cmh);  // km/h x 100: at most 7200
+    fx::real_scaled(v, 360.0, 360, 0, 0, &cmh);  // km/h x 100 (at most 7200), in integers on the AVR
     speed_cmh = (uint16_t)cmh;
     schedule_at(speed_cmh);
     return FX_OK;
@@ -624,7 +584,7 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi, int32_t rate, int32_t steer) {
 // slice takes one rule fewer.
 // The low-speed extension's parts (ext) where the all-rules worst case has room (bench row
 // phase_lowspeed_all_rules): de from the gyro first (slice 0, a 32x16 product), so that the de memberships come
-// after it: their sigmoids and the Gaussian's argument in slice 0, its lookup in slice 4; the consequents'
+// after it: their sigmoids in slice 0, the Gaussian's argument in slice 2 and its lookup in slice 4; the consequents'
 // input g_de de in slice 1 (in rate_in's bytes), g_e e and the steer feedback k_delta delta in slice 7 (after
 // normalize(): xe shares the weights' bytes). One switch for both forms (a second copy of the slices cost ~1.6 KB of flash). The paper's
 // form runs the same slices (flash: no branches): its schedule is g_e = g_de = 1 (the products are exact:
@@ -635,10 +595,12 @@ bool FuzzyQ::run_slice() {
     case 0:
         if (ext) ext_de();
         memberships_np(de, mf[FX_INPUT_DE], mu_de);
-        c.t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // membership_z's argument; its lookup in slice 4
         break;
     case 1: critic_r(); critic_g(); xde = mulq24(g_de, de); break;  // (rate_in's bytes)
-    case 2: adapt_rules(0, 3); break;
+    case 2:
+        adapt_rules(0, 3);
+        c.t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // the de Gaussian's argument; its lookup in slice 4
+        break;
     case 3: adapt_rules(3, 6); break;
     case 4: adapt_rules(6, 9); mu_de[1] = fx::gauss(c.t_de); break;
     case 5: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(e, mf[FX_INPUT_E], mu_e); finish(); break;

@@ -2,24 +2,10 @@
 
 #include <stddef.h>
 
-// Defaults: the paper's simulation gains 300/100/200 (FXQ_G) and limits +-2.5 N m (the bench motor's
-// stall torque); the bike firmware sets its own.
-PidQ::PidQ()
-    : kp(314572800L), ki(104857600L), kd(209715200L), out_min(-163840L), out_max(163840L),
-      dt_cached(-1), ki_dt(0), kd_dt(0) {
-    reset();
-}
-
-static bool finite_in(double v, double lo, double hi, int8_t* err) {
-    if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }
-    if (v < lo || v > hi) { *err = FX_ERR_RANGE; return false; }
-    return true;
-}
-
 int8_t PidQ::set_gains(double p, double i, double d) {
     int8_t err = FX_OK;
-    if (!finite_in(p, 0.0, 2000.0, &err) || !finite_in(i, 0.0, 2000.0, &err) ||
-        !finite_in(d, 0.0, 2000.0, &err))
+    if (!fx::finite_in(p, 0.0, 2000.0, &err) || !fx::finite_in(i, 0.0, 2000.0, &err) ||
+        !fx::finite_in(d, 0.0, 2000.0, &err))
         return err;
     fx::from_real(p, FXQ_G, &kp);
     fx::from_real(i, FXQ_G, &ki);
@@ -30,8 +16,8 @@ int8_t PidQ::set_gains(double p, double i, double d) {
 
 int8_t PidQ::set_limits(double lo, double hi) {
     int8_t err = FX_OK;
-    if (!finite_in(lo, -30000.0, 30000.0, &err) || !finite_in(hi, -30000.0, 30000.0, &err)) return err;
-    if (!(lo < hi)) return FX_ERR_RANGE;
+    if (!fx::finite_in(lo, -30000.0, 30000.0, &err) || !fx::finite_in(hi, -30000.0, 30000.0, &err)) return err;
+    if (!fx::real_lt(lo, hi)) return FX_ERR_RANGE;
     fx::from_real(lo, FXQ_OUT, &out_min);
     fx::from_real(hi, FXQ_OUT, &out_max);
     integral = fx::clamp(integral, out_min, out_max);

@@ -39,6 +39,7 @@ void setup() {
     hal::motor_init();  // first: the H-bridge input is driven low before anything else can fail
     hal::encoder_init();
     hal::serial_begin(PROTO_BAUD);
+    messages::begin();
     ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
     // The bench's initial table (hil_sim/control/fuzzy.py BENCH_CONSEQUENTS, docs/controllers.md "Bench
     // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A, for both controller forms
@@ -58,7 +59,7 @@ void setup() {
         safety.raise(PROTO_FAULT_WATCHDOG_RESET);
     if (cause & PROTO_RESET_CAUSE_BROWN_OUT) safety.raise(PROTO_FAULT_BROWNOUT_RESET);
     ctl.fuzzy.reset();
-    if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(500);
+    if (!hal::tick_init((uint16_t)params.get_int(PROTO_PARAM_LOOP_RATE_HZ))) hal::tick_init(1000);
     settings::apply_all();
     sensor::begin();
     tick::resync();
@@ -84,11 +85,12 @@ void loop() {
 #endif
     }
     messages::send_pending();
-    if (commands::reboot_pending() && hal::serial_room() == 127) hal::reboot();  // the ACK has left the TX ring
+    if (commands::reboot_pending() && hal::serial_tx_idle()) hal::reboot();  // the ACK has left the TX ring
 #if BIKE_HIL
     tick::check_hil_timeout();
 #else
     tick::run_bike();
+    sensor::probe();
 #endif
     hal::idle(work_waiting);  // nothing to do: sleep (the simulator skips what the chip sleeps through)
 }

@@ -46,8 +46,9 @@ uint16_t tick_rate();
 uint16_t tick_period_us();
 uint32_t tick_count();            // ticks since tick_init
 uint8_t tick_count_low8();        // its low byte in one read (no interrupt masking): "has it moved?"
-// Time since the last tick in timer counts (0..249) plus 250 per tick, as one monotonic 32-bit stamp.
-uint32_t tick_stamp();
+// Time since the last tick in timer counts (0..249) plus 250 per tick, modulo 2^16: differences of two
+// stamps less than 262 ticks apart (a tick's length, its deadline) are exact. 16 bits: no 32-bit product.
+uint16_t tick_stamp();
 uint16_t tick_counts_per_period(); // 250
 uint16_t tick_cycles_per_count();  // CPU cycles per timer count (prescaler)
 
@@ -79,7 +80,13 @@ namespace hal {
 void serial_begin(uint32_t baud);
 int16_t serial_read();                          // -1 when nothing is waiting
 uint8_t serial_room();                          // bytes that can be written without blocking
+bool serial_tx_idle();                          // nothing queued: the last frame has left the TX ring
 void serial_write(const uint8_t* data, uint8_t n);  // blocks only while the TX ring is full (20 us per byte)
+// A frame written straight into the TX ring: n contiguous free bytes at its head (the ring restarts at
+// its start whenever it is empty), or 0 when it has no such run; fill them, then serial_commit(n) queues
+// them. No copy of the frame (link_tx encodes into it).
+uint8_t* serial_space(uint8_t n);
+void serial_commit(uint8_t n);
 uint16_t serial_rx_overflows();                 // bytes lost to a full RX ring (wraps)
 bool serial_available();                        // a received byte is waiting (serial_read would not give -1)
 uint32_t millis_now();                          // ms since the first tick_init, in steps of the tick period

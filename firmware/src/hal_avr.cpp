@@ -9,6 +9,7 @@
 #include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
+#include <string.h>
 
 namespace hal {
 
@@ -113,13 +114,15 @@ static uint16_t twi_timeout_count;
 namespace {
 const uint8_t TWCR_NEXT = _BV(TWINT) | _BV(TWEN) | _BV(TWIE);
 struct TwiXfer {
+    uint8_t* p;          // where the next byte received goes (first: TWI_vect's asm reads p and left)
+    uint8_t left;        // bytes still to receive
     uint8_t sla;         // addr7 << 1
     uint8_t reg, value;  // register pointer; the byte a write sends after it
     uint8_t* out;        // a read's bytes
-    uint8_t n, i;        // a read's count (0: a write) and bytes received
+    uint8_t n;           // a read's count (0: a write)
     bool value_sent;
     bool async;          // twi_read_words_start's (its result in async_result, region 2 marked)
-    uint8_t swap;        // 1: 16-bit words, big-endian on the bus, stored little-endian (native int16)
+    bool swap;           // 16-bit words, big-endian on the bus, swapped to native int16 when the last lands
 };
 TwiXfer xf;
 volatile bool twi_running;             // from the START to the STOP
@@ -149,9 +152,10 @@ static inline __attribute__((always_inline)) void twi_done(int8_t r) {
     twi_running = false;
 }
 
-// One bus event (TWINT set): the transfer's next step, from the status; at its end the STOP (the bus
-// released, the interrupt off) and its result.
-static void twi_event() {
+// One bus event (TWINT set) but a byte received with more to come (0x50, TWI_vect's asm below): the
+// transfer's next step, from the status; at its end the STOP (the bus released, the interrupt off) and its
+// result.
+static inline __attribute__((always_inline)) void twi_event() {
     int8_t r = TWI_BUSY;
     switch (TWSR & 0xF8) {
     case 0x08: TWDR = xf.sla; break;                     // START: SLA+W
@@ -163,12 +167,16 @@ static void twi_event() {
         TWDR = xf.value;
         xf.value_sent = true;
         break;
-    case 0x50: xf.out[xf.i++ ^ xf.swap] = TWDR;          // a byte received, more to come
-        // fall through: ask for the next one
-    case 0x40:                                           // SLA+R acknowledged
-        TWCR = (uint8_t)(xf.i + 1 < xf.n ? TWCR_NEXT | _BV(TWEA) : TWCR_NEXT);  // NACK the last byte
+    case 0x40:                                           // SLA+R acknowledged: ACK unless one byte only
+        TWCR = (uint8_t)(xf.left > 1 ? TWCR_NEXT | _BV(TWEA) : TWCR_NEXT);
         return;
-    case 0x58: xf.out[xf.i ^ xf.swap] = TWDR; r = TWI_OK; break;  // the last byte received
+    case 0x58:                                           // the last byte received (NACKed)
+        *xf.p = TWDR;
+        r = TWI_OK;
+        if (xf.swap) {
+            for (uint8_t* w = xf.out; w < xf.p; w += 2) { uint8_t hi = w[0]; w[0] = w[1]; w[1] = hi; }
+        }
+        break;
     case 0x20: case 0x48: r = TWI_NACK_ADDR; break;      // nobody answered its address
     case 0x30: r = TWI_NACK_DATA; break;
     default: r = TWI_BUS_ERROR; break;                   // arbitration lost, bus error
@@ -182,7 +190,57 @@ static void twi_event() {
 }
 
 #if !BIKE_HIL  // the HIL build reads no bus: no vector keeps the TWI code in it
-ISR(TWI_vect) { twi_event(); }
+// The events but 0x50, as an interrupt handler of its own (registers saved as an ISR's, reti), entered
+// by TWI_vect's jump.
+extern "C" void __vector_twi_other() __attribute__((signal, used, externally_visible));
+void __vector_twi_other() { twi_event(); }
+
+// 13 of a burst's 20 events are 0x50 (a byte received and ACKed, more to come): stored, and the next one
+// asked for (ACK, or NACK for the last) with 3 registers saved, about 50 cycles instead of 90 through the
+// C handler (9 registers saved, the switch); at 1 kHz that is 2.8 % of the CPU less. The rest goes on to
+// __vector_twi_other with the registers as they were.
+ISR(TWI_vect, ISR_NAKED) {
+    __asm__ __volatile__(
+        "push r24\n\t"
+        "in r24, __SREG__\n\t"
+        "push r24\n\t"
+        "lds r24, %[twsr]\n\t"
+        "andi r24, 0xF8\n\t"
+        "cpi r24, 0x50\n\t"
+        "brne 1f\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "lds r30, %[p]\n\t"
+        "lds r31, %[p]+1\n\t"
+        "lds r24, %[twdr]\n\t"
+        "st Z+, r24\n\t"
+        "sts %[p], r30\n\t"
+        "sts %[p]+1, r31\n\t"
+        "lds r24, %[left]\n\t"
+        "dec r24\n\t"
+        "sts %[left], r24\n\t"
+        "cpi r24, 2\n\t"               // more than one still to come: ACK the next, else NACK it (the last)
+        "ldi r24, %[ack]\n\t"
+        "brsh 2f\n\t"
+        "ldi r24, %[nack]\n"
+        "2:\n\t"
+        "sts %[twcr], r24\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "reti\n"
+        "1:\n\t"
+        "pop r24\n\t"
+        "out __SREG__, r24\n\t"
+        "pop r24\n\t"
+        "jmp %x[other]\n\t"
+        :
+        : [twsr] "n"(_SFR_MEM_ADDR(TWSR)), [twdr] "n"(_SFR_MEM_ADDR(TWDR)), [twcr] "n"(_SFR_MEM_ADDR(TWCR)),
+          [p] "i"(&xf.p), [left] "i"(&xf.left), [ack] "n"(TWCR_NEXT | _BV(TWEA)), [nack] "n"(TWCR_NEXT),
+          [other] "i"(__vector_twi_other));
+}
 #endif
 
 // Gives the bus back after a timeout: disabling the TWI releases SDA/SCL, then it starts afresh.
@@ -209,12 +267,10 @@ static void twi_begin(uint8_t addr7, uint8_t reg, uint8_t value, uint8_t* out, u
     xf.sla = (uint8_t)(addr7 << 1);
     xf.reg = reg;
     xf.value = value;
-    xf.out = out;
-    xf.n = n;
-    xf.i = 0;
+    xf.out = xf.p = out;
+    xf.n = xf.left = n;
     xf.value_sent = false;
-    xf.async = async;
-    xf.swap = async ? 1 : 0;
+    xf.async = xf.swap = async;
     twi_running = true;
     TWCR = TWCR_NEXT | _BV(TWSTA);
 }
@@ -273,7 +329,7 @@ void motor_write(uint16_t duty, uint8_t dir) {
 // State s = A | B << 1 read from PD2/PD3. Counting up the channels go 00 -> A -> AB -> B -> 00 (A leads B),
 // i.e. s = 0 -> 1 -> 3 -> 2 -> 0. Index (old << 2) | new: +1 / -1 for a legal step, 0 for no change, and the
 // four double changes (0<->3, 1<->2) are impossible at one edge per interrupt: counted as errors.
-static const int8_t ENC_STEP[16] = {
+static const int8_t ENC_STEP[16] PROGMEM = {  // flash: 16 B of RAM (lpm: 1 cycle more per edge)
     0, +1, -1, 2,   // from 0: to 0, 1, 2, 3(error)
     -1, 0, 2, +1,   // from 1
     +1, 2, 0, -1,   // from 2
@@ -285,7 +341,7 @@ static volatile uint8_t enc_state;
 
 ISR(INT0_vect) {
     uint8_t s = (uint8_t)((PIN_ENC_PIN >> PIN_ENC_A_BIT) & 3);  // A = bit 0, B = bit 1 (PD2, PD3 adjacent)
-    int8_t d = ENC_STEP[(uint8_t)(enc_state << 2) | s];
+    int8_t d = (int8_t)pgm_read_byte(&ENC_STEP[(uint8_t)(enc_state << 2) | s]);
     enc_state = s;
     if (d == 2) enc_err++;
     else enc_count += d;
@@ -370,18 +426,18 @@ __attribute__((noinline)) uint32_t tick_count() {
 
 uint8_t tick_count_low8() { return *reinterpret_cast<volatile uint8_t*>(&ticks); }  // little-endian
 
-uint32_t tick_stamp() {
-    uint32_t n;
+uint16_t tick_stamp() {
+    uint16_t n;
     uint8_t t;
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
-        n = ticks;
+        n = (uint16_t)ticks;
         t = TCNT2;
         if (TIFR2 & _BV(OCF2A)) {  // compare match pending (its interrupt held off by us): count it
             n++;
             t = TCNT2;
         }
     }
-    return n * TICK_COUNTS + t;
+    return (uint16_t)(n * TICK_COUNTS + t);
 }
 
 // ============================================================ EEPROM
@@ -439,19 +495,54 @@ uint8_t serial_room() {
     return (uint8_t)((tx_tail - tx_head - 1) & (TX_SIZE - 1));
 }
 
+bool serial_tx_idle() { return tx_head == tx_tail; }
+
 void serial_write(const uint8_t* data, uint8_t n) {
-    for (uint8_t i = 0; i < n; i++) {
-        uint8_t h = tx_head, next = (uint8_t)((h + 1) & (TX_SIZE - 1));
-        while (next == tx_tail) {  // full: wait for the ISR to drain a byte (20 us at 500 kbaud)
-            if (!(SREG & _BV(SREG_I)) && (UCSR0A & _BV(UDRE0))) {  // called with interrupts off: drain by hand
-                UDR0 = tx_buf[tx_tail];
-                tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
-            }
+    uint8_t h = tx_head;
+    // Room is taken once for the whole frame (the ISR only ever adds room): then one or two block copies
+    // (the ring's end), no wait and no volatile read per byte (a 33-byte TELEMETRY frame: about 300
+    // cycles instead of 800).
+    if ((uint8_t)((tx_tail - h - 1) & (TX_SIZE - 1)) >= n) {
+        uint8_t first = (uint8_t)(TX_SIZE - h);
+        if (n < first) {
+            memcpy(&tx_buf[h], data, n);
+        } else {
+            memcpy(&tx_buf[h], data, first);
+            memcpy(tx_buf, data + first, (uint8_t)(n - first));
         }
-        tx_buf[h] = data[i];
-        tx_head = next;
+        tx_head = (uint8_t)((h + n) & (TX_SIZE - 1));
+    } else {
+        for (uint8_t i = 0; i < n; i++) {
+            uint8_t next = (uint8_t)((h + 1) & (TX_SIZE - 1));
+            while (next == tx_tail) {  // full: wait for the ISR to drain a byte (20 us at 500 kbaud)
+                if (!(SREG & _BV(SREG_I)) && (UCSR0A & _BV(UDRE0))) {  // called with interrupts off: drain by hand
+                    UDR0 = tx_buf[tx_tail];
+                    tx_tail = (uint8_t)((tx_tail + 1) & (TX_SIZE - 1));
+                }
+            }
+            tx_buf[h] = data[i];
+            tx_head = h = next;
+        }
     }
     UCSR0B |= _BV(UDRIE0);  // the data-register-empty interrupt sends what is queued
+}
+
+uint8_t* serial_space(uint8_t n) {
+    if (tx_head == tx_tail) {  // empty: both indices back to 0, together (the ISR compares them)
+        ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
+            if (tx_head == tx_tail) tx_head = tx_tail = 0;
+        }
+    }
+    uint8_t h = tx_head, t = tx_tail;
+    // the free run from the head: up to the tail (one slot kept empty), else up to the ring's end (one
+    // slot less when the tail is at 0)
+    uint8_t run = t > h ? (uint8_t)(t - h - 1) : (uint8_t)(TX_SIZE - h - (t == 0 ? 1 : 0));
+    return run >= n ? &tx_buf[h] : 0;
+}
+
+void serial_commit(uint8_t n) {
+    tx_head = (uint8_t)((tx_head + n) & (TX_SIZE - 1));
+    UCSR0B |= _BV(UDRIE0);
 }
 
 uint16_t serial_rx_overflows() { return rx_overflows; }
@@ -476,10 +567,44 @@ ISR(USART_RX_vect) {
     rx_head = next;
 }
 
-ISR(USART_UDRE_vect) {
+// The next queued byte into UDR0, or the interrupt off when the ring is empty:
+//     t = tx_tail; if (t == tx_head) UCSR0B &= ~UDRIE0; else { UDR0 = tx_buf[t]; tx_tail = (t + 1) & (TX_SIZE - 1); }
+// in asm with 3 registers saved: about 48 cycles a byte instead of 63 (500 Hz TELEMETRY sends ~20 bytes
+// every millisecond).
+ISR(USART_UDRE_vect, ISR_NAKED) {
     using namespace hal;
-    uint8_t t = tx_tail;
-    if (t == tx_head) { UCSR0B &= (uint8_t)~_BV(UDRIE0); return; }
-    UDR0 = tx_buf[t];
-    tx_tail = (uint8_t)((t + 1) & (TX_SIZE - 1));
+    __asm__ __volatile__(
+        "push r30\n\t"
+        "in r30, __SREG__\n\t"
+        "push r30\n\t"
+        "push r31\n\t"
+        "lds r30, %[tail]\n\t"
+        "lds r31, %[head]\n\t"
+        "cp r30, r31\n\t"
+        "breq 1f\n\t"
+        "push r24\n\t"
+        "mov r24, r30\n\t"
+        "inc r24\n\t"
+        "andi r24, %[mask]\n\t"
+        "sts %[tail], r24\n\t"
+        "ldi r31, 0\n\t"
+        "subi r30, lo8(-(%[buf]))\n\t"
+        "sbci r31, hi8(-(%[buf]))\n\t"
+        "ld r24, Z\n\t"
+        "sts %[udr], r24\n\t"
+        "pop r24\n\t"
+        "rjmp 2f\n"
+        "1:\n\t"
+        "lds r30, %[ucsrb]\n\t"
+        "andi r30, %[no_udrie]\n\t"
+        "sts %[ucsrb], r30\n"
+        "2:\n\t"
+        "pop r31\n\t"
+        "pop r30\n\t"
+        "out __SREG__, r30\n\t"
+        "pop r30\n\t"
+        "reti\n\t"
+        :
+        : [tail] "i"(&tx_tail), [head] "i"(&tx_head), [buf] "i"(tx_buf), [udr] "n"(_SFR_MEM_ADDR(UDR0)),
+          [ucsrb] "n"(_SFR_MEM_ADDR(UCSR0B)), [mask] "n"(TX_SIZE - 1), [no_udrie] "n"((uint8_t)~_BV(UDRIE0)));
 }

@@ -15,6 +15,9 @@ const uint16_t IMAGE_CRC = IMAGE_TABLE + 4 * PARAMS_TABLE_WORDS;
 const int32_t TABLE_LIMIT = 500L << 22;  // FuzzyQ::set_consequent's +-500 in FXQ_A
 }  // namespace
 
+__attribute__((noinline)) float Params::get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }
+int32_t Params::get_int(uint8_t id) const { return fx::f32_int(get(id)); }
+
 void Params::load_defaults() {
     for (uint8_t i = 0; i < PROTO_PARAM_COUNT; i++) v[i] = proto_param_default(i);
 }

@@ -6,6 +6,7 @@
 #ifndef BIKE_PARAMS_H
 #define BIKE_PARAMS_H
 #include <stdint.h>
+#include "fixed.h"
 #include "proto/protocol_gen.h"
 
 #define PARAMS_EEPROM_ADDR 0
@@ -22,8 +23,8 @@ public:
     // table clobbered (the caller puts its built-in table back), and source says why.
     bool load_eeprom(int32_t table[PARAMS_TABLE_WORDS]);
     bool save_eeprom(const int32_t table[PARAMS_TABLE_WORDS]) const;  // write + verify
-    float get(uint8_t id) const { return id < PROTO_PARAM_COUNT ? v[id] : 0.0f; }
-    int32_t get_int(uint8_t id) const { return (int32_t)get(id); }
+    float get(uint8_t id) const;   // out of line: one copy of the bounds check (a dozen callers)
+    int32_t get_int(uint8_t id) const;  // an integer parameter's value, in integers
     void put(uint8_t id, float value) { if (id < PROTO_PARAM_COUNT) v[id] = value; }  // caller validated
     uint8_t source;                // PROTO_PARAM_SOURCE_*
 private:

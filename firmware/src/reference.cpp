@@ -1,5 +1,5 @@
 #include "reference.h"
-#include <math.h>
+#include <string.h>
 #include "app.h"
 #include "hal.h"
 #include "proto/link.h"
@@ -21,7 +21,7 @@ struct Reference {
 // NOT_FINITE for NaN and the infinities, BAD_ARGUMENT for the rest.
 __attribute__((noinline)) uint8_t field_error(float x, float lo, float hi) {
     if (!proto_finite(x)) return PROTO_ERROR_NOT_FINITE;
-    return x >= lo && x <= hi ? 0 : PROTO_ERROR_BAD_ARGUMENT;
+    return fx::f32_le(lo, x) && fx::f32_le(x, hi) ? 0 : PROTO_ERROR_BAD_ARGUMENT;  // (float32 order: fixed.h)
 }
 
 // sin(2 pi phase / 2^32) in Q28 (FXQ_RAD's format), within 3e-7: the phase folded to [-pi/2, pi/2], then
@@ -30,14 +30,14 @@ __attribute__((noinline)) uint8_t field_error(float x, float lo, float hi) {
 // ones), about 1,000 cycles, on SINE ticks only. A table with linear interpolation (error 3e-4) was not
 // enough: the loop turns a 0.001 deg reference difference into a few duty counts against hil_sim's twin.
 int32_t sin_q28(uint32_t phase) {
-    static const int32_t C[6] = {-7, 740, -53261, 2236962, -44739243, 268435456};
+    static const int32_t C[6] FX_PROGMEM = {-7, 740, -53261, 2236962, -44739243, 268435456};  // flash: 24 B of RAM
     int32_t p = (int32_t)phase;                      // turns in Q32, [-1/2, 1/2)
     // beyond a quarter turn: sin(pi - x) = sin x (and sin(-pi - x) for p < 0; the same 32-bit difference)
     if (p > 0x40000000L || p < -0x40000000L) p = (int32_t)(0x80000000UL - (uint32_t)p);
     int32_t x = fx::mulq<32>(p, 1686629713L);        // x = p * 2 pi / 2^32 in Q28 = p * (pi/2 2^30) / 2^32
     int32_t x2 = fx::mulq<28>(x, x);
-    int32_t t = C[0];
-    for (uint8_t i = 1; i < 6; i++) t = C[i] + fx::mulq<28>(x2, t);
+    int32_t t = FX_READ_I32(&C[0]);
+    for (uint8_t i = 1; i < 6; i++) t = FX_READ_I32(&C[i]) + fx::mulq<28>(x2, t);
     return fx::mulq<28>(x, t);
 }
 }  // namespace
@@ -51,21 +51,30 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
     // Every float within its documented range, in every mode (the first one outside is reported, detail =
     // its field index): the tick values derived from them below (Q28 angles, the 32-bit phase step, ticks)
     // are then always representable, whatever the mode uses.
-    uint8_t err;
-    if ((err = field_error(c.ref_deg, PROTO_MIN_COMMAND_REF_DEG, PROTO_MAX_COMMAND_REF_DEG))) { *detail = 3; return err; }
-    if ((err = field_error(c.amplitude_deg, PROTO_MIN_COMMAND_AMPLITUDE_DEG, PROTO_MAX_COMMAND_AMPLITUDE_DEG))) {
-        *detail = 4;
-        return err;
+    // fields 3..6: ref_deg, amplitude_deg, freq_hz, delay_s, one after the other in ProtoCommand
+    static const float RANGE[4][2] FX_PROGMEM = {
+        {PROTO_MIN_COMMAND_REF_DEG, PROTO_MAX_COMMAND_REF_DEG}, {PROTO_MIN_COMMAND_AMPLITUDE_DEG, PROTO_MAX_COMMAND_AMPLITUDE_DEG},
+        {PROTO_MIN_COMMAND_FREQ_HZ, PROTO_MAX_COMMAND_FREQ_HZ}, {PROTO_MIN_COMMAND_DELAY_S, PROTO_MAX_COMMAND_DELAY_S}};
+    static_assert(__builtin_offsetof(ProtoCommand, delay_s) - __builtin_offsetof(ProtoCommand, ref_deg) == 12,
+                  "SET_MODE's float fields one after the other");
+    float field[4];
+    memcpy(field, (const uint8_t*)&c + __builtin_offsetof(ProtoCommand, ref_deg), sizeof field);
+    for (uint8_t i = 0; i < 4; i++) {
+        float lim[2];
+        PROTO_READ_TABLE(lim, RANGE[i], sizeof lim);
+        uint8_t err = field_error(field[i], lim[0], lim[1]);
+        if (err) { *detail = (uint8_t)(3 + i); return err; }
     }
-    if ((err = field_error(c.freq_hz, PROTO_MIN_COMMAND_FREQ_HZ, PROTO_MAX_COMMAND_FREQ_HZ))) { *detail = 5; return err; }
-    if ((err = field_error(c.delay_s, PROTO_MIN_COMMAND_DELAY_S, PROTO_MAX_COMMAND_DELAY_S))) { *detail = 6; return err; }
+    // The limits in FXQ_RAD, the core's and the arming limit's own format (integers: no float arithmetic)
+    int32_t ref_q = settings::deg_to_rad_q(c.ref_deg);
+    int32_t amp_q = c.shape == PROTO_REF_SHAPE_SINE ? settings::deg_to_rad_q(c.amplitude_deg) : 0;
     if (c.mode == PROTO_MODE_MANUAL) {
-        float lim = app::params.get(PROTO_PARAM_DELTA_MAX) * 57.29578f;
-        if (c.ref_deg > lim || c.ref_deg < -lim) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
+        // the steering angle within the outer loop's own limit
+        if (ref_q > ctl.fuzzy.delta_max || ref_q < -ctl.fuzzy.delta_max) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
     } else if (c.mode == PROTO_MODE_TRACK) {
         // the reference must stay within the arming limit: a target beyond it is a deliberate fall
-        float peak = fabsf(c.ref_deg) + (c.shape == PROTO_REF_SHAPE_SINE ? fabsf(c.amplitude_deg) : 0.0f);
-        if (peak > app::params.get(PROTO_PARAM_ARM_ROLL_LIMIT_DEG)) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
+        int32_t peak = (ref_q < 0 ? -ref_q : ref_q) + (amp_q < 0 ? -amp_q : amp_q);   // |.| < 2^30 each
+        if (peak > settings::values().arm_limit_q) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
     }
     // Into or out of MANUAL (whose ticks run no outer step): the outer loop restarts its error history,
     // so the first outer tick after it takes de = 0 and judges no action it did not take (consequents kept).
@@ -77,8 +86,8 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
     }
     current_mode = c.mode;
     ref.shape = c.shape;
-    ref.ref_q = settings::deg_to_rad_q(c.ref_deg);
-    ref.amp_q = c.shape == PROTO_REF_SHAPE_SINE ? settings::deg_to_rad_q(c.amplitude_deg) : 0;
+    ref.ref_q = ref_q;
+    ref.amp_q = amp_q;
     ref.freq_hz = c.freq_hz;
     ref.delay_s = c.delay_s;
     ref.phase = 0;
@@ -89,10 +98,12 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
 
 // TRACK's tick values from the commanded floats, at the current loop rate.
 void prepare() {
-    float rate = (float)hal::tick_rate();
-    // freq_hz and delay_s are within the schema's ranges (set_mode): both conversions are defined
-    ref.phase_inc = (uint32_t)(ref.freq_hz / rate * 4294967296.0f + 0.5f);  // freq <= 50 Hz: < 0.2 turn
-    ref.delay_ticks = (uint32_t)(ref.delay_s * rate + 0.5f);
+    uint16_t rate = hal::tick_rate();
+    // freq_hz and delay_s are within the schema's ranges (set_mode): rounded exactly, in integers (fixed.h)
+    ref.phase_inc = fx::f32_per(ref.freq_hz, 32, rate);  // round(freq 2^32 / rate); freq <= 50 Hz: < 0.2 turn
+    int32_t d = 0;
+    fx::f32_mul(ref.delay_s, rate, 0, &d);               // round(delay rate), <= 3600 s * 1000 Hz
+    ref.delay_ticks = (uint32_t)d;
 }
 
 // Integers only. Sets the core's public state directly (its set_phi_ref takes a double: a float

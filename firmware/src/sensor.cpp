@@ -19,6 +19,7 @@ uint16_t same_ticks, stale_ticks, retry_ticks;
 int8_t probe_result;           // mpu6050::begin()'s last result (bike build)
 #if !BIKE_HIL
 bool in_flight;                // a burst started by start() and not yet taken by read()
+bool probe_due;                // read() asks for a re-probe, probe() runs it
 #endif
 
 bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO_FAULT_IMU_ABSENT)) != 0; }
@@ -28,6 +29,7 @@ bool imu_faulted() { return (app::safety.faults & (PROTO_FAULT_IMU_STALE | PROTO
 // so does the negation.
 const uint8_t NEG = 4;
 uint8_t sel_ay = 1, sel_az = 2, sel_gx = 0, sel_gz = 2;
+bool as_chip = true;  // the selections above are the chip's own axes (the default): nothing to remap
 
 __attribute__((noinline)) int16_t axis(const int16_t* v, uint8_t sel) {
     int16_t x = v[sel & 3];
@@ -38,6 +40,7 @@ __attribute__((noinline)) int16_t axis(const int16_t* v, uint8_t sel) {
 // stay the chip's: nothing reads them); the raw one is kept for SENSOR_RAW.
 void mount(mpu6050::Sample* s) {
     raw_sample = *s;
+    if (as_chip) return;  // (the four selections of every tick cost about 180 cycles)
     s->accel[1] = axis(raw_sample.accel, sel_ay);
     s->accel[2] = axis(raw_sample.accel, sel_az);
     s->gyro[0] = axis(raw_sample.gyro, sel_gx);
@@ -72,8 +75,7 @@ bool read(mpu6050::Sample* out, bool wait) {
         in_flight = false;  // a burst begun before the chip was dropped (imu_address) is not this chip's
         if (!app::safety.armed && ++retry_ticks >= IMU_RETRY_TICKS) {
             retry_ticks = 0;
-            imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
-            imu_ok = imu_init_ok && !imu_faulted();
+            probe_due = true;  // probe() runs it between ticks
         }
     }
     *out = last_sample;   // nothing read: the last sample is held, the motor stays off
@@ -94,6 +96,17 @@ bool read(mpu6050::Sample* out, bool wait) {
     }
     if (!imu_init_ok) imu_ok = false;
     return read_ok;
+}
+
+// The re-probe of an absent MPU6050 (disarmed only) between ticks: WHO_AM_I and five verified register
+// writes, a dozen polled bus transactions (about 1 ms at 400 kHz, on a chip and on the timing-true virtual
+// UNO), more than a 1 kHz tick could carry beside its own work. It delays one step, while disarmed.
+void probe() {
+    if (!probe_due) return;
+    probe_due = false;
+    if (app::safety.armed) return;
+    imu_init_ok = (probe_result = imu.begin((uint8_t)app::params.get_int(PROTO_PARAM_IMU_DLPF))) == mpu6050::OK;
+    imu_ok = imu_init_ok && !imu_faulted();
 }
 #else
 bool from_hil(const ProtoHilSensor& in, mpu6050::Sample* out) {
@@ -150,6 +163,11 @@ void clear_faults() {
 }
 
 void set_address(uint8_t addr7) {
+#if !BIKE_HIL
+    // the chip answering there already (PARAM_LOAD_DEFAULTS, a load of the same value): kept, not dropped
+    // for a re-probe (a dozen polled transactions, ~1 ms between ticks, with frames arriving at line rate)
+    if (imu_init_ok && addr7 == imu.address()) return;
+#endif
     imu.set_address(addr7);
 #if !BIKE_HIL
     imu_init_ok = imu_ok = false;   // probed there at the next tick (setup(): by begin())
@@ -161,13 +179,14 @@ void set_address(uint8_t addr7) {
 // the bike's Y is the chip's Y, X, -Y, -X and its X the chip's X, -Y, -X, Y (90 deg: the chip's X on the
 // bike's Y).
 void set_mount(uint8_t quarter_turns, bool upside_down) {
-    static const uint8_t BIKE_Y[4] = {1, 0, 1 | NEG, 0 | NEG}, BIKE_X[4] = {0, 1 | NEG, 0 | NEG, 1};
+    static const uint8_t BIKE_Y[4] FX_PROGMEM = {1, 0, 1 | NEG, 0 | NEG}, BIKE_X[4] FX_PROGMEM = {0, 1 | NEG, 0 | NEG, 1};
     uint8_t t = quarter_turns & 3, flip = upside_down ? NEG : 0;
-    sel_ay = BIKE_Y[t];
-    sel_gx = BIKE_X[t];
+    sel_ay = FX_READ_U8(&BIKE_Y[t]);
+    sel_gx = FX_READ_U8(&BIKE_X[t]);
     if (sel_ay & 1) sel_ay ^= flip;   // the chip's Y (index 1) is negated when turned over, its X is not
     if (sel_gx & 1) sel_gx ^= flip;
     sel_az = sel_gz = 2 | flip;
+    as_chip = t == 0 && !flip;
 }
 
 static_assert(PROTO_IMU_STATE_NO_ANSWER == -mpu6050::ERR_BUS && PROTO_IMU_STATE_UNKNOWN_CHIP == -mpu6050::ERR_WHO_AM_I &&

@@ -168,6 +168,17 @@ void profiler_reset_open(profiler_t *p)
 		p->r[i].is_open = 0;
 }
 
+void profiler_reset_stats(profiler_t *p, uint64_t now)
+{
+	for (int i = 0; i < PROF_REGIONS; i++) {
+		prof_region_t *r = &p->r[i];
+		r->count = r->sum = r->min = r->max = 0;
+		if (r->seen)
+			r->first_open = now;
+	}
+	p->unmatched_closes = 0;
+}
+
 /* The second method, for checking the first: the lowest painted byte that is no longer paint, scanning up
  * from the end of .bss. It cannot see a stack byte that was reserved but never written (a local buffer
  * used only in part), nor one that was written with the paint value, so it may only report less stack than

@@ -54,6 +54,9 @@ typedef struct profiler_t {
 void profiler_init(profiler_t *p, avr_t *avr, const uint64_t *cycle_base);
 void profiler_paint(profiler_t *p, uint16_t from);   /* paint RAM [from, RAMEND] */
 void profiler_reset_open(profiler_t *p);            /* an AVR reset abandons open regions */
+/* The regions' statistics start again at `now` (count, sum, min, max, cpu_load's start); a region open now
+ * stays open and counts when it closes. The stack's marks are kept. */
+void profiler_reset_stats(profiler_t *p, uint64_t now);
 void profiler_json(const profiler_t *p, FILE *f, uint64_t now_total);
 
 /* The stack pointer's low-water mark, exact, whatever the firmware writes or leaves unwritten in its frames:

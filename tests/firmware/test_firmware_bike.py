@@ -66,16 +66,17 @@ def pid(name):
 def test_fits_the_uno_with_margin(env, bike_fw, hil_fw):
     r = bike_fw if env == "uno" else hil_fw
     assert r.flash_max == FLASH_MAX and r.ram_max == RAM_MAX
-    # margin: >= 1 KiB of flash free; >= 600 B of RAM above the static data (the stack's worst case, about
-    # 320 B, and its 400 B floor are tested in test_firmware_stack.py)
-    assert r.flash_used <= FLASH_MAX - 1024, r.summary()
+    # margin: >= 4 KiB of flash free (issue 13 item 8: the next feature's budget; `bikectl bench size` says
+    # where the rest goes); >= 600 B of RAM above the static data (the stack's worst case, about 250 B, and
+    # its 400 B floor are tested in test_firmware_stack.py)
+    assert r.flash_used <= FLASH_MAX - 4096, r.summary()
     assert r.ram_used <= RAM_MAX - 600, r.summary()
 
 
 # ---------------------------------------------------------------- boot, IMU, telemetry
 def test_boot_reads_mpu6050_and_reports(bike):
     v = bike.boot()
-    assert v.nonce == 0 and v.variant == 0 and v.loop_rate_hz == 500 and v.param_count == len(SCHEMA.params)
+    assert v.nonce == 0 and v.variant == 0 and v.loop_rate_hz == 1000 and v.param_count == len(SCHEMA.params)
     assert v.schema_hash == SCHEMA.schema_hash and v.protocol_version == SCHEMA.version
     assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_BLANK"]
     regs = bike.uno.mpu_registers()
@@ -381,6 +382,10 @@ def test_track_references(bike):
     bike.seconds(0.6)
     bike.drain(0.2)
     refs = [t.phi_ref_deg for t in bike.telemetry() if t.mode == SCHEMA.enums["mode"]["TRACK"]]
+    # a frame built on the tick before SET_MODE STEP (the sine's value) is sent on the tick after it, behind
+    # the ACK (docs/firmware.md, TELEMETRY): at most that one frame
+    if refs[0] != 0.0:
+        refs = refs[1:]
     assert set(refs) == {0.0, 8.0}
     first = refs.index(8.0)
     assert all(v == 0.0 for v in refs[:first]) and all(v == 8.0 for v in refs[first:])
@@ -395,7 +400,7 @@ def test_reboot_is_a_watchdog_reset_that_says_so(bike):
     assert bike.request("COMMAND", command="DISARM").name == "ACK"
     bike.take()
     assert bike.request("COMMAND", command="REBOOT").name == "ACK"
-    v = bike.wait_for("VERSION", max_ticks=300)             # the watchdog bites after 128 ms
+    v = bike.wait_for_reset()             # the watchdog bites after 128 ms
     assert v.reset_cause == RC["WATCHDOG"] | RC["REQUESTED"] and v.nonce == 0
     t = bike.until(lambda t: t.status & IMU_OK)
     assert not t.faults & F["WATCHDOG_RESET"]               # asked for: not a fault
@@ -410,7 +415,7 @@ def test_watchdog_cause_known_behind_optiboot(bike_fw):
         assert v.reset_cause == 0
         b.take()
         assert b.request("COMMAND", command="REBOOT").name == "ACK"
-        v = b.wait_for("VERSION", max_ticks=300)
+        v = b.wait_for_reset()
         assert v.reset_cause == RC["WATCHDOG"] | RC["REQUESTED"]
 
 
@@ -476,7 +481,7 @@ def test_parameters_persist_across_reset(bike_fw, tmp_path):
     ee.write_bytes(bytes(data))
     with Bike(bike_fw.elf, eeprom_file=ee) as b:
         v = b.boot()
-        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_CORRUPT"] and v.loop_rate_hz == 500
+        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_CORRUPT"] and v.loop_rate_hz == 1000
         t = b.last_telemetry()
         assert t.faults & F["EEPROM_FALLBACK"] and t.status & PARAMS_DEFAULTS
         assert b.request("PARAM_GET", param_id=pid("pid_kp")).value == 40.0
@@ -486,7 +491,7 @@ def test_parameters_persist_across_reset(bike_fw, tmp_path):
     ee.write_bytes(bytes(data))
     with Bike(bike_fw.elf, eeprom_file=ee) as b:
         v = b.boot()
-        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_OLD_VERSION"] and v.loop_rate_hz == 500
+        assert v.param_source == SCHEMA.enums["param_source"]["DEFAULTS_OLD_VERSION"] and v.loop_rate_hz == 1000
         assert b.last_telemetry().faults & F["EEPROM_FALLBACK"]
 
 
@@ -608,10 +613,14 @@ def test_hil_motor_off_in_the_tick_of_the_fault(hil_fw):
 
 
 def test_repeated_overruns_disarm(bike):
-    """At 1000 Hz with the outer loop on every tick, each step (about 38k cycles) overruns its 16k-cycle
-    period: max_overruns (10) in a row while armed latch OVERRUNS and stop the motor."""
+    """At 1000 Hz with the whole fuzzy tick on every tick (outer_decimation 1), all 9 rules firing (wide
+    memberships), the compensated accelerometer roll and TELEMETRY at 500 Hz, the steps (about 19k cycles on
+    average, measured) overrun their 16k-cycle period: max_overruns (10) in a row while armed latch
+    OVERRUNS and stop the motor."""
     bike.calibrate()
-    for name, v in (("loop_rate_hz", 1000.0), ("outer_decimation", 1.0)):
+    for name, v in (("telemetry_divider", 2.0), ("loop_rate_hz", 1000.0), ("outer_decimation", 1.0), ("mf_e_slope", 0.5),
+                    ("mf_e_sigma", 4.0), ("mf_de_slope", 0.5), ("mf_de_sigma", 4.0), ("speed_mps", 2.778),
+                    ("imu_height_m", 0.4)):
         assert bike.request("PARAM_SET", param_id=pid(name), value=v).name == "PARAM_VALUE"
     t = bike.until(lambda t: t.overruns > 20)
     assert t.overruns > 20 and not t.faults & F["OVERRUNS"]       # disarmed: counted, not a fault

@@ -40,13 +40,17 @@ def edge_values(p):
 
 def expected(p, v):
     bad = p.problem(v)
+    if bad is None and p.name == "telemetry_divider" and v >= 1 and \
+            SCHEMA.param("loop_rate_hz").default / v > SCHEMA.max_telemetry_hz:
+        return "OUT_OF_RANGE"   # the firmware's own limit (PARAM_SET's last check) at the default loop rate
     return "PARAM_VALUE" if bad is None else bad[0]
 
 
 @pytest.fixture(scope="module")
 def bike(tmp_path_factory):
     fw = build_firmware("uno", tmp_path_factory.mktemp("fw_limits"))
-    with Bike(fw.elf) as b:
+    # at the firmware's own defaults throughout (every accepted value is followed by the default again)
+    with Bike(fw.elf, loop_rate_hz=None) as b:
         b.boot()
         yield b
 
@@ -127,10 +131,18 @@ def test_encoder_scale_is_right_at_the_counts_minimum(bike):
     for counts in (p.min, p.min + 2, p.default):
         assert bike.request("PARAM_SET", param_id=p.id, value=float(counts)).name == "PARAM_VALUE"
         q = int(counts) // 4
-        bike.encoder = q
+        # the quarter turn over 10 ticks (the vuno spreads a tick's edges over its window: all 200 in one
+        # 1 kHz tick would be an edge every 80 cycles, faster than the encoder ISR when TWI_vect runs too)
+        for k in range(1, 11):
+            bike.encoder = q * k // 10
+            bike.ticks(1)
+        t0 = bike.until(lambda t: True).time_ms
         bike.ticks(30)
-        t = bike.until(lambda t: True)
-        bike.encoder = 0
+        # a frame built after the move (frames reach the host on wall time: the newest one may be older)
+        t = bike.until(lambda t: t.time_ms >= t0 + 30)
+        for k in range(9, -1, -1):
+            bike.encoder = q * k // 10
+            bike.ticks(1)
         bike.ticks(30)
         assert t.delta_deg == pytest.approx(360.0 * q / counts, abs=0.011), counts
     assert bike.request("PARAM_SET", param_id=p.id, value=p.default).name == "PARAM_VALUE"

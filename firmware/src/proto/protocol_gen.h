@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0x876379CBUL
+#define PROTO_SCHEMA_HASH 0xA39A25ADUL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_MAX_TELEMETRY_HZ 500  // loop_rate_hz / telemetry_divider refused above it
@@ -821,147 +821,250 @@ struct ProtoMsg {
 #endif
 
 // Payload size and CRC extra of a message this side receives / sends; 0 and the id unknown -> false.
-static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
-    switch (id) {
+// One table row per id (a lookup: smaller than a switch on the AVR), 0xFF: not this side's message.
+static const uint8_t proto_rx_table[24][2] PROTO_PROGMEM = {
+    {0xFF, 0},
 #if PROTO_RX_HELLO
-    case 1: *len = 2; *crc_extra = 70; return true;
+    {2, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_VERSION
-    case 2: *len = 21; *crc_extra = 70; return true;
+    {21, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_TELEMETRY
-    case 3: *len = 29; *crc_extra = 243; return true;
+    {29, 243},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_CONSEQUENTS_GET
-    case 4: *len = 1; *crc_extra = 27; return true;
+    {1, 27},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_CONSEQUENTS
-    case 5: *len = 37; *crc_extra = 198; return true;
+    {37, 198},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_GET
-    case 6: *len = 1; *crc_extra = 205; return true;
+    {1, 205},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_SET
-    case 7: *len = 5; *crc_extra = 181; return true;
+    {5, 181},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_SAVE
-    case 8: *len = 0; *crc_extra = 124; return true;
+    {0, 124},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_LOAD_DEFAULTS
-    case 9: *len = 0; *crc_extra = 156; return true;
+    {0, 156},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_PARAM_VALUE
-    case 10: *len = 6; *crc_extra = 121; return true;
+    {6, 121},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_ACK
-    case 11: *len = 2; *crc_extra = 95; return true;
+    {2, 95},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_ERROR
-    case 12: *len = 4; *crc_extra = 50; return true;
+    {4, 50},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_COMMAND
-    case 13: *len = 19; *crc_extra = 61; return true;
+    {19, 61},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_HIL_SENSOR
-    case 14: *len = 23; *crc_extra = 28; return true;
+    {23, 28},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_HIL_ACTUATOR
-    case 15: *len = 8; *crc_extra = 225; return true;
+    {8, 225},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_FAULT_COUNTS_GET
-    case 16: *len = 0; *crc_extra = 244; return true;
+    {0, 244},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_FAULT_COUNTS
-    case 17: *len = 26; *crc_extra = 3; return true;
-#endif
-#if PROTO_RX_SENSOR_GET
-    case 20: *len = 0; *crc_extra = 240; return true;
-#endif
-#if PROTO_RX_SENSOR_RAW
-    case 21: *len = 21; *crc_extra = 137; return true;
-#endif
-#if PROTO_RX_MOTOR_TEST
-    case 22: *len = 4; *crc_extra = 28; return true;
-#endif
-#if PROTO_RX_MOTOR_TEST_RESULT
-    case 23: *len = 11; *crc_extra = 170; return true;
+    {26, 3},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_RX_CONSEQUENTS_SET
-    case 18: *len = 13; *crc_extra = 20; return true;
+    {13, 20},
+#else
+    {0xFF, 0},
 #endif
-    default: *len = 0; *crc_extra = 0; return false;
-    }
+    {0xFF, 0},
+#if PROTO_RX_SENSOR_GET
+    {0, 240},
+#else
+    {0xFF, 0},
+#endif
+#if PROTO_RX_SENSOR_RAW
+    {21, 137},
+#else
+    {0xFF, 0},
+#endif
+#if PROTO_RX_MOTOR_TEST
+    {4, 28},
+#else
+    {0xFF, 0},
+#endif
+#if PROTO_RX_MOTOR_TEST_RESULT
+    {11, 170},
+#else
+    {0xFF, 0},
+#endif
+};
+static inline bool proto_rx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
+    uint8_t row[2] = {0xFF, 0};
+    if (id <= 23) PROTO_READ_TABLE(row, proto_rx_table[id], 2);
+    bool known = row[0] != 0xFF;
+    *len = known ? row[0] : 0;
+    *crc_extra = row[1];
+    return known;
 }
-static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
-    switch (id) {
+static const uint8_t proto_tx_table[24][2] PROTO_PROGMEM = {
+    {0xFF, 0},
 #if PROTO_TX_HELLO
-    case 1: *len = 2; *crc_extra = 70; return true;
+    {2, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_VERSION
-    case 2: *len = 21; *crc_extra = 70; return true;
+    {21, 70},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_TELEMETRY
-    case 3: *len = 29; *crc_extra = 243; return true;
+    {29, 243},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_CONSEQUENTS_GET
-    case 4: *len = 1; *crc_extra = 27; return true;
+    {1, 27},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_CONSEQUENTS
-    case 5: *len = 37; *crc_extra = 198; return true;
+    {37, 198},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_GET
-    case 6: *len = 1; *crc_extra = 205; return true;
+    {1, 205},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_SET
-    case 7: *len = 5; *crc_extra = 181; return true;
+    {5, 181},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_SAVE
-    case 8: *len = 0; *crc_extra = 124; return true;
+    {0, 124},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_LOAD_DEFAULTS
-    case 9: *len = 0; *crc_extra = 156; return true;
+    {0, 156},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_PARAM_VALUE
-    case 10: *len = 6; *crc_extra = 121; return true;
+    {6, 121},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_ACK
-    case 11: *len = 2; *crc_extra = 95; return true;
+    {2, 95},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_ERROR
-    case 12: *len = 4; *crc_extra = 50; return true;
+    {4, 50},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_COMMAND
-    case 13: *len = 19; *crc_extra = 61; return true;
+    {19, 61},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_HIL_SENSOR
-    case 14: *len = 23; *crc_extra = 28; return true;
+    {23, 28},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_HIL_ACTUATOR
-    case 15: *len = 8; *crc_extra = 225; return true;
+    {8, 225},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_FAULT_COUNTS_GET
-    case 16: *len = 0; *crc_extra = 244; return true;
+    {0, 244},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_FAULT_COUNTS
-    case 17: *len = 26; *crc_extra = 3; return true;
-#endif
-#if PROTO_TX_SENSOR_GET
-    case 20: *len = 0; *crc_extra = 240; return true;
-#endif
-#if PROTO_TX_SENSOR_RAW
-    case 21: *len = 21; *crc_extra = 137; return true;
-#endif
-#if PROTO_TX_MOTOR_TEST
-    case 22: *len = 4; *crc_extra = 28; return true;
-#endif
-#if PROTO_TX_MOTOR_TEST_RESULT
-    case 23: *len = 11; *crc_extra = 170; return true;
+    {26, 3},
+#else
+    {0xFF, 0},
 #endif
 #if PROTO_TX_CONSEQUENTS_SET
-    case 18: *len = 13; *crc_extra = 20; return true;
+    {13, 20},
+#else
+    {0xFF, 0},
 #endif
-    default: *len = 0; *crc_extra = 0; return false;
-    }
+    {0xFF, 0},
+#if PROTO_TX_SENSOR_GET
+    {0, 240},
+#else
+    {0xFF, 0},
+#endif
+#if PROTO_TX_SENSOR_RAW
+    {21, 137},
+#else
+    {0xFF, 0},
+#endif
+#if PROTO_TX_MOTOR_TEST
+    {4, 28},
+#else
+    {0xFF, 0},
+#endif
+#if PROTO_TX_MOTOR_TEST_RESULT
+    {11, 170},
+#else
+    {0xFF, 0},
+#endif
+};
+static inline bool proto_tx_info(uint8_t id, uint8_t* len, uint8_t* crc_extra) {
+    uint8_t row[2] = {0xFF, 0};
+    if (id <= 23) PROTO_READ_TABLE(row, proto_tx_table[id], 2);
+    bool known = row[0] != 0xFF;
+    *len = known ? row[0] : 0;
+    *crc_extra = row[1];
+    return known;
 }
 static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #if PROTO_WIRE_IS_STRUCT
@@ -1137,9 +1240,9 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_MF_DE_SIGMA 11  // float, rad: de memberships: Gaussian sigma of Z
 #define PROTO_PARAM_DELTA_MAX 12  // float, rad: steering reference limit of the outer loop
 #define PROTO_PARAM_ADAPTATION 13  // int, 1: 1: critic adaptation on; 0: fixed consequents (the paper's Fuzzy FIS baseline)
-#define PROTO_PARAM_LOOP_RATE_HZ 14  // int, Hz: control loop rate (Timer2)
-#define PROTO_PARAM_OUTER_DECIMATION 15  // int, ticks: outer (fuzzy) loop every this many control ticks: 5 at 500 Hz = 100 Hz
-#define PROTO_PARAM_TELEMETRY_DIVIDER 16  // int, ticks: TELEMETRY every this many control ticks; 0 = off. The firmware refuses a rate above max_telemetry_hz (loop_rate_hz / telemetry_divider)
+#define PROTO_PARAM_LOOP_RATE_HZ 14  // int, Hz: control loop rate (Timer2): 1000 on the bike; HIL runs set 500
+#define PROTO_PARAM_OUTER_DECIMATION 15  // int, ticks: outer (fuzzy) loop every this many control ticks: 10 at 1000 Hz = 100 Hz (5 at 500 Hz)
+#define PROTO_PARAM_TELEMETRY_DIVIDER 16  // int, ticks: TELEMETRY every this many control ticks (10 at 1000 Hz = 100 Hz); 0 = off. The firmware refuses a rate above max_telemetry_hz (loop_rate_hz / telemetry_divider)
 #define PROTO_PARAM_FALL_LIMIT_DEG 17  // float, deg: disarm and latch FALL when |roll| exceeds this while armed
 #define PROTO_PARAM_ARM_ROLL_LIMIT_DEG 18  // float, deg: ARM refused when |roll| exceeds this (the bench starts at -18 deg)
 #define PROTO_PARAM_IMU_TIMEOUT_MS 19  // int, ms: IMU_STALE when no new sample arrives for this long
@@ -1186,9 +1289,9 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {0.15f, 0.001f, 4.0f, 0},  // 11 mf_de_sigma
     {0.6f, 0.01f, 1.2f, PROTO_PARAM_FLAG_LIVE},  // 12 delta_max
     {1.0f, 0.0f, 1.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 13 adaptation
-    {500.0f, 250.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_ALLOWED},  // 14 loop_rate_hz
-    {5.0f, 1.0f, 100.0f, PROTO_PARAM_FLAG_INT},  // 15 outer_decimation
-    {5.0f, 0.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 16 telemetry_divider
+    {1000.0f, 250.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_ALLOWED},  // 14 loop_rate_hz
+    {10.0f, 1.0f, 100.0f, PROTO_PARAM_FLAG_INT},  // 15 outer_decimation
+    {10.0f, 0.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 16 telemetry_divider
     {35.0f, 5.0f, 80.0f, PROTO_PARAM_FLAG_LIVE},  // 17 fall_limit_deg
     {25.0f, 1.0f, 60.0f, PROTO_PARAM_FLAG_LIVE},  // 18 arm_roll_limit_deg
     {20.0f, 2.0f, 1000.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 19 imu_timeout_ms
