@@ -62,7 +62,8 @@ int8_t apply(uint8_t id) {
         return ctl.kalman.set_params(params.get(PROTO_PARAM_KALMAN_Q_ANGLE), params.get(PROTO_PARAM_KALMAN_Q_BIAS),
                                      params.get(PROTO_PARAM_KALMAN_R));
     case PROTO_PARAM_STEER_COUNTS_PER_REV: return ctl.set_counts_per_rev(v);
-    case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);
+    case PROTO_PARAM_SPEED_MPS: return ctl.set_speed(v);  // the compensated roll and the extension's schedule
+    case PROTO_PARAM_CONTROLLER_FORM: return ctl.fuzzy.set_form((uint8_t)iv);  // 0 the paper's, 1 ours
     case PROTO_PARAM_IMU_HEIGHT_M: return ctl.set_imu_height(v);
     case PROTO_PARAM_IMU_ADDRESS: sensor::set_address((uint8_t)iv); return FX_OK;
     case PROTO_PARAM_IMU_YAW_DEG: case PROTO_PARAM_IMU_UPSIDE_DOWN:
@@ -106,6 +107,19 @@ uint8_t set(uint8_t id, float v) {
         }
     }
     return err;
+}
+
+uint8_t set_consequents(uint8_t rule, const int32_t a[3], uint8_t* detail) {
+    if (app::safety.armed) return PROTO_ERROR_BAD_STATE;
+    if (rule > 8) return PROTO_ERROR_BAD_ARGUMENT;
+    const int32_t limit = 500L << FXQ_A;  // FuzzyQ::set_consequent's +-500, and load_eeprom's check
+    for (uint8_t k = 0; k < 3; k++) {
+        *detail = k;
+        if (a[k] > limit || a[k] < -limit) return PROTO_ERROR_OUT_OF_RANGE;
+    }
+    for (uint8_t k = 0; k < 3; k++) app::ctl.fuzzy.a_init[rule][k] = app::ctl.fuzzy.a[rule][k] = a[k];
+    *detail = 0;
+    return 0;
 }
 
 void apply_all() {

@@ -135,13 +135,17 @@ class VunoHil:
     name = "virtual UNO, uno_hil, HIL frames"
     deterministic = True
 
-    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None, uno=None):
+    def __init__(self, elf=None, loop_rate_hz: int = 500, max_late_periods: int = 20, flash_file=None, uno=None,
+                 eeprom_file=None):
         """elf: the uno_hil ELF; or flash_file: a flash image the virtual UNO boots (e.g. one avrdude wrote
         through optiboot); or uno: a VirtualUno already running it, fresh or power-cycled (not closed by
-        close(): a sweep worker keeps one for many runs)."""
+        close(): a sweep worker keeps one for many runs). eeprom_file: its EEPROM, loaded at start and saved at
+        close (the parameters and a saved table outlive the run: `bikectl learn`); not with uno."""
         from ..vuno import VirtualUno
+        if uno is not None and eeprom_file is not None:
+            raise ValueError("VunoHil: eeprom_file is for a virtual UNO this link starts, not one passed as uno")
         self.own = uno is None
-        self.uno = VirtualUno(elf, flash_file=flash_file) if uno is None else uno
+        self.uno = VirtualUno(elf, flash_file=flash_file, eeprom_file=eeprom_file) if uno is None else uno
         self.link = _VunoSerial(self.uno, loop_rate_hz)
         self.period = self.link.period
         self.max_late = max_late_periods
@@ -167,8 +171,8 @@ class VunoHil:
         self.tick_start = self.link.now
         return got[0]
 
-    def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), **fields):
-        m = self.link.request(name, reply=reply, **fields)
+    def request(self, name, reply=("ACK", "ERROR", "PARAM_VALUE"), max_periods=50, **fields):
+        m = self.link.request(name, reply=reply, max_periods=max_periods, **fields)
         self.tick_start = self.link.now
         return m
 
@@ -356,12 +360,13 @@ class PortHil:
     def consequents(self):
         return read_consequents(self)
 
-    def request(self, name, reply=None, **fields):
+    def request(self, name, reply=None, max_periods=None, **fields):
         from bikectl.protocol import ProtocolError
         want = reply[0] if isinstance(reply, tuple) else reply
         want = want or ("ACK" if name == "COMMAND" else "PARAM_VALUE")
+        timeout = max(0.5, (max_periods or 0) * self.period_s)   # max_periods: as the virtual UNO's links
         try:
-            m = self.link.request(name, want, timeout=0.5, **fields)
+            m = self.link.request(name, want, timeout=timeout, **fields)
         except ProtocolError as exc:
             # the refusal is what the caller reports
             raise HilError(str(exc)) from None

@@ -18,6 +18,7 @@ from typing import Optional
 import numpy as np
 
 from ..bikes import get_bike, scale_mass
+from ..control.fuzzy import CONTROLLER_FORMS, lowspeed_schedule
 from ..events import LINK_KINDS, FaultState, expectation
 from ..loop import (DEG, ControllerConfig, RunResult, _Log, _fallen, _plant_row, _scenario_inputs, _steps,
                     run_scenario)
@@ -26,7 +27,7 @@ from ..motor import DCMotor
 from ..plant import Bicycle
 from ..scenario import Scenario
 from ..sensors import MPU6050Model, QuadratureEncoder
-from .interface import HilError, host_protocol
+from .interface import HilError, host_protocol, write_consequents
 from .link import VunoHil, VunoPeripherals
 
 CAL_MAX_TICKS = 1500           # gyro calibration needs 256 still samples; 3 s at 500 Hz is its own timeout
@@ -67,6 +68,15 @@ def firmware_params(cfg: ControllerConfig, controller: str, speed_mps: float = 2
         raise HilError(f"the firmware in the loop runs at {HIL_LOOP_RATE_HZ} Hz; loop_period_s {cfg.loop_period_s} "
                        f"is not its period ({1.0 / HIL_LOOP_RATE_HZ} s)")
     comp = getattr(cfg, "accel_compensation", "full")
+    form = cfg.controller_form or "paper"
+    if comp == "none" and form == "lowspeed":
+        # the firmware has one speed parameter, for the compensation and the extension's schedule alike:
+        # "none" sends 0, where the schedule is in force. Where the reference's schedule is off (from its last
+        # knot) the paper's form is the same controller; below it the run cannot be the reference's.
+        if lowspeed_schedule(speed_mps)[3]:
+            raise HilError("accel_compensation 'none' sends speed_mps 0, which the low-speed extension's schedule "
+                           "would read: use controller_form 'paper' or a compensation")
+        form = "paper"
     # The loop rate first (it restarts the firmware's tick), and TELEMETRY at 100 Hz: the bike build's
     # defaults are 1 kHz and a divider of 10; HIL runs keep the 500 Hz loop (docs/hil.md).
     return {"loop_rate_hz": float(HIL_LOOP_RATE_HZ), "telemetry_divider": float(HIL_LOOP_RATE_HZ // 100),
@@ -75,7 +85,8 @@ def firmware_params(cfg: ControllerConfig, controller: str, speed_mps: float = 2
             "outer_decimation": float(int(round(cfg.outer_period_s / cfg.loop_period_s))),
             "adaptation": 1.0 if controller == "critic" else 0.0,
             "speed_mps": speed_mps if comp != "none" else 0.0,
-            "imu_height_m": imu_height_m if comp == "full" else 0.0}
+            "imu_height_m": imu_height_m if comp == "full" else 0.0,
+            "controller_form": float(CONTROLLER_FORMS.index(form))}
 
 
 def _mode_command(sc: Scenario) -> dict:
@@ -110,9 +121,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     sc = motor_scenario(sc)
     base = cfg or ControllerConfig()
     base = replace(base, **sc.controller_params) if sc.controller_params else base
-    if base.consequents is not None:
-        raise HilError("the firmware has no parameter for initial consequents: remove 'consequents' from "
-                       "[controller_params] for a HIL run")
+    table = base.consequents  # a scenario's own initial table goes to the firmware by CONSEQUENTS_SET
     cfg = base.resolved("motor")
     bike = scale_mass(get_bike(sc.bike), sc.mass_scale)
     params = firmware_params(cfg, sc.controller,
@@ -136,6 +145,8 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
         r = fw.request("PARAM_SET", param_id=SCHEMA.param(name).id, value=float(value))
         if r.name != "PARAM_VALUE":
             raise HilError(f"the firmware refused {name} = {value}: {SCHEMA.enum_name('error', r.code)}")
+    if table is not None:
+        write_consequents(fw, table)
     hil_timeout_ms = int(fw.request("PARAM_GET", param_id=SCHEMA.param("hil_timeout_ms").id).value)
     imu_timeout_ms = int(fw.request("PARAM_GET", param_id=SCHEMA.param("imu_timeout_ms").id).value)
     fall_limit = fw.request("PARAM_GET", param_id=SCHEMA.param("fall_limit_deg").id).value
@@ -160,7 +171,7 @@ def run_hil(sc: Scenario, fw, controller: Optional[str] = None, cfg: Optional[Co
     r = fw.request("COMMAND", command="RESET_ADAPTATION")
     if r.name != "ACK":
         raise HilError(f"the firmware refused RESET_ADAPTATION: {SCHEMA.enum_name('error', r.code)}")
-    # the firmware's built-in initial table (no parameter sets it): the run's config says which it was
+    # the firmware's initial table (its own, a saved one, or the scenario's): the run's config says which it was
     cfg = replace(cfg, consequents=fw.consequents())
     r = fw.request("COMMAND", command="ARM")
     if r.name != "ACK":

@@ -6,9 +6,10 @@ from __future__ import annotations
 import math
 from typing import Optional
 
+from ..control.fuzzy import CONTROLLER_FORMS
 from ..loop import DEG, ControllerConfig
 from ..sensors import QuadratureEncoder
-from .interface import MOTOR_TOP, TickReply, host_protocol
+from .interface import MOTOR_TOP, TABLE_LIMIT, TABLE_Q, TickReply, host_protocol
 
 
 class _Reply:
@@ -66,19 +67,48 @@ class TwinHil:
         return ControllerConfig(loop_period_s=1.0 / self.rate,
                                 outer_period_s=p["outer_decimation"] / self.rate, k1=p["critic_k1"],
                                 k2=p["critic_k2"], eta=p["eta"], delta_max_rad=p["delta_max"], pid_kp=p["pid_kp"],
-                                pid_ki=p["pid_ki"], pid_kd=p["pid_kd"], consequents=self.table)
+                                pid_ki=p["pid_ki"], pid_kd=p["pid_kd"], consequents=self.table,
+                                controller_form=CONTROLLER_FORMS[int(p["controller_form"])])
 
     def _new_twin(self):
         from ..loop import FirmwareTwin, make_outer_controller
         cfg = self._config()
-        outer = make_outer_controller("critic" if self.params["adaptation"] else "fis", cfg)
+        outer = make_outer_controller("critic" if self.params["adaptation"] else "fis", cfg,
+                                      speed_mps=self.params["speed_mps"])
         self.twin = FirmwareTwin(cfg, outer, QuadratureEncoder().counts_per_rad,
                                  speed_mps=self.params["speed_mps"], imu_height_m=self.params["imu_height_m"])
 
     def consequents(self):
+        """The current (adapted) table, as the firmware's CONSEQUENTS_GET; the initial one before a twin runs."""
+        if self.twin is not None:
+            return [list(map(float, r)) for r in self.twin.outer.consequents]
         return [list(r) for r in self.table]
 
-    def request(self, name, reply=None, **fields):
+    def _consequents_set(self, rule, a):
+        """CONSEQUENTS_SET as the firmware's settings::set_consequents: disarmed, rule 0..8, its 3 FXQ_A words
+        within +-500 2^22 before any is stored; the initial and the current table."""
+        err = self.schema.enums["error"]
+        if self.armed:
+            return _Reply("ERROR", code=err["BAD_STATE"], detail=0)
+        if not 0 <= rule <= 8:
+            return _Reply("ERROR", code=err["BAD_ARGUMENT"], detail=0)
+        limit = int(TABLE_LIMIT) << TABLE_Q
+        for k, w in enumerate(a):
+            if abs(w) > limit:
+                return _Reply("ERROR", code=err["OUT_OF_RANGE"], detail=k)
+        for m, w in enumerate(a):
+            v = w / (1 << TABLE_Q)
+            self.table[rule][m] = v
+            if self.twin is not None:
+                self.twin.outer.set_consequent(rule, m, v)
+        return _Reply("ACK")
+
+    def request(self, name, reply=None, max_periods=None, **fields):  # max_periods: as the links (no wait here)
+        if name == "CONSEQUENTS_SET":
+            return self._consequents_set(fields["rule"], list(fields["a"]))
+        if name == "CONSEQUENTS_GET":
+            g = fields.get("group", 255)
+            return _Reply("CONSEQUENTS", group=g, a=[v for r in self.consequents()[3 * g:3 * g + 3] for v in r])
         if name == "PARAM_SET":
             pname = self.schema.param(fields["param_id"]).name
             self.params[pname] = fields["value"]

@@ -156,3 +156,68 @@ def test_bytes_after_the_ack_at_line_rate_are_never_lost(fw, tmp_path, request_n
         assert stall_ms < 8.0                 # docs/protocol.md states the measured figure
     else:
         assert stall_ms > 100.0               # a first save onto a blank EEPROM: every byte, 3.4 ms each
+
+
+# ---------------------------------------------------------------- the consequents in the image (CONSEQUENTS_SET)
+# A learned-looking table (every word different), as FXQ_A words: multiples of 4 below 2^26, so that the float32
+# of CONSEQUENTS holds them exactly (24 significant bits)
+LEARNED = [w & ~3 for j in range(9) for w in (j * 4099 - 20000, -(2 << 22) - j * 777_777, -(8 << 22) + j * 1_234_567)]
+
+
+def consequents(b):
+    """The firmware's current table as FXQ_A words (CONSEQUENTS carries float32 of them: exact for the words
+    used here)."""
+    out = []
+    for g in range(3):
+        b.send(b.frame("CONSEQUENTS_GET", group=g))
+        out += list(b.wait_for(lambda m: m.name == "CONSEQUENTS" and m.group == g)[1].a)
+    return [round(v * 2**22) for v in out]
+
+
+def set_table(b, words):
+    for j in range(9):
+        r = b.request("CONSEQUENTS_SET", rule=j, a=words[3 * j:3 * j + 3])
+        assert r.name == "ACK", (j, r)
+
+
+def test_a_table_set_and_saved_boots_from_eeprom(fw, tmp_path):
+    """CONSEQUENTS_SET writes the initial and the current table; PARAM_SAVE saves it in the parameters' image
+    (layout 2, the same CRC: byte for byte what firmware_stack.eeprom_image builds); the next boot loads it."""
+    assert all(abs(w) < 2**26 and w % 4 == 0 for w in LEARNED)
+    b, v = boot_with(fw, tmp_path, b"\xff" * 1024)
+    with b:
+        assert consequents(b) == [0, -2 << 22, -8 << 22] * 9          # the built-in table
+        set_table(b, LEARNED)
+        assert consequents(b) == LEARNED
+        assert b.request("COMMAND", command="RESET_ADAPTATION").name == "ACK"
+        assert consequents(b) == LEARNED                                # the initial table, not only the current
+        assert b.request("PARAM_SAVE").name == "ACK"
+    image = eeprom_image(table_words=LEARNED)
+    assert (tmp_path / "ee.bin").read_bytes()[:282] == image[:282]
+    b, v = boot_with(fw, tmp_path, (tmp_path / "ee.bin").read_bytes())
+    with b:
+        assert v.param_source == SRC["EEPROM"]
+        assert consequents(b) == LEARNED
+
+
+def test_consequents_set_refusals_store_nothing(fw, tmp_path):
+    b, _ = boot_with(fw, tmp_path, b"\xff" * 1024)
+    with b:
+        r = b.request("CONSEQUENTS_SET", rule=9, a=[0, 0, 0])
+        assert r.name == "ERROR" and r.code == SCHEMA.enums["error"]["BAD_ARGUMENT"]
+        # the third word is out of range: the first two (valid) are not stored either
+        r = b.request("CONSEQUENTS_SET", rule=2, a=[123, 456, -(500 << 22) - 1])
+        assert r.name == "ERROR" and r.code == SCHEMA.enums["error"]["OUT_OF_RANGE"] and r.detail == 2
+        assert consequents(b)[6:9] == [0, -2 << 22, -8 << 22]
+        assert b.request("CONSEQUENTS_SET", rule=2, a=[123, 456, -(500 << 22)]).name == "ACK"   # the limit itself
+        assert consequents(b)[6:9] == [123, 456, -(500 << 22)]
+
+
+def test_an_image_with_a_good_crc_and_a_table_word_out_of_range_is_refused_whole(fw, tmp_path):
+    words = list(LEARNED)
+    words[13] = (500 << 22) + 1
+    b, v = boot_with(fw, tmp_path, eeprom_image({"pid_ki": 0.25}, table_words=words))
+    with b:
+        assert v.param_source == SRC["DEFAULTS_CORRUPT"], v
+        assert b.value("pid_ki") == pytest.approx(SCHEMA.param("pid_ki").default)
+        assert consequents(b) == [0, -2 << 22, -8 << 22] * 9          # the built-in table back

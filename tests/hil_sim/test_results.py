@@ -167,7 +167,9 @@ def test_bench_cases_fall_with_the_uncompensated_accelerometer(case):
 # -K00/K01 * phi (roll stiffness K1 + v^2 K2), and kp = 2 is above that ratio at 10 km/h (1.16) but far
 # below it at 5 km/h (8.55 with +20 % mass, 8.14 without), so the loop has negative roll stiffness there.
 def _motor(sc, ctrl, **params):
+    """The paper's controller in motor mode (our low-speed extension, the motor-mode default, is below)."""
     from hil_sim.hil import motor_scenario
+    params = {"controller_form": "paper", **params}
     return run_scenario(motor_scenario(replace(sc, controller_params={**sc.controller_params, **params})), ctrl)
 
 
@@ -217,3 +219,84 @@ def test_a_table_with_enough_gain_needs_more_torque_than_the_bench_motor_in_case
     sc = replace(BUILTIN["case3"], duration_s=4.0)
     assert not _motor(sc, "fis", consequents=DEFAULT_CONSEQUENTS).metrics.balanced
     assert _motor(sc, "fis", consequents=DEFAULT_CONSEQUENTS, supply_V=36.0).metrics.balanced
+
+
+# --- Our low-speed extension (hil_sim/control/fuzzy.py form "lowspeed", the motor-mode default) -----------------
+# The recoverable envelope's optimum (docs/envelope.md, `bikectl envelope`: 24 V, 0.6 rad, 35 deg fall limit;
+# pinned by tests/hil_sim/test_envelope.py) at the points checked here.
+ENVELOPE_DEG = {(3, 1.0): 7.13, (5, 1.2): 12.83, (6, 1.0): 17.71, (7, 1.2): 20.42, (9, 1.0): 31.83}
+# the steer may pass delta_max by this much: the PID's overshoot when the reference sits at the limit and the motor
+# arrives at full duty (measured at the points below: at most 1.21 deg, 3 km/h from 90 %); reported beside every
+# figure (docs/controllers.md, section 9)
+STEER_TOL_DEG = 1.5
+
+
+def _ours(sc, ctrl, **params):
+    from hil_sim.hil import motor_scenario
+    params = {"controller_form": "lowspeed", **params}
+    return run_scenario(motor_scenario(replace(sc, controller_params={**sc.controller_params, **params})), ctrl)
+
+
+def _start(kmh, mass, phi0_deg, duration_s=6.0):
+    return replace(BUILTIN["bench1"], name="lowspeed", speed_kmh=float(kmh), mass_scale=mass, phi0_deg=phi0_deg,
+                   duration_s=duration_s)
+
+
+def _upright(r, band_deg=2.0):
+    """Balanced, ended within band_deg over the last second, and the steer within delta_max + STEER_TOL_DEG."""
+    t, phi = r.trajectory["t_s"], r.trajectory["phi_deg"]
+    steer_ok = max(abs(r.trajectory["delta_deg"])) <= 34.38 + STEER_TOL_DEG
+    return r.metrics.balanced and max(abs(phi[t >= t[-1] - 1.0])) < band_deg and steer_ok
+
+
+def test_ours_is_the_paper_controller_at_the_bench_cases():
+    # bench 1 and 2 run at 10 km/h, the schedule's last knot: the motor-mode default (ours) is the paper's
+    # controller there, the same figures bit for bit (so nothing of the bench cases changes)
+    for case in ("bench1", "bench2"):
+        for ctrl in ("critic", "fis"):
+            a = run_scenario(BUILTIN[case], ctrl)
+            b = run_scenario(replace(BUILTIN[case], controller_params={"controller_form": "paper"}), ctrl)
+            assert a.config.controller_form == "lowspeed"
+            assert (a.trajectory["phi_deg"] == b.trajectory["phi_deg"]).all()
+
+
+@pytest.mark.parametrize("kmh, mass", sorted(ENVELOPE_DEG))
+@pytest.mark.parametrize("ctrl", ["critic", "fis"])
+def test_ours_balances_from_90_percent_of_the_envelope(kmh, mass, ctrl):
+    # the target is 80 % (aim 90 %) of the envelope's optimum, capped at the arming limit (25 deg)
+    phi0 = min(0.9 * ENVELOPE_DEG[(kmh, mass)], 25.0)
+    assert _upright(_ours(_start(kmh, mass, -phi0), ctrl)), (kmh, mass, phi0)
+
+
+def test_the_paper_controller_falls_where_ours_balances():
+    # the issue's symptom: 6 km/h from a 5 deg start; the paper's controller falls, ours balances
+    sc = _start(6, 1.0, -5.0)
+    assert not _motor(sc, "critic").metrics.balanced
+    assert _upright(_ours(sc, "critic"))
+
+
+@pytest.mark.parametrize("ctrl", ["critic", "fis"])
+def test_case3_balances_from_the_envelope_we_reach_at_0_6_rad(ctrl):
+    # case 3's speed and mass (5 km/h, x1.2): the envelope allows 12.83 deg at 0.6 rad; ours balances from 12
+    r = _ours(replace(BUILTIN["case3"], phi0_deg=-12.0), ctrl)
+    assert _upright(r)
+
+
+@pytest.mark.parametrize("ctrl", ["critic", "fis"])
+def test_case3_from_15_deg_with_the_steer_limit_the_envelope_needs(ctrl):
+    # -15 deg needs delta_max 0.761 rad (hil_sim.envelope.required_delta_max); ours balances with it as its
+    # delta_max, but its steer passes that limit by 5.2 deg (48.8 deg = 0.852 rad: the PID's overshoot at full
+    # duty; docs/controllers.md, section 9): the optimal input needs less steer than this controller uses
+    r = _ours(BUILTIN["case3"], ctrl, delta_max_rad=0.761)
+    t, phi = r.trajectory["t_s"], r.trajectory["phi_deg"]
+    assert r.metrics.balanced and max(abs(phi[t >= t[-1] - 1.0])) < 1.0
+    assert max(abs(r.trajectory["delta_deg"])) < 43.6 + 5.5
+
+
+def test_ours_is_quiet_at_rest():
+    # the motor's duty over the last 2 s of a 5 km/h run from 3 deg: small and rarely saturated (the same law with
+    # de from the difference of two filtered rolls chattered at full duty: docs/controllers.md, section 9)
+    import numpy as np
+    d = _ours(_start(5, 1.0, -3.0), "critic").trajectory["duty"][-1000:]
+    # measured: RMS duty 0.26, at full duty 6.2 % of the last 2 s
+    assert np.sqrt(np.mean(d ** 2)) < 0.4 and np.mean(abs(d) > 0.99) < 0.1

@@ -34,7 +34,7 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #endif
 
 #define PROTO_VERSION 1
-#define PROTO_SCHEMA_HASH 0x5FC39981UL
+#define PROTO_SCHEMA_HASH 0xA39A25ADUL
 #define PROTO_BAUD 500000UL
 #define PROTO_MAX_ENCODED_FRAME 60  // bytes on the wire incl. the 0x00 delimiter
 #define PROTO_MAX_TELEMETRY_HZ 500  // loop_rate_hz / telemetry_divider refused above it
@@ -242,6 +242,12 @@ typedef char proto_float_is_32_bits[sizeof(float) == 4 ? 1 : -1];
 #define PROTO_TO_FW_MOTOR_TEST_RESULT 0
 #define PROTO_RX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_MOTOR_TEST_RESULT)   // firmware decodes it
 #define PROTO_TX_MOTOR_TEST_RESULT (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_MOTOR_TEST_RESULT)  // firmware encodes it
+#define PROTO_ID_CONSEQUENTS_SET 18
+#define PROTO_LEN_CONSEQUENTS_SET 13
+#define PROTO_CRC_EXTRA_CONSEQUENTS_SET 20
+#define PROTO_TO_FW_CONSEQUENTS_SET 1
+#define PROTO_RX_CONSEQUENTS_SET (PROTO_ALL_DIRECTIONS || PROTO_TO_FW_CONSEQUENTS_SET)   // firmware decodes it
+#define PROTO_TX_CONSEQUENTS_SET (PROTO_ALL_DIRECTIONS || !PROTO_TO_FW_CONSEQUENTS_SET)  // firmware encodes it
 
 // ---- scaled fields: physical value = raw * SCALE (unit in the comment)
 #define PROTO_SCALE_TELEMETRY_PHI_DEG 0.01f  // deg per LSB
@@ -741,6 +747,23 @@ static inline void proto_unpack_motor_test_result(ProtoMotorTestResult* m, const
     m->stop = (uint8_t)proto_get_u8(p + 10);
 }
 
+// CONSEQUENTS_SET (to_fw, id 18, 13-byte payload): Sets the initial consequents of one rule (the table RESET_ADAPTATION returns to; the current table too), disarmed only; PARAM_SAVE saves the whole table with the parameters (the same image, version and CRC). The values travel as the firmware's own table words (FXQ_A, 2^-22 per unit: exactly what it stores and saves, no float arithmetic on the chip); one rule a frame keeps the firmware's receive buffer at its size. All 3 are checked before any is stored. Reply: ACK or ERROR (BAD_STATE while armed; BAD_ARGUMENT for a rule above 8; OUT_OF_RANGE beyond +-500 (+-500 2^22), with the value's index 0..2 as detail).
+struct ProtoConsequentsSet {
+    uint8_t rule;  // 0..8, rule j = 3*i_e + i_de as CONSEQUENTS
+    int32_t a[3];  // a0, a1, a2 of the rule, each round(a 2^22)
+};
+#if PROTO_WIRE_IS_STRUCT
+typedef char proto_consequents_set_is_its_payload[sizeof(ProtoConsequentsSet) == 13 ? 1 : -1];
+#endif
+static inline void proto_pack_consequents_set(const ProtoConsequentsSet* m, uint8_t* p) {
+    proto_put_u8(p + 0, m->rule);
+    for (uint8_t i = 0; i < 3; i++) proto_put_u32(p + 1 + 4 * i, (uint32_t)m->a[i]);
+}
+static inline void proto_unpack_consequents_set(ProtoConsequentsSet* m, const uint8_t* p) {
+    m->rule = (uint8_t)proto_get_u8(p + 0);
+    for (uint8_t i = 0; i < 3; i++) m->a[i] = (int32_t)proto_get_u32(p + 1 + 4 * i);
+}
+
 // One decoded message: id, seq and the typed body (u.<lower-case name>).
 struct ProtoMsg {
     uint8_t id;
@@ -767,6 +790,7 @@ struct ProtoMsg {
         ProtoSensorRaw sensor_raw;
         ProtoMotorTest motor_test;
         ProtoMotorTestResult motor_test_result;
+        ProtoConsequentsSet consequents_set;
     } u;
 };
 
@@ -885,7 +909,11 @@ static const uint8_t proto_rx_table[24][2] PROTO_PROGMEM = {
 #else
     {0xFF, 0},
 #endif
+#if PROTO_RX_CONSEQUENTS_SET
+    {13, 20},
+#else
     {0xFF, 0},
+#endif
     {0xFF, 0},
 #if PROTO_RX_SENSOR_GET
     {0, 240},
@@ -1003,7 +1031,11 @@ static const uint8_t proto_tx_table[24][2] PROTO_PROGMEM = {
 #else
     {0xFF, 0},
 #endif
+#if PROTO_TX_CONSEQUENTS_SET
+    {13, 20},
+#else
     {0xFF, 0},
+#endif
     {0xFF, 0},
 #if PROTO_TX_SENSOR_GET
     {0, 240},
@@ -1105,6 +1137,9 @@ static inline bool proto_rx_unpack(ProtoMsg* m, const uint8_t* payload) {
 #if PROTO_RX_MOTOR_TEST_RESULT
     case 23: proto_unpack_motor_test_result(&m->u.motor_test_result, payload); return true;
 #endif
+#if PROTO_RX_CONSEQUENTS_SET
+    case 18: proto_unpack_consequents_set(&m->u.consequents_set, payload); return true;
+#endif
     default: return false;
     }
 #endif
@@ -1180,6 +1215,9 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #if PROTO_TX_MOTOR_TEST_RESULT
     case 23: proto_pack_motor_test_result((const ProtoMotorTestResult*)msg, payload); return true;
 #endif
+#if PROTO_TX_CONSEQUENTS_SET
+    case 18: proto_pack_consequents_set((const ProtoConsequentsSet*)msg, payload); return true;
+#endif
     default: (void)msg; (void)payload; return false;
     }
 #endif
@@ -1219,7 +1257,7 @@ static inline bool proto_tx_pack(uint8_t id, const void* msg, uint8_t* payload) 
 #define PROTO_PARAM_STEER_COUNTS_PER_REV 28  // int, counts: steering encoder counts per steering revolution (200 ppr x4, no gearing); at least 202: the core's encoder scale 2 pi / counts is Q36 and saturates below
 #define PROTO_PARAM_SPEED_MPS 29  // float, m/s: forward speed for the accelerometer-roll compensation (v psi'); 0 with imu_height_m 0: plain atan2
 #define PROTO_PARAM_IMU_HEIGHT_M 30  // float, m: IMU height above the ground for the compensation's roll-acceleration term (h phi'')
-#define PROTO_PARAM_RESERVED_31 31  // int, 1: reserved (issue 12)
+#define PROTO_PARAM_CONTROLLER_FORM 31  // int, 1: 0: the paper's controller exactly; 1: our low-speed extension (below 10 km/h, by speed_mps: steering angle fed back, consequent inputs scheduled, de from the gyro, a0 not tuned; docs/controllers.md section 9), the paper's from 10 km/h
 #define PROTO_PARAM_RESERVED_32 32  // int, 1: reserved (issue 12)
 #define PROTO_PARAM_RESERVED_33 33  // int, 1: reserved (issue 12)
 #define PROTO_PARAM_IMU_ADDRESS 34  // int, 1: MPU6050 7-bit I2C address: 104 = 0x68 (AD0 low), 105 = 0x69 (AD0 high)
@@ -1268,7 +1306,7 @@ static const ProtoParamInfo proto_param_table[PROTO_PARAM_COUNT] PROTO_PROGMEM =
     {800.0f, 202.0f, 60000.0f, PROTO_PARAM_FLAG_INT},  // 28 steer_counts_per_rev
     {2.778f, 0.0f, 20.0f, PROTO_PARAM_FLAG_LIVE},  // 29 speed_mps
     {0.4f, 0.0f, 2.0f, 0},  // 30 imu_height_m
-    {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 31 reserved_31
+    {1.0f, 0.0f, 1.0f, PROTO_PARAM_FLAG_INT},  // 31 controller_form
     {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 32 reserved_32
     {0.0f, 0.0f, 0.0f, PROTO_PARAM_FLAG_INT | PROTO_PARAM_FLAG_LIVE},  // 33 reserved_33
     {104.0f, 104.0f, 105.0f, PROTO_PARAM_FLAG_INT},  // 34 imu_address
