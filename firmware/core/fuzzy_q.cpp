@@ -584,7 +584,7 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi, int32_t rate, int32_t steer) {
 // slice takes one rule fewer.
 // The low-speed extension's parts (ext) where the all-rules worst case has room (bench row
 // phase_lowspeed_all_rules): de from the gyro first (slice 0, a 32x16 product), so that the de memberships come
-// after it: their sigmoids and the Gaussian's argument in slice 0, its lookup in slice 4; the consequents'
+// after it: their sigmoids in slice 0, the Gaussian's argument in slice 3 and its lookup in slice 4; the consequents'
 // input g_de de in slice 1 (in rate_in's bytes), g_e e and the steer feedback k_delta delta in slice 7 (after
 // normalize(): xe shares the weights' bytes). One switch for both forms (a second copy of the slices cost ~1.6 KB of flash). The paper's
 // form runs the same slices (flash: no branches): its schedule is g_e = g_de = 1 (the products are exact:
@@ -595,11 +595,13 @@ bool FuzzyQ::run_slice() {
     case 0:
         if (ext) ext_de();
         memberships_np(de, mf[FX_INPUT_DE], mu_de);
-        c.t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // membership_z's argument; its lookup in slice 4
         break;
     case 1: critic_r(); critic_g(); xde = mulq24(g_de, de); break;  // (rate_in's bytes)
     case 2: adapt_rules(0, 3); break;
-    case 3: adapt_rules(3, 6); break;
+    case 3:  // the de Gaussian's argument here, its lookup in slice 4 (slice 0 is the step that begins the tick)
+        adapt_rules(3, 6);
+        c.t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);
+        break;
     case 4: adapt_rules(6, 9); mu_de[1] = fx::gauss(c.t_de); break;
     case 5: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(e, mf[FX_INPUT_E], mu_e); finish(); break;
     case 6: normalize(); break;

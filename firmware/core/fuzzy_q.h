@@ -143,7 +143,7 @@ private:
     union {
         struct {
             int32_t gm[3];          // critic increments per unit weight, FXQ_A (slices 1 .. 4)
-            int32_t t_de;           // de / sigma (FXQ_Z): the de Gaussian's argument, slice 0 to its lookup in 4
+            int32_t t_de;           // de / sigma (FXQ_Z): the de Gaussian's argument, slice 3 to its lookup in 4
         } c;
         uint16_t w[9];              // the weights before normalization (slice 6, normalize())
         struct {
