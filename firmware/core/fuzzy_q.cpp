@@ -21,8 +21,8 @@ static const uint16_t SCHEDULE[FX_SCHEDULE_KNOTS][3] FX_PROGMEM = {
     {0, 4096, 4096},  // 10 km/h
     // @schedule-knots-end
 };
-static const int32_t ONE_K = 16777216L;          // 1.0 in FXQ_K
-static const int32_t KT_PER_US = 1228166L;       // pi/180 2^30 1e-6 in Q16: T pi/180 2^30 = t_us KT_PER_US / 2^16
+static const int32_t ONE_K = FX_ONE_K;
+static const int32_t KT_PER_US = FX_KT_PER_US;
 
 void FuzzyQ::reset() {
     for (uint8_t j = 0; j < 9; ++j) {
@@ -104,7 +104,7 @@ int8_t FuzzyQ::set_speed(double v) {
     int8_t err = FX_OK;
     if (!fx::finite_in(v, 0.0, 20.0, &err)) return err;
     int32_t cmh;
-    fx::real_scaled(v, 360.0, 360, 0, 0, &cmh);  // km/h x 100 (at most 7200), in integers on the AVR
+    fx::real_scaled(v, 360.0, 360, 0, 0, &cmh);  // km/h x 100: at most 7200 (360 exact: the same bits everywhere)
     speed_cmh = (uint16_t)cmh;
     schedule_at(speed_cmh);
     return FX_OK;
@@ -584,7 +584,7 @@ void FuzzyQ::begin(int32_t phi_ref, int32_t phi, int32_t rate, int32_t steer) {
 // slice takes one rule fewer.
 // The low-speed extension's parts (ext) where the all-rules worst case has room (bench row
 // phase_lowspeed_all_rules): de from the gyro first (slice 0, a 32x16 product), so that the de memberships come
-// after it: their sigmoids in slice 0, the Gaussian's argument in slice 2 and its lookup in slice 4; the consequents'
+// after it: their sigmoids in slice 0, the Gaussian's argument in slice 3 and its lookup in slice 4; the consequents'
 // input g_de de in slice 1 (in rate_in's bytes), g_e e and the steer feedback k_delta delta in slice 7 (after
 // normalize(): xe shares the weights' bytes). One switch for both forms (a second copy of the slices cost ~1.6 KB of flash). The paper's
 // form runs the same slices (flash: no branches): its schedule is g_e = g_de = 1 (the products are exact:
@@ -597,11 +597,11 @@ bool FuzzyQ::run_slice() {
         memberships_np(de, mf[FX_INPUT_DE], mu_de);
         break;
     case 1: critic_r(); critic_g(); xde = mulq24(g_de, de); break;  // (rate_in's bytes)
-    case 2:
-        adapt_rules(0, 3);
-        c.t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);  // the de Gaussian's argument; its lookup in slice 4
+    case 2: adapt_rules(0, 3); break;
+    case 3:  // the de Gaussian's argument here, its lookup in slice 4 (slice 0 is the step that begins the tick)
+        adapt_rules(3, 6);
+        c.t_de = mulq24(mf[FX_INPUT_DE].inv_sigma, de);
         break;
-    case 3: adapt_rules(3, 6); break;
     case 4: adapt_rules(6, 9); mu_de[1] = fx::gauss(c.t_de); break;
     case 5: memberships_np(e, mf[FX_INPUT_E], mu_e); membership_z(e, mf[FX_INPUT_E], mu_e); finish(); break;
     case 6: normalize(); break;

@@ -13,6 +13,8 @@
 #define FX_FORM_PAPER 0
 #define FX_FORM_LOWSPEED 1
 #define FX_SCHEDULE_KNOTS 8
+#define FX_ONE_K 16777216L        // 1.0 in FXQ_K
+#define FX_KT_PER_US 1228166L     // pi/180 2^30 1e-6 in Q16: T pi/180 2^30 = t_us FX_KT_PER_US / 2^16
 
 // Membership slopes and 1/sigma (1/rad, <= 1000): Q12, so that slope * x (FXQ_RAD) is FXQ_Z after a
 // shift by 24, the one product shift the fuzzy tick's fast mulq24 has (fuzzy_q.cpp).
@@ -48,11 +50,11 @@ public:
     // The defaults above, the state reset()'s (FX_CTOR: fixed.h). Memberships (Table I): slope 35 (FXQ_MF), centres 0.2 rad and
     // 0.35 rad per tick (FXQ_RAD), 1/sigma = 1/0.05 and 1/0.15 (FXQ_MF), zc = slope * centre as
     // set_membership computes it (tested); k1 0.05, k2 0.01, eta 0.5 (the paper's simulation, FXQ_K).
-    // The low-speed extension's defaults: the paper's form, its schedule off (k_delta 0, g_e = g_de = 1.0 in FXQ_K)
-    // at 10 km/h, T = 10 ms (kT = set_outer_period(1000, 10)'s 187,403: tested).
+    // The low-speed extension off (form paper) at the default 10 km/h, its gyro de's T = 10 ms (the
+    // factor as set_outer_period(1000, 10) computes it: kt_of).
     FX_CTOR explicit FuzzyQ(bool crit = true)
-        : form(FX_FORM_PAPER), ext(false), k_delta(0), g_e(16777216L), g_de(16777216L), kT(187403L), phi_ref_prev(0),
-          steer_in(0), a{FX_DEFAULT_A_ROWS}, a_init{FX_DEFAULT_A_ROWS},
+        : form(FX_FORM_PAPER), ext(false), k_delta(0), g_e(FX_ONE_K), g_de(FX_ONE_K), kT(kt_of(10000u)),
+          phi_ref_prev(0), steer_in(0), a{FX_DEFAULT_A_ROWS}, a_init{FX_DEFAULT_A_ROWS},
           mf{{143360L, 53687091L, 81920L, zc_of(143360L, 53687091L)}, {143360L, 93952410L, 27307L, zc_of(143360L, 93952410L)}},
           k1(838861L), k2(167772L), eta(8388608L), delta_max(161061274L), a_max(0), s(-1), critic(crit), e(0), de(0),
           e_prev(0), de_prev(0), r(0), u(0), delta_ref(0),
@@ -126,6 +128,10 @@ private:
     static constexpr int32_t zc_of(int32_t slope, int32_t centre) {
         return (int32_t)(((int64_t)slope * centre + (1LL << (FXQ_MF + FXQ_RAD - FXQ_Z - 1))) >> (FXQ_MF + FXQ_RAD - FXQ_Z));
     }
+    // T pi/180 2^30 for an outer period of t_us, rounded as set_outer_period's fx::mul (16), for the default
+    static constexpr int32_t kt_of(uint32_t t_us) {
+        return (int32_t)(((int64_t)t_us * FX_KT_PER_US + (1LL << 15)) >> 16);
+    }
     uint8_t slice;                  // next slice of the tick in progress; FX_FUZZY_SLICES: idle
     uint16_t mu_e[3], mu_de[3];     // this tick's memberships
     // A tick's values share bytes where their slices do not overlap (RAM: the uno_hil stack floor):
@@ -137,7 +143,7 @@ private:
     union {
         struct {
             int32_t gm[3];          // critic increments per unit weight, FXQ_A (slices 1 .. 4)
-            int32_t t_de;           // de / sigma (FXQ_Z): the de Gaussian's argument, slice 2 to its lookup in 4
+            int32_t t_de;           // de / sigma (FXQ_Z): the de Gaussian's argument, slice 3 to its lookup in 4
         } c;
         uint16_t w[9];              // the weights before normalization (slice 6, normalize())
         struct {
