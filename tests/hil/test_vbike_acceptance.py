@@ -109,11 +109,12 @@ def vbike(tmp_path, bike_elf):
             v.proc.communicate()
 
 
-def record(bike: Vbike, log, ride_s: float, during=None):
+def record(bike: Vbike, log, ride_s: float, during=None, linger_s: float = 0.0):
     """`bikectl monitor --port PTY --arm --headless --record LOG` until the bike has ridden ride_s seconds of
     bike time (then Ctrl-C, the monitor's normal end: the log is complete). Stopped by bike time rather than
     by --duration (wall time): on a loaded machine the bike runs slower than real time. during(bike) runs
-    once the bike rides (it may return a new ride_s)."""
+    once the bike rides (it may return a new ride_s). linger_s: bike time recorded after the ride ends (a fall:
+    the firmware's estimate reaches fall_limit_deg some ticks after the plant lies down)."""
     mon = subprocess.Popen([sys.executable, "-m", "bikectl.cli", "monitor", "--port", str(bike.pty), "--arm",
                             "--headless", "--duration", "120", "--record", str(log)], env=ENV,
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -122,6 +123,9 @@ def record(bike: Vbike, log, ride_s: float, during=None):
         if during is not None:
             ride_s = during(bike) or ride_s
         bike.wait(lambda s: s["state"] != "riding" or s["ride_s"] >= ride_s, timeout=120, what=f"{ride_s} s of ride")
+        if linger_s:
+            t0 = bike.status()["t_s"]
+            bike.wait(lambda s: s["t_s"] >= t0 + linger_s, timeout=120, what=f"{linger_s} s more")
         mon.send_signal(signal.SIGINT)
         out, err = mon.communicate(timeout=30)
     finally:
@@ -147,8 +151,8 @@ def armed_stretches(log) -> list[dict]:
             cur["delta"].append(m.delta_deg)
             cur["delta_ref"].append(m.delta_ref_deg)
             cur["motor"].append(m.motor_cmd)
-        elif cur is not None:
-            cur["faults"] |= m.faults
+        elif out:                                      # until the next stretch: what ended it (FALL, ...)
+            out[-1]["faults"] |= m.faults
             cur = None
     for s in out:
         for k in ("t", "phi", "delta", "delta_ref", "motor"):
@@ -179,10 +183,17 @@ HIL_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.4, "rise_time_s": 0.15, "r
 TRUTH_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.3, "rise_time_s": 0.1, "rms_error_deg": 0.3}
 
 
+# `bikectl hil --peripherals` runs the bike build at 500 Hz (hil_sim/hil/runner.py firmware_params); its default
+# is 1 kHz. A comparison with it sets the vbike's firmware to the same rate first (not saved: the open does not
+# reset it). At 1 kHz the same ride settles in 1.5-1.8 s instead of 0.48 (docs/vbike.md, "Measured").
+HIL_RATE = ("loop_rate_hz=500", "telemetry_divider=5", "outer_decimation=5")
+
+
 def test_monitor_record_report_agrees_with_hil(tmp_path, vbike, bike_elf):
     sc = tmp_path / "tilt10.toml"
     sc.write_text(TILT10)
     bike = vbike(sc)
+    bikectl("params", "set", *HIL_RATE, "--port", bike.pty)
     log = tmp_path / "run.bikelog"
     record(bike, log, 6.0)
     bike.stop()
@@ -218,6 +229,9 @@ def test_params_change_the_next_arm_and_survive_a_restart(tmp_path, vbike):
     sc.write_text(TILT10)
     eeprom = tmp_path / "bike.eeprom"
     bike = vbike(sc, "--eeprom-file", eeprom)
+    # at the HIL rate, saved (the --reset below boots from the EEPROM): at the 1 kHz default pid_kp 40 already
+    # runs the motor at 0.89 RMS duty (docs/vbike.md, "Measured")
+    bikectl("params", "set", *HIL_RATE, "--save", "--port", bike.pty)
     a, b = tmp_path / "a.bikelog", tmp_path / "b.bikelog"
     record(bike, a, 3.0)
     assert "picked up" in bikectl("vbike", "--pty", bike.pty, "--pick-up").stdout
@@ -453,7 +467,7 @@ def test_with_the_motor_leads_swapped_the_vbike_falls(tmp_path, vbike):
     """Why the motor step matters: unfixed, the first ARM steers away from the lean and the bike goes down."""
     bike = vbike("--reverse-motor")
     log = tmp_path / "fall.bikelog"
-    record(bike, log, 3.0)
+    record(bike, log, 3.0, linger_s=1.0)
     st = bike.status()
     bike.stop()
     assert st["falls"] == 1 and st["state"] == "fallen"

@@ -49,7 +49,7 @@ def test_monitor_records_the_virtual_uno_and_arms_it(recorded, capsys):
     reader = LogReader(recorded["log"])
     recs = list(reader)
     assert reader.header["port"].startswith("/dev/pts/") and reader.truncated_bytes == 0
-    assert reader.firmware["variant"] == 0 and reader.firmware["loop_rate_hz"] == 500
+    assert reader.firmware["variant"] == 0 and reader.firmware["loop_rate_hz"] == 1000   # the bike build's default
     rx = [r for r in recs if r.kind == RX]
     tel = [r.message for r in rx if r.message is not None and r.message.name == "TELEMETRY"]
     assert len(tel) > 100

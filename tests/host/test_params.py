@@ -200,11 +200,13 @@ def test_library_on_one_connection(fw):
         params.load_defaults(link)
         assert params.get_all(link) == params.defaults()
         with pytest.raises(params.PartialApply) as e:
-            # TELEMETRY at 1 kHz: inside both ranges, refused by the firmware's limit of the two together
-            params.apply(link, {"pid_kp": SCHEMA.param("pid_kp").default + 1, "loop_rate_hz": 1000,
+            # TELEMETRY at 1 kHz (the default loop rate, divider 1): inside its range, refused by the firmware's
+            # limit of the two together
+            assert SCHEMA.param("loop_rate_hz").default == 1000
+            params.apply(link, {"pid_kp": SCHEMA.param("pid_kp").default + 1, "outer_decimation": 5,
                                 "telemetry_divider": 1, "pid_ki": SCHEMA.param("pid_ki").default + 0.5})
-        assert [c.name for c in e.value.done] == ["pid_kp", "loop_rate_hz"]
-        assert "set before it: pid_kp, loop_rate_hz; not set: telemetry_divider and the 1 after it" in str(e.value)
+        assert [c.name for c in e.value.done] == ["pid_kp", "outer_decimation"]
+        assert "set before it: pid_kp, outer_decimation; not set: telemetry_divider and the 1 after it" in str(e.value)
         assert params.get(link, "pid_ki") == params.f32(SCHEMA.param("pid_ki").default)
 
 
