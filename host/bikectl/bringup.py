@@ -588,8 +588,7 @@ class Bringup:
             self._drain()
         if r is None:
             raise BringupError("no MOTOR_TEST_RESULT: the firmware did not finish its motor test")
-        self._still_fork()
-        return r
+        return r        # the next test waits for the fork to stop (_from_here)
 
     def _motor(self) -> None:
         """The steering PID, disarmed in MANUAL, asked for MOTOR_STEP_DEG right of where the fork is, then left:

@@ -142,10 +142,11 @@ def test_constructed_objects_are_in_their_reset_state(fxlib, kind):
 
 def test_default_memberships_are_the_setters_conversion(fxlib):
     """FuzzyQ's constant defaults (Table I memberships with zc = slope * centre, the paper's critic rates,
-    delta_max) are what the setters make of the same values."""
+    delta_max, the low-speed extension's 10 ms gyro-de factor) are what the setters make of the same values."""
     a, b = fixed_core.FixedFuzzy(lib=fxlib), fixed_core.FixedFuzzy(lib=fxlib)
     b.set_membership(0, 35.0, 0.2, 0.05)
     b.set_membership(1, 35.0, 0.35, 0.15)
     b.set_critic(0.05, 0.01, 0.5)
     b.set_delta_max(0.6)
+    b.set_outer_period(1000, 10)          # the extension's T factor: kt_of(10000) = set_outer_period's product
     assert a._buf.raw == b._buf.raw

@@ -110,14 +110,16 @@ def test_a_reset_during_param_save_never_boots_a_mix(fw, tmp_path):
 RX_RING = 128                       # hal_avr.cpp RX_SIZE
 
 
-def burst(b, n=None):
-    """PARAM_GET frames back to back, queued at once: they arrive at the line rate (500 kbaud). By default one
-    RX ring's worth (18 frames of 7 bytes): the documented guarantee after an ACK. A longer burst of requests is
-    not one: each PARAM_VALUE is longer than its PARAM_GET, so the replies' line falls behind the requests' and
-    the ring fills while the firmware waits for TX room (40 back to back lose bytes on the timing-true UNO;
-    every host tool waits for each reply)."""
-    if n is None:
-        n = RX_RING // len(b.frame("PARAM_GET", param_id=0))
+def ring_worth(b) -> int:
+    """PARAM_GET frames in one RX ring (18 of 7 bytes): what the docs guarantee after an ACK. A longer burst of
+    requests is not covered: each PARAM_VALUE is longer than its PARAM_GET, so the replies' line falls behind
+    the requests' and the ring fills while the firmware waits for TX room (40 back to back lose bytes on the
+    timing-true UNO; every host tool waits for each reply)."""
+    return RX_RING // len(b.frame("PARAM_GET", param_id=0))
+
+
+def burst(b, n):
+    """n PARAM_GET frames back to back, queued at once: they arrive at the line rate (500 kbaud)."""
     return b"".join(b.frame("PARAM_GET", param_id=i % len(SCHEMA.params)) for i in range(n))
 
 
@@ -141,7 +143,7 @@ def test_bytes_after_the_ack_at_line_rate_are_never_lost(fw, tmp_path, request_n
         assert ack.name == "ACK"
         stall_ms = (cyc - t0) * 1000 / F_CPU
         print(f"{request_name}: ACK {stall_ms:.2f} ms after the request was queued")
-        n = RX_RING // len(b.frame("PARAM_GET", param_id=0))
+        n = ring_worth(b)
         b.send(burst(b, n))
         b.run(F_CPU // 10)
         assert sum(1 for _, m in b.msgs if m.name == "PARAM_VALUE") == n
