@@ -184,8 +184,9 @@ TRUTH_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.3, "rise_time_s": 0.1, "
 
 
 # `bikectl hil --peripherals` runs the bike build at 500 Hz (hil_sim/hil/runner.py firmware_params); its default
-# is 1 kHz. A comparison with it sets the vbike's firmware to the same rate first (not saved: the open does not
-# reset it). At 1 kHz the same ride settles in 1.5-1.8 s instead of 0.48 (docs/vbike.md, "Measured").
+# is 1 kHz. A comparison with it boots the vbike's firmware at the same rate first (saved, then a reset). At 1 kHz
+# the same ride settles in 1.5-1.8 s instead of 0.48 (docs/vbike.md, "Measured"); with the rate changed live
+# (no reset), 1 run in 3 settled in 1.3 s (docs/vbike.md, "Known limits").
 HIL_RATE = ("loop_rate_hz=500", "telemetry_divider=5", "outer_decimation=5")
 
 
@@ -193,7 +194,7 @@ def test_monitor_record_report_agrees_with_hil(tmp_path, vbike, bike_elf):
     sc = tmp_path / "tilt10.toml"
     sc.write_text(TILT10)
     bike = vbike(sc)
-    bikectl("params", "set", *HIL_RATE, "--port", bike.pty)
+    bikectl("params", "set", *HIL_RATE, "--save", "--reset", "--port", bike.pty)
     log = tmp_path / "run.bikelog"
     record(bike, log, 6.0)
     bike.stop()
