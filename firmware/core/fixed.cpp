@@ -216,7 +216,6 @@ bool finite_in(double v, double lo, double hi, int8_t* err) {
     return true;
 }
 
-bool from_real(double v, uint8_t q, int32_t* out) { return f32_to_q((float)v, q, out); }
 #else
 bool finite_in(double v, double lo, double hi, int8_t* err) {
     if (!(v == v) || v > 1e30 || v < -1e30) { *err = FX_ERR_NONFINITE; return false; }

@@ -552,8 +552,10 @@ static FX_INLINE uint16_t lut(const uint16_t* tab, int32_t x) {
 }
 
 // Conversion used by setters only (parameters arrive as floating point): round to nearest,
-// saturate. Returns false for a non-finite value.
+// saturate. Returns false for a non-finite value. (On the AVR f32_to_q, below, inline: a call of it.)
+#ifndef __AVR__
 bool from_real(double v, uint8_t q, int32_t* out);
+#endif
 
 // The setters' argument check: false and *err = FX_ERR_NONFINITE for NaN or beyond +-1e30, FX_ERR_RANGE
 // outside [lo, hi].
@@ -574,6 +576,9 @@ bool f32_is_nan(float v);
 bool f32_mul(float v, int32_t k, int16_t s, int32_t* out);
 // round(v 2^q), false for NaN, the infinities and |v| > 1e30: from_real's contract, exactly
 bool f32_to_q(float v, uint8_t q, int32_t* out);
+#ifdef __AVR__
+static FX_INLINE bool from_real(double v, uint8_t q, int32_t* out) { return f32_to_q((float)v, q, out); }
+#endif
 // round(n / 2^nq / v 2^q) for v > 0 (false otherwise), 0 < n < 2^30: a constant over a parameter
 // (1 / sigma, 2 pi / counts), saturated to INT32_MAX
 bool f32_recip_q(float v, uint32_t n, uint8_t nq, uint8_t q, int32_t* out);

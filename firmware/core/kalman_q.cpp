@@ -15,7 +15,7 @@ void KalmanQ::reset() {
     K1 = 0;
     k1_mag = 0;
     k1_neg = false;
-    k1_small = true;
+    k1_large = false;
     p_steady = false;
 }
 #pragma GCC diagnostic pop
@@ -223,7 +223,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         // subroutine 4: p = times_k1(x, K1) with T clear, or p = -times_k1(x, K1) = mulw(x, |K1|) with T set
         // when K1 < 0 (the caller adds or subtracts it: no negation); kq_cold when |K1| >= 1
         "4:\n\t"
-        "ldd %[lo], %a[t]+%[osm]\n\t" "tst %[lo]\n\t" "breq 1f\n\t"
+        "ldd %[lo], %a[t]+%[olg]\n\t" "tst %[lo]\n\t" "brne 1f\n\t"
         KQ_LD16("w", "%[om]")
         "rcall 8b\n\t"
         KQ_R16
@@ -373,7 +373,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         "adc %A[g], %[z]\n\t" "adc %B[g], %[z]\n\t" "adc %C[g], %[z]\n\t" "adc %D[g], %[z]\n\t"
         "1:\n\t"
         KQ_ST32("g", "%[ok1]")
-        "ldi %[lo], 1\n\t"
+        "ldi %[lo], 0\n\t"  // k1_large off
         "rjmp 41f\n\t"
         "3:\n\t"  // (a local subroutine: g = -g)
         "com %A[g]\n\t" "com %B[g]\n\t" "com %C[g]\n\t" "com %D[g]\n\t" "sec\n\t"
@@ -398,8 +398,9 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
         KQ_ST32("g", "%[ok1]")
         "ldi %[lo], 0\n\t"
         "std %a[t]+%[om], %[lo]\n\t" "std %a[t]+%[om]+1, %[lo]\n\t"
+        "ldi %[lo], 1\n\t"  // k1_large on
         "41:\n\t"
-        "std %a[t]+%[osm], %[lo]\n\t"
+        "std %a[t]+%[olg], %[lo]\n\t"
         // ---- update P, each new value compared with the old one before it is stored
         "clr %[d]\n\t"
         KQ_POP32("x")  // P01p
@@ -465,7 +466,7 @@ int32_t KalmanQ::update(int32_t new_angle, int32_t new_rate, int32_t dt) {
           [op00] "n"(__builtin_offsetof(KalmanQ, P)), [oqa] "n"(__builtin_offsetof(KalmanQ, q_angle)), [or_] "n"(__builtin_offsetof(KalmanQ, r)),
           [oqb] "n"(__builtin_offsetof(KalmanQ, qb_dt)), [ok0] "n"(__builtin_offsetof(KalmanQ, K0)),
           [ok1] "n"(__builtin_offsetof(KalmanQ, K1)), [om] "n"(__builtin_offsetof(KalmanQ, k1_mag)),
-          [on] "n"(__builtin_offsetof(KalmanQ, k1_neg)), [osm] "n"(__builtin_offsetof(KalmanQ, k1_small)),
+          [on] "n"(__builtin_offsetof(KalmanQ, k1_neg)), [olg] "n"(__builtin_offsetof(KalmanQ, k1_large)),
           [ops] "n"(__builtin_offsetof(KalmanQ, p_steady)), [cold] "i"(kq_cold), [sdt] "i"(&KalmanQ::set_dt), [scr] "i"(kq_scratch)
         : "r0", "memory");
 #undef KQ_LD32

@@ -10,7 +10,7 @@ public:
     // q_bias 0.003, r 0.03 in FXQ_P (Q30): round(0.001 * 2^30) = 1073742, 3221225, 32212255.
     FX_CTOR KalmanQ()
         : angle(0), bias(0), rate(0), P{{0, 0}, {0, 0}}, q_angle(1073742L), q_bias(3221225L), r(32212255L), K0(0),
-          K1(0), dt_cached(-1), qb_dt(0), dt24(0), k1_mag(0), k1_neg(false), k1_small(true), p_steady(false) {}
+          K1(0), dt_cached(-1), qb_dt(0), dt24(0), k1_mag(0), k1_neg(false), k1_large(false), p_steady(false) {}
     void reset();                                 // angle, bias, P to zero; parameters kept
     void set_angle(int32_t angle_deg_q);          // FXQ_DEG; bias and P kept
     // q_angle, q_bias per second, r in deg^2; each finite and in (0, 1]
@@ -33,7 +33,8 @@ private:
     uint16_t dt24;               // the cached dt in Q24 if below 2^-8 s, else 0
     uint16_t k1_mag;             // |K1| when below 1, else 0 (the AVR's 32x16 product)
     bool k1_neg;                 // K1 < 0
-    bool k1_small;               // |K1| < 1
+    // |K1| >= 1 (a flag that is 0 by default: the firmware's zero-initialized ControlStep needs no code for it)
+    bool k1_large;
     // P reached its fixed point for the cached dt and parameters (an update left it unchanged): P and
     // the gains depend on nothing else, so every later update would compute the same ones again
     bool p_steady;

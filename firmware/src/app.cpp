@@ -11,7 +11,27 @@
 
 namespace app {
 
+// The controller is zero-initialized (.bss), not constant-initialized by ControlStep's constexpr constructor:
+// a constant-initialized object keeps its whole image in flash for the start-up copy to .data (569 B, 419 of
+// them zeros). Its non-zero defaults come from the boot instead: setup() sets every parameter through its
+// setter (settings::apply_all) and the few defaults no parameter carries (core_defaults below). The state
+// after setup() is the constructor's plus the boot's, byte for byte (tests/firmware/test_firmware_boot_state.py
+// compares it with a build that keeps the image: -DBIKE_CTL_IMAGE=1). A union whose constexpr constructor
+// zeroes its byte array: C++11 has no other constant initializer that leaves a class with a user constructor
+// all zero (the core's constructors stay the host's and the benchmark's defaults).
+#if BIKE_CTL_IMAGE
 ControlStep ctl;
+#else
+namespace {
+union ZeroedControlStep {
+    constexpr ZeroedControlStep() : bytes{} {}
+    uint8_t bytes[sizeof(ControlStep)];
+    ControlStep ctl;
+};
+ZeroedControlStep zeroed_ctl;
+}  // namespace
+ControlStep& ctl = zeroed_ctl.ctl;  // a constant reference: the compiler addresses the object directly
+#endif
 Params params;
 Safety safety;
 
@@ -35,11 +55,22 @@ uint8_t status_bits() {
     return s;
 }
 
+// ControlStep's constructor defaults that no parameter sets (the others follow from settings::apply_all): the
+// plant-gradient sign, the critic on and the MPU6050's 131 LSB/(deg/s).
+static void core_defaults() {
+#if !BIKE_CTL_IMAGE
+    ctl.fuzzy.s = -1;
+    ctl.fuzzy.set_critic_enabled(true);
+    ctl.set_gyro_scale(131.0);
+#endif
+}
+
 void setup() {
     hal::motor_init();  // first: the H-bridge input is driven low before anything else can fail
     hal::encoder_init();
     hal::serial_begin(PROTO_BAUD);
     messages::begin();
+    core_defaults();
     ctl.pid.set_limits(-1.0, 1.0);  // PID output = fraction of full duty, as hil_sim's FirmwareTwin
     // The bench's initial table (hil_sim/control/fuzzy.py BENCH_CONSEQUENTS, docs/controllers.md "Bench
     // cases"): kp 2, kd +0.08 s on every rule, i.e. a1 = -2.0, a2 = -8.0 in FXQ_A, for both controller forms

@@ -19,7 +19,14 @@
 #define FW_VERSION_PATCH 0
 
 namespace app {
-extern ControlStep ctl;  // the fixed-point core: filter, outer fuzzy loop, PID
+#ifndef BIKE_CTL_IMAGE
+#define BIKE_CTL_IMAGE 0  // 1: ctl constant-initialized as before (its image in flash; the boot-state test's reference)
+#endif
+#if BIKE_CTL_IMAGE
+extern ControlStep ctl;
+#else
+extern ControlStep& ctl;  // the fixed-point core: filter, outer fuzzy loop, PID (zero-initialized: app.cpp)
+#endif
 extern Params params;    // every parameter as set (float, the schema's table), saved to EEPROM as is
 extern Safety safety;    // arming and the fault latch
 
