@@ -1,4 +1,5 @@
 #include "control_step.h"
+#include <string.h>
 
 // deg Q22 -> rad Q28: x * pi/180 * 2^6 = x + x * 0.1170107..., the fraction as round(0.1170107 * 2^18) =
 // 30674 (relative error of the whole factor 1.2e-6): one 32x16 product instead of a 32x32 one
@@ -12,7 +13,14 @@ void ControlStep::reset() {
     fuzzy.reset();
     pid.reset();
     accel.reset();
-    phi_acc = phi = delta = delta_ref = out = 0;
+    // phi_acc, phi, delta, delta_ref, out, declared in this order: one memset (the firmware's ControlStep is
+    // static: five 32-bit stores to fixed addresses were 80 B where it is inlined)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
+    static_assert(__builtin_offsetof(ControlStep, out) - __builtin_offsetof(ControlStep, phi_acc) == 4 * sizeof(int32_t),
+                  "ControlStep's step state phi_acc .. out one after the other");
+#pragma GCC diagnostic pop
+    memset(&phi_acc, 0, 5 * sizeof(int32_t));
     phase = 0;
     outer_tick = false;
     seeded = false;

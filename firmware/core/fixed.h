@@ -114,13 +114,15 @@ static inline __attribute__((always_inline)) void umul32x32(uint32_t a, uint32_t
 
 
 #ifdef __AVR__
-// On signed overflow the 32-bit result has the wrong sign bit: T takes it; MAX when it is set (the
-// true result is positive), else its complement MIN. 6 cycles without overflow (gcc's
-// __builtin_add_overflow sequence is about 25 instructions).
+// On signed overflow the 32-bit result has the wrong sign bit s: MAX when it is set (the true result is
+// positive), else MIN. The bytes as s's extension (sbc of the carry), the top one shifted right (7F for
+// MAX; 00 for MIN, which takes its top bit from a set carry): 10 instructions, inlined at every add and sub
+// (13 before: 6 B more at each of ~20 sites). 6 cycles without overflow (gcc's __builtin_add_overflow
+// sequence is about 25 instructions).
 #define FX_ASM_SAT_TAIL \
-    "brvc 1f\n\t" "bst %D[r], 7\n\t" "clr %A[r]\n\t" "dec %A[r]\n\t" "mov %B[r], %A[r]\n\t" \
-    "mov %C[r], %A[r]\n\t" "mov %D[r], %A[r]\n\t" "lsr %D[r]\n\t" "brts 1f\n\t" \
-    "com %A[r]\n\t" "com %B[r]\n\t" "com %C[r]\n\t" "com %D[r]\n\t" "1:"
+    "brvc 1f\n\t" "lsl %D[r]\n\t" "sbc %A[r], %A[r]\n\t" "mov %B[r], %A[r]\n\t" \
+    "mov %C[r], %A[r]\n\t" "mov %D[r], %A[r]\n\t" "lsr %D[r]\n\t" "brcs 1f\n\t" \
+    "sec\n\t" "ror %D[r]\n\t" "1:"
 static FX_INLINE int32_t add(int32_t a, int32_t b) {
     __asm__("add %A[r], %A[b]\n\t" "adc %B[r], %B[b]\n\t" "adc %C[r], %C[b]\n\t" "adc %D[r], %D[b]\n\t"
             FX_ASM_SAT_TAIL : [r] "+r"(a) : [b] "r"(b));

@@ -1,5 +1,6 @@
 #include "fuzzy_q.h"
 #include <math.h>
+#include <string.h>
 
 static const uint16_t UNIFORM_W = FX_UNIFORM_W;
 
@@ -29,7 +30,14 @@ void FuzzyQ::reset() {
         for (uint8_t m = 0; m < 3; ++m) a[j][m] = a_init[j][m];
         wn[j] = UNIFORM_W;
     }
-    e = de = e_prev = de_prev = r = u = delta_ref = 0;
+    // e, de, e_prev, de_prev, r, u, delta_ref, declared in this order: one memset (seven 32-bit stores
+    // through a pointer were 70 B of flash)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Winvalid-offsetof"  // plain data members, no virtuals: offsets are fixed
+    static_assert(__builtin_offsetof(FuzzyQ, delta_ref) - __builtin_offsetof(FuzzyQ, e) == 6 * sizeof(int32_t),
+                  "FuzzyQ's tick state e .. delta_ref one after the other");
+#pragma GCC diagnostic pop
+    memset(&e, 0, 7 * sizeof(int32_t));
     // the extension's inputs and products are written before they are read in every tick, and its first tick
     // after a reset takes de = 0 (phi_ref_prev is only read from the second)
     ticks = 0;
