@@ -15,7 +15,8 @@ class ControlStep {
 public:
     // Decimation 10, the MPU6050's 131 LSB/(deg/s) (gyro_k: 1/131 deg/s in Q30) and 800 counts per
     // revolution (enc_k: 2 pi / 800 rad in Q36), the state reset()'s. FX_CTOR (fixed.h): constexpr in
-    // the firmware, whose static instance is then constant-initialized (no constructor code).
+    // the firmware build (a static instance constant-initialized, no constructor code); the firmware's own
+    // instance is zero-initialized and gets these defaults from its boot (firmware/src/app.cpp).
     FX_CTOR ControlStep()
         : phi_ref(0), phi_acc(0), phi(0), delta(0), delta_ref(0), out(0), dt_q(0), decimation(10), phase(0),
           outer_tick(false), seeded(false), dt_us_cached(0), gyro_k(8196502L), enc_k(539721508L), in_enc(0), in_ay(0),

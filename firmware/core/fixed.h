@@ -46,8 +46,10 @@
 #define FX_INLINE inline __attribute__((always_inline))
 
 // The core objects' constructors (KalmanQ, FuzzyQ, PidQ, AccelRollQ, ControlStep). The firmware builds
-// with FX_CONSTEXPR_INIT=1 (platformio.ini): constexpr, so that its static ControlStep is
-// constant-initialized (its bytes in .data, no constructor code: about 1 KB of flash). Elsewhere
+// with FX_CONSTEXPR_INIT=1 (platformio.ini): constexpr, so that a static ControlStep is
+// constant-initialized (its bytes in .data, no constructor code: about 1 KB of flash less than run as
+// code). The firmware's own ControlStep is zero-initialized (.bss) and set up by its boot instead (app.cpp:
+// 569 B less again); its boot-state test's reference build constant-initializes it (BIKE_CTL_IMAGE). Elsewhere
 // (the cycle benchmark and the vector programs on the simulated AVR, the host library) an ordinary
 // out-of-line constructor: a local instance built by a constexpr constructor is copied from a constant
 // image, which avr-gcc keeps in RAM (a ControlStep image is 561 B of the 2 KiB), not run as code.

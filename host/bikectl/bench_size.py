@@ -177,6 +177,10 @@ class _Elf:
                 if die.tag == "DW_TAG_variable" and loc is not None and isinstance(loc.value, list) and \
                         len(loc.value) == 5 and loc.value[0] == 0x03:     # DW_OP_addr
                     addr = int.from_bytes(bytes(loc.value[1:5]), "little")
+                    # 0: a variable without storage of its own (the link dropped it, or a reference the compiler
+                    # folded: app::ctl), not one at flash address 0, where the vectors are
+                    if addr == 0:
+                        addr = None
                 low = die.attributes.get("DW_AT_low_pc")
                 if die.tag == "DW_TAG_subprogram" and low is not None:
                     addr = low.value

@@ -34,6 +34,9 @@ def test_modules_add_up_to_the_build(size_uno):
         assert mods[m]["flash"] > 0, m
     assert mods["core/tables"]["const"] > 1000            # the sigmoid, Gaussian and atan tables
     assert mods["app"]["ram"] >= 500                       # ControlStep, the parameters, the safety latch
+    # the vector table at flash address 0 is the C runtime's, not the module of a variable without storage
+    # whose DWARF location reads 0 (the folded reference app::ctl once took the 246 B from 0 to the tables)
+    assert mods["C runtime: vectors, start-up, exit"]["flash"] >= 26 * 4 and mods["app"]["const"] == 0
     # nothing unattributed but padding
     assert all(not m["module"].startswith("?") or m["flash"] <= 2 for m in r["modules"])
 
