@@ -7,7 +7,7 @@ import time
 import pytest
 
 from bikectl.protocol import SCHEMA, encode
-from firmware_vuno import Bike, build_firmware
+from firmware_vuno import Bike, build_firmware, imu_counts
 
 pytestmark = pytest.mark.vuno
 
@@ -95,6 +95,27 @@ def test_boot_reads_mpu6050_and_reports(bike):
     assert t.status & CALIBRATED
     assert abs(t.gyro_bias_dps - 20 / 131) < 0.01      # the helper's gyro X bias of 20 LSB
     assert abs(t.phi_deg) < 0.5
+
+
+def test_calibration_starts_again_when_moved_and_fails_after_3_s_of_motion(bike):
+    """calibration.cpp: a window whose X gyro spreads over more than 262 LSB starts again, so a bike that never
+    holds still for 256 samples is never calibrated; 3 s of ticks without it latch IMU_CAL_FAILED (the ticks of
+    the boot count too); after CLEAR_FAULTS a still bike calibrates to the still window's mean."""
+    bike.boot()
+    for k in range(1700):
+        ax, ay, az, tmp, gx, gy, gz = imu_counts(0.0, bike.rng)
+        bike.imu_frozen = (ax, ay, az, tmp, gx + (300 if k % 2 else -300), gy, gz)   # swinging by 600 LSB
+        bike.ticks(1)
+        if k == 1000:    # 2 s of motion: still trying
+            t = bike.last_telemetry()
+            assert not t.status & CALIBRATED and not t.faults & F["IMU_CAL_FAILED"], t
+    t = bike.last_telemetry()
+    assert not t.status & CALIBRATED and t.faults & F["IMU_CAL_FAILED"], t
+    bike.imu_frozen = None
+    assert bike.request("COMMAND", command="CLEAR_FAULTS").name == "ACK"
+    t = bike.until(lambda t: t.status & CALIBRATED, 1000)
+    assert t.status & CALIBRATED and not t.faults & F["IMU_CAL_FAILED"], t
+    assert abs(t.gyro_bias_dps - 20 / 131) < 0.01      # the still window's: the helper's 20 LSB
 
 
 def test_roll_estimate_follows_the_accelerometer(bike):
