@@ -28,8 +28,7 @@ int8_t PidQ::set_limits(double lo, double hi) {
 void PidQ::reset() {
     integral = fx::clamp(0, out_min, out_max);
     output = integral;
-    prev_meas = 0;
-    have_prev = false;
+    have_prev = false;  // the next update fills past_meas
     manual = false;
 }
 
@@ -165,7 +164,13 @@ static inline int32_t gain_mul_q16(uint32_t g, int32_t x) {
 __attribute__((noinline)) void PidQ::set_dt(int32_t dt) {
     using namespace fx;
     // dt <= 0 (no time passed): no integral and no derivative; the gains stay >= 0 for the products
-    int32_t inv_dt = dt > 0 ? udiv_frac(1UL << 16, (uint32_t)dt, FXQ_DT) : 0;  // (1/dt) in FXQ_Z
+    uint32_t span = (uint32_t)dt;  // the window, d_window dt (2 dt <= 2 ms: no overflow)
+    d_window = 1;
+    if (dt > 0 && dt <= PID_Q_D_WINDOW_DT) {
+        d_window = 2;
+        span += span;
+    }
+    int32_t inv_dt = dt > 0 ? udiv_frac(1UL << 16, span, FXQ_DT) : 0;  // 1/span in FXQ_Z
     ki_dt = dt > 0 ? mul(ki, dt, FXQ_G + FXQ_DT - PID_Q_KIDT) : 0;
     kd_dt = mul(kd, inv_dt, FXQ_G + FXQ_Z - PID_Q_KDDT);
     dt_cached = dt;
@@ -180,13 +185,9 @@ int32_t PidQ::update_new_dt(int32_t sp, int32_t meas, int32_t dt) {
 
 int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
     using namespace fx;
-    if (manual) {
-        prev_meas = meas;
-        have_prev = true;
-        return output;
-    }
+    if (manual) return output;  // the history restarts at set_auto: nothing to track
     if (dt != dt_cached) return update_new_dt(sp, meas, dt);  // the loop period is constant in practice
-    // three products per step: (ki dt)*err, kp*err, (kd/dt)*(prev_meas - meas)
+    // three products per step: (ki dt)*err, kp*err, (kd/(w dt))*(meas w periods ago - meas), w = d_window
 #ifdef __AVR__
     // The same steps as the C below, in registers: sp and meas where they arrive (r20..r23,
     // r16..r19), err in x (r12..r15) for both products by err, the sum I + P (+ D) in o (sp's
@@ -212,9 +213,14 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
         "call pid_q_gain_q32_trunc\n\t"
         "add %A[o], r24\n\t" "adc %B[o], r25\n\t" "adc %C[o], r26\n\t" "adc %D[o], r27\n\t"
         PID_SAT("%A[o]", "%B[o]", "%C[o]", "%D[o]", "5")
-        // if have_prev: o = add(o, gain_mul_q16(kd_dt, sub(prev_meas, meas)))
-        "ldd r24, Y+%[hp]\n\t" "tst r24\n\t" "breq 8f\n\t"
-        PID_LD4("r12", "r13", "r14", "r15", "%[prev]")
+        // if have_prev: o = add(o, gain_mul_q16(kd_dt, sub(past_meas[d_window - 1], meas)));
+        // else past_meas[0] = meas (so that the shift below fills both with it)
+        "ldd r24, Y+%[hp]\n\t" "tst r24\n\t" "brne 9f\n\t"
+        PID_ST4("%[past0]", "%A[m]", "%B[m]", "%C[m]", "%D[m]")
+        "rjmp 8f\n"
+        "9:\n\t"  // Z = &past_meas[d_window - 1] - past0 + this: Y + 4 d_window, the field at past0 - 4
+        "ldd r30, Y+%[win]\n\t" "lsl r30\n\t" "lsl r30\n\t" "clr r31\n\t" "add r30, r28\n\t" "adc r31, r29\n\t"
+        "ldd r12, Z+%[past0]-4\n\t" "ldd r13, Z+%[past0]-3\n\t" "ldd r14, Z+%[past0]-2\n\t" "ldd r15, Z+%[past0]-1\n\t"
         "sub r12, %A[m]\n\t" "sbc r13, %B[m]\n\t" "sbc r14, %C[m]\n\t" "sbc r15, %D[m]\n\t"
         PID_SAT("r12", "r13", "r14", "r15", "6")
         PID_LD4("r6", "r7", "r8", "r9", "%[kddt]")
@@ -222,17 +228,20 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
         "add %A[o], r10\n\t" "adc %B[o], r11\n\t" "adc %C[o], r24\n\t" "adc %D[o], r25\n\t"
         PID_SAT("%A[o]", "%B[o]", "%C[o]", "%D[o]", "7")
         "8:\n\t"
-        // output = clamp(o, out_min, out_max); prev_meas = meas; have_prev = true
+        // output = clamp(o, out_min, out_max); past_meas = {meas, past_meas[0]}; have_prev = true
         PID_CLAMP("%A[o]", "%B[o]", "%C[o]", "%D[o]", "3", "4")
         PID_ST4("%[out]", "%A[o]", "%B[o]", "%C[o]", "%D[o]")
-        PID_ST4("%[prev]", "%A[m]", "%B[m]", "%C[m]", "%D[m]")
+        PID_LD4("r6", "r7", "r8", "r9", "%[past0]")
+        PID_ST4("%[past1]", "r6", "r7", "r8", "r9")
+        PID_ST4("%[past0]", "%A[m]", "%B[m]", "%C[m]", "%D[m]")
         "ldi r24, 1\n\t" "std Y+%[hp], r24"
         : [o] "+r"(o)
         : [m] "r"(m), [self] "y"(this), [kp] "n"(offsetof(PidQ, kp)), [kidt] "n"(offsetof(PidQ, ki_dt)),
           [kddt] "n"(offsetof(PidQ, kd_dt)), [omin] "n"(offsetof(PidQ, out_min)),
           [omax] "n"(offsetof(PidQ, out_max)), [integ] "n"(offsetof(PidQ, integral)),
-          [out] "n"(offsetof(PidQ, output)), [prev] "n"(offsetof(PidQ, prev_meas)),
-          [hp] "n"(offsetof(PidQ, have_prev))
+          [out] "n"(offsetof(PidQ, output)), [past0] "n"(offsetof(PidQ, past_meas)),
+          [past1] "n"(offsetof(PidQ, past_meas) + 4), [hp] "n"(offsetof(PidQ, have_prev)),
+          [win] "n"(offsetof(PidQ, d_window))
         : "r0", "r6", "r7", "r8", "r9", "r10", "r11", "r12", "r13", "r14", "r15", "r24", "r25", "r26",
           "r27", "r30", "r31", "memory");
     return o;
@@ -240,9 +249,11 @@ int32_t PidQ::update(int32_t sp, int32_t meas, int32_t dt) {
     int32_t err = sub(sp, meas);
     integral = clamp(add(integral, gain_mul_q32((uint32_t)ki_dt, err)), out_min, out_max);
     int32_t o = add(integral, gain_mul_q32_trunc((uint32_t)kp, err));
-    if (have_prev) o = add(o, gain_mul_q16((uint32_t)kd_dt, sub(prev_meas, meas)));
+    if (have_prev) o = add(o, gain_mul_q16((uint32_t)kd_dt, sub(past_meas[d_window - 1], meas)));
+    else past_meas[0] = meas;  // the history starts filled with the first measurement: d = 0
     output = clamp(o, out_min, out_max);
-    prev_meas = meas;
+    past_meas[1] = past_meas[0];
+    past_meas[0] = meas;
     have_prev = true;
     return output;
 #endif

@@ -2,16 +2,33 @@
 
     err = sp - meas
     integral += ki * err * dt;  integral = clamp(integral, out_min, out_max)   anti-windup
-    d = -(meas - prev_meas) / dt          derivative on measurement: no kick on setpoint steps;
-                                          0 on the first update after reset() / set_auto()
-    out = clamp(kp * err + integral + kd * d, out_min, out_max);  prev_meas = meas
+    d = -(meas - meas_w) / (w * dt)       derivative on measurement: no kick on setpoint steps;
+                                          meas_w the measurement w updates ago; the history starts
+                                          filled with the first update's after reset() / set_auto(),
+                                          so that update's d is 0
+    out = clamp(kp * err + integral + kd * d, out_min, out_max)
 
-``set_manual(output)`` freezes the controller at ``output`` (update() returns it and only tracks the
-measurement); ``set_auto()`` resumes with integral = clamp(last manual output) and the derivative
+The derivative's window w is the most periods, up to two, that fit in 2 ms (at least one): two at
+1 kHz, one at 500 Hz and slower (``derivative_window``). At 500 Hz and slower this is the Arduino PID
+library's one-period derivative. Why two at 1 kHz: on the bench's 800-count encoder one count in 1 ms
+is a derivative kick twice that of 2 ms, and with the gains tuned at 500 Hz the 1 kHz loop chattered
+at full duty (docs/controllers.md, "The steering PID's derivative window"). The loop period is
+constant in practice; with a varying dt the window is w times the current dt, as in the firmware.
+
+``set_manual(output)`` freezes the controller at ``output`` (update() returns it, the state stays
+as it is); ``set_auto()`` resumes with integral = clamp(last manual output) and the derivative
 history restarted, so the first automatic output equals the manual one plus kp*err: bumpless, as
 Arduino PID's ``Initialize()`` does.
 """
 from hil_sim.control import ParameterError, _finite, _non_negative, _positive
+
+D_WINDOW_S = 0.002     # the derivative's window: as many periods as fit, up to two
+D_WINDOW_PERIODS_MAX = 2
+
+
+def derivative_window(dt_s):
+    """Periods the derivative spans at period dt_s: the most, up to two, that fit in 2 ms, at least one."""
+    return max(1, min(D_WINDOW_PERIODS_MAX, int(D_WINDOW_S / dt_s + 1e-9)))
 
 
 class PID:
@@ -48,7 +65,7 @@ class PID:
         """Integral to 0, derivative history cleared, automatic mode, output 0 (clamped)."""
         self.integral = self._clamp(0.0)
         self.output = self._clamp(0.0)
-        self.prev_meas = None
+        self.past_meas = None   # the measurements of the last updates, newest first
         self.manual = False
 
     def set_manual(self, output):
@@ -60,7 +77,7 @@ class PID:
         """Back to automatic with a bumpless transfer from the last manual output."""
         if self.manual:
             self.integral = self._clamp(self.output)
-            self.prev_meas = None  # the next update sets prev_meas = meas: d = 0, no kick
+            self.past_meas = None  # the next update fills the history with its meas: d = 0, no kick
         self.manual = False
 
     def _clamp(self, x):
@@ -71,14 +88,15 @@ class PID:
         sp = _finite("setpoint", setpoint)
         meas = _finite("measurement", measurement)
         dt = _positive("dt_s", dt_s)
-        if self.manual:
-            self.prev_meas = meas
+        if self.manual:  # the history restarts at set_auto(): nothing to track
             return self.output
+        past = self.past_meas or (meas,) * D_WINDOW_PERIODS_MAX
+        self.past_meas = (meas,) + past[:-1]
         err = sp - meas
         self.integral = self._clamp(self.integral + self.ki * err * dt)
-        d = 0.0 if self.prev_meas is None else -(meas - self.prev_meas) / dt
+        w = derivative_window(dt)
+        d = -(meas - past[w - 1]) / (w * dt)
         self.output = self._clamp(self.kp * err + self.integral + self.kd * d)
-        self.prev_meas = meas
         return self.output
 
 

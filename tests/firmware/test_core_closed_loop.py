@@ -58,6 +58,23 @@ def test_fixed_point_control_step_tracks_the_firmware_twin_on_the_bench(fxlib, c
     assert rms < 0.1
 
 
+@pytest.mark.parametrize("controller", ["critic", "fis"])
+def test_fixed_point_control_step_tracks_the_firmware_twin_at_1_khz(fxlib, controller):
+    """The bike build's default rate: the PID's derivative spans two periods there (pid_q.h, PID_Q_D_WINDOW_DT;
+    hil_sim/control/pid.py), in both arithmetics. Same bound as at 500 Hz."""
+    from hil_sim.loop import ControllerConfig
+    sc = BUILTIN["bench1"]
+    cfg = ControllerConfig(loop_period_s=0.001)
+    ref = run_scenario(sc, controller, cfg)
+    fx = run_scenario(sc, controller, cfg, twin_factory=fixed_core.FixedTwin.factory(controller == "critic", fxlib))
+    assert ref.metrics.balanced and fx.metrics.balanced
+    assert len(fx.trajectory["t_s"]) == len(ref.trajectory["t_s"])
+    d_phi = ref.trajectory["phi_deg"] - fx.trajectory["phi_deg"]
+    rms = float(np.sqrt(np.mean(d_phi ** 2)))
+    print(f"bench1/{controller} at 1 kHz: roll RMS difference {rms:.2e} deg, max {np.max(np.abs(d_phi)):.2e} deg")
+    assert rms < 0.1
+
+
 def test_the_sliced_outer_tick_applies_when_the_twin_says(fxlib):
     """ControlStep spreads an outer tick over the steps after it; FirmwareTwin applies its delta_ref as many
     steps after the tick (FUZZY_SLICES - 1 when the outer period has room for one slice per step, 1 when it is

@@ -184,9 +184,9 @@ TRUTH_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.3, "rise_time_s": 0.1, "
 
 
 # `bikectl hil --peripherals` runs the bike build at 500 Hz (hil_sim/hil/runner.py firmware_params); its default
-# is 1 kHz. A comparison with it boots the vbike's firmware at the same rate first (saved, then a reset). At 1 kHz
-# the same ride settles in 1.5-1.8 s instead of 0.48 (docs/vbike.md, "Measured"); with the rate changed live
-# (no reset), 1 run in 3 settled in 1.3 s (docs/vbike.md, "Known limits").
+# is 1 kHz. A comparison with it boots the vbike's firmware at the same rate first (saved, then a reset): at 1 kHz
+# the same ride settles as fast but runs the motor harder (test_the_1_khz_default_rides_as_well_as_500_hz); with
+# the rate changed live (no reset), 1 run in 3 settled in 1.3 s (docs/vbike.md, "Known limits").
 HIL_RATE = ("loop_rate_hz=500", "telemetry_divider=5", "outer_decimation=5")
 
 
@@ -230,8 +230,8 @@ def test_params_change_the_next_arm_and_survive_a_restart(tmp_path, vbike):
     sc.write_text(TILT10)
     eeprom = tmp_path / "bike.eeprom"
     bike = vbike(sc, "--eeprom-file", eeprom)
-    # at the HIL rate, saved (the --reset below boots from the EEPROM): at the 1 kHz default pid_kp 40 already
-    # runs the motor at 0.89 RMS duty (docs/vbike.md, "Measured")
+    # at the HIL rate, saved (the --reset below boots from the EEPROM): at the 1 kHz default pid_kp 40 runs the
+    # motor at 0.68-0.77 RMS duty, 30 % of the time at full duty after the first second (docs/vbike.md, "Measured")
     bikectl("params", "set", *HIL_RATE, "--save", "--port", bike.pty)
     a, b = tmp_path / "a.bikelog", tmp_path / "b.bikelog"
     record(bike, a, 3.0)
@@ -256,6 +256,34 @@ def test_params_change_the_next_arm_and_survive_a_restart(tmp_path, vbike):
     got = bikectl("params", "get", "pid_kp", "--json", "--port", again.pty).stdout
     assert json.loads(got) == {"pid_kp": 1000.0}
     again.stop()
+
+
+def test_the_1_khz_default_rides_as_well_as_500_hz(tmp_path, vbike):
+    """The bike build's default loop rate (1 kHz) against the HIL's 500 Hz on the same ride, with the firmware's
+    telemetry: the steering PID's derivative spans 2 ms at both (pid_q.h), so the 1 kHz ride settles as fast.
+    Measured: settling 0.41-0.51 s at 1 kHz, 0.49-0.53 s at 500 Hz; RMS motor command 0.68-0.77 against
+    0.47-0.50 of full duty. With a one-period derivative the 1 kHz ride settled in 1.5-1.8 s and ran the motor
+    at 0.89 (docs/controllers.md, "The steering PID's derivative window", also for the motor's remaining gap)."""
+    sc = tmp_path / "tilt10.toml"
+    sc.write_text(TILT10)
+    bike = vbike(sc)
+    got = {}
+    for rate in (1000, 500):
+        if rate == 500:
+            assert "picked up" in bikectl("vbike", "--pty", bike.pty, "--pick-up").stdout
+            bikectl("params", "set", *HIL_RATE, "--save", "--reset", "--port", bike.pty)
+        assert json.loads(bikectl("params", "get", "loop_rate_hz", "--json", "--port", bike.pty).stdout) == \
+            {"loop_rate_hz": float(rate)}
+        log = tmp_path / f"{rate}.bikelog"
+        record(bike, log, 4.0)
+        got[rate], = report_segments(log)
+    bike.stop()
+    for rate, seg in got.items():
+        print(f"\n{rate} Hz: RMS motor {seg['rms_motor_cmd']:.3f}, {seg['metrics']}")
+    fast, slow = got[1000]["metrics"], got[500]["metrics"]
+    assert fast["balanced"] and slow["balanced"]
+    assert fast["settling_time_s"] <= slow["settling_time_s"] + 0.25
+    assert fast["rms_error_deg"] <= slow["rms_error_deg"] + 0.2
 
 
 def test_flash_onto_a_bootloader_vbike_then_it_balances(tmp_path, vbike, bike_elf, hil_elf):

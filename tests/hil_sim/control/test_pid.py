@@ -7,13 +7,15 @@ from hil_sim.control import PID, ParameterError
 
 def reference(kp, ki, kd, lo, hi, sp, meas, dt):
     """The specification's formulas, written out independently of the class."""
-    integral, prev, out = 0.0, None, []
+    integral, seen, out = 0.0, [], []
     for s, m, h in zip(sp, meas, dt):
         err = s - m
         integral = min(max(integral + ki * err * h, lo), hi)
-        d = 0.0 if prev is None else -(m - prev) / h
+        w = 2 if h <= 0.001 else 1  # the derivative's window: two periods when two fit in 2 ms
+        back = seen[-w] if len(seen) >= w else (seen[0] if seen else m)  # before the first: the first
+        d = -(m - back) / (w * h)
         out.append(min(max(kp * err + integral + kd * d, lo), hi))
-        prev = m
+        seen.append(m)
     return out
 
 
@@ -33,6 +35,29 @@ def test_first_update_has_no_derivative_then_derivative_on_measurement():
     pid = PID(0.0, 0.0, 2.0, -100, 100)
     assert pid.update(0.0, 5.0, 0.01) == 0.0
     assert pid.update(0.0, 5.1, 0.01) == pytest.approx(-2.0 * 0.1 / 0.01)
+
+
+@pytest.mark.parametrize("dt, window", [(0.004, 1), (0.002, 1), (0.0015, 1), (0.001, 2), (0.0005, 2)])
+def test_derivative_spans_the_periods_that_fit_in_2_ms(dt, window):
+    pid = PID(0.0, 0.0, 1.0, -100, 100)
+    meas = [0.0, 0.01, 0.03, 0.06]  # a count-like staircase
+    got = [pid.update(0.0, m, dt) for m in meas]
+    # the history starts filled with the first measurement, then reaches back `window` updates
+    want = [-(m - meas[max(0, k - window)]) / (window * dt) for k, m in enumerate(meas)]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # one step of the measurement gives the same kick at 1 kHz as at 500 Hz
+    if window == 2:
+        assert got[1] == pytest.approx(-0.01 / (2 * dt))
+
+
+def test_no_derivative_kick_after_set_auto_at_1_khz():
+    pid = PID(0.0, 0.0, 1.0, -100, 100)
+    pid.set_manual(0.5)
+    for m in (0.1, 0.2):
+        pid.update(0.0, m, 0.001)
+    pid.set_auto()
+    assert pid.update(0.0, 0.3, 0.001) == pytest.approx(0.5)  # the integral holds the manual output
+    assert pid.update(0.0, 0.31, 0.001) == pytest.approx(0.5 - 0.01 / 0.002)
 
 
 def test_no_derivative_kick_on_setpoint_step():
@@ -64,7 +89,7 @@ def test_bumpless_manual_to_auto():
     pid.update(0.0, 0.4, 0.01)
     pid.set_manual(1.7)
     for m in (0.5, 0.9, 1.3):
-        assert pid.update(0.0, m, 0.01) == 1.7  # manual output held, measurement tracked
+        assert pid.update(0.0, m, 0.01) == 1.7  # manual output held
     pid.set_auto()
     # Setpoint = measurement: no P, no integral change, no derivative kick: output stays 1.7.
     assert pid.update(1.3, 1.3, 0.01) == pytest.approx(1.7)
@@ -79,7 +104,7 @@ def test_reset():
     pid.update(1.0, 0.0, 0.1)
     pid.update(1.0, 0.2, 0.1)
     pid.reset()
-    assert pid.integral == 0.0 and pid.prev_meas is None
+    assert pid.integral == 0.0 and pid.past_meas is None
     assert pid.update(1.0, 0.0, 0.1) == pytest.approx(1.0 + 0.1)
 
 
@@ -105,10 +130,10 @@ def test_bad_construction(args, name):
 def test_bad_update(args, name):
     pid = PID(1, 1, 1, -1, 1)
     pid.update(0.1, 0.0, 0.01)
-    state = (pid.integral, pid.prev_meas, pid.output)
+    state = (pid.integral, pid.past_meas, pid.output)
     with pytest.raises(ValueError, match=name):
         pid.update(*args)
-    assert (pid.integral, pid.prev_meas, pid.output) == state
+    assert (pid.integral, pid.past_meas, pid.output) == state
 
 
 def test_set_gains_validates():
