@@ -389,13 +389,14 @@ ISR(TIMER2_COMPA_vect) {
 }
 
 bool tick_init(uint16_t hz) {
-    uint8_t cs;
+    uint8_t cs, ms_per_tick;
     switch (hz) {  // 16 MHz / prescaler / 250 counts
-    case 1000: cs = _BV(CS22); cycles_per_count = 64; break;               // /64
-    case 500: cs = _BV(CS22) | _BV(CS20); cycles_per_count = 128; break;   // /128
-    case 250: cs = _BV(CS22) | _BV(CS21); cycles_per_count = 256; break;   // /256
+    case 1000: cs = _BV(CS22); ms_per_tick = 1; break;               // /64
+    case 500: cs = _BV(CS22) | _BV(CS20); ms_per_tick = 2; break;    // /128
+    case 250: cs = _BV(CS22) | _BV(CS21); ms_per_tick = 4; break;    // /256
     default: return false;
     }
+    cycles_per_count = (uint16_t)(64u * ms_per_tick);  // the prescaler: 64 cycles a count per ms of period
     ATOMIC_BLOCK(ATOMIC_RESTORESTATE) {
         TCCR2B = 0;
         TCCR2A = _BV(WGM21);  // CTC, TOP = OCR2A
@@ -407,8 +408,8 @@ bool tick_init(uint16_t hz) {
         TCCR2B = cs;
     }
     rate_hz = hz;
-    period_us = (uint16_t)(1000000UL / hz);
-    period_ms = (uint8_t)(1000u / hz);
+    period_us = (uint16_t)(1000u * ms_per_tick);  // exact: no division
+    period_ms = ms_per_tick;
     return true;
 }
 
