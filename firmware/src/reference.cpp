@@ -68,12 +68,13 @@ uint8_t set_mode(const ProtoCommand& c, uint8_t* detail) {
     // The limits in FXQ_RAD, the core's and the arming limit's own format (integers: no float arithmetic)
     int32_t ref_q = settings::deg_to_rad_q(c.ref_deg);
     int32_t amp_q = c.shape == PROTO_REF_SHAPE_SINE ? settings::deg_to_rad_q(c.amplitude_deg) : 0;
+    int32_t ref_mag = ref_q < 0 ? -ref_q : ref_q;   // |.| < 2^30 (the fields' ranges)
     if (c.mode == PROTO_MODE_MANUAL) {
         // the steering angle within the outer loop's own limit
-        if (ref_q > ctl.fuzzy.delta_max || ref_q < -ctl.fuzzy.delta_max) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
+        if (ref_mag > ctl.fuzzy.delta_max) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
     } else if (c.mode == PROTO_MODE_TRACK) {
         // the reference must stay within the arming limit: a target beyond it is a deliberate fall
-        int32_t peak = (ref_q < 0 ? -ref_q : ref_q) + (amp_q < 0 ? -amp_q : amp_q);   // |.| < 2^30 each
+        int32_t peak = ref_mag + (amp_q < 0 ? -amp_q : amp_q);   // |.| < 2^30 each
         if (peak > settings::values().arm_limit_q) { *detail = 3; return PROTO_ERROR_BAD_ARGUMENT; }
     }
     // Into or out of MANUAL (whose ticks run no outer step): the outer loop restarts its error history,

@@ -340,6 +340,19 @@ def test_diverging_critic_is_not_finite(bike):
     assert bike.request("COMMAND", command="ARM").name == "ERROR"
 
 
+def test_set_mode_limits_hold_on_both_sides(bike):
+    """reference.cpp: MANUAL's steering angle within delta_max (0.6 rad, 34.4 deg), TRACK's offset plus
+    amplitude within arm_roll_limit_deg (25 deg), either sign; a refusal names ref_deg (field 3)."""
+    bike.boot()
+    for sign in (1.0, -1.0):
+        for kw, ok in ((dict(mode="MANUAL", ref_deg=30.0 * sign), True), (dict(mode="MANUAL", ref_deg=40.0 * sign), False),
+                       (dict(mode="TRACK", shape="SINE", ref_deg=10.0 * sign, amplitude_deg=-12.0 * sign, freq_hz=1.0), True),
+                       (dict(mode="TRACK", shape="SINE", ref_deg=10.0 * sign, amplitude_deg=-16.0 * sign, freq_hz=1.0), False)):
+            r = bike.request("COMMAND", command="SET_MODE", **kw)
+            assert (r.name == "ACK") if ok else (r.name == "ERROR" and r.detail == 3), (kw, r)
+    assert bike.request("COMMAND", command="SET_MODE", mode="BALANCE").name == "ACK"
+
+
 def test_manual_mode_bypasses_the_outer_loop(bike):
     bike.calibrate()
     bike.phi_deg = 5.0                         # a roll error the outer loop would act on and adapt to
