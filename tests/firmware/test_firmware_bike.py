@@ -67,8 +67,8 @@ def test_fits_the_uno_with_margin(env, bike_fw, hil_fw):
     r = bike_fw if env == "uno" else hil_fw
     assert r.flash_max == FLASH_MAX and r.ram_max == RAM_MAX
     # margin: >= 4 KiB of flash free (issue 13 item 8). fw/m4 made 4,460 B free, issue 12's low-speed extension
-    # with CONSEQUENTS_SET and the consequents in the EEPROM image took 1,374 B of it, and fw/m5-m7 took back
-    # 1,154 B (the controller zero-initialized instead of its .data image, the add/sub saturation tail, the
+    # with CONSEQUENTS_SET and the consequents in the EEPROM image took 1,374 B of it, and fw/m5-m8 took back
+    # 1,192 B (the controller zero-initialized instead of its .data image, the add/sub saturation tail, the
     # resets' memsets, the calibration window in locals, three compiler flags: docs/firmware.md, "Flash and RAM by module"; `bikectl bench size`
     # says where the rest goes). >= 600 B of RAM above the static data (the stack's worst case, about 250 B,
     # and its 400 B floor are tested in test_firmware_stack.py)
