@@ -7,9 +7,12 @@ bikectl command uses as it would a UNO's port (docs/vbike.md).
         bike.serve()                      # until stop() / a signal; the control socket answers meanwhile
 
 Each physics step (STEP_S of AVR time, one round trip to the virtual UNO in lockstep, paced by it): the
-bike's state -> hil_sim.sensors' MPU6050 counts into the chip's registers and the encoder count onto PD2/PD3
--> the AVR runs the step -> OC1A duty and DIR -> hil_sim.motor's H-bridge and DC motor over the next step
--> hil_sim.plant's bicycle. The firmware samples on its own Timer2 at its own rate (500 or 1000 Hz): the
+bike's state -> hil_sim.sensors' MPU6050 counts into the chip's registers, and the encoder's edges onto
+PD2/PD3 spread over the step from where the fork is to where it will be at the step's end (extrapolated with
+its rate) -> the AVR runs the step -> the OC1A duty and DIR the pins held on average during the step (the
+vuno's `motor mean`) -> hil_sim.motor's H-bridge and DC motor over the same step -> hil_sim.plant's bicycle.
+Both as on a chip, to the step's first order: the firmware reads the fork where it is, and the motor sees a
+duty from when it was written (docs/vbike.md, "Timing"). The firmware samples on its own Timer2 at its own rate (500 or 1000 Hz): the
 bike follows whatever rate the firmware runs, it never asks.
 
 The bike is a thing, not a test rig: nobody sends it commands over the bike's protocol. It watches the
@@ -222,7 +225,7 @@ class VirtualBike:
         self.release_t = None           # bike time of the last release
         self._speed_events = []         # the scenario's speed changes still to come in this ride
         self.pushes: list[Push] = []
-        self.duty, self.direction = 0.0, 0      # the motor's input over the coming step
+        self.duty, self.direction = 0.0, 0      # the motor's input over the step being run
         self._mpu_fault = "none"
         self._arm_edges_seen = 0
         self._stop = False
@@ -249,6 +252,7 @@ class VirtualBike:
                                   who_am_i=mistakes.who_am_i, imu_address=mistakes.imu_address,
                                   swap_encoder=mistakes.swap_encoder)
             self.uno.uart_tap(True)
+            self.uno.motor_mean(True)
         except VunoError as e:
             raise VbikeError(str(e)) from None
         self.port = self.uno.port                  # /dev/pts/N
@@ -407,13 +411,17 @@ class VirtualBike:
         counts = self._sample()
         if "imu_dropout" in active:
             counts = (0, 0, 0, 0, 0, 0, 0)
-        enc = self.encoder.count(self.plant.delta_rad) + (self.faults.encoder_offset(ride_t) if ride_t is not None else 0)
+        # where the fork will be at the step's end: its edges are spread over the step from where it is now
+        ahead = self.plant.delta_rad + self.plant.delta_dot_rad_s * STEP_S
+        enc = self.encoder.count(ahead) + (self.faults.encoder_offset(ride_t) if ride_t is not None else 0)
         st, (from_fw, to_fw, dropped) = self.uno.step_tapped(STEP_CYCLES, counts, enc)
         if st.exit_code is not None:
             err = VbikeStopped if st.exit_code == 0 else VbikeError
             raise err(f"the virtual UNO stopped (exit {st.exit_code}): {self.uno.stderr.strip()[-300:]}")
         self.stats.tap_dropped = dropped
         self.watch.feed(from_fw, to_fw)
+        # what the pins held during this step drives the motor over it
+        self.duty, self.direction = abs(st.mean_duty), 1 if st.mean_duty >= 0 else 0
         tau = self._advance(active)
         if self._csv is not None and self.stats.steps % CSV_EVERY == 0:
             p, d = self.plant, self.duty if self.direction else -self.duty
@@ -422,8 +430,6 @@ class VirtualBike:
                             f"{p.phi_dot_rad_s / DEG:.3f},{self.speed_kmh:g},{tau:g},{d:.4f},{int(self.watch.armed)}\n")
         self.t += STEP_S
         self.stats.steps += 1
-        # what the firmware put on its pins during this step drives the motor over the next one
-        self.duty, self.direction = st.duty, st.direction
 
     def _volts(self, active) -> float:
         if "motor_stall" in active:

@@ -70,12 +70,15 @@ def bootloader_path() -> Path:
 @dataclass(frozen=True)
 class Step:
     """State after run_cycles(): total AVR cycles since start, motor PWM duty (0..1), DIR pin, encoder
-    position the vuno has produced, and the exit code if the AVR stopped during the step (else None)."""
+    position the vuno has produced, and the exit code if the AVR stopped during the step (else None).
+    mean_duty: the signed duty (DIR 1: +) the pins held on average over the step, after motor_mean(True)
+    (else None): what a motor saw during the step, where duty/direction are what the firmware left at its end."""
     cycles: int
     duty: float
     direction: int
     encoder: int
     exit_code: Optional[int]
+    mean_duty: Optional[float] = None
 
 
 @dataclass(frozen=True)
@@ -242,8 +245,9 @@ class VirtualUno:
 
     @staticmethod
     def _step(reply: str) -> Step:
-        c, d, r, e, x = reply.split()
-        return Step(int(c), float(d), int(r), int(e), None if int(x) < 0 else int(x))
+        c, d, r, e, x, *mean = reply.split()
+        return Step(int(c), float(d), int(r), int(e), None if int(x) < 0 else int(x),
+                    float(mean[0]) if mean else None)
 
     def run_cycles(self, n: int) -> Step:
         """Advance the AVR by n cycles (lockstep mode) and return the state after them."""
@@ -285,6 +289,11 @@ class VirtualUno:
         """Move the encoder to `count` (x4 edges): the quadrature edges are spread evenly over the next
         run_cycles() in lockstep mode, or over window_cycles (default 16000) when given / free-running."""
         self.command(f"enc {int(count)}" + (f" {int(window_cycles)}" if window_cycles else ""))
+
+    def motor_mean(self, on: bool) -> None:
+        """From now on each run's Step carries mean_duty: the pins' signed duty averaged over the run (sampled
+        every 12.5 us), for a plant that integrates the run's time with what the motor saw during it."""
+        self.command(f"motor mean {'on' if on else 'off'}")
 
     def motor(self) -> tuple[float, int]:
         """(duty 0..1 of OC1A, DIR level on PB0)."""

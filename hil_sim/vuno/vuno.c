@@ -212,6 +212,38 @@ static void motor_read(double *duty, int *dir)
 	*dir = (avr->data[DDRB] & 1) ? (avr->data[PORTB] & 1) : 0;
 }
 
+/* ---- motor: the mean signed duty over a lockstep run (`motor mean on`) ----
+ * A physics step of the host lasts a whole run; the firmware writes its duty somewhere inside it. The pins'
+ * state at the end of the run is what the firmware left; what the motor saw during the run is their mean.
+ * Sampled every MOTOR_SAMPLE_CYCLES (12.5 us, a quarter of the 20 kHz PWM period; a write's time is known
+ * to that), starting half a period into the run, so that a run of k periods holds exactly k samples. */
+#define MOTOR_SAMPLE_CYCLES 200
+static int motor_mean_on;
+static double motor_mean_sum;
+static unsigned long motor_mean_count;
+
+static avr_cycle_count_t motor_sample(avr_t *a, avr_cycle_count_t when, void *param)
+{
+	(void)a; (void)param;
+	double duty;
+	int dir;
+	motor_read(&duty, &dir);
+	motor_mean_sum += dir ? duty : -duty;
+	motor_mean_count++;
+	return when + MOTOR_SAMPLE_CYCLES;
+}
+
+/* The signed duty (DIR 1: +) the run's samples averaged, or the pins' now when the run held none. */
+static double motor_mean(void)
+{
+	double duty;
+	int dir;
+	if (motor_mean_count)
+		return motor_mean_sum / (double)motor_mean_count;
+	motor_read(&duty, &dir);
+	return dir ? duty : -duty;
+}
+
 /* ---- interrupt response: the chip takes 4 cycles to enter an ISR (datasheet "Interrupt Response Time":
  * the PC is pushed and I cleared before the vector's instruction runs); simavr 1.6 enters it in 0. Added at
  * every entry. ---- */
@@ -683,7 +715,12 @@ static const char *lockstep_run(unsigned long long n, int delim)
 		enc_schedule(n);
 	stop_on_delim = delim;
 	delim_mark = pty.ch_delim_total;
+	motor_mean_sum = 0.0;
+	motor_mean_count = 0;
+	if (motor_mean_on)
+		avr_cycle_timer_register(avr, n < MOTOR_SAMPLE_CYCLES ? n / 2 + 1 : MOTOR_SAMPLE_CYCLES / 2, motor_sample, NULL);
 	run_until(total_cycles() + n);
+	avr_cycle_timer_cancel(avr, motor_sample, NULL);
 	stop_on_delim = 0;
 	return NULL;
 }
@@ -849,8 +886,12 @@ static void command(char *line)
 		double duty;
 		int dir;
 		motor_read(&duty, &dir);
-		reply("ok %llu %.6f %d %lld %d", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
-				exit_code < 0 ? -1 : exit_code);
+		if (motor_mean_on)   /* one more field: the run's mean signed duty */
+			reply("ok %llu %.6f %d %lld %d %.6f", (unsigned long long)total_cycles(), duty, dir,
+					(long long)enc_pos, exit_code < 0 ? -1 : exit_code, motor_mean());
+		else
+			reply("ok %llu %.6f %d %lld %d", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
+					exit_code < 0 ? -1 : exit_code);
 	} else if (!strcmp(cmd, "step")) {
 		step_command(&save);
 	} else if (!strcmp(cmd, "imu")) {
@@ -884,6 +925,17 @@ static void command(char *line)
 		}
 		reply("ok");
 	} else if (!strcmp(cmd, "motor")) {
+		char *what = strtok_r(NULL, " \t\r\n", &save);
+		if (what) {   /* `motor mean on|off`: `run` replies carry the run's mean signed duty */
+			char *v = strtok_r(NULL, " \t\r\n", &save);
+			if (strcmp(what, "mean") || !v || (strcmp(v, "on") && strcmp(v, "off"))) {
+				reply("err motor takes no argument, or `mean on` / `mean off`");
+				return;
+			}
+			motor_mean_on = !strcmp(v, "on");
+			reply("ok");
+			return;
+		}
 		double duty;
 		int dir;
 		motor_read(&duty, &dir);

@@ -260,11 +260,12 @@ def test_params_change_the_next_arm_and_survive_a_restart(tmp_path, vbike):
 
 def test_the_1_khz_default_rides_as_well_as_500_hz(tmp_path, vbike):
     """The bike build's default loop rate (1 kHz) against the HIL's 500 Hz on the same ride, with the firmware's
-    telemetry: the steering PID's derivative spans 2 ms at both (pid_q.h). Measured over 10 runs: at 1 kHz RMS
-    motor command 0.68-0.79 of full duty (500 Hz: 0.47-0.52), settling 0.41-0.52 s in 8 runs and 1.33-1.40 s in 2
-    (a late excursion out of the 0.5 deg band; 500 Hz: 0.47-0.53 s), the same RMS roll error. With a one-period
-    derivative (3 runs): motor 0.89-0.90, settling 1.69-2.0 s. The bounds sit between the two (docs/controllers.md,
-    "The steering PID's derivative window", also for the motor's remaining gap)."""
+    telemetry: the steering PID's derivative spans 2 ms at both (pid_q.h). Measured over 11 runs (the vbike's
+    timing of 22 Dec, docs/vbike.md "Timing"): at 1 kHz RMS motor command 0.60-0.70 of full duty (500 Hz:
+    0.46-0.50), settling 0.40-0.50 s in 10 runs and 1.26 s in 1 (a late excursion out of the 0.5 deg band; 500 Hz:
+    0.46-0.51 s), the same RMS roll error. With a one-period derivative (3 runs, the vbike's earlier timing): motor
+    0.89-0.90, settling 1.69-2.0 s. The bounds sit between the two (docs/controllers.md, "The steering PID's
+    derivative window", also for the motor's remaining gap)."""
     sc = tmp_path / "tilt10.toml"
     sc.write_text(TILT10)
     bike = vbike(sc)
@@ -278,9 +279,13 @@ def test_the_1_khz_default_rides_as_well_as_500_hz(tmp_path, vbike):
         log = tmp_path / f"{rate}.bikelog"
         record(bike, log, 4.0)
         got[rate], = report_segments(log)
+        st = armed_stretches(log)[0]
+        late = st["t"] > 1.0  # after the recovery, which saturates the motor at either rate
+        got[rate]["late"] = (float(np.sqrt(np.mean(st["motor"][late] ** 2))), float(np.mean(np.abs(st["motor"][late]) > 0.99)))
     bike.stop()
     for rate, seg in got.items():
-        print(f"\n{rate} Hz: RMS motor {seg['rms_motor_cmd']:.3f}, {seg['metrics']}")
+        print(f"\n{rate} Hz: RMS motor {seg['rms_motor_cmd']:.3f} (after 1 s {seg['late'][0]:.3f}, at full duty "
+              f"{seg['late'][1]:.0%}), {seg['metrics']}")
     fast, slow = got[1000]["metrics"], got[500]["metrics"]
     assert fast["balanced"] and slow["balanced"]
     assert fast["settling_time_s"] <= 1.6

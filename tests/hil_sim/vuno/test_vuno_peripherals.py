@@ -117,6 +117,40 @@ def test_motor_duty_and_direction(firmware):
             assert duty == pytest.approx(600 / 799, abs=1e-6) and direction == 0
 
 
+def test_motor_mean_is_the_duty_the_pins_held_during_the_run(firmware):
+    """`motor mean on`: each run's reply adds the pins' signed duty averaged over the run (what a motor saw
+    while the firmware changed it), next to the duty it left at the end. The change's cycle, by a second
+    method: the same deterministic run (the serial channel) in 100-cycle steps on another virtual UNO."""
+    old, new = 200 / 799, -600 / 799                   # DIR 1 then 0: the sign
+    changes = []
+    for fine in (True, False):
+        with VirtualUno(firmware("motor")) as uno:
+            uno.serial_on()
+            assert uno.run_cycles(20_000).mean_duty is None   # off: the reply as before
+            uno.motor_mean(True)
+            st = uno.run_cycles(16_000)                 # nothing changes: the mean is the duty
+            assert st.mean_duty == pytest.approx(old, abs=1e-6) and st.duty == pytest.approx(old, abs=1e-6)
+            uno.serial_send(bytes([150, 0]))            # duty 600, DIR 0 once both bytes are in
+            if fine:
+                for k in range(1, 161):
+                    st = uno.run_cycles(100)
+                    if st.direction == 0:
+                        changes.append(100 * k - 50)    # within 50 cycles
+                        break
+            else:
+                st = uno.run_cycles(16_000)
+                assert st.duty == pytest.approx(-new, abs=1e-6) and st.direction == 0
+                mean = st.mean_duty
+    t_c, = changes
+    assert 2_000 < t_c < 14_000                         # two bytes at 115,200 baud: ~2,800 cycles, then the loop
+    expected = (old * t_c + new * (16_000 - t_c)) / 16_000
+    # the samples every 200 cycles place the change within 200, the fine steps within 50
+    assert mean == pytest.approx(expected, abs=(250 / 16_000) * (old - new))
+    with VirtualUno(firmware("motor")) as uno:
+        with pytest.raises(VunoError, match="mean on"):
+            uno.command("motor mean sometimes")
+
+
 def test_bad_commands_are_refused(firmware):
     with VirtualUno(firmware("echo")) as uno:
         with pytest.raises(VunoError, match="int16"):
