@@ -147,10 +147,11 @@ static inline int32_t gain_mul_q16(uint32_t g, int32_t x) {
     "ldd " c ", Y+" off "+2\n\t" "ldd " d ", Y+" off "+3\n\t"
 #define PID_ST4(off, a, b, c, d) "std Y+" off ", " a "\n\t" "std Y+" off "+1, " b "\n\t" \
     "std Y+" off "+2, " c "\n\t" "std Y+" off "+3, " d "\n\t"
-// after a 32-bit add/sub: on signed overflow the sign bit is wrong: MAX if it is set, else MIN
-#define PID_SAT(a, b, c, d, L) "brvc " L "f\n\t" "bst " d ", 7\n\t" "clr " a "\n\t" "dec " a "\n\t" \
-    "mov " b ", " a "\n\t" "mov " c ", " a "\n\t" "mov " d ", " a "\n\t" "lsr " d "\n\t" "brts " L "f\n\t" \
-    "com " a "\n\t" "com " b "\n\t" "com " c "\n\t" "com " d "\n" L ":\n\t"
+// after a 32-bit add/sub: on signed overflow the sign bit is wrong: MAX if it is set, else MIN. The sign
+// bit into C, every byte = -C (0xFF or 0), then d = 0x7F (C from its bit 0: MAX) or, via sec/ror, 0x80 (MIN)
+#define PID_SAT(a, b, c, d, L) "brvc " L "f\n\t" "lsl " d "\n\t" "sbc " a ", " a "\n\t" \
+    "mov " b ", " a "\n\t" "mov " c ", " a "\n\t" "mov " d ", " a "\n\t" "lsr " d "\n\t" "brcs " L "f\n\t" \
+    "sec\n\t" "ror " d "\n" L ":\n\t"
 // fx::clamp(v, out_min, out_max): v < lo ? lo : (v > hi ? hi : v); r6..r9 (g) scratch
 #define PID_CLAMP(a, b, c, d, L0, L1) PID_LD4("r6", "r7", "r8", "r9", "%[omin]") \
     "cp " a ", r6\n\t" "cpc " b ", r7\n\t" "cpc " c ", r8\n\t" "cpc " d ", r9\n\t" "brge " L0 "f\n\t" \
