@@ -264,7 +264,7 @@ def test_the_1_khz_default_rides_as_well_as_500_hz(tmp_path, vbike):
     timing of 22 Dec, docs/vbike.md "Timing"): at 1 kHz RMS motor command 0.60-0.70 of full duty (500 Hz:
     0.46-0.50), settling 0.40-0.50 s in 10 runs and 1.26 s in 1 (a late excursion out of the 0.5 deg band; 500 Hz:
     0.46-0.51 s), the same RMS roll error. With a one-period derivative (3 runs, the vbike's earlier timing): motor
-    0.89-0.90, settling 1.69-2.0 s. The bounds sit between the two (docs/controllers.md, "The steering PID's
+    0.89-0.90, settling 1.69-2.0 s. The motor's bound sits between the two (docs/controllers.md, "The steering PID's
     derivative window", also for the motor's remaining gap)."""
     sc = tmp_path / "tilt10.toml"
     sc.write_text(TILT10)
@@ -288,8 +288,10 @@ def test_the_1_khz_default_rides_as_well_as_500_hz(tmp_path, vbike):
               f"{seg['late'][1]:.0%}), {seg['metrics']}")
     fast, slow = got[1000]["metrics"], got[500]["metrics"]
     assert fast["balanced"] and slow["balanced"]
-    assert fast["settling_time_s"] <= 1.6
-    assert got[1000]["rms_motor_cmd"] <= 0.86
+    # the motor's bound tells the two apart; settling is ill-conditioned on this ride (a slow second undershoot
+    # near the 0.5 deg band: docs/vbike.md, "Known limits"), so its bound only catches the gross failure
+    assert got[1000]["rms_motor_cmd"] <= 0.8
+    assert fast["settling_time_s"] <= 1.8
     assert fast["rms_error_deg"] <= slow["rms_error_deg"] + 0.2
 
 
