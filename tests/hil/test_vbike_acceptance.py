@@ -176,8 +176,9 @@ def truncated_metrics(t, phi, span_s, band):
 # paced and behind a real pty, its metrics from the firmware's telemetry via `bikectl report`, the hil's
 # from the plant). What differs, and why the tolerances: the hold (hil: 1 s; the vbike: until the monitor's
 # ARM, right after the gyro calibration, so the Kalman starts from fewer samples), the noise draws, the
-# motor's 1 ms step (the vbike applies the pins' duty over the next 1 ms step, the hil over the same tick)
-# and the estimate's 100 Hz telemetry against the plant's 500 Hz truth. Measured (docs/vbike.md): overshoot
+# motor's and the encoder's timing (the vbike: the pins' mean duty over each 1 ms step, the encoder's edges
+# toward the fork's extrapolated position, docs/vbike.md "Timing"; the hil: the duty the 2 ms tick left, over
+# that tick, the edges toward the position at the tick's start) and the estimate's 100 Hz telemetry against the plant's 500 Hz truth. Measured (docs/vbike.md): overshoot
 # within 0.2 deg, settling (0.5 deg band) within 0.25 s, rise time within 0.1 s, RMS error within 0.35 deg.
 HIL_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.4, "rise_time_s": 0.15, "rms_error_deg": 0.5}
 TRUTH_TOL = {"overshoot_deg": 0.4, "settling_time_s": 0.3, "rise_time_s": 0.1, "rms_error_deg": 0.3}
