@@ -291,7 +291,7 @@ class VirtualUno:
         self.command(f"enc {int(count)}" + (f" {int(window_cycles)}" if window_cycles else ""))
 
     def motor_mean(self, on: bool) -> None:
-        """From now on each run's Step carries mean_duty: the pins' signed duty averaged over the run (sampled
+        """From now on each run's (and exchange's) Step carries mean_duty: the pins' signed duty averaged over the run (sampled
         every 12.5 us), for a plant that integrates the run's time with what the motor saw during it."""
         self.command(f"motor mean {'on' if on else 'off'}")
 
@@ -405,8 +405,8 @@ class VirtualUno:
             parts.append("send " + bytes(send).hex())
         if until_delimiter:
             parts.append("delim")
-        c, d, r, e, x, data, stamps, dropped = self.command(" ".join(parts)).split()
-        step = Step(int(c), float(d), int(r), int(e), None if int(x) < 0 else int(x))
+        c, d, r, e, x, data, stamps, dropped, *mean = self.command(" ".join(parts)).split()
+        step = Step(int(c), float(d), int(r), int(e), None if int(x) < 0 else int(x), float(mean[0]) if mean else None)
         return step, SerialOutput(b"" if data == "-" else bytes.fromhex(data),
                                   () if stamps == "-" else tuple(int(s) for s in stamps.split(",")), int(dropped))
 

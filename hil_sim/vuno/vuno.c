@@ -222,26 +222,33 @@ static int motor_mean_on;
 static double motor_mean_sum;
 static unsigned long motor_mean_count;
 
-static avr_cycle_count_t motor_sample(avr_t *a, avr_cycle_count_t when, void *param)
+/* The pins' duty now, signed by DIR (1: +). */
+static double motor_signed(void)
 {
-	(void)a; (void)param;
 	double duty;
 	int dir;
 	motor_read(&duty, &dir);
-	motor_mean_sum += dir ? duty : -duty;
+	return dir ? duty : -duty;
+}
+
+static avr_cycle_count_t motor_sample(avr_t *a, avr_cycle_count_t when, void *param)
+{
+	(void)a; (void)param;
+	motor_mean_sum += motor_signed();
 	motor_mean_count++;
 	return when + MOTOR_SAMPLE_CYCLES;
 }
 
-/* The signed duty (DIR 1: +) the run's samples averaged, or the pins' now when the run held none. */
-static double motor_mean(void)
+/* " MEAN" for a run's reply after `motor mean on` (the samples' average, or the pins' now when the run held
+ * none), else "". */
+static const char *motor_mean_field(void)
 {
-	double duty;
-	int dir;
-	if (motor_mean_count)
-		return motor_mean_sum / (double)motor_mean_count;
-	motor_read(&duty, &dir);
-	return dir ? duty : -duty;
+	static char field[24];
+	field[0] = 0;
+	if (motor_mean_on)
+		snprintf(field, sizeof(field), " %.6f",
+				motor_mean_count ? motor_mean_sum / (double)motor_mean_count : motor_signed());
+	return field;
 }
 
 /* ---- interrupt response: the chip takes 4 cycles to enter an ISR (datasheet "Interrupt Response Time":
@@ -782,7 +789,8 @@ static const char *serial_take(void)
  * and one reply per physics step instead of one per action: set the MPU6050 sample, move the encoder (its
  * edges spread over this run), queue serial bytes at this cycle, run N cycles (or to the first 0x00 sent),
  * and report the motor pins with the serial output:
- * `ok CYCLES DUTY DIR ENC EXIT HEX|- DELIM_CYCLES|- DROPPED` (the last three `- - 0` without `serial on`).
+ * `ok CYCLES DUTY DIR ENC EXIT HEX|- DELIM_CYCLES|- DROPPED [MEAN]` (the three `- - 0` without `serial on`;
+ * MEAN after `motor mean on`, as `run`'s).
  * Each part does exactly what its own command does (serial send, imu, enc, run, serial recv); nothing is
  * done unless every part is valid. */
 static void step_command(char **save)
@@ -860,8 +868,8 @@ static void step_command(char **save)
 	double duty;
 	int dir;
 	motor_read(&duty, &dir);
-	reply("ok %llu %.6f %d %lld %d %s", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
-			exit_code < 0 ? -1 : exit_code, pty.channel ? serial_take() : "- - 0");
+	reply("ok %llu %.6f %d %lld %d %s%s", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
+			exit_code < 0 ? -1 : exit_code, pty.channel ? serial_take() : "- - 0", motor_mean_field());
 }
 
 static void command(char *line)
@@ -886,12 +894,8 @@ static void command(char *line)
 		double duty;
 		int dir;
 		motor_read(&duty, &dir);
-		if (motor_mean_on)   /* one more field: the run's mean signed duty */
-			reply("ok %llu %.6f %d %lld %d %.6f", (unsigned long long)total_cycles(), duty, dir,
-					(long long)enc_pos, exit_code < 0 ? -1 : exit_code, motor_mean());
-		else
-			reply("ok %llu %.6f %d %lld %d", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
-					exit_code < 0 ? -1 : exit_code);
+		reply("ok %llu %.6f %d %lld %d%s", (unsigned long long)total_cycles(), duty, dir, (long long)enc_pos,
+				exit_code < 0 ? -1 : exit_code, motor_mean_field());
 	} else if (!strcmp(cmd, "step")) {
 		step_command(&save);
 	} else if (!strcmp(cmd, "imu")) {
@@ -926,7 +930,7 @@ static void command(char *line)
 		reply("ok");
 	} else if (!strcmp(cmd, "motor")) {
 		char *what = strtok_r(NULL, " \t\r\n", &save);
-		if (what) {   /* `motor mean on|off`: `run` replies carry the run's mean signed duty */
+		if (what) {   /* `motor mean on|off`: `run` and `step` replies carry the run's mean signed duty */
 			char *v = strtok_r(NULL, " \t\r\n", &save);
 			if (strcmp(what, "mean") || !v || (strcmp(v, "on") && strcmp(v, "off"))) {
 				reply("err motor takes no argument, or `mean on` / `mean off`");

@@ -141,6 +141,8 @@ def test_motor_mean_is_the_duty_the_pins_held_during_the_run(firmware):
                 st = uno.run_cycles(16_000)
                 assert st.duty == pytest.approx(-new, abs=1e-6) and st.direction == 0
                 mean = st.mean_duty
+                step, _ = uno.exchange(16_000)             # the batched step's reply carries it too
+                assert step.mean_duty == pytest.approx(new, abs=1e-6)
     t_c, = changes
     assert 2_000 < t_c < 14_000                         # two bytes at 115,200 baud: ~2,800 cycles, then the loop
     expected = (old * t_c + new * (16_000 - t_c)) / 16_000
